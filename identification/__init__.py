@@ -1,0 +1,1 @@
+"""Identification, tuning and command-line tools built on `ieha_jax`."""

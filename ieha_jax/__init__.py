@@ -1,0 +1,22 @@
+"""ieha-jax: a differentiable simulator of the Integrated Electro-Hydraulic Actuator.
+
+The public API is what this module re-exports; see MODEL.md for the equations.
+"""
+
+from .actuator import chamber_pressure_rate, chamber_volume, payload_acceleration
+from .barrel import barrel_acceleration, barrel_rest_phi, stop_force
+from .controller import integrator_rate, pi_command
+from .dynamics import input_values_at, rest_state, state_rates, valve_command, vector_field
+from .friction import friction_force
+from .inputs import FunctionInputs, PiecewiseLinearInputs
+from .integrate import METHODS, STATE_SCALES, ros2_step, sdirk_step
+from .pump import delivered_flow, fill_efficiency, ideal_flow
+from .simulate import DEFAULT_DT, Trajectory, simulate, substeps_for
+from .smooth import sgn_s, softplus_k, ssqrt, step_k
+from .types import (PARAM_NAMES, RPM, STATE_NAMES, UNKNOWN_PARAMS, InputValues, Params, State,
+                    param_info)
+from .valve import valve_chamber_rate, valve_flow, valve_opening, valve_time_constant
+
+__version__ = "0.1.0"
+
+__all__ = [name for name in dir() if not name.startswith("_")]

@@ -1,0 +1,167 @@
+"""Input signals of the simulation (MODEL.md section 1).
+
+An input signal has a grid of sample times ``t``. The simulation integrates from
+``t[0]`` to ``t[-1]`` in segments between consecutive samples and reports the state
+at these times, so ``t`` is also the output grid.
+
+Two kinds exist:
+
+* `PiecewiseLinearInputs`: sampled arrays, linear between samples (MODEL.md
+  section 1; a CSV file's inputs). The shaft angle theta is the exact integral of
+  the piecewise linear speed (piecewise quadratic).
+* `FunctionInputs`: a traceable function of time returning `InputValues`; the
+  grid ``t`` is then only the output grid.
+
+Whether a signal drives the open loop (X given) or the closed loop (Y_ref given)
+is a static attribute, ``closed_loop``, fixed when the signal is built.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .types import InputValues
+
+
+def _shaft_angle_samples(t, omega):
+    """theta at the samples: the trapezoid rule is exact for a piecewise linear speed."""
+    inc = 0.5 * (omega[1:] + omega[:-1]) * (t[1:] - t[:-1])
+    return jnp.concatenate([jnp.zeros((1,), dtype=inc.dtype), jnp.cumsum(inc)])
+
+
+@dataclasses.dataclass(frozen=True)
+class PiecewiseLinearInputs:
+    """Sampled inputs, linear between samples (MODEL.md section 1).
+
+    Build with `open_loop` or `closed_loop`; arrays are SI (s, m, N, rad/s).
+    """
+
+    t: Any
+    X: Any
+    F_c: Any
+    omega: Any
+    Y_ref: Any
+    theta: Any
+    closed_loop: bool = False
+
+    @classmethod
+    def open_loop(cls, t, X, F_c, omega) -> "PiecewiseLinearInputs":
+        """Open-loop inputs: spool position X(t) [m], force F_c(t) [N], speed omega(t) [rad/s]."""
+        t, X, F_c, omega = _broadcast_samples(t, X=X, F_c=F_c, omega=omega)
+        return cls(t, X, F_c, omega, jnp.zeros_like(t), _shaft_angle_samples(t, omega), False)
+
+    @classmethod
+    def closed_loop(cls, t, Y_ref, F_c, omega) -> "PiecewiseLinearInputs":  # noqa: F811
+        """Closed-loop inputs: reference Y_ref(t) [m], force F_c(t) [N], speed omega(t) [rad/s]."""
+        t, Y_ref, F_c, omega = _broadcast_samples(t, Y_ref=Y_ref, F_c=F_c, omega=omega)
+        return cls(t, jnp.zeros_like(t), F_c, omega, Y_ref, _shaft_angle_samples(t, omega), True)
+
+    # --- what the simulation uses ---------------------------------------------
+    def segments(self):
+        """Per-segment data (leading axis: segment), the ``xs`` of the outer scan."""
+        lo = self._values_at_index(slice(None, -1))
+        hi = self._values_at_index(slice(1, None))
+        return {"t0": self.t[:-1], "h": self.t[1:] - self.t[:-1], "lo": lo, "hi": hi}
+
+    @staticmethod
+    def segment_at(seg, tau) -> InputValues:
+        """Input values at local time ``tau`` in [0, h] of one segment."""
+        s = tau / seg["h"]
+        lo, hi = seg["lo"], seg["hi"]
+        lin = lambda a, b: a + s * (b - a)  # noqa: E731
+        # theta: exact integral of the linear speed over [0, tau].
+        theta = lo.theta + lo.omega * tau + 0.5 * (hi.omega - lo.omega) * s * tau
+        return InputValues(lin(lo.X, hi.X), lin(lo.F_c, hi.F_c), lin(lo.omega, hi.omega), theta,
+                           lin(lo.Y_ref, hi.Y_ref))
+
+    def values_at_samples(self) -> InputValues:
+        """Input values at every sample time."""
+        return self._values_at_index(slice(None))
+
+    def rates_at_samples(self) -> InputValues:
+        """Time derivatives of the inputs at the samples (the slope of the segment that
+        starts there; the last sample takes the slope of the last segment)."""
+        dt = self.t[1:] - self.t[:-1]
+
+        def slope(a):
+            d = (a[1:] - a[:-1]) / dt
+            return jnp.concatenate([d, d[-1:]])
+
+        return InputValues(slope(self.X), slope(self.F_c), slope(self.omega), self.omega,
+                           slope(self.Y_ref))
+
+    def _values_at_index(self, idx) -> InputValues:
+        return InputValues(self.X[idx], self.F_c[idx], self.omega[idx], self.theta[idx], self.Y_ref[idx])
+
+
+jax.tree_util.register_dataclass(
+    PiecewiseLinearInputs,
+    data_fields=["t", "X", "F_c", "omega", "Y_ref", "theta"],
+    meta_fields=["closed_loop"],
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class FunctionInputs:
+    """Inputs given as a traceable function of time, reported on the grid ``t``.
+
+    ``fn(t)`` returns an `InputValues` (with the shaft angle ``theta`` consistent with
+    ``omega``: for a constant speed, theta = omega t). Use `from_functions` for the
+    common case of a constant speed.
+    """
+
+    t: Any
+    fn: Callable[[Any], InputValues]
+    closed_loop: bool = False
+
+    @classmethod
+    def from_functions(cls, t, *, X=None, Y_ref=None, F_c=None, omega: float) -> "FunctionInputs":
+        """Inputs from functions of time for X (open loop) or Y_ref (closed loop) and F_c,
+        at a constant shaft speed ``omega`` [rad/s]."""
+        if (X is None) == (Y_ref is None):
+            raise ValueError("give exactly one of X (open loop) or Y_ref (closed loop)")
+        zero = lambda tt: jnp.zeros_like(tt)  # noqa: E731
+        fx = X or zero
+        fy = Y_ref or zero
+        ff = F_c or zero
+
+        def fn(tt):
+            tt = jnp.asarray(tt)
+            return InputValues(fx(tt), ff(tt), omega + zero(tt), omega * tt, fy(tt))
+
+        return cls(jnp.asarray(t), fn, Y_ref is not None)
+
+    def segments(self):
+        return {"t0": self.t[:-1], "h": self.t[1:] - self.t[:-1]}
+
+    def segment_at(self, seg, tau) -> InputValues:
+        return self.fn(seg["t0"] + tau)
+
+    def values_at_samples(self) -> InputValues:
+        return jax.vmap(self.fn)(self.t)
+
+    def rates_at_samples(self) -> InputValues:
+        return jax.vmap(lambda tt: jax.jvp(self.fn, (tt,), (jnp.ones_like(tt),))[1])(self.t)
+
+
+jax.tree_util.register_dataclass(FunctionInputs, data_fields=["t"], meta_fields=["fn", "closed_loop"])
+
+
+def _broadcast_samples(t, **signals):
+    t = jnp.asarray(t)
+    if t.ndim != 1 or t.shape[0] < 2:
+        raise ValueError(f"the sample times must be a 1-D array of at least 2 samples, got shape {t.shape}")
+    if not isinstance(t, jax.core.Tracer):
+        tn = np.asarray(t)
+        if not np.all(np.diff(tn) > 0):
+            raise ValueError("the sample times must be strictly increasing")
+    out = [t]
+    for name, value in signals.items():
+        arr = jnp.broadcast_to(jnp.asarray(value, dtype=t.dtype), t.shape)
+        out.append(arr)
+    return out

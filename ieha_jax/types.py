@@ -1,0 +1,167 @@
+"""Parameter, state and input types of the IEHA model (MODEL.md sections 1, 2, 4).
+
+All types are frozen dataclasses registered as JAX pytrees, so they pass through
+`jit`, `grad`, `jacfwd` and `vmap` unchanged. Every field is SI; the field's
+metadata carries its MODEL.md symbol, unit and source so that reports and JSON
+files can be written from the type itself.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+RPM = 2.0 * math.pi / 60.0
+"""One revolution per minute in rad/s."""
+
+
+def _param(default: float, unit: str, doc: str, *, group: str = "known", ideal: float | None = None):
+    return dataclasses.field(
+        default=default,
+        metadata={"unit": unit, "doc": doc, "group": group, "ideal": ideal},
+    )
+
+
+def _pytree_dataclass(cls):
+    cls = dataclasses.dataclass(frozen=True)(cls)
+    names = [f.name for f in dataclasses.fields(cls)]
+    return jax.tree_util.register_dataclass(cls, data_fields=names, meta_fields=[])
+
+
+@_pytree_dataclass
+class Params:
+    """Every parameter of MODEL.md section 4 with its nominal (default) value.
+
+    Fields in group ``"unknown"`` are the six loss parameters that identification
+    estimates; their default is MODEL.md's "typical prototype" column and their
+    ``ideal`` metadata the seed's lossless model. Any field may be freed for a fit.
+    """
+
+    # --- Table 1 of the seed ---------------------------------------------------
+    m: Any = _param(10.0, "kg", "`m`: payload mass, seed Table 1")
+    S_v: Any = _param(2.35e-4, "m^2", "`S_v`: active section of the linear actuator, seed Table 1")
+    m_e: Any = _param(0.09, "kg", "`m_e`: micro-pump barrel mass, seed Table 1")
+    N_p: Any = _param(15.0, "-", "`N_p`: number of pistons, seed Table 1")
+    S_p: Any = _param(1.9e-5, "m^2", "`S_p`: surface of one piston, seed Table 1")
+    S_e: Any = _param(1.64e-4, "m^2", "`S_e`: active surface of the barrel, seed Table 1")
+    E_max: Any = _param(5e-4, "m", "`E_max`: maximal eccentricity (barrel end stops), seed Table 1")
+    R: Any = _param(2.5e-3, "m", "`R`: micro-valve radius, seed Table 1")
+    omega: Any = _param(
+        3000.0 * RPM,
+        "rad/s",
+        "`omega`: nominal shaft speed, seed Table 1; scenarios use it when they give no speed "
+        "(the simulation itself always takes omega(t) from its inputs)",
+    )
+    rho: Any = _param(840.0, "kg/m^3", "`rho`: fluid density, seed Table 1")
+    P0: Any = _param(1e5, "Pa", "`P0`: micro-valve source pressure, seed Table 1")
+    # --- stated assumptions of MODEL.md ---------------------------------------
+    B: Any = _param(1.6e9, "Pa", "`B`: bulk modulus (compressibility 1/16,000 bar^-1), seed section 2.1")
+    L0: Any = _param(0.1, "m", "`L0`: actuator stroke, MODEL.md assumption")
+    V0: Any = _param(2e-6, "m^3", "`V0`: dead volume of the actuator side, MODEL.md assumption")
+    V_e: Any = _param(3.3e-7, "m^3", "`V_e`: valve chamber volume (S_e x 2 mm), MODEL.md assumption")
+    p_tr: Any = _param(1e3, "Pa", "`p_tr`: laminar regularisation of the orifice square root, MODEL.md section 3")
+    x_eps: Any = _param(1e-6, "m", "`x_eps`: regularisation of the valve flow direction, MODEL.md section 3")
+    v_eps: Any = _param(1e-3, "m/s", "`v_eps`: regularisation of Coulomb friction, MODEL.md section 3")
+    k_stop: Any = _param(1e7, "N/m", "`k_stop`: stiffness of the barrel end stops, MODEL.md assumption")
+    c_stop: Any = _param(200.0, "N s/m", "`c_stop`: damping of the barrel end stops, MODEL.md assumption")
+    # --- controller (seed section 3.3, gains read in SI units) -----------------
+    k_p: Any = _param(0.01, "-", "`k_p`: proportional gain [m of X per m of error], seed section 3.3")
+    k_i: Any = _param(0.3, "1/s", "`k_i`: integral gain [m of X per m s of integrated error], seed section 3.3")
+    X_max: Any = _param(1e-3, "m", "`X_max`: saturation of the valve command, seed section 3.3")
+    T_aw: Any = _param(
+        0.05,
+        "s",
+        "`T_aw`: tracking time of the back-calculation anti-windup; used only when the "
+        "simulation is asked for anti-windup (off by default, MODEL.md has none)",
+    )
+    # --- unknown loss parameters (MODEL.md section 4, "Unknown") -------------
+    C_d: Any = _param(0.62, "-", "`C_d`: vena contracta (discharge) coefficient of the micro-valve", group="unknown", ideal=0.62)
+    K_leak: Any = _param(5e-14, "m^3/(s Pa)", "`K_leak`: internal (laminar) leakage coefficient of the pump", group="unknown", ideal=0.0)
+    omega_c: Any = _param(30.0, "rad/s", "`omega_c`: speed scale of the incomplete piston stroke", group="unknown", ideal=0.0)
+    F_C: Any = _param(5.0, "N", "`F_C`: Coulomb friction of the actuator", group="unknown", ideal=0.0)
+    b_v: Any = _param(800.0, "N s/m", "`b_v`: viscous friction of the actuator", group="unknown", ideal=0.0)
+    b_e: Any = _param(0.5, "N s/m", "`b_e`: viscous friction of the barrel", group="unknown", ideal=0.0)
+
+    # ------------------------------------------------------------------------
+    def replace(self, **changes) -> "Params":
+        """A copy with some fields changed (unknown names raise ``ValueError``)."""
+        unknown = set(changes) - set(PARAM_NAMES)
+        if unknown:
+            raise ValueError(
+                f"unknown parameter name(s) {sorted(unknown)}; the parameters are {list(PARAM_NAMES)}"
+            )
+        return dataclasses.replace(self, **changes)
+
+    def as_dict(self) -> dict[str, Any]:
+        """Field name to value, in declaration order."""
+        return {name: getattr(self, name) for name in PARAM_NAMES}
+
+    @classmethod
+    def seed_ideal(cls) -> "Params":
+        """The seed's lossless model (MODEL.md section 4, column "seed ideal")."""
+        return cls(**{name: param_info(name)["ideal"] for name in UNKNOWN_PARAMS})
+
+
+PARAM_NAMES: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(Params))
+UNKNOWN_PARAMS: tuple[str, ...] = tuple(
+    f.name for f in dataclasses.fields(Params) if f.metadata["group"] == "unknown"
+)
+"""The six loss parameters of MODEL.md section 4 that identification estimates."""
+
+
+def param_info(name: str) -> dict[str, Any]:
+    """Unit, doc, group, default and seed-ideal value of a parameter by name."""
+    for f in dataclasses.fields(Params):
+        if f.name == name:
+            return {"name": name, "default": f.default, **f.metadata}
+    raise ValueError(f"unknown parameter name {name!r}; the parameters are {list(PARAM_NAMES)}")
+
+
+@_pytree_dataclass
+class State:
+    """The state of MODEL.md section 2 (SI units)."""
+
+    E: Any
+    """`E`: barrel eccentricity [m]."""
+    dE: Any
+    """`dE`: barrel eccentricity rate [m/s]."""
+    phi: Any
+    """`phi`: half pressure difference of the valve chambers, P_e1 = P0/2 + phi [Pa]."""
+    Y: Any
+    """`Y`: payload position [m]."""
+    dY: Any
+    """`dY`: payload velocity [m/s]."""
+    P_v: Any
+    """`P_v`: actuator load pressure P_v1 - P_v2 [Pa]."""
+    z: Any
+    """`z`: PI integrator state, integral of the error [m s]; constant in open loop."""
+
+    def to_array(self) -> jax.Array:
+        return jnp.stack([jnp.asarray(getattr(self, n)) for n in STATE_NAMES], axis=-1)
+
+    @classmethod
+    def from_array(cls, y) -> "State":
+        return cls(*(y[..., i] for i in range(len(STATE_NAMES))))
+
+
+STATE_NAMES: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(State))
+
+
+@_pytree_dataclass
+class InputValues:
+    """The inputs of MODEL.md section 1 at one instant (SI units)."""
+
+    X: Any
+    """`X`: micro-valve spool position (open loop); ignored in closed loop [m]."""
+    F_c: Any
+    """`F_c`: external force on the payload, positive opposes positive motion [N]."""
+    omega: Any
+    """`omega`: shaft speed [rad/s]."""
+    theta: Any
+    """`theta`: shaft angle, integral of omega from theta(0) = 0 [rad]."""
+    Y_ref: Any
+    """`Y_ref`: position reference (closed loop only) [m]."""

@@ -1,0 +1,87 @@
+"""An independent numpy implementation of MODEL.md, solved by scipy's Radau.
+
+Written from MODEL.md directly (not by calling ieha_jax), so that agreement with the
+JAX simulator tests both the equations and the integrator. Used by the tests and by
+the benchmarks as the "what a user would write by hand" comparator.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+NOMINAL = dict(
+    m=10.0, S_v=2.35e-4, m_e=0.09, N_p=15.0, S_p=1.9e-5, S_e=1.64e-4, E_max=5e-4, R=2.5e-3,
+    rho=840.0, P0=1e5, B=1.6e9, L0=0.1, V0=2e-6, V_e=3.3e-7, p_tr=1e3, x_eps=1e-6, v_eps=1e-3,
+    k_stop=1e7, c_stop=200.0, k_p=0.01, k_i=0.3, X_max=1e-3,
+    C_d=0.62, K_leak=5e-14, omega_c=30.0, F_C=5.0, b_v=800.0, b_e=0.5,
+)
+K_STOP = 1e6  # MODEL.md's k of softplus_k / step_k [1/m]
+
+
+def _softplus(x):
+    kx = K_STOP * x
+    return (np.maximum(kx, 0.0) + np.log1p(np.exp(-np.abs(kx)))) / K_STOP
+
+
+def _step(x):
+    return 0.5 * (1.0 + np.tanh(K_STOP * x))
+
+
+class NumpyIEHA:
+    """MODEL.md section 3 as a numpy right-hand side; inputs are callables of time."""
+
+    def __init__(self, params=None, *, X=None, Y_ref=None, F_c=None, omega, theta=None):
+        self.p = dict(NOMINAL, **(params or {}))
+        self.X, self.Y_ref = X, Y_ref
+        self.F_c = F_c or (lambda t: 0.0)
+        self.omega = omega
+        self.theta = theta
+        self.closed_loop = Y_ref is not None
+
+    def rhs(self, t, y):
+        p = self.p
+        E, dE, phi, Y, dY, P_v, z = y
+        om = self.omega(t)
+        th = self.theta(t)
+        if self.closed_loop:
+            e = self.Y_ref(t) - Y
+            X = min(max(p["k_p"] * e + p["k_i"] * z, -p["X_max"]), p["X_max"])
+            dz = e
+        else:
+            X = self.X(t)
+            dz = 0.0
+        x_v = X - E
+        dp = p["P0"] / 2 - math.tanh(x_v / p["x_eps"]) * phi
+        Q_e = p["C_d"] * 2 * math.pi * p["R"] * x_v * math.sqrt(2 / p["rho"]) * dp / (dp**2 + p["p_tr"] ** 2) ** 0.25
+        dphi = p["B"] / p["V_e"] * (Q_e - p["S_e"] * dE)
+        F_stop = (-p["k_stop"] * (_softplus(E - p["E_max"]) - _softplus(-p["E_max"] - E))
+                  - p["c_stop"] * dE * (_step(E - p["E_max"]) + _step(-p["E_max"] - E)))
+        ddE = (2 * p["S_e"] * phi + p["S_p"] * P_v * math.cos(th) - p["b_e"] * dE + F_stop) / p["m_e"]
+        den = om**2 + p["omega_c"] ** 2
+        eta = om**2 / den if den > 0 else 0.0
+        Q = 2 * p["N_p"] * p["S_p"] * om / (2 * math.pi) * E * eta - p["K_leak"] * P_v
+        V_v = p["V0"] + p["S_v"] * (p["L0"] / 2 + Y)
+        dP = p["B"] / V_v * (Q - p["S_v"] * dY)
+        F_f = p["F_C"] * math.tanh(dY / p["v_eps"]) + p["b_v"] * dY
+        ddY = (p["S_v"] * P_v - self.F_c(t) - F_f) / p["m"]
+        return np.array([dE, ddE, dphi, dY, ddY, dP, dz])
+
+    def initial_state(self):
+        p = self.p
+        P_v = self.F_c(0.0) / p["S_v"]
+        E = 0.0 if self.closed_loop else min(max(self.X(0.0), -p["E_max"]), p["E_max"])
+        phi = -p["S_p"] * P_v * math.cos(self.theta(0.0)) / (2 * p["S_e"])
+        return np.array([E, 0.0, phi, 0.0, 0.0, P_v, 0.0])
+
+    def solve(self, t_eval, rtol=1e-9, atol_scale=1e-9, max_step=np.inf, **kw):
+        """Radau from rest; atol is ``atol_scale`` times each state's typical size."""
+        scales = np.array([5e-4, 0.5, 1e5, 0.1, 0.1, 1e6, 0.1])
+        return solve_ivp(self.rhs, (t_eval[0], t_eval[-1]), self.initial_state(), method="Radau",
+                         t_eval=t_eval, rtol=rtol, atol=atol_scale * scales, max_step=max_step, **kw)
+
+
+def constant_speed(omega):
+    return (lambda t: omega), (lambda t: omega * t)
