@@ -1,0 +1,70 @@
+"""Coordinates in which parameters are fitted, and the covariance format of params.json.
+
+A fitted parameter p is represented by an unconstrained coordinate u:
+
+* ``"log"``: p = exp(u), for positive parameters (all six unknowns of MODEL.md);
+* ``"identity"``: p = u;
+* ``"logit"``: p = lo + (hi - lo) * sigmoid(u), for a parameter bounded in (lo, hi).
+
+``params.json`` (written by ``ieha fit``) stores the covariance of the fitted
+coordinates u of the free parameters::
+
+    "covariance": {
+        "names": ["C_d", "K_leak", ...],          # free parameters, this order
+        "transforms": {"C_d": {"kind": "log"}, "X": {"kind": "logit", "lo": 0, "hi": 1}, ...},
+        "matrix": [[...], ...]                    # cov(u), len(names) x len(names)
+    }
+
+so that parameter sets for robust studies are drawn as u ~ N(u_hat, cov) and
+mapped back with `to_value`, which keeps them inside their bounds.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax.numpy as jnp
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Transform:
+    kind: str = "log"
+    lo: float | None = None
+    hi: float | None = None
+
+    def to_value(self, u):
+        """Parameter value from the fitted coordinate (works on jax and numpy arrays)."""
+        if self.kind == "log":
+            return jnp.exp(u)
+        if self.kind == "identity":
+            return u
+        if self.kind == "logit":
+            return self.lo + (self.hi - self.lo) / (1.0 + jnp.exp(-u))
+        raise ValueError(f"unknown transform kind {self.kind!r}")
+
+    def to_coord(self, value):
+        """Fitted coordinate from the parameter value (numpy, outside jit)."""
+        value = np.asarray(value, dtype=float)
+        if self.kind == "log":
+            if np.any(value <= 0):
+                raise ValueError(f"a log-transformed parameter must be positive, got {value}")
+            return np.log(value)
+        if self.kind == "identity":
+            return value
+        if self.kind == "logit":
+            s = (value - self.lo) / (self.hi - self.lo)
+            if np.any((s <= 0) | (s >= 1)):
+                raise ValueError(f"value {value} outside the bounds ({self.lo}, {self.hi})")
+            return np.log(s / (1.0 - s))
+        raise ValueError(f"unknown transform kind {self.kind!r}")
+
+    def as_json(self) -> dict:
+        out = {"kind": self.kind}
+        if self.kind == "logit":
+            out.update(lo=self.lo, hi=self.hi)
+        return out
+
+    @classmethod
+    def from_json(cls, doc: dict) -> "Transform":
+        return cls(doc.get("kind", "log"), doc.get("lo"), doc.get("hi"))
