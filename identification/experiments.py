@@ -1,0 +1,106 @@
+"""From a measurement file to a prediction of its measured columns (issue 3, item 2).
+
+Each loaded dataset becomes an `Experiment`: a pure function from `Params` to the
+predicted values of the file's measured channels (SI), beside the measured values.
+
+* Steady flow curves predict ``flow_lpm`` through MODEL.md's steady delivered flow
+  (section 3, "Micro-pump delivered flow"): with the barrel held by its closed valve,
+  the flow averaged over whole revolutions equals that formula (MODEL.md section 5;
+  `ieha_jax.bench` checks it against the simulated bench).
+* Transient and closed-loop traces predict ``y_mm``, ``p_bar`` and ``e_mm`` with the
+  `lax.scan` simulator from MODEL.md's rest state at the first sample, with a step no
+  larger than ``dt`` (finer than the file's sampling).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Callable
+
+import jax.numpy as jnp
+import numpy as np
+
+from ieha_jax import Params, PiecewiseLinearInputs, delivered_flow, simulate
+
+FIT_DT = 5e-6
+"""Default simulation step of a fit [s]: keeps the simulation error near 1e-5 of range
+(at 1e-5 s it reaches 5e-4 on valve openings), far below a bench's noise."""
+
+CHANNEL_SI = {"flow_lpm": 1.0 / 60000.0, "y_mm": 1e-3, "p_bar": 1e5, "e_mm": 1e-3}
+"""SI value of one file unit of each measured channel."""
+
+CHANNEL_LABEL = {"flow_lpm": "flow [L/min]", "y_mm": "Y [mm]", "p_bar": "P_v [bar]", "e_mm": "E [mm]"}
+
+STEADY_PARAMS = ("K_leak", "omega_c")
+"""The unknowns that MODEL.md's steady delivered flow depends on."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Experiment:
+    """One measurement file as a prediction problem.
+
+    ``predict(params)`` returns {channel: SI array} for the channels in ``measured``.
+    ``informs`` lists the unknown parameters the experiment's model depends on.
+    """
+
+    name: str
+    kind: str
+    measured: dict[str, np.ndarray]
+    predict: Callable[[Params], dict[str, Any]]
+    informs: tuple[str, ...]
+    x: np.ndarray
+    """Abscissa for plots: time [s] of a trace, or the row index of a steady curve."""
+    dataset: Any = None
+
+
+def steady_experiment(curve) -> Experiment:
+    """A steady flow curve: predicted flow = delivered_flow(E, P, omega) per row."""
+    speed = jnp.asarray(curve.speed)
+    pressure = jnp.asarray(curve.pressure)
+    ecc = jnp.asarray(curve.eccentricity)
+
+    def predict(params: Params):
+        return {"flow_lpm": delivered_flow(ecc, pressure, speed, params)}
+
+    return Experiment(
+        name=str(curve.path), kind="steady", measured={"flow_lpm": np.asarray(curve.flow)},
+        predict=predict, informs=STEADY_PARAMS, x=np.arange(len(curve.flow)), dataset=curve)
+
+
+def trace_inputs(trace) -> PiecewiseLinearInputs:
+    """The trace's input columns as piecewise linear inputs (MODEL.md section 1)."""
+    t = jnp.asarray(trace.t)
+    if trace.closed_loop:
+        return PiecewiseLinearInputs.closed_loop(t, jnp.asarray(trace.Y_ref), jnp.asarray(trace.F_c),
+                                                 jnp.asarray(trace.omega))
+    return PiecewiseLinearInputs.open_loop(t, jnp.asarray(trace.X), jnp.asarray(trace.F_c),
+                                           jnp.asarray(trace.omega))
+
+
+_STATE_OF_CHANNEL = {"y_mm": "Y", "p_bar": "P_v", "e_mm": "E"}
+
+
+def trace_experiment(trace, *, dt: float = FIT_DT, method: str = "sdirk2") -> Experiment:
+    """A transient or closed-loop trace predicted by the simulator from rest."""
+    inputs = trace_inputs(trace)
+    channels = [c for c in _STATE_OF_CHANNEL if c in trace.measured]
+    if not channels:
+        raise ValueError(f"{trace.path}: a trace needs at least one measured column (y_mm, p_bar, e_mm)")
+
+    def predict(params: Params):
+        traj = simulate(inputs, params, dt=dt, method=method)
+        return {c: getattr(traj.state, _STATE_OF_CHANNEL[c]) for c in channels}
+
+    from ieha_jax import UNKNOWN_PARAMS
+
+    return Experiment(
+        name=str(trace.path), kind="closed_loop" if trace.closed_loop else "transient",
+        measured={c: np.asarray(trace.measured[c]) for c in channels}, predict=predict,
+        informs=tuple(UNKNOWN_PARAMS), x=np.asarray(trace.t), dataset=trace)
+
+
+def make_experiment(dataset, *, dt: float = FIT_DT, method: str = "sdirk2") -> Experiment:
+    """The `Experiment` of a loaded dataset (`identification.data`)."""
+    if dataset.kind == "steady":
+        return steady_experiment(dataset)
+    return trace_experiment(dataset, dt=dt, method=method)

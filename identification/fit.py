@@ -1,0 +1,208 @@
+"""The whole identification: datasets in, parameters with error bars out (issue 3).
+
+`fit` builds the experiments, chooses the free parameters, compiles the residual
+function and its exact Jacobian once, runs the optimiser from one or more starts,
+estimates the noise levels (unless given) by alternating the fit with the maximum-
+likelihood update sigma_c^2 = RSS_c / N_c until they settle, and analyses the
+uncertainty at the optimum. It returns data; printing is the caller's.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from typing import Callable, Sequence
+
+import jax.numpy as jnp
+import numpy as np
+
+from ieha_jax import PARAM_NAMES, Params
+
+from .experiments import FIT_DT, Experiment, make_experiment
+from .objective import (FitProblem, default_free, initial_sigma, raw_residuals_by_channel,
+                        search_bounds, sigma_from_residuals)
+from .optimize import (IterationInfo, OptimResult, Tolerances, adam, lbfgs, levenberg_marquardt,
+                       make_residual_functions)
+from .uncertainty import Uncertainty, analyse
+
+METHODS = ("lm", "adam", "lbfgs")
+SIGMA_RTOL = 0.01
+"""The noise estimate has settled when no channel's sigma moves by more than 1 %."""
+MAX_SIGMA_ROUNDS = 6
+
+
+class FitError(RuntimeError):
+    """A fit that failed (NaN, divergence): no result may be written."""
+
+
+@dataclasses.dataclass
+class StartReport:
+    index: int
+    start: dict[str, float]
+    cost: float
+    converged: bool
+    iterations: int
+    status: str
+    values: dict[str, float]
+
+
+@dataclasses.dataclass
+class FitResult:
+    problem: FitProblem
+    u: np.ndarray
+    params: Params
+    uncertainty: Uncertainty
+    sigma: dict[str, float]
+    """Noise level per channel, SI."""
+    sigma_given: tuple[str, ...]
+    cost: float
+    converged: bool
+    status: str
+    message: str
+    iterations: int
+    n_simulations: int
+    n_jacobians: int
+    history: list[IterationInfo]
+    starts: list[StartReport]
+    method: str
+    notes: list[str]
+    compile_s: float
+    fit_s: float
+    dt: float
+    residuals_si: dict[str, np.ndarray]
+
+
+def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[str, float] | None = None,
+        sigma: dict[str, float] | None = None, method: str = "lm", starts: int = 1, dt: float = FIT_DT,
+        seed: int = 0, base: Params | None = None, tol: Tolerances = Tolerances(),
+        progress: Callable[[str], None] | None = None,
+        on_iteration: Callable[[int, IterationInfo], None] | None = None) -> FitResult:
+    """Fit the free parameters to the datasets by weighted least squares.
+
+    Args:
+      datasets: loaded files (`identification.data`) or ready `Experiment` objects.
+      free: names to fit (default: MODEL.md's unknowns that the data inform).
+      fixed: {name: SI value} held fixed (removed from the default free set).
+      sigma: {channel: SI noise level} to use instead of estimating it.
+      method: "lm" (default), "adam" or "lbfgs".
+      starts: number of starts: the first at the base values, the others drawn
+        log-uniformly inside `objective.SEARCH_BOUNDS` (seeded by ``seed``).
+      dt: maximal simulation step of the transients [s].
+      progress: receives status lines; on_iteration receives (start index, info).
+    """
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+    if starts < 1:
+        raise ValueError("starts must be at least 1")
+    say = progress or (lambda s: None)
+    base = (Params() if base is None else base).replace(**(fixed or {}))
+    experiments = [d if isinstance(d, Experiment) else make_experiment(d, dt=dt) for d in datasets]
+    if not experiments:
+        raise ValueError("no datasets to fit")
+    notes: list[str] = []
+    if free is None:
+        free, notes = default_free(experiments)
+        free = tuple(n for n in free if n not in (fixed or {}))
+    bad = [n for n in free if n not in PARAM_NAMES]
+    if bad:
+        raise ValueError(f"unknown parameter(s) {bad}; the parameters are {', '.join(PARAM_NAMES)}")
+    clash = sorted(set(free) & set(fixed or {}))
+    if clash:
+        raise ValueError(f"parameter(s) {clash} are both free and fixed")
+    if not free:
+        raise ValueError("no free parameters to fit")
+    problem = FitProblem.build(experiments, free, base)
+    sigma_given = tuple(c for c in (sigma or {}) if c in problem.channels)
+    unknown_ch = [c for c in (sigma or {}) if c not in problem.channels]
+    if unknown_ch:
+        raise ValueError(f"--sigma for channel(s) {unknown_ch} that no file measures; channels: "
+                         f"{', '.join(problem.channels)}")
+    sig = {**initial_sigma(problem), **(sigma or {})}
+
+    res_fn, res_jac_fn = make_residual_functions(problem.residuals)
+    u0 = problem.coords_of({})
+    s_vec = lambda d: jnp.asarray([d[c] for c in problem.channels])  # noqa: E731
+    t_c = time.perf_counter()
+    say(f"compiling the simulation and its exact Jacobian ({len(experiments)} experiments, "
+        f"{len(free)} free parameters) ...")
+    compiled_res = res_fn.lower(jnp.asarray(u0), s_vec(sig)).compile()
+    compiled_jac = res_jac_fn.lower(jnp.asarray(u0), s_vec(sig)).compile() if method == "lm" else None
+    compile_s = time.perf_counter() - t_c
+    say(f"compiled in {compile_s:.1f} s")
+    t_f = time.perf_counter()
+
+    def run(u_start, sig_now, k):
+        cb = (lambda info: on_iteration(k, info)) if on_iteration else None
+        if method == "lm":
+            return levenberg_marquardt(compiled_res, compiled_jac, u_start, s_vec(sig_now), tol=tol, callback=cb)
+        if method == "adam":
+            return adam(res_fn, u_start, s_vec(sig_now), tol=tol, callback=cb)
+        return lbfgs(res_fn, u_start, s_vec(sig_now), tol=tol, callback=cb)
+
+    rng = np.random.default_rng(seed)
+    start_points = [u0]
+    for _ in range(starts - 1):
+        vals = {}
+        for n in free:
+            lo, hi = search_bounds(n)
+            vals[n] = float(np.exp(rng.uniform(np.log(lo), np.log(hi)))) if lo > 0 else float(rng.uniform(lo, hi))
+        start_points.append(problem.coords_of(vals))
+
+    reports: list[StartReport] = []
+    results: list[OptimResult] = []
+    n_sim, n_jac = 0, 0
+    for k, us in enumerate(start_points):
+        if starts > 1:
+            say(f"start {k + 1}/{starts}")
+        r = run(us, sig, k)
+        results.append(r)
+        n_sim += r.n_evaluations
+        n_jac += r.n_jacobians
+        vals = _values(problem, r.u)
+        reports.append(StartReport(k, _values(problem, us), r.cost, r.converged, r.iterations, r.status, vals))
+    finite = [i for i, r in enumerate(results) if math.isfinite(r.cost) and r.status != "nan"]
+    if not finite:
+        raise FitError("every start ended in NaN/inf: " + "; ".join(r.message for r in results))
+    best_i = min(finite, key=lambda i: results[i].cost)
+    best = results[best_i]
+    history = list(best.history)
+
+    # Noise estimation: alternate the fit with sigma_c^2 = RSS_c / N_c.
+    estimated = [c for c in problem.channels if c not in sigma_given]
+    rounds = 0
+    while estimated and rounds < MAX_SIGMA_ROUNDS:
+        rounds += 1
+        raw = raw_residuals_by_channel(problem, best.u)
+        new = sigma_from_residuals(problem, raw, len(free))
+        change = max(abs(new[c] / sig[c] - 1.0) for c in estimated)
+        sig = {**sig, **{c: new[c] for c in estimated}}
+        say(f"noise estimate round {rounds}: " + ", ".join(f"{c}={sig[c]:.3g}" for c in estimated)
+            + f" (SI; max change {100 * change:.1f} %)")
+        if change < SIGMA_RTOL:
+            break
+        best = run(best.u, sig, best_i)
+        n_sim += best.n_evaluations
+        n_jac += best.n_jacobians
+        history.extend(best.history)
+        if best.status == "nan":
+            raise FitError(f"the fit became NaN/inf while re-estimating the noise: {best.message}")
+
+    r_final, J_final = (np.asarray(a) for a in (compiled_jac or res_jac_fn)(jnp.asarray(best.u), s_vec(sig)))
+    n_jac += 1
+    if not (np.all(np.isfinite(r_final)) and np.all(np.isfinite(J_final))):
+        raise FitError("the residuals or the Jacobian are NaN/inf at the optimum")
+    unc = analyse(problem, best.u, J_final)
+    cost = 0.5 * float(r_final @ r_final)
+    fit_s = time.perf_counter() - t_f
+    return FitResult(problem=problem, u=np.asarray(best.u), params=problem.params_of(jnp.asarray(best.u)),
+                     uncertainty=unc, sigma=sig, sigma_given=sigma_given, cost=cost,
+                     converged=best.converged, status=best.status, message=best.message,
+                     iterations=sum(r.iterations for r in results) + 0, n_simulations=n_sim,
+                     n_jacobians=n_jac, history=history, starts=reports, method=method, notes=notes,
+                     compile_s=compile_s, fit_s=fit_s, dt=dt,
+                     residuals_si=raw_residuals_by_channel(problem, best.u))
+
+
+def _values(problem: FitProblem, u) -> dict[str, float]:
+    return {n: float(problem.transforms[n].to_value(u[i])) for i, n in enumerate(problem.free)}

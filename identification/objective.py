@@ -1,0 +1,208 @@
+"""Weighted least-squares objective over any number of experiments (issue 3, item 2).
+
+The free parameters are mapped to unconstrained coordinates u (`transforms`): the
+positive unknowns in log space, C_d (a discharge coefficient, in (0, 1)) through a
+logit. The residual vector stacks, for every experiment and measured channel,
+(prediction - measurement) / sigma_channel, with one noise level per channel
+(flow_lpm, y_mm, p_bar, e_mm) shared by all files.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ieha_jax import PARAM_NAMES, UNKNOWN_PARAMS, Params, param_info
+
+from .experiments import CHANNEL_SI, Experiment
+from .transforms import Transform
+
+CHANNELS = ("flow_lpm", "y_mm", "p_bar", "e_mm")
+
+SEARCH_BOUNDS = {
+    "C_d": (0.3, 0.95),
+    "K_leak": (1e-15, 1e-12),
+    "omega_c": (1.0, 300.0),
+    "F_C": (0.1, 100.0),
+    "b_v": (10.0, 1e4),
+    "b_e": (0.01, 50.0),
+}
+"""Plausible ranges of the unknowns for a prototype of this size: random starts of
+``--starts`` are drawn log-uniformly inside them (a freed known parameter gets
+[default / 2, default * 2])."""
+
+
+def default_transform(name: str) -> Transform:
+    """C_d through a logit on (0, 1); positive parameters in log space; others as is."""
+    if name == "C_d":
+        return Transform("logit", 0.0, 1.0)
+    if param_info(name)["default"] > 0:
+        return Transform("log")
+    return Transform("identity")
+
+
+def search_bounds(name: str) -> tuple[float, float]:
+    if name in SEARCH_BOUNDS:
+        return SEARCH_BOUNDS[name]
+    d = float(param_info(name)["default"])
+    lo, hi = sorted((d / 2.0, d * 2.0))
+    return (lo, hi) if d != 0 else (-1.0, 1.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class FitProblem:
+    """Experiments, the free parameters, their transforms and the fixed values."""
+
+    experiments: tuple[Experiment, ...]
+    free: tuple[str, ...]
+    base: Params
+    transforms: dict[str, Transform]
+
+    @classmethod
+    def build(cls, experiments: Sequence[Experiment], free: Sequence[str], base: Params | None = None,
+              transforms: dict[str, Transform] | None = None) -> "FitProblem":
+        base = Params() if base is None else base
+        unknown = [n for n in free if n not in PARAM_NAMES]
+        if unknown:
+            raise ValueError(f"unknown parameter(s) {unknown}; the parameters are {', '.join(PARAM_NAMES)}")
+        if len(set(free)) != len(free):
+            raise ValueError(f"a parameter is listed twice in the free set {list(free)}")
+        tr = {n: (transforms or {}).get(n, default_transform(n)) for n in free}
+        return cls(tuple(experiments), tuple(free), base, tr)
+
+    # --- coordinates ---------------------------------------------------------
+    def params_of(self, u) -> Params:
+        """`Params` for fitted coordinates u (traceable)."""
+        return self.base.replace(**{n: self.transforms[n].to_value(u[i]) for i, n in enumerate(self.free)})
+
+    def coords_of(self, values: dict[str, float]) -> np.ndarray:
+        """Fitted coordinates of parameter values (missing names: the base values)."""
+        return np.array([
+            float(self.transforms[n].to_coord(values.get(n, getattr(self.base, n)))) for n in self.free])
+
+    def value_derivative(self, u) -> np.ndarray:
+        """dp/du of each free parameter at u (the Jacobian of the transform, diagonal)."""
+        return np.array([float(jax.grad(lambda x, t=self.transforms[n]: t.to_value(x))(jnp.asarray(u[i], float)))
+                         for i, n in enumerate(self.free)])
+
+    # --- residuals -----------------------------------------------------------
+    @property
+    def channels(self) -> tuple[str, ...]:
+        """The channels present in the data, in CHANNELS order."""
+        present = {c for e in self.experiments for c in e.measured}
+        return tuple(c for c in CHANNELS if c in present)
+
+    def blocks(self) -> list[tuple[int, str, slice]]:
+        """(experiment index, channel, slice of the residual vector) for every block."""
+        out, start = [], 0
+        for i, e in enumerate(self.experiments):
+            for c in CHANNELS:
+                if c in e.measured:
+                    n = len(e.measured[c])
+                    out.append((i, c, slice(start, start + n)))
+                    start += n
+        return out
+
+    def predictions(self, u) -> list[dict]:
+        p = self.params_of(u)
+        return [e.predict(p) for e in self.experiments]
+
+    def residuals(self, u, sigma_si) -> jax.Array:
+        """Stacked (prediction - measurement) / sigma; ``sigma_si`` is a vector over
+        `channels` in SI units."""
+        p = self.params_of(u)
+        sig = {c: sigma_si[k] for k, c in enumerate(self.channels)}
+        parts = []
+        for e in self.experiments:
+            pred = e.predict(p)
+            for c in CHANNELS:
+                if c in e.measured:
+                    parts.append((pred[c] - jnp.asarray(e.measured[c])) / sig[c])
+        return jnp.concatenate(parts)
+
+    def channel_counts(self) -> dict[str, int]:
+        counts = {c: 0 for c in self.channels}
+        for _, c, s in self.blocks():
+            counts[c] += s.stop - s.start
+        return counts
+
+
+def noise_guess(values: np.ndarray) -> float:
+    """A model-free noise level of a sampled signal [its units].
+
+    Robust (median-based) scale of the second differences: for white noise of level
+    sigma they have variance 6 sigma^2, while a smooth signal sampled finely adds
+    little; transients are outliers that the median ignores.
+    """
+    v = np.asarray(values, dtype=float)
+    if v.size < 4:
+        return float(max(np.ptp(v), 1e-30) * 1e-2)
+    d2 = v[2:] - 2 * v[1:-1] + v[:-2]
+    mad = 1.4826 * np.median(np.abs(d2 - np.median(d2)))
+    s = mad / np.sqrt(6.0)
+    floor = 1e-6 * max(np.ptp(v), np.max(np.abs(v)), 1e-30)
+    return float(max(s, floor))
+
+
+def initial_sigma(problem: FitProblem) -> dict[str, float]:
+    """Per-channel starting noise levels (SI), from the measurements alone."""
+    out = {}
+    for c in problem.channels:
+        guesses = [noise_guess(e.measured[c]) for e in problem.experiments if c in e.measured]
+        out[c] = float(np.median(guesses))
+    return out
+
+
+def sigma_from_residuals(problem: FitProblem, raw_residuals: dict[str, np.ndarray], n_free: int) -> dict[str, float]:
+    """Maximum-likelihood noise per channel, sigma_c^2 = RSS_c / (N_c - p N_c / N).
+
+    The degrees of freedom lost to the fit are shared among channels in proportion
+    to their number of samples (with N >> p this is the plain RSS_c / N_c).
+    """
+    n_total = sum(len(r) for r in raw_residuals.values())
+    out = {}
+    for c, r in raw_residuals.items():
+        n = len(r)
+        dof = max(n - n_free * n / max(n_total, 1), 1.0)
+        out[c] = float(np.sqrt(np.sum(np.square(r)) / dof))
+    return out
+
+
+def raw_residuals_by_channel(problem: FitProblem, u) -> dict[str, np.ndarray]:
+    """Unweighted residuals (prediction - measurement, SI), concatenated per channel."""
+    preds = problem.predictions(jnp.asarray(u))
+    acc: dict[str, list] = {c: [] for c in problem.channels}
+    for e, pred in zip(problem.experiments, preds):
+        for c in e.measured:
+            acc[c].append(np.asarray(pred[c]) - e.measured[c])
+    return {c: np.concatenate(v) for c, v in acc.items()}
+
+
+def default_free(experiments: Sequence[Experiment]) -> tuple[tuple[str, ...], list[str]]:
+    """MODEL.md's six unknowns, less those no experiment's model depends on.
+
+    Returns (free, notes): the notes say which were dropped and why.
+    """
+    informed = {n for e in experiments for n in e.informs}
+    free = tuple(n for n in UNKNOWN_PARAMS if n in informed)
+    dropped = [n for n in UNKNOWN_PARAMS if n not in informed]
+    notes = []
+    if dropped:
+        kinds = sorted({e.kind for e in experiments})
+        notes.append(
+            f"not fitted: {', '.join(dropped)}: the given files ({', '.join(kinds)}) do not depend on "
+            "them (steady flow curves inform only K_leak and omega_c); they keep their values "
+            "(defaults or --fix)")
+    return free, notes
+
+
+def sigma_to_file_units(sigma_si: dict[str, float]) -> dict[str, float]:
+    return {c: v / CHANNEL_SI[c] for c, v in sigma_si.items()}
+
+
+def sigma_from_file_units(sigma_file: dict[str, float]) -> dict[str, float]:
+    return {c: v * CHANNEL_SI[c] for c, v in sigma_file.items()}

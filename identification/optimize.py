@@ -1,0 +1,240 @@
+"""Optimisers of the least-squares objective (issue 3, item 3).
+
+* `levenberg_marquardt` (default): Levenberg-Marquardt with Marquardt's diagonal
+  scaling and Nielsen's damping update, on the exact Jacobian of the residuals from
+  forward-mode differentiation through the simulation (`jax.linearize` + `jax.vmap`,
+  i.e. `jax.jacfwd` sharing one primal pass).
+* `adam`, `lbfgs`: optax's Adam and L-BFGS on the cost 0.5 ||r||^2 (reverse mode).
+
+All return an `OptimResult`; a progress callback receives one `IterationInfo` per
+iteration (the CLI prints them). A NaN or inf in the residuals at the start, or a
+search that cannot find a finite point, ends with ``status="nan"``; the caller must
+not report such a result as a fit.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+class IterationInfo(NamedTuple):
+    iteration: int
+    cost: float
+    step_norm: float
+    grad_norm: float
+    damping: float
+    accepted: bool
+    elapsed_s: float
+
+
+@dataclasses.dataclass
+class OptimResult:
+    u: np.ndarray
+    cost: float
+    converged: bool
+    status: str
+    """"converged", "max_iter" or "nan"."""
+    message: str
+    iterations: int
+    n_evaluations: int
+    """Residual evaluations (forward simulations of every experiment)."""
+    n_jacobians: int
+    history: list[IterationInfo]
+
+
+@dataclasses.dataclass(frozen=True)
+class Tolerances:
+    """Convergence criteria: stop when any holds (after at least one accepted step).
+
+    * ``xtol``: the step in fitted coordinates is below xtol * (||u|| + xtol);
+    * ``ftol``: the relative cost reduction of an accepted step and the predicted one
+      are both below ftol;
+    * ``gtol``: the largest cosine between the residual vector and a Jacobian column,
+      |J_i . r| / (||J_i|| ||r||), is below gtol (MINPACK's scale-free criterion).
+
+    A step (accepted or not) below xtol also ends the search: the cost can no longer
+    be decreased within round-off.
+    """
+
+    xtol: float = 1e-9
+    ftol: float = 1e-12
+    gtol: float = 1e-9
+    max_iter: int = 60
+    max_step: float = 1.0
+    """Largest change of any fitted coordinate in one step (a factor e for a log-fitted
+    parameter): keeps a weakly determined parameter from being thrown far away, where
+    its log-space gradient vanishes and the search would stall."""
+
+
+def make_residual_functions(residuals: Callable):
+    """Jitted ``r(u, s)`` and ``(r, J)(u, s)`` for a residual function of (u, sigma)."""
+
+    def value_and_jac(u, s):
+        r, lin = jax.linearize(lambda v: residuals(v, s), u)
+        J = jax.vmap(lin, out_axes=1)(jnp.eye(u.shape[0], dtype=u.dtype))
+        return r, J
+
+    return jax.jit(residuals), jax.jit(value_and_jac)
+
+
+def levenberg_marquardt(res_fn, res_jac_fn, u0, sigma, *, tol: Tolerances = Tolerances(),
+                        callback: Callable[[IterationInfo], None] | None = None) -> OptimResult:
+    """Minimise 0.5 ||r(u)||^2 by Levenberg-Marquardt with exact Jacobians."""
+    t0 = time.perf_counter()
+    u = np.asarray(u0, dtype=float)
+    r, J = (np.asarray(a) for a in res_jac_fn(jnp.asarray(u), sigma))
+    n_eval, n_jac = 1, 1
+    if not (np.all(np.isfinite(r)) and np.all(np.isfinite(J))):
+        return OptimResult(u, math.nan, False, "nan",
+                           "the residuals or their Jacobian are NaN/inf at the starting point",
+                           0, n_eval, n_jac, [])
+    cost = 0.5 * float(r @ r)
+    lam, nu = None, 2.0
+    history: list[IterationInfo] = []
+    status, message = "max_iter", f"stopped after {tol.max_iter} iterations without meeting the tolerances"
+    it = 0
+    for it in range(1, tol.max_iter + 1):
+        g = J.T @ r
+        A = J.T @ J
+        d = np.maximum(np.diag(A), 1e-12 * max(np.max(np.diag(A)), 1e-300))
+        if lam is None:
+            lam = 1e-3  # relative to Marquardt's scaling diag(J^T J)
+        col = np.sqrt(np.maximum(np.diag(A), 1e-300))
+        if np.max(np.abs(g) / col) < tol.gtol * math.sqrt(2.0 * max(cost, 1e-300)):
+            status, message = "converged", "gradient below gtol"
+            it -= 1
+            break
+        # Damp until no coordinate moves by more than max_step: the damping shrinks the
+        # weakly determined directions most, which is what a trust region should do.
+        step = None
+        for _ in range(60):
+            try:
+                step = np.linalg.solve(A + lam * np.diag(d), -g)
+            except np.linalg.LinAlgError:
+                step = None
+            if step is not None and np.max(np.abs(step)) <= tol.max_step:
+                break
+            lam *= 4.0
+        if step is None:
+            status, message = "converged", "the damped normal equations are singular"
+            break
+        u_new = u + step
+        r_new = np.asarray(res_fn(jnp.asarray(u_new), sigma))
+        n_eval += 1
+        cost_new = 0.5 * float(r_new @ r_new) if np.all(np.isfinite(r_new)) else math.inf
+        predicted = -(g @ step) - 0.5 * step @ A @ step
+        rho = (cost - cost_new) / predicted if predicted > 0 else -1.0
+        accepted = bool(np.isfinite(cost_new) and rho > 0)
+        step_norm = float(np.linalg.norm(step))
+        if accepted:
+            rel_red = (cost - cost_new) / max(cost, 1e-300)
+            u, cost_old, cost = u_new, cost, cost_new
+            lam *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
+            nu = 2.0
+            r, J = (np.asarray(a) for a in res_jac_fn(jnp.asarray(u), sigma))
+            n_jac += 1
+            if not (np.all(np.isfinite(r)) and np.all(np.isfinite(J))):
+                status, message = "nan", "the Jacobian became NaN/inf during the search"
+                history.append(IterationInfo(it, cost, step_norm, math.nan, lam, True, time.perf_counter() - t0))
+                break
+        else:
+            lam *= nu
+            nu *= 2.0
+        info = IterationInfo(it, cost, step_norm, float(np.max(np.abs(J.T @ r))), float(lam), accepted,
+                             time.perf_counter() - t0)
+        history.append(info)
+        if callback is not None:
+            callback(info)
+        if accepted:
+            if step_norm < tol.xtol * (np.linalg.norm(u) + tol.xtol):
+                status, message = "converged", "step below xtol"
+                break
+            if rel_red < tol.ftol and predicted / max(cost_old, 1e-300) < tol.ftol:
+                status, message = "converged", "relative cost reduction below ftol"
+                break
+        if step_norm < tol.xtol * (np.linalg.norm(u) + tol.xtol):
+            status, message = "converged", "step below xtol"
+            break
+        if lam > 1e30:
+            status, message = "converged", "no further decrease possible (damping exhausted)"
+            break
+    return OptimResult(u, cost, status == "converged", status, message, it, n_eval, n_jac, history)
+
+
+def _optax_minimise(res_fn, u0, sigma, optimizer, *, max_iter, tol: Tolerances, callback, use_value_fn):
+    import optax
+
+    def cost_fn(u):
+        r = res_fn(u, sigma)
+        return 0.5 * jnp.sum(r * r)
+
+    value_and_grad = jax.jit(jax.value_and_grad(cost_fn))
+    t0 = time.perf_counter()
+    u = jnp.asarray(u0, dtype=float)
+    state = optimizer.init(u)
+    history = []
+    best_u, best_cost = np.asarray(u), math.inf
+    status, message = "max_iter", f"stopped after {max_iter} iterations"
+    n_eval = 0
+
+    @jax.jit
+    def update(u, state, g, value):
+        if use_value_fn:
+            updates, state = optimizer.update(g, state, u, value=value, grad=g, value_fn=cost_fn)
+        else:
+            updates, state = optimizer.update(g, state, u)
+        return optax.apply_updates(u, updates), state, updates
+
+    prev = None
+    it = 0
+    for it in range(1, max_iter + 1):
+        value, g = value_and_grad(u)
+        n_eval += 1
+        value = float(value)
+        if not (math.isfinite(value) and bool(jnp.all(jnp.isfinite(g)))):
+            status, message = "nan", "the cost or its gradient became NaN/inf"
+            break
+        if value < best_cost:
+            best_u, best_cost = np.asarray(u), value
+        u_next, state, upd = update(u, state, g, value)
+        step_norm = float(jnp.linalg.norm(upd))
+        info = IterationInfo(it, value, step_norm, float(jnp.max(jnp.abs(g))), math.nan, True,
+                             time.perf_counter() - t0)
+        history.append(info)
+        if callback is not None:
+            callback(info)
+        if float(jnp.max(jnp.abs(g))) < tol.gtol * max(1.0, value):
+            status, message = "converged", "gradient below gtol"
+            break
+        if prev is not None and abs(prev - value) < tol.ftol * max(abs(value), 1e-300) and step_norm < 1e-6:
+            status, message = "converged", "relative cost change below ftol"
+            break
+        prev = value
+        u = u_next
+    if status == "nan" and not math.isfinite(best_cost):
+        return OptimResult(np.asarray(u0), math.nan, False, "nan", message, it, n_eval, n_eval, history)
+    return OptimResult(best_u, best_cost, status == "converged", status, message, it, n_eval, n_eval, history)
+
+
+def adam(res_fn, u0, sigma, *, learning_rate=0.05, max_iter=300, tol: Tolerances = Tolerances(), callback=None):
+    """optax Adam with a cosine-decay schedule on the cost."""
+    import optax
+
+    sched = optax.cosine_decay_schedule(learning_rate, max_iter, alpha=0.01)
+    return _optax_minimise(res_fn, u0, sigma, optax.adam(sched), max_iter=max_iter, tol=tol,
+                           callback=callback, use_value_fn=False)
+
+
+def lbfgs(res_fn, u0, sigma, *, max_iter=150, tol: Tolerances = Tolerances(), callback=None):
+    """optax L-BFGS with its zoom line search on the cost."""
+    import optax
+
+    return _optax_minimise(res_fn, u0, sigma, optax.lbfgs(), max_iter=max_iter, tol=tol,
+                           callback=callback, use_value_fn=True)
