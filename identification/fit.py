@@ -22,8 +22,8 @@ from ieha_jax import PARAM_NAMES, Params
 from .experiments import FIT_DT, Experiment, make_experiment
 from .objective import (FitProblem, default_free, initial_sigma, raw_residuals_by_channel,
                         search_bounds, sigma_from_residuals)
-from .optimize import (IterationInfo, OptimResult, Tolerances, adam, lbfgs, levenberg_marquardt,
-                       make_residual_functions)
+from .optimize import (IterationInfo, OptimResult, Tolerances, adam, bind_data, lbfgs,
+                       levenberg_marquardt, make_residual_functions)
 from .uncertainty import Uncertainty, analyse
 
 METHODS = ("lm", "adam", "lbfgs")
@@ -126,8 +126,10 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
     t_c = time.perf_counter()
     say(f"compiling the simulation and its exact Jacobian ({len(experiments)} experiments, "
         f"{len(free)} free parameters) ...")
-    compiled_res = res_fn.lower(jnp.asarray(u0), s_vec(sig)).compile()
-    compiled_jac = res_jac_fn.lower(jnp.asarray(u0), s_vec(sig)).compile() if method == "lm" else None
+    data = problem.measured_data()
+    compiled_res = bind_data(res_fn.lower(jnp.asarray(u0), s_vec(sig), data).compile(), data)
+    compiled_jac = (bind_data(res_jac_fn.lower(jnp.asarray(u0), s_vec(sig), data).compile(), data)
+                    if method == "lm" else None)
     compile_s = time.perf_counter() - t_c
     say(f"compiled in {compile_s:.1f} s")
     t_f = time.perf_counter()
@@ -136,9 +138,10 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
         cb = (lambda info: on_iteration(k, info)) if on_iteration else None
         if method == "lm":
             return levenberg_marquardt(compiled_res, compiled_jac, u_start, s_vec(sig_now), tol=tol, callback=cb)
+        plain = bind_data(problem.residuals, data)
         if method == "adam":
-            return adam(res_fn, u_start, s_vec(sig_now), tol=tol, callback=cb)
-        return lbfgs(res_fn, u_start, s_vec(sig_now), tol=tol, callback=cb)
+            return adam(plain, u_start, s_vec(sig_now), tol=tol, callback=cb)
+        return lbfgs(plain, u_start, s_vec(sig_now), tol=tol, callback=cb)
 
     rng = np.random.default_rng(seed)
     start_points = [u0]
@@ -188,7 +191,8 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
         if best.status == "nan":
             raise FitError(f"the fit became NaN/inf while re-estimating the noise: {best.message}")
 
-    r_final, J_final = (np.asarray(a) for a in (compiled_jac or res_jac_fn)(jnp.asarray(best.u), s_vec(sig)))
+    jac_final = compiled_jac or bind_data(res_jac_fn, data)
+    r_final, J_final = (np.asarray(a) for a in jac_final(jnp.asarray(best.u), s_vec(sig)))
     n_jac += 1
     if not (np.all(np.isfinite(r_final)) and np.all(np.isfinite(J_final))):
         raise FitError("the residuals or the Jacobian are NaN/inf at the optimum")

@@ -72,6 +72,9 @@ class FitProblem:
         if len(set(free)) != len(free):
             raise ValueError(f"a parameter is listed twice in the free set {list(free)}")
         tr = {n: (transforms or {}).get(n, default_transform(n)) for n in free}
+        # Arrays, not Python floats: a degenerate fixed value (rho = 0) must give inf/NaN
+        # in the simulation (reported as a failed fit), not a ZeroDivisionError at trace time.
+        base = jax.tree_util.tree_map(lambda v: jnp.asarray(v, dtype=float), base)
         return cls(tuple(experiments), tuple(free), base, tr)
 
     # --- coordinates ---------------------------------------------------------
@@ -111,17 +114,26 @@ class FitProblem:
         p = self.params_of(u)
         return [e.predict(p) for e in self.experiments]
 
-    def residuals(self, u, sigma_si) -> jax.Array:
-        """Stacked (prediction - measurement) / sigma; ``sigma_si`` is a vector over
-        `channels` in SI units."""
+    def measured_data(self) -> tuple[dict, ...]:
+        """The measurements as a pytree, the third argument of `residuals`."""
+        return tuple({c: jnp.asarray(v) for c, v in e.measured.items()} for e in self.experiments)
+
+    def residuals(self, u, sigma_si, data=None) -> jax.Array:
+        """Stacked (prediction - measurement) / sigma.
+
+        ``sigma_si`` is a vector over `channels` in SI units; ``data`` the measurements
+        (`measured_data`; an argument, so that one compiled function serves new noise
+        realisations of the same experiments).
+        """
+        data = self.measured_data() if data is None else data
         p = self.params_of(u)
         sig = {c: sigma_si[k] for k, c in enumerate(self.channels)}
         parts = []
-        for e in self.experiments:
+        for e, meas in zip(self.experiments, data):
             pred = e.predict(p)
             for c in CHANNELS:
-                if c in e.measured:
-                    parts.append((pred[c] - jnp.asarray(e.measured[c])) / sig[c])
+                if c in meas:
+                    parts.append((pred[c] - meas[c]) / sig[c])
         return jnp.concatenate(parts)
 
     def channel_counts(self) -> dict[str, int]:

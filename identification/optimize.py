@@ -74,14 +74,20 @@ class Tolerances:
 
 
 def make_residual_functions(residuals: Callable):
-    """Jitted ``r(u, s)`` and ``(r, J)(u, s)`` for a residual function of (u, sigma)."""
+    """Jitted ``r(u, s, d)`` and ``(r, J)(u, s, d)`` for a residual function of
+    (u, sigma, data); J = dr/du by forward mode sharing one primal pass."""
 
-    def value_and_jac(u, s):
-        r, lin = jax.linearize(lambda v: residuals(v, s), u)
+    def value_and_jac(u, s, d):
+        r, lin = jax.linearize(lambda v: residuals(v, s, d), u)
         J = jax.vmap(lin, out_axes=1)(jnp.eye(u.shape[0], dtype=u.dtype))
         return r, J
 
     return jax.jit(residuals), jax.jit(value_and_jac)
+
+
+def bind_data(fn, data):
+    """``fn(u, s, data)`` as a function of (u, s)."""
+    return lambda u, s: fn(u, s, data)
 
 
 def levenberg_marquardt(res_fn, res_jac_fn, u0, sigma, *, tol: Tolerances = Tolerances(),
@@ -97,13 +103,19 @@ def levenberg_marquardt(res_fn, res_jac_fn, u0, sigma, *, tol: Tolerances = Tole
                            0, n_eval, n_jac, [])
     cost = 0.5 * float(r @ r)
     lam, nu = None, 2.0
+    d_prev = None
     history: list[IterationInfo] = []
     status, message = "max_iter", f"stopped after {tol.max_iter} iterations without meeting the tolerances"
     it = 0
     for it in range(1, tol.max_iter + 1):
         g = J.T @ r
         A = J.T @ J
-        d = np.maximum(np.diag(A), 1e-12 * max(np.max(np.diag(A)), 1e-300))
+        # Marquardt's scaling, kept non-decreasing over the iterations (as MINPACK does):
+        # a parameter whose sensitivity fades (a loss drifting to zero in log space) keeps
+        # the damping it had, instead of being left free to run away.
+        d_now = np.maximum(np.diag(A), 1e-12 * max(np.max(np.diag(A)), 1e-300))
+        d = d_now if d_prev is None else np.maximum(d_prev, d_now)
+        d_prev = d
         if lam is None:
             lam = 1e-3  # relative to Marquardt's scaling diag(J^T J)
         col = np.sqrt(np.maximum(np.diag(A), 1e-300))

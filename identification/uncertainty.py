@@ -58,7 +58,9 @@ def analyse(problem: FitProblem, u: np.ndarray, J: np.ndarray) -> Uncertainty:
     smax = float(s[0]) if s.size else 0.0
     # Pseudo-inverse on the determined subspace: an undetermined direction gets an
     # infinite variance instead of a meaningless huge number.
-    inv_s2 = np.where(s > SINGULAR_RATIO * smax, 1.0 / np.maximum(s, 1e-300) ** 2, np.inf)
+    determined = s > SINGULAR_RATIO * smax
+    inv_s2 = np.full_like(s, np.inf)
+    inv_s2[determined] = 1.0 / s[determined] ** 2
     V = vt.T
     with np.errstate(invalid="ignore"):
         cov_u = (V * inv_s2) @ V.T

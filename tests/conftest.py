@@ -9,3 +9,12 @@ jax.config.update("jax_enable_x64", True)
 
 # The numpy/scipy reference model lives beside the tests.
 sys.path.insert(0, os.path.dirname(__file__))
+
+# A persistent compilation cache: the same simulations are compiled by several test
+# files (and the calibration test refits one problem many times); XLA's compiled
+# executables are reused by content, not by Python function identity.
+import tempfile  # noqa: E402
+
+jax.config.update("jax_compilation_cache_dir",
+                  os.environ.get("IEHA_TEST_JAX_CACHE", os.path.join(tempfile.gettempdir(), "ieha-jax-test-cache")))
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
