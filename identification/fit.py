@@ -10,6 +10,7 @@ uncertainty at the optimum. It returns data; printing is the caller's.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import math
 import time
 from typing import Callable, Sequence
@@ -77,7 +78,8 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
         sigma: dict[str, float] | None = None, method: str = "lm", starts: int = 1, dt: float = FIT_DT,
         seed: int = 0, base: Params | None = None, tol: Tolerances = Tolerances(),
         progress: Callable[[str], None] | None = None,
-        on_iteration: Callable[[int, IterationInfo], None] | None = None) -> FitResult:
+        on_iteration: Callable[[int, IterationInfo], None] | None = None,
+        compile_cache: dict | None = None) -> FitResult:
     """Fit the free parameters to the datasets by weighted least squares.
 
     Args:
@@ -90,6 +92,9 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
         log-uniformly inside `objective.SEARCH_BOUNDS` (seeded by ``seed``).
       dt: maximal simulation step of the transients [s].
       progress: receives status lines; on_iteration receives (start index, info).
+      compile_cache: a dict kept by the caller across fits; a fit of the same
+        experiments (same inputs, free set, fixed values, dt, method) with new
+        measurements then reuses the compiled functions (noise studies, bootstraps).
     """
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
@@ -127,9 +132,16 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
     say(f"compiling the simulation and its exact Jacobian ({len(experiments)} experiments, "
         f"{len(free)} free parameters) ...")
     data = problem.measured_data()
-    compiled_res = bind_data(res_fn.lower(jnp.asarray(u0), s_vec(sig), data).compile(), data)
-    compiled_jac = (bind_data(res_jac_fn.lower(jnp.asarray(u0), s_vec(sig), data).compile(), data)
-                    if method == "lm" else None)
+    key = _fingerprint(problem, method, dt)
+    if compile_cache is not None and key in compile_cache:
+        raw_res, raw_jac = compile_cache[key]
+    else:
+        raw_res = res_fn.lower(jnp.asarray(u0), s_vec(sig), data).compile()
+        raw_jac = res_jac_fn.lower(jnp.asarray(u0), s_vec(sig), data).compile() if method == "lm" else None
+        if compile_cache is not None:
+            compile_cache[key] = (raw_res, raw_jac)
+    compiled_res = bind_data(raw_res, data)
+    compiled_jac = bind_data(raw_jac, data) if raw_jac is not None else None
     compile_s = time.perf_counter() - t_c
     say(f"compiled in {compile_s:.1f} s")
     t_f = time.perf_counter()
@@ -206,6 +218,22 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
                      n_jacobians=n_jac, history=history, starts=reports, method=method, notes=notes,
                      compile_s=compile_s, fit_s=fit_s, dt=dt,
                      residuals_si=raw_residuals_by_channel(problem, best.u))
+
+
+def _fingerprint(problem: FitProblem, method: str, dt: float) -> str:
+    """What a compiled residual function depends on besides the measurements."""
+    h = hashlib.sha256()
+    h.update(repr((method, dt, problem.free, problem.channels)).encode())
+    h.update(np.asarray([float(v) for v in problem.base.as_dict().values()]).tobytes())
+    for e in problem.experiments:
+        d = e.dataset
+        h.update(repr((e.kind, sorted((c, len(v)) for c, v in e.measured.items()))).encode())
+        for name in ("speed", "pressure", "eccentricity", "t", "X", "Y_ref", "F_c", "omega"):
+            a = getattr(d, name, None)
+            if a is not None:
+                h.update(name.encode())
+                h.update(np.ascontiguousarray(a, dtype=float).tobytes())
+    return h.hexdigest()
 
 
 def _values(problem: FitProblem, u) -> dict[str, float]:

@@ -146,10 +146,11 @@ def test_alternative_optimisers_reach_the_lm_cost(tmp_path, clean_columns, metho
 def test_error_bars_are_calibrated_over_noise_seeds(tmp_path, clean_columns):
     """Over 20 noise realisations the z-scores (estimate - truth) / stderr spread like N(0, 1)."""
     zs = []
+    cache: dict = {}  # one compilation serves the 20 realisations
     for seed in range(20):
         (tmp_path / f"s{seed}").mkdir()
         data = _write(tmp_path / f"s{seed}", clean_columns, np.random.default_rng(100 + seed), NOISE)
-        res = fit(data, dt=DT, base=Params().replace(**TRUE))
+        res = fit(data, dt=DT, base=Params().replace(**TRUE), compile_cache=cache)
         assert res.converged
         u = res.uncertainty
         zs.append([(u.values[i] - TRUE[n]) / u.stderr[i] for i, n in enumerate(u.names)])

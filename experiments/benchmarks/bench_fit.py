@@ -1,0 +1,142 @@
+"""Fit benchmark (issue 3, item 8): `ieha fit` of data/ against two comparators, one run.
+
+    python experiments/benchmarks/bench_fit.py [--radau-iterations N]
+
+All three minimise the same objective: the weighted residuals of data/*.csv with the
+noise levels that ieha-jax estimated (held fixed for the comparison), over the six
+unknowns in the same fitted coordinates, from the nominal start.
+
+* ieha-jax: Levenberg-Marquardt with exact Jacobians through the jitted simulation
+  (dt = FIT_DT); compile time shown apart.
+* (a) what a user without this tool writes: `scipy.optimize.least_squares` with
+  finite-difference Jacobians, driving the numpy model (tests/reference_numpy.py)
+  solved by `solve_ivp(method="Radau", rtol=1e-7)`. It is far too slow to finish, so
+  it runs N Jacobian evaluations (default 1) and its time is extrapolated to the
+  number of iterations ieha-jax needed; this is printed as an extrapolation.
+* (b) the same finite-difference least squares on our own jitted forward model, to
+  isolate what exact Jacobians buy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import os
+import sys
+import time
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+from scipy.optimize import least_squares  # noqa: E402
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "..", "tests"))
+from reference_numpy import NumpyIEHA  # noqa: E402
+
+from identification.data import load_datasets  # noqa: E402
+from identification.experiments import FIT_DT  # noqa: E402
+from identification.fit import fit  # noqa: E402
+from identification.optimize import bind_data, make_residual_functions  # noqa: E402
+
+
+def numpy_residuals(problem, datasets, sigma, rtol):
+    """The same residual vector with the numpy model and Radau."""
+    chans = {c: sigma[c] for c in problem.channels}
+    counter = {"sims": 0}
+
+    def fun(u):
+        vals = {n: float(problem.transforms[n].to_value(u[i])) for i, n in enumerate(problem.free)}
+        base = {k: float(v) for k, v in problem.base.as_dict().items()}
+        p = {**base, **vals}
+        parts = []
+        for d in datasets:
+            if d.kind == "steady":
+                w = d.speed
+                eta = np.where(w**2 + p["omega_c"] ** 2 > 0, w**2 / (w**2 + p["omega_c"] ** 2), 0.0)
+                q = 2 * p["N_p"] * p["S_p"] * w / (2 * np.pi) * d.eccentricity * eta - p["K_leak"] * d.pressure
+                parts.append((q - d.flow) / chans["flow_lpm"])
+                continue
+            m = NumpyIEHA(p, X=lambda tt, d=d: np.interp(tt, d.t, d.X), F_c=lambda tt, d=d: np.interp(tt, d.t, d.F_c),
+                          omega=lambda tt, d=d: np.interp(tt, d.t, d.omega),
+                          theta=lambda tt, d=d: np.interp(tt, d.t, np.concatenate(
+                              [[0.0], np.cumsum(0.5 * (d.omega[1:] + d.omega[:-1]) * np.diff(d.t))])))
+            sol = m.solve(np.asarray(d.t), rtol=rtol, atol_scale=rtol)
+            counter["sims"] += 1
+            state = {"e_mm": sol.y[0], "y_mm": sol.y[3], "p_bar": sol.y[5]}
+            for c in ("y_mm", "p_bar", "e_mm"):
+                if c in d.measured:
+                    parts.append((state[c] - d.measured[c]) / chans[c])
+        return np.concatenate(parts)
+
+    return fun, counter
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--radau-iterations", type=int, default=1,
+                    help="Jacobian evaluations that comparator (a) is allowed before extrapolating")
+    args = ap.parse_args(argv)
+    files = sorted(glob.glob(os.path.join(os.path.dirname(__file__), "..", "..", "data", "*.csv")))
+    datasets = load_datasets(files)
+
+    print("== ieha-jax: ieha fit data/*.csv (LM, exact Jacobians) ==", flush=True)
+    t0 = time.perf_counter()
+    res = fit(datasets, progress=lambda s: print("  " + s, flush=True))
+    total = time.perf_counter() - t0
+    print(f"  total {total:.1f} s = compile {res.compile_s:.1f} s + fit {res.fit_s:.1f} s; "
+          f"{res.iterations} iterations, {res.n_simulations} residual and {res.n_jacobians} Jacobian "
+          f"evaluations; cost {res.cost:.6g}", flush=True)
+    problem = res.problem
+    sigma = res.sigma
+    s_vec = jnp.asarray([sigma[c] for c in problem.channels])
+    u0 = problem.coords_of({})
+    n_lm_iter = max(res.iterations, 1)
+
+    print("== (b) scipy least_squares, finite-difference Jacobian, our jitted model ==", flush=True)
+    res_fn, _ = make_residual_functions(problem.residuals)
+    data = problem.measured_data()
+    f_b = bind_data(res_fn.lower(jnp.asarray(u0), s_vec, data).compile(), data)
+    count_b = {"n": 0}
+
+    def fun_b(u):
+        count_b["n"] += 1
+        return np.asarray(f_b(jnp.asarray(u), s_vec))
+
+    t0 = time.perf_counter()
+    out_b = least_squares(fun_b, u0, method="trf", x_scale="jac", xtol=1e-10, ftol=1e-12, gtol=1e-10,
+                          max_nfev=200)
+    time_b = time.perf_counter() - t0
+    cost_b = 0.5 * float(out_b.fun @ out_b.fun)
+    print(f"  {time_b:.1f} s, {out_b.nfev} iterations (function evaluations {out_b.nfev}, "
+          f"Jacobians {out_b.njev}), simulations {count_b['n']}, cost {cost_b:.6g}, status {out_b.status}",
+          flush=True)
+
+    print("== (a) scipy least_squares, finite differences, numpy model + Radau (rtol 1e-7) ==", flush=True)
+    fun_a, counter_a = numpy_residuals(problem, datasets, sigma, 1e-7)
+    t0 = time.perf_counter()
+    out_a = least_squares(fun_a, u0, method="trf", x_scale="jac", max_nfev=args.radau_iterations)
+    time_a = time.perf_counter() - t0
+    per_iter_a = time_a / max(out_a.njev, 1)
+    extrap_a = per_iter_a * n_lm_iter
+    cost_a = 0.5 * float(out_a.fun @ out_a.fun)
+    print(f"  ran {out_a.njev} Jacobian evaluation(s) in {time_a:.1f} s ({counter_a['sims']} Radau simulations "
+          f"of the transients); cost after them {cost_a:.6g}; EXTRAPOLATED to {n_lm_iter} iterations: "
+          f"{extrap_a:.0f} s", flush=True)
+
+    print()
+    print("| method | wall time | iterations | simulations | final cost | ieha-jax faster by |")
+    print("|---|---|---|---|---|---|")
+    print(f"| ieha-jax LM, exact Jacobian | {total:.1f} s (compile {res.compile_s:.1f} s) | {res.iterations} | "
+          f"{res.n_simulations} residual + {res.n_jacobians} Jacobian | {res.cost:.6g} | - |")
+    print(f"| (b) scipy LSQ + FD on our jitted model | {time_b:.1f} s | {out_b.njev} Jacobians | {count_b['n']} | "
+          f"{cost_b:.6g} | {time_b / total:.1f}x |")
+    print(f"| (a) scipy LSQ + FD + numpy/Radau | {extrap_a:.0f} s EXTRAPOLATED ({time_a:.0f} s for {out_a.njev} "
+          f"iteration(s)) | {n_lm_iter} assumed | {counter_a['sims']} run | {cost_a:.6g} (not converged) | "
+          f"{extrap_a / total:.0f}x |")
+
+
+if __name__ == "__main__":
+    main()
