@@ -23,14 +23,13 @@ import io
 import math
 import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
 from .data import DataError, Trace, load_trace
-from .params_io import ParamsFileError, read_params, write_text_atomic
+from .params_io import ParamsFileError, read_params, write_bytes_atomic, write_text_atomic
 
 PROG = "ieha simulate"
 
@@ -177,7 +176,7 @@ def run(args: argparse.Namespace) -> int:
     if plot_path is not None:
         png = _figure_png(trace, columns, input_path=input_path, dt=dt, params_name=args.params)
         try:
-            _write_bytes_atomic(plot_path, png)
+            write_bytes_atomic(plot_path, png)
         except OSError as exc:
             return _fail(f"cannot write {plot_path} ({exc.strerror or exc})", 2)
         _status(f"wrote {plot_path}")
@@ -207,24 +206,6 @@ def _csv_text(t: np.ndarray, columns: dict[str, np.ndarray]) -> str:
     for ti, row in zip(t.tolist(), data.tolist()):
         lines.append(repr(ti) + "," + ",".join(format(v, ".12g") for v in row))
     return "\n".join(lines) + "\n"
-
-
-def _write_bytes_atomic(path: Path, payload: bytes) -> None:
-    """Write a binary file so that a crash never leaves a half-written one (temp file + rename)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(payload)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
 
 
 def _figure_png(trace: Trace, columns: dict[str, np.ndarray], *, input_path: Path, dt: float,

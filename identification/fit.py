@@ -20,9 +20,10 @@ import numpy as np
 
 from ieha_jax import PARAM_NAMES, Params
 
+from .data import CHANNEL_UNIT_LABELS
 from .experiments import FIT_DT, Experiment, make_experiment
-from .objective import (FitProblem, default_free, initial_sigma, raw_residuals_by_channel,
-                        search_bounds, sigma_from_residuals)
+from .objective import (FitProblem, default_free, initial_sigma, search_bounds, sigma_from_residuals,
+                        sigma_to_file_units)
 from .optimize import (IterationInfo, OptimResult, Tolerances, adam, bind_data, lbfgs,
                        levenberg_marquardt, make_residual_functions)
 from .uncertainty import Uncertainty, analyse
@@ -176,6 +177,16 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
         n_jac += r.n_jacobians
         vals = _values(problem, r.u)
         reports.append(StartReport(k, _values(problem, us), r.cost, r.converged, r.iterations, r.status, vals))
+    blocks = problem.blocks()
+
+    def raw_by_channel(u, sig_now):
+        """Unweighted residuals per channel (SI) from the compiled function: r * sigma."""
+        r = np.asarray(compiled_res(jnp.asarray(u), s_vec(sig_now)))
+        acc: dict[str, list] = {c: [] for c in problem.channels}
+        for _, c, sl in blocks:
+            acc[c].append(r[sl] * sig_now[c])
+        return {c: np.concatenate(v) for c, v in acc.items()}
+
     finite = [i for i, r in enumerate(results) if math.isfinite(r.cost) and r.status != "nan"]
     if not finite:
         raise FitError("every start ended in NaN/inf: " + "; ".join(r.message for r in results))
@@ -188,12 +199,14 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
     rounds = 0
     while estimated and rounds < MAX_SIGMA_ROUNDS:
         rounds += 1
-        raw = raw_residuals_by_channel(problem, best.u)
+        raw = raw_by_channel(best.u, sig)
         new = sigma_from_residuals(problem, raw, len(free))
         change = max(abs(new[c] / sig[c] - 1.0) for c in estimated)
         sig = {**sig, **{c: new[c] for c in estimated}}
-        say(f"noise estimate round {rounds}: " + ", ".join(f"{c}={sig[c]:.3g}" for c in estimated)
-            + f" (SI; max change {100 * change:.1f} %)")
+        shown = sigma_to_file_units({c: sig[c] for c in estimated})
+        say(f"noise estimate round {rounds}: "
+            + ", ".join(f"{c}={shown[c]:.4g} {CHANNEL_UNIT_LABELS[c]}" for c in estimated)
+            + f" (max change {100 * change:.1f} %)")
         if change < SIGMA_RTOL:
             break
         best = run(best.u, sig, best_i)
@@ -217,7 +230,7 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
                      iterations=sum(r.iterations for r in results) + 0, n_simulations=n_sim,
                      n_jacobians=n_jac, history=history, starts=reports, method=method, notes=notes,
                      compile_s=compile_s, fit_s=fit_s, dt=dt,
-                     residuals_si=raw_residuals_by_channel(problem, best.u))
+                     residuals_si=raw_by_channel(best.u, sig))
 
 
 def _fingerprint(problem: FitProblem, method: str, dt: float) -> str:

@@ -184,16 +184,6 @@ def sigma_from_residuals(problem: FitProblem, raw_residuals: dict[str, np.ndarra
     return out
 
 
-def raw_residuals_by_channel(problem: FitProblem, u) -> dict[str, np.ndarray]:
-    """Unweighted residuals (prediction - measurement, SI), concatenated per channel."""
-    preds = problem.predictions(jnp.asarray(u))
-    acc: dict[str, list] = {c: [] for c in problem.channels}
-    for e, pred in zip(problem.experiments, preds):
-        for c in e.measured:
-            acc[c].append(np.asarray(pred[c]) - e.measured[c])
-    return {c: np.concatenate(v) for c, v in acc.items()}
-
-
 def default_free(experiments: Sequence[Experiment]) -> tuple[tuple[str, ...], list[str]]:
     """MODEL.md's six unknowns, less those no experiment's model depends on.
 

@@ -1,0 +1,369 @@
+"""``ieha fit FILE... --out DIR``: identify parameters from measurement files (issue 3, item 5).
+
+Loads the CSV files (MODEL.md section 5), fits the free parameters by weighted least
+squares (`identification.fit`), and writes into DIR:
+
+* ``params.json``: every parameter of MODEL.md (SI) with standard error and 95 %
+  interval for the free ones, correlation, covariance (read by ``ieha tune --robust``),
+  noise levels in file units, cost, convergence, datasets (`identification.report`);
+* ``report.md`` and PNG plots: flow curves against the fitted and the seed's ideal
+  model, each trace measured against fitted, residuals, cost history.
+
+Progress goes to stderr (one line per iteration), the parameter table to stdout.
+Exit codes (``identification.cli``): 0 success (also when the fit stopped at the
+iteration limit: results are written with ``"converged": false`` and a warning),
+1 the fit failed (NaN/inf, divergence: nothing written), 2 bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from pathlib import Path
+
+PROG = "ieha fit"
+
+
+def _positive_seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a time step in seconds, got {text!r}") from None
+    if not math.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(f"the time step must be a positive number of seconds, got {text!r}")
+    return value
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected at least 1, got {text!r}")
+    return value
+
+
+def _int(text: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    """Register ``ieha fit`` on the sub-command parsers of ``identification.cli``."""
+    from ieha_jax import UNKNOWN_PARAMS
+
+    from .experiments import FIT_DT
+
+    p = subparsers.add_parser(
+        "fit",
+        help="identify the loss parameters from measurement CSV files (params.json, report, plots)",
+        description=(
+            "Fit model parameters to measurement files (steady flow curves, transient and closed-loop "
+            "traces; MODEL.md section 5) by weighted least squares with exact Jacobians, and write "
+            "DIR/params.json (every parameter in SI, with standard errors, 95 % intervals, correlation "
+            "and covariance), DIR/report.md and PNG plots. By default the free parameters are MODEL.md's "
+            f"unknowns ({', '.join(UNKNOWN_PARAMS)}) less those the given files cannot inform; the noise "
+            "level of each channel is estimated from the residuals unless given with --sigma."),
+        epilog=(
+            "Exit codes: 0 success; also 0 when the fit stops at the iteration limit without converging: "
+            "the results are then written with \"converged\": false and a warning on stderr. "
+            "1 the fit failed (NaN/inf or divergence): nothing is written. "
+            "2 bad input (data file, option value, output directory)."),
+    )
+    p.add_argument("files", metavar="FILE", nargs="+", help="measurement CSV files (any mix of kinds)")
+    p.add_argument("--out", metavar="DIR", required=True,
+                   help="output directory; must be new or empty unless --overwrite")
+    p.add_argument("--free", metavar="a,b,...",
+                   help="comma-separated parameters to fit (default: MODEL.md's unknowns that the files inform)")
+    p.add_argument("--fix", metavar="name=value", action="append", default=[],
+                   help="hold a parameter at a value (SI units); repeatable. A fixed unknown leaves the "
+                        "default free set")
+    p.add_argument("--sigma", metavar="channel=value", action="append", default=[],
+                   help="noise level of a channel in its file unit (flow_lpm in L/min, y_mm in mm, p_bar in "
+                        "bar, e_mm in mm) instead of estimating it; repeatable")
+    p.add_argument("--starts", metavar="N", type=_positive_int, default=1,
+                   help="number of starts: the defaults, then N-1 random starts inside plausible ranges; "
+                        "the best is kept, all are reported (default 1)")
+    p.add_argument("--method", choices=("lm", "adam", "lbfgs"), default="lm",
+                   help="optimiser: Levenberg-Marquardt with exact Jacobians (default), optax Adam or L-BFGS")
+    p.add_argument("--dt", metavar="S", type=_positive_seconds, default=FIT_DT,
+                   help=f"maximal simulation step of the transients in seconds (default {FIT_DT:g})")
+    p.add_argument("--seed", metavar="N", type=_int, default=0, help="random seed of the random starts (default 0)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="write into an existing non-empty --out directory (replaces params.json, report.md and "
+                        "the plots of the same names; other files are left alone)")
+    return p
+
+
+def _status(message: str) -> None:
+    print(f"{PROG}: {message}", file=sys.stderr, flush=True)
+
+
+def _fail(message: str, code: int) -> int:
+    print(f"{PROG}: error: {message}", file=sys.stderr, flush=True)
+    return code
+
+
+class _InputError(ValueError):
+    pass
+
+
+def parse_free(text: str | None) -> tuple[str, ...] | None:
+    """``--free a,b`` as a tuple of parameter names (None when not given)."""
+    from ieha_jax import PARAM_NAMES
+
+    if text is None:
+        return None
+    names = [n.strip() for n in text.split(",")]
+    if not any(names):
+        raise _InputError("--free is empty; give comma-separated parameter names, e.g. --free C_d,K_leak")
+    if any(not n for n in names):
+        raise _InputError(f"--free {text!r}: an empty name (doubled or trailing comma?)")
+    bad = [n for n in names if n not in PARAM_NAMES]
+    if bad:
+        raise _InputError(_unknown_names(bad, PARAM_NAMES, "--free", "parameter"))
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise _InputError(f"--free: parameter(s) {', '.join(dup)} listed twice")
+    return tuple(names)
+
+
+def _unknown_names(bad, valid, option: str, what: str) -> str:
+    import difflib
+
+    hints = []
+    for n in bad:
+        near = difflib.get_close_matches(n, list(valid), n=1, cutoff=0.6)
+        if near:
+            hints.append(f"{n!r}: did you mean {near[0]}?")
+    return (f"{option}: unknown {what}(s) {', '.join(bad)}" + (f" ({'; '.join(hints)})" if hints else "")
+            + f"; the {what}s are {', '.join(valid)}")
+
+
+def _parse_pairs(items, option: str, what: str) -> dict[str, float]:
+    out: dict[str, float] = {}
+    for item in items:
+        if "=" not in item:
+            raise _InputError(f"{option} {item!r}: expected {what}=value")
+        name, _, text = item.partition("=")
+        name, text = name.strip(), text.strip()
+        try:
+            value = float(text)
+        except ValueError:
+            raise _InputError(f"{option} {item!r}: expected a number after '=', got {text!r}") from None
+        if not math.isfinite(value):
+            raise _InputError(f"{option} {item!r}: expected a finite number, got {text!r}")
+        if name in out:
+            raise _InputError(f"{option}: {name} given twice")
+        out[name] = value
+    return out
+
+
+def parse_fix(items) -> dict[str, float]:
+    """``--fix name=value`` options as {name: SI value}."""
+    from ieha_jax import PARAM_NAMES
+
+    fixed = _parse_pairs(items, "--fix", "name")
+    bad = [n for n in fixed if n not in PARAM_NAMES]
+    if bad:
+        raise _InputError(_unknown_names(bad, PARAM_NAMES, "--fix", "parameter"))
+    return fixed
+
+
+def parse_sigma(items) -> dict[str, float]:
+    """``--sigma channel=value`` options as {channel: value in the channel's file unit}."""
+    from .data import CHANNEL_UNIT_LABELS, CHANNELS
+
+    sig = _parse_pairs(items, "--sigma", "channel")
+    bad = [c for c in sig if c not in CHANNELS]
+    if bad:
+        raise _InputError(f"--sigma: unknown channel(s) {', '.join(bad)}; the channels are "
+                          + ", ".join(f"{c} (in {CHANNEL_UNIT_LABELS[c]})" for c in CHANNELS))
+    nonpos = [c for c, v in sig.items() if v <= 0]
+    if nonpos:
+        got = ", ".join(f"{c}={sig[c]:g}" for c in nonpos)
+        raise _InputError(f"--sigma: the noise level must be positive, got {got}")
+    return sig
+
+
+def _check_out(out: Path, overwrite: bool, inputs) -> str | None:
+    """None when DIR may be written, else why not."""
+    if out.exists() and not out.is_dir():
+        return f"--out {out} exists and is not a directory"
+    if out.is_dir():
+        here = out.resolve()
+        for f in inputs:
+            p = Path(f).resolve()
+            if p.parent == here and (p.name in ("params.json", "report.md") or p.suffix.lower() == ".png"):
+                return f"--out {out} would overwrite the input file {f}; choose another directory"
+        if any(out.iterdir()) and not overwrite:
+            return (f"--out {out} exists and is not empty; pass --overwrite to write into it, or choose "
+                    "a new directory")
+    return None
+
+
+def command_line(args: argparse.Namespace) -> list[str]:
+    """The command as parsed (recorded in params.json)."""
+    cmd = ["ieha", "fit", *map(str, args.files), "--out", str(args.out)]
+    if args.free is not None:
+        cmd += ["--free", args.free]
+    for item in args.fix:
+        cmd += ["--fix", item]
+    for item in args.sigma:
+        cmd += ["--sigma", item]
+    cmd += ["--starts", str(args.starts), "--method", args.method, "--dt", f"{args.dt:g}", "--seed", str(args.seed)]
+    if args.overwrite:
+        cmd.append("--overwrite")
+    return cmd
+
+
+def _format_iteration(k: int, info, starts: int) -> str:
+    damping = f"{info.damping:.2e}" if math.isfinite(info.damping) else "-"
+    head = f"start {k + 1} " if starts > 1 else ""
+    return (f"{head}iter {info.iteration:3d}: cost {info.cost:.6e}  step {info.step_norm:.2e}  "
+            f"|grad| {info.grad_norm:.2e}  damping {damping}  {'accepted' if info.accepted else 'rejected'}  "
+            f"({info.elapsed_s:.1f} s)")
+
+
+def parameter_table(doc: dict) -> str:
+    """The parameter table printed on stdout: the free parameters, then the fixed unknowns and
+    any fixed parameter that differs from its default."""
+    from ieha_jax import UNKNOWN_PARAMS
+
+    P = doc["parameters"]
+    lines = [f"{'parameter':10s} {'value':>13s} {'std. error':>11s}  {'95 % interval':>27s}  {'unit':12s} status"]
+
+    def f(v, spec):
+        return "inf" if v is None else format(v, spec)
+
+    free = doc["free"]
+    for n in free:
+        e = P[n]
+        lo, hi = e["ci95"] or (None, None)
+        ci = f"[{f(lo, '.4g')}, {f(hi, '.4g')}]"
+        lines.append(f"{n:10s} {e['value']:13.6g} {f(e['stderr'], '11.3g'):>11s}  {ci:>27s}  {e['unit']:12s} free")
+    others = [n for n in P if n not in free and (n in UNKNOWN_PARAMS or P[n]["value"] != P[n]["default"])]
+    for n in others:
+        e = P[n]
+        lines.append(f"{n:10s} {e['value']:13.6g} {'':>11s}  {'':>27s}  {e['unit']:12s} {e['source']}")
+    lines.append("noise: " + ", ".join(f"{c} = {v:.4g} {doc['sigma_units'][c]} ({doc['sigma_source'][c]})"
+                                      for c, v in doc["sigma"].items()))
+    lines.append(f"cost {doc['cost']:.6g}, {'converged' if doc['converged'] else 'NOT CONVERGED'}, "
+                 f"{doc['iterations']} iterations, method {doc['method']}")
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``ieha fit``; returns the exit code."""
+    import numpy as np
+
+    from . import report
+    from .data import DataError, load_datasets
+    from .experiments import make_experiment
+    from .fit import FitError, fit
+    from .objective import default_free, sigma_from_file_units
+
+    started = time.perf_counter()
+    out = Path(args.out)
+    try:
+        free = parse_free(args.free)
+        fixed = parse_fix(args.fix)
+        sigma_file = parse_sigma(args.sigma)
+    except _InputError as exc:
+        return _fail(str(exc), 2)
+    if free is not None:
+        clash = [n for n in free if n in fixed]
+        if clash:
+            return _fail(f"{', '.join(clash)} both in --free and --fix; a parameter is either fitted or fixed", 2)
+    problem = _check_out(out, args.overwrite, args.files)
+    if problem:
+        return _fail(problem, 2)
+
+    try:
+        datasets = load_datasets(args.files)
+    except DataError as exc:
+        return _fail(str(exc), 2)
+    present = sorted({c for d in datasets for c in d.measured})
+    absent = [c for c in sigma_file if c not in present]
+    if absent:
+        return _fail(f"--sigma for {', '.join(absent)}, which no given file measures; the files measure "
+                     f"{', '.join(present)}", 2)
+    for d in datasets:
+        chans = ", ".join(d.measured)
+        extra = f"; ignored columns {', '.join(d.ignored_columns)}" if d.ignored_columns else ""
+        _status(f"{d.path}: {d.kind.replace('_', '-')}, {d.n_samples} rows, measures {chans}{extra}")
+
+    try:
+        experiments = [make_experiment(d, dt=args.dt) for d in datasets]
+    except ValueError as exc:
+        return _fail(str(exc), 2)
+    if free is None:
+        chosen, notes = default_free(experiments)
+        chosen = tuple(n for n in chosen if n not in fixed)
+        for note in notes:
+            _status(f"note: {note}")
+        if not chosen:
+            return _fail("nothing to fit: every parameter the files inform is fixed; free some with --free", 2)
+    else:
+        chosen = free
+    if fixed:
+        _status("fixed: " + ", ".join(f"{n} = {v:g}" for n, v in fixed.items()) + " (SI)")
+    _status(f"free parameters: {', '.join(chosen)}; method {args.method}, {args.starts} start(s), dt = {args.dt:g} s")
+
+    iteration_log = []
+
+    def on_iteration(k, info):
+        iteration_log.append((k, info))
+        _status(_format_iteration(k, info, args.starts))
+
+    try:
+        result = fit(experiments, free=free, fixed=fixed or None, sigma=sigma_from_file_units(sigma_file) or None,
+                     method=args.method, starts=args.starts, dt=args.dt, seed=args.seed,
+                     progress=_status, on_iteration=on_iteration)
+    except FitError as exc:
+        return _fail(f"the fit failed: {exc}. Nothing written. Check the data and the fixed values, or try "
+                     "other starts (--starts) or fewer free parameters", 1)
+    except ValueError as exc:
+        return _fail(str(exc), 2)
+
+    unc = result.uncertainty
+    if not (math.isfinite(result.cost) and np.all(np.isfinite(unc.values))):
+        return _fail("the fit produced NaN/inf (cost or parameter values); nothing written. Check the data "
+                     "and the fixed values, or try other starts (--starts)", 1)
+
+    _status(f"fit {'converged' if result.converged else 'stopped'}: {result.message}; {result.iterations} "
+            f"iterations, {result.n_simulations} simulations, {result.n_jacobians} Jacobians; cost "
+            f"{result.cost:.6g}; compile {result.compile_s:.1f} s, fit {result.fit_s:.1f} s")
+    if len(result.starts) > 1:
+        for s in result.starts:
+            _status(f"start {s.index + 1}: cost {s.cost:.6g}, {s.status}, {s.iterations} iterations: "
+                    + ", ".join(f"{k}={v:.4g}" for k, v in s.values.items()))
+
+    try:
+        pj, doc = report.write_params(result, out, fixed=fixed, command=command_line(args))
+    except OSError as exc:
+        return _fail(f"cannot write {out / 'params.json'} ({exc.strerror or exc})", 2)
+    _status(f"wrote {pj}")
+    try:
+        md, plots = report.write_report(result, out, doc, iteration_log=iteration_log)
+    except OSError as exc:
+        return _fail(f"cannot write the report into {out} ({exc.strerror or exc}); params.json is written", 2)
+    _status(f"wrote {md} and {len(plots)} plots ({', '.join(p.name for p in plots)})")
+
+    for w in unc.warnings:
+        _status(f"warning: {w}")
+    if not result.converged:
+        bar = "!" * 78
+        _status(bar)
+        _status(f"WARNING: the fit did NOT converge ({result.status}: {result.message}).")
+        _status("The results are written with \"converged\": false: they are the best point found, not an")
+        _status("optimum, and the error bars are unreliable. Try --starts, fewer free parameters or more data.")
+        _status(bar)
+    print(parameter_table(doc), flush=True)
+    _status(f"done in {time.perf_counter() - started:.1f} s")
+    return 0

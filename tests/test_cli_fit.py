@@ -1,0 +1,228 @@
+"""``ieha fit`` end to end (issue 3, item 5; `identification.cli_fit`).
+
+The steady flow curves of data/ fit in about 2 s (no simulation to compile), so most
+checks run on them; one slow test fits a short synthetic valve step (20 ms at 10 kHz).
+Bad inputs are refused before anything is compiled.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import re
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from identification import synthetic
+from identification.cli import main
+from identification.synthetic import TRUE_VALUES
+from ieha_jax import PARAM_NAMES, Params
+
+DATA = Path(__file__).resolve().parents[1] / "data"
+STEADY = [str(DATA / "flow_vs_speed.csv"), str(DATA / "flow_vs_pressure.csv")]
+
+
+def run_cli(argv) -> tuple[int, str, str]:
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = main(argv)
+    return code, out.getvalue(), err.getvalue()
+
+
+def strict_json(path: Path):
+    def reject(name):
+        raise AssertionError(f"non-finite number {name} in {path}")
+    return json.loads(path.read_text(), parse_constant=reject)
+
+
+def check_document(doc: dict, free: set[str]) -> None:
+    """The params.json structure of issue 3, item 5."""
+    assert list(doc["parameters"]) == list(PARAM_NAMES)
+    for name, e in doc["parameters"].items():
+        assert e["free"] == (name in free), name
+        assert isinstance(e["unit"], str) and isinstance(e["value"], float)
+        if e["free"]:
+            lo, hi = e["ci95"]
+            assert lo < e["value"] < hi and e["stderr"] > 0, name
+        else:
+            assert e["stderr"] is None and e["ci95"] is None
+    assert set(doc["correlation"]["names"]) == free
+    n = len(free)
+    assert np.array(doc["correlation"]["matrix"]).shape == (n, n)
+    assert np.array(doc["covariance"]["matrix"]).shape == (n, n)
+    assert set(doc["covariance"]["transforms"]) == free
+    for key in ("cost", "converged", "iterations", "datasets", "method", "sigma", "singular_values",
+                "warnings", "notes", "starts", "timings", "dt"):
+        assert key in doc, key
+
+
+@pytest.fixture(scope="module")
+def steady_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("fit") / "steady"
+    code, stdout, stderr = run_cli(["fit", *STEADY, "--out", str(out)])
+    return code, out, stdout, stderr
+
+
+def test_steady_end_to_end(steady_run):
+    code, out, stdout, stderr = steady_run
+    assert code == 0, stderr
+    doc = strict_json(out / "params.json")
+    check_document(doc, {"K_leak", "omega_c"})
+    assert doc["converged"] is True and doc["method"] == "lm"
+    assert set(doc["sigma"]) == {"flow_lpm"} and doc["sigma_source"]["flow_lpm"] == "estimated"
+    # data/ is made with 0.003 L/min of noise; 27 points estimate it to about +-15 % (1 sigma)
+    assert 0.0015 < doc["sigma"]["flow_lpm"] < 0.0045
+    assert [d["path"] for d in doc["datasets"]] == STEADY
+    assert [(d["kind"], d["rows"], d["channels"]) for d in doc["datasets"]] == [
+        ("steady", 14, ["flow_lpm"]), ("steady", 13, ["flow_lpm"])]
+    for name in ("K_leak", "omega_c"):  # the synthetic truth, within 3 standard errors
+        e = doc["parameters"][name]
+        assert abs(e["value"] - TRUE_VALUES[name]) < 3 * e["stderr"], name
+    # report and plots
+    md = (out / "report.md").read_text()
+    pngs = re.findall(r"!\[[^\]]*\]\(([^)]+\.png)\)", md)
+    assert set(pngs) == {"fit_flow_vs_speed.png", "fit_flow_vs_pressure.png", "residuals_flow_vs_speed.png",
+                         "residuals_flow_vs_pressure.png", "cost_history.png"}
+    for name in pngs:
+        assert (out / name).read_bytes()[:4] == b"\x89PNG"
+    # progress on stderr, the table on stdout
+    assert "compiling" in stderr and re.search(r"iter +1: cost", stderr) and "noise estimate round" in stderr
+    assert "not fitted: C_d, F_C, b_v, b_e" in stderr
+    assert re.search(r"noise estimate round 1: flow_lpm=0\.00\d+ L/min", stderr)  # file units, not SI
+    assert re.search(r"^K_leak +\d", stdout, re.M) and re.search(r"^omega_c +\d", stdout, re.M)
+    assert "converged" in stdout
+
+
+def test_refuses_non_empty_out(steady_run):
+    code0, out, _, _ = steady_run
+    assert code0 == 0
+    before = (out / "params.json").read_bytes()
+    code, _, stderr = run_cli(["fit", *STEADY, "--out", str(out)])
+    assert code == 2 and "not empty" in stderr and "--overwrite" in stderr
+    assert (out / "params.json").read_bytes() == before
+
+
+def test_fix_sigma_starts_overwrite(steady_run, tmp_path):
+    _, first, _, _ = steady_run
+    out = tmp_path / "again"
+    shutil.copytree(first, out)
+    code, stdout, stderr = run_cli(["fit", *STEADY, "--out", str(out), "--overwrite", "--free", "K_leak",
+                                    "--fix", "omega_c=45", "--sigma", "flow_lpm=0.003", "--starts", "3",
+                                    "--seed", "1"])
+    assert code == 0, stderr
+    doc = strict_json(out / "params.json")
+    check_document(doc, {"K_leak"})
+    assert doc["parameters"]["omega_c"]["value"] == 45.0
+    assert doc["parameters"]["omega_c"]["source"] == "fixed (--fix)"
+    assert doc["sigma"] == {"flow_lpm": pytest.approx(0.003, rel=1e-12)}  # given in L/min, kept
+    assert doc["sigma_source"] == {"flow_lpm": "given"}
+    assert len(doc["starts"]) == 3 and sum(s["best"] for s in doc["starts"]) == 1
+    assert "start 3/3" in stderr and "noise estimate" not in stderr  # nothing to estimate
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--free", "C_d,Kleak"], "unknown parameter(s) Kleak"),
+    (["--fix", "rho=abc"], "expected a number"),
+    (["--fix", "rho"], "expected name=value"),
+    (["--fix", "bogus=1"], "unknown parameter(s) bogus"),
+    (["--fix", "rho=nan"], "finite"),
+    (["--sigma", "y_mm=0.005"], "no given file measures"),
+    (["--sigma", "flow=0.003"], "unknown channel(s) flow"),
+    (["--sigma", "flow_lpm=-1"], "must be positive"),
+    (["--free", "K_leak", "--fix", "K_leak=1e-13"], "both in --free and --fix"),
+    (["--fix", "K_leak=1e-13", "--fix", "omega_c=40"], "nothing to fit"),
+])
+def test_bad_options_exit_2(tmp_path, extra, message):
+    out = tmp_path / "out"
+    code, _, stderr = run_cli(["fit", *STEADY, "--out", str(out), *extra])
+    assert code == 2
+    lines = [line for line in stderr.splitlines() if "error:" in line]
+    assert len(lines) == 1 and message in lines[0], stderr
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("content, message", [
+    ("speed_rpm,pressure_bar,eccentricity_mm,flow_lpm\n1000,10,0.2,0.1\n2000,10,0.2,abc\n",
+     "row 3, column 'flow_lpm': expected a number"),
+    ("time_s,x_mm\n0,0\n1,1\n", "match no kind"),
+    ("", "empty"),
+])
+def test_bad_csv_exit_2(tmp_path, content, message):
+    bad = tmp_path / "bad.csv"
+    bad.write_text(content)
+    out = tmp_path / "out"
+    code, _, stderr = run_cli(["fit", STEADY[0], str(bad), "--out", str(out)])
+    assert code == 2 and message in stderr and str(bad) in stderr
+    assert not out.exists()
+
+
+def test_failed_fit_writes_nothing(tmp_path):
+    # A fixed value that overflows the delivered flow: every residual is inf (a NaN/inf fit).
+    out = tmp_path / "out"
+    code, stdout, stderr = run_cli(["fit", *STEADY, "--out", str(out), "--fix", "S_p=1e308"])
+    assert code == 1 and "the fit failed" in stderr and "Nothing written" in stderr
+    assert not (out / "params.json").exists() and stdout == ""
+
+
+def test_fit_error_writes_nothing(tmp_path, monkeypatch):
+    import identification.fit as fit_module
+
+    def failing(*args, **kwargs):
+        raise fit_module.FitError("the residuals or the Jacobian are NaN/inf at the optimum")
+
+    monkeypatch.setattr(fit_module, "fit", failing)
+    out = tmp_path / "out"
+    out.mkdir()  # an empty existing directory is accepted
+    code, _, stderr = run_cli(["fit", *STEADY, "--out", str(out)])
+    assert code == 1 and "NaN/inf at the optimum" in stderr
+    assert list(out.iterdir()) == []
+
+
+def test_not_converged_is_written_and_flagged(tmp_path, monkeypatch):
+    import identification.fit as fit_module
+    from identification.optimize import Tolerances
+
+    real = fit_module.fit
+    monkeypatch.setattr(fit_module, "fit", lambda *a, **k: real(*a, tol=Tolerances(max_iter=2), **k))
+    out = tmp_path / "out"
+    code, stdout, stderr = run_cli(["fit", *STEADY, "--out", str(out)])
+    assert code == 0
+    doc = strict_json(out / "params.json")
+    assert doc["converged"] is False and doc["status"] == "max_iter"
+    assert any("did not converge" in w for w in doc["warnings"])
+    assert "did NOT converge" in stderr and "NOT CONVERGED" in stdout
+    assert "did NOT converge" in (out / "report.md").read_text()
+
+
+@pytest.mark.slow
+def test_transient_end_to_end(tmp_path):
+    # A 20 ms valve step at 10 kHz made with C_d and b_v off their defaults, the other
+    # parameters at their defaults (so that fitting two parameters can reach the truth).
+    truth = {"C_d": 0.66, "b_v": 650.0}
+    cols = synthetic.valve_step_columns(Params().replace(**truth), duration=0.02, dt=1e-5)
+    cols = synthetic.add_noise(cols, synthetic.NOISE, np.random.default_rng(3))
+    path = synthetic.write_csv(tmp_path / "step.csv", cols)
+    out = tmp_path / "out"
+    code, stdout, stderr = run_cli(["fit", str(path), "--out", str(out), "--free", "C_d,b_v", "--dt", "1e-5",
+                                    "--sigma", "p_bar=0.05"])
+    assert code == 0, stderr
+    doc = strict_json(out / "params.json")
+    check_document(doc, {"C_d", "b_v"})
+    assert doc["datasets"][0]["kind"] == "transient" and doc["datasets"][0]["rows"] == 201
+    assert set(doc["sigma"]) == {"y_mm", "p_bar", "e_mm"}
+    assert doc["sigma_source"] == {"y_mm": "estimated", "p_bar": "given", "e_mm": "estimated"}
+    assert doc["sigma"]["p_bar"] == pytest.approx(0.05, rel=1e-12)
+    # 201 samples per channel estimate the noise to about +-5 % (1 sigma)
+    assert doc["sigma"]["y_mm"] == pytest.approx(synthetic.NOISE["y_mm"], rel=0.25)
+    assert doc["sigma"]["e_mm"] == pytest.approx(synthetic.NOISE["e_mm"], rel=0.25)
+    for name, value in truth.items():
+        e = doc["parameters"][name]
+        assert abs(e["value"] - value) < 4 * e["stderr"], (name, e)
+    for name in ("fit_step.png", "residuals_step.png", "cost_history.png", "report.md"):
+        assert (out / name).stat().st_size > 1000
+    assert "transient" in (out / "report.md").read_text()
+    assert re.search(r"^C_d +0\.6", stdout, re.M)
