@@ -5,6 +5,7 @@ The public API is what this module re-exports; see MODEL.md for the equations.
 
 from .actuator import chamber_pressure_rate, chamber_volume, payload_acceleration
 from .barrel import barrel_acceleration, barrel_rest_phi, stop_force
+from .bench import BenchResult, bench_force, bench_initial_state, simulate_steady_bench
 from .controller import integrator_rate, pi_command
 from .dynamics import input_values_at, rest_state, state_rates, valve_command, vector_field
 from .friction import friction_force

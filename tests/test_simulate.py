@@ -1,0 +1,198 @@
+"""`ieha_jax.simulate`: agreement with the independent numpy/scipy reference, symmetry,
+the derived outputs (acceleration, jerk), the status flag, dtypes, `jit` and `vmap`."""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ieha_jax import Params, simulate
+from scenarios import (fig5_inputs, fig5_reference, relative_error, run, step_reference,
+                       valve_step_inputs)
+
+LOAD = 200.0  # N: the "step against a constant load" scenario
+
+SCENARIOS = {
+    # X steps 0 -> 0.3 mm at no load (seed Fig. 4's kind of input, smaller than E_max).
+    "valve_step_no_load": (lambda: valve_step_inputs(3e-4, 0.0), lambda: step_reference(3e-4, 0.0)),
+    # the same step with the payload pushed back by a constant 200 N (P_v starts at F_c / S_v).
+    "valve_step_against_load": (lambda: valve_step_inputs(3e-4, LOAD),
+                                lambda: step_reference(3e-4, LOAD)),
+    # seed Fig. 5: X = 0.5 mm sin(2 pi t / 50 ms), F_c = 40 kg g sin(2 pi t / 100 ms), 0.2 s.
+    "fig5": (fig5_inputs, fig5_reference),
+}
+
+
+@functools.lru_cache(maxsize=None)
+def simulated(name, dt):
+    return run(SCENARIOS[name][0](), dt=dt)
+
+
+@pytest.fixture(scope="module", params=list(SCENARIOS))
+def scenario(request):
+    """(name, reference solution): each reference is solved once (seconds of Radau)."""
+    return request.param, SCENARIOS[request.param][1]()
+
+
+# The issue's accuracy targets, as a fraction of each signal's range. The second-order
+# SDIRK2 default measures at most 1.2e-4 at dt = 1e-5 and 3.2e-5 at dt = 5e-6 (the dt
+# fitting uses; both worst on Fig. 5's P_v), so the margins are 3x-8x. The Radau
+# reference (rtol 1e-9) errs far less: the measured error still falls 4x-25x from
+# dt = 1e-5 to 5e-6, down to 4e-7 (valve steps, Y).
+ACCURACY = [(1e-5, 1e-3), (5e-6, 1e-4)]
+
+
+@pytest.mark.parametrize("dt, tol", ACCURACY, ids=["dt=1e-5", "dt=5e-6"])
+def test_agrees_with_reference(scenario, dt, tol):
+    name, ref = scenario
+    traj = simulated(name, dt)
+    assert bool(traj.finite)
+    np.testing.assert_allclose(np.asarray(traj.t), ref["t"], rtol=0, atol=1e-12)
+    errors = {k: relative_error(getattr(traj.state, k), ref[k]) for k in ("Y", "P_v", "E")}
+    assert max(errors.values()) < tol, errors
+
+
+def test_starts_from_model_rest_state(scenario):
+    """Both models start from MODEL.md section 5's rest state (else nothing else can agree)."""
+    name, ref = scenario
+    s0 = simulated(name, 1e-5).state.to_array()[0]
+    r0 = np.array([ref[k][0] for k in ("E", "dE", "phi", "Y", "dY", "P_v", "z")])
+    np.testing.assert_allclose(np.asarray(s0), r0, rtol=1e-12, atol=1e-15)
+
+
+# --- symmetry ---------------------------------------------------------------------------
+
+def _antisymmetry_errors(params):
+    up = run(valve_step_inputs(3e-4, 0.0), params, dt=1e-5)
+    down = run(valve_step_inputs(-3e-4, 0.0), params, dt=1e-5)
+    names = ("E", "phi", "Y", "dY", "P_v")
+    return up, {k: float(np.max(np.abs(getattr(up.state, k) + getattr(down.state, k)))
+                         / np.ptp(getattr(up.state, k))) for k in names}
+
+
+def test_antisymmetry_incompressible():
+    """X -> -X with F_c = 0 gives E, phi, Y, dY, P_v -> their negatives.
+
+    Every term of MODEL.md is odd under that map except the chamber volume
+    V_v(Y) = V0 + S_v (L0/2 + Y), which enters only through the compressibility flow
+    (V_v/B) dP_v/dt. At B = 1e12 that flow is ~0.3 % of Q on this step and V_v differs by
+    ~3.4 % between the two runs, so what remains is ~1e-4 of range at most (measured:
+    5e-8 for E and Y, 4e-6 for P_v); a sign error in any term gives O(1).
+    """
+    _, err = _antisymmetry_errors(Params(B=1e12))
+    assert max(err.values()) < 1e-4, err
+
+
+def test_antisymmetry_nominal():
+    """At the nominal B the V_v(Y) asymmetry is visible but bounded by its size.
+
+    P_v scales with the chamber stiffness B S_v^2 / V_v, whose relative change between
+    the two runs is 2 S_v max|Y| / V_v(0) (3.4 % here; measured asymmetry 3.2 %); Y moves
+    by the difference in compressed volume, at most ~2 max|Y| ptp(P_v) / B of range
+    (1.8e-3; measured 1.7e-3). Both get a factor 2 of margin; E is held by the valve and
+    barely sees it (measured 1e-5).
+    """
+    p = Params()
+    up, err = _antisymmetry_errors(p)
+    Y, P = np.asarray(up.state.Y), np.asarray(up.state.P_v)
+    volume_ratio = 2 * p.S_v * np.max(np.abs(Y)) / (p.V0 + p.S_v * p.L0 / 2)
+    compressed = 2 * np.max(np.abs(Y)) * np.ptp(P) / p.B / np.ptp(Y)
+    assert err["P_v"] < 2 * volume_ratio, (err, volume_ratio)
+    assert err["Y"] < 2 * compressed, (err, compressed)
+    assert err["E"] < 2 * compressed, (err, compressed)
+
+
+# --- derived outputs --------------------------------------------------------------------
+
+def test_acceleration_is_derivative_of_velocity():
+    """The acceleration output (the vector field) against central differences of the
+    velocity on Fig. 5's 1e-5 s grid: the differencing error (h^2/6) v''' is ~1e-4 of
+    range there (measured 1.5e-4); 1e-3 leaves room and still catches a wrong sign/term."""
+    traj = simulated("fig5", 5e-6)
+    h = float(traj.t[1] - traj.t[0])
+    v, a = np.asarray(traj.velocity), np.asarray(traj.acceleration)
+    np.testing.assert_array_equal(v, np.asarray(traj.state.dY))
+    fd = (v[2:] - v[:-2]) / (2 * h)
+    assert np.max(np.abs(fd - a[1:-1])) / np.ptp(a) < 1e-3
+
+
+def test_jerk_is_derivative_of_acceleration():
+    """The jerk output (jvp of the vector field along the trajectory, MODEL.md section 3)
+    against central differences of the acceleration output, loosely.
+
+    Away from velocity reversals (|dY| > 20 v_eps: 84 % of the run) the difference is at
+    most 3e-5 of range (measured), hence 1e-3 there. Where dY crosses zero the Coulomb term F_C tanh(dY / v_eps) turns in
+    a few tens of microseconds (v_eps = 1 mm/s) and the jerk spikes; central differences
+    at h = 1e-5 s blur such a spike by a few % of range (measured 1.8 %), hence 5 % there.
+    """
+    traj = simulated("fig5", 5e-6)
+    h = float(traj.t[1] - traj.t[0])
+    a, j = np.asarray(traj.acceleration), np.asarray(traj.jerk)
+    v = np.asarray(traj.velocity)[1:-1]
+    err = np.abs((a[2:] - a[:-2]) / (2 * h) - j[1:-1]) / np.ptp(j)
+    smooth = np.abs(v) > 20 * Params().v_eps
+    assert smooth.mean() > 0.5  # the check below covers most of the run
+    assert np.max(err[smooth]) < 1e-3
+    assert np.max(err) < 5e-2
+
+
+def test_outputs_are_the_model_quantities():
+    """Q, Q_e, X and x_v are MODEL.md's formulas at the recorded states and inputs."""
+    from ieha_jax import delivered_flow, valve_flow
+
+    p = Params()
+    traj = simulated("valve_step_against_load", 1e-5)
+    s, u = traj.state, traj.inputs
+    np.testing.assert_array_equal(np.asarray(traj.X), np.asarray(u.X))
+    np.testing.assert_allclose(traj.x_v, u.X - s.E, rtol=0, atol=1e-18)
+    np.testing.assert_allclose(traj.Q, delivered_flow(s.E, s.P_v, u.omega, p), rtol=1e-12, atol=0)
+    np.testing.assert_allclose(traj.Q_e, valve_flow(u.X - s.E, s.phi, p), rtol=1e-12, atol=1e-20)
+
+
+# --- status, dtypes, transformations ----------------------------------------------------
+
+def test_finite_status_reports_nan():
+    """A value-dependent failure is a returned status inside jit, raised on request."""
+    bad = run(valve_step_inputs(3e-4, 0.0), Params(B=jnp.nan), dt=1e-5)
+    assert not bool(bad.finite)
+    with pytest.raises(FloatingPointError):
+        bad.check_finite()
+    good = simulated("valve_step_no_load", 1e-5)
+    assert good.check_finite() is good
+
+
+def test_float32_simulation():
+    """Float32 inputs give a float32 simulation (no silent promotion under x64) that
+    stays finite and agrees with float64. Float32 rounding (6e-8) amplified by the stiff
+    Newton solves measures ~1e-5 of range on this step (E; 8e-6 P_v, 4e-6 Y), 10x below
+    the 1e-4 accuracy target at dt = 5e-6; 1e-4."""
+    u32 = valve_step_inputs(3e-4, 50.0, dtype=jnp.float32)
+    assert u32.t.dtype == jnp.float32 and u32.X.dtype == jnp.float32
+    t32 = run(u32, Params(), dt=1e-5)
+    assert bool(t32.finite)
+    for leaf in jax.tree_util.tree_leaves(t32):
+        if jnp.issubdtype(leaf.dtype, jnp.floating):
+            assert leaf.dtype == jnp.float32
+    t64 = run(valve_step_inputs(3e-4, 50.0), Params(), dt=1e-5)
+    for k in ("E", "Y", "P_v"):
+        assert relative_error(getattr(t32.state, k), getattr(t64.state, k)) < 1e-4, k
+
+
+def test_vmap_over_parameter_sets():
+    """`vmap` over 4 values of C_d gives the single runs (same arithmetic, batched: only
+    rounding can differ), and the runs do differ (the test would see a broadcast bug)."""
+    u = valve_step_inputs(3e-4, LOAD)
+    C_d = jnp.array([0.5, 0.6, 0.7, 0.8])
+    batched = jax.jit(jax.vmap(lambda c: simulate(u, Params(C_d=c), n_substeps=10)))(C_d)
+    Ys = []
+    for i, c in enumerate(C_d):
+        single = run(u, Params(C_d=float(c)), dt=1e-5)
+        for k in ("E", "Y", "P_v"):
+            b = getattr(batched.state, k)[i]
+            assert relative_error(b, getattr(single.state, k)) < 1e-10, (float(c), k)
+        Ys.append(np.asarray(single.state.Y))
+    assert np.ptp(Ys[0] - Ys[-1]) > 1e-3 * np.ptp(Ys[0])
