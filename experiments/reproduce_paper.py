@@ -195,20 +195,6 @@ def run_closed(params, cfg: Config, sim, X_max: float, reading: str):
 # --------------------------------------------------------------------------------------
 # Metrics (the step-response metrics are identification.tuning's)
 # --------------------------------------------------------------------------------------
-def first_crossing(t, y, level) -> float:
-    """First time y >= level, interpolated between samples [s]; inf if never."""
-    import numpy as np
-
-    t, y = np.asarray(t, float), np.asarray(y, float)
-    above = y >= level
-    if not above.any():
-        return math.inf
-    i = int(np.argmax(above))
-    if i == 0:
-        return float(t[0])
-    return float(t[i - 1] + (level - y[i - 1]) / (y[i] - y[i - 1]) * (t[i] - t[i - 1]))
-
-
 def whole_period_mean(t, y) -> float:
     """Mean of y over whole periods of its oscillation: between its first and last upward
     crossing of its plain mean (the hydraulic resonance rings undamped without friction)."""
@@ -240,6 +226,8 @@ def fig4_metrics(t, tr, tr0, params):
     E = np.asarray(tr.state.E)
     t_step, x_step = FIG4_STEPS[0]
     w = (t >= t_step) & (t < FIG4_STEPS[1][0])
+    from identification.tuning import first_crossing
+
     t63 = first_crossing(t[w] - t_step, E[w], 0.632 * x_step)
     Em = float(params.E_max)
     w2 = (t >= FIG4_STEPS[1][0]) & (t < FIG4_STEPS[2][0])  # X = 1 mm > E_max
@@ -301,7 +289,7 @@ def linear_loop(params, k_p: float, k_i: float) -> dict[str, float]:
 def closed_metrics(t, tr, params, cfg: Config, X_max: float):
     import numpy as np
 
-    from identification.tuning import step_metrics
+    from identification.tuning import first_crossing, step_metrics
 
     y = np.asarray(tr.state.Y)
     m = step_metrics(t, y, cfg.y_step, X=np.asarray(tr.X))

@@ -20,7 +20,7 @@ from typing import Any, Callable
 import jax.numpy as jnp
 import numpy as np
 
-from ieha_jax import Params, PiecewiseLinearInputs, delivered_flow, simulate
+from ieha_jax import Params, delivered_flow, simulate
 
 FIT_DT = 5e-6
 """Default simulation step of a fit [s]: keeps the simulation error near 1e-5 of range
@@ -67,22 +67,12 @@ def steady_experiment(curve) -> Experiment:
         predict=predict, informs=STEADY_PARAMS, x=np.arange(len(curve.flow)), dataset=curve)
 
 
-def trace_inputs(trace) -> PiecewiseLinearInputs:
-    """The trace's input columns as piecewise linear inputs (MODEL.md section 1)."""
-    t = jnp.asarray(trace.t)
-    if trace.closed_loop:
-        return PiecewiseLinearInputs.closed_loop(t, jnp.asarray(trace.Y_ref), jnp.asarray(trace.F_c),
-                                                 jnp.asarray(trace.omega))
-    return PiecewiseLinearInputs.open_loop(t, jnp.asarray(trace.X), jnp.asarray(trace.F_c),
-                                           jnp.asarray(trace.omega))
-
-
 _STATE_OF_CHANNEL = {"y_mm": "Y", "p_bar": "P_v", "e_mm": "E"}
 
 
 def trace_experiment(trace, *, dt: float = FIT_DT, method: str = "sdirk2") -> Experiment:
     """A transient or closed-loop trace predicted by the simulator from rest."""
-    inputs = trace_inputs(trace)
+    inputs = trace.inputs()
     channels = [c for c in _STATE_OF_CHANNEL if c in trace.measured]
     if not channels:
         raise ValueError(f"{trace.path}: a trace needs at least one measured column (y_mm, p_bar, e_mm)")

@@ -352,7 +352,7 @@ def bang_response(params: Params, scenario: StepScenario) -> dict[str, float]:
     y = np.asarray(traj.state.Y)
     m = step_metrics(t, y, scenario.y_step)
     return {"bang_rise_time": m["rise_time"], "bang_reach_time": m["reach_time"],
-            "bang_travel_time": _first_crossing(t, y * sgn, abs(scenario.y_step))}
+            "bang_travel_time": first_crossing(t, y * sgn, abs(scenario.y_step))}
 
 
 def travel_bounds(params: Params, scenario: StepScenario, *, simulate_bang: bool = True) -> dict[str, float]:
@@ -534,7 +534,7 @@ def forward_mode(fun: Callable) -> Callable:
 # --------------------------------------------------------------------------------------
 # Step-response metrics
 # --------------------------------------------------------------------------------------
-def _first_crossing(t, y, level) -> float:
+def first_crossing(t, y, level) -> float:
     """First time y reaches ``level`` (linear interpolation between samples), inf if never."""
     t, y = np.asarray(t, float), np.asarray(y, float)
     above = y >= level
@@ -582,12 +582,12 @@ def step_metrics(t, y, y_step, *, jerk=None, X=None, t_end: float | None = None,
     w = t <= t_end + 1e-12
     tw, yw = t[w] - t[0], y[w] * np.sign(y_step)
     a = abs(y_step)
-    t10, t90 = _first_crossing(tw, yw, 0.1 * a), _first_crossing(tw, yw, 0.9 * a)
+    t10, t90 = first_crossing(tw, yw, 0.1 * a), first_crossing(tw, yw, 0.9 * a)
     n_tail = max(1, int(round(tail * tw.size)))
     out = {
         "rise_time": t90 - t10,
         "settling_time": _settling(tw, yw - a, band * a),
-        "reach_time": _first_crossing(tw, yw, (1.0 - band) * a),
+        "reach_time": first_crossing(tw, yw, (1.0 - band) * a),
         "overshoot": max(0.0, float(np.max(yw) - a) / a * 100.0),
         "steady_state_error": float(np.mean(a - yw[-n_tail:])) * float(np.sign(y_step)),
     }
@@ -927,6 +927,7 @@ def member(params: Params, i: int) -> Params:
 
 
 __all__ = [
+    "first_crossing",
     "AGGREGATES", "METRIC_UNITS", "OPTIMIZERS", "SEED_GAINS", "BaselineResult", "CostScales", "CostWeights",
     "Covariance", "IterationRecord", "StepScenario", "TuneResult", "aggregate", "bang_response", "held_eccentricity",
     "batch_size", "cost_terms", "disturbance_metrics", "forward_mode", "grid_search", "iter_tuning",

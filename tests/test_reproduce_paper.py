@@ -15,6 +15,8 @@ from pathlib import Path
 
 import pytest
 
+from identification.tuning import first_crossing
+
 from ieha_jax import Params, valve_time_constant
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -104,8 +106,8 @@ def test_metric_helpers(rp):
     import numpy as np
 
     t = np.linspace(0.0, 1.0, 1001)
-    assert rp.first_crossing(t, t, 0.25) == pytest.approx(0.25)
-    assert rp.first_crossing(t, t, 2.0) == float("inf")
+    assert first_crossing(t, t, 0.25) == pytest.approx(0.25)
+    assert first_crossing(t, t, 2.0) == float("inf")
     # A sine about 3 over non-whole periods: the whole-period mean is 3 to rounding.
     y = 3.0 + np.sin(2 * np.pi * 7.3 * t)
     assert rp.whole_period_mean(t, y) == pytest.approx(3.0, abs=2e-3)
