@@ -25,7 +25,7 @@ from .params_io import ParamsFileError, read_fit_document, read_params, write_js
 
 PROG = "ieha tune"
 OUTPUT_FILES = ("gains.json", "report.md", "step_response.png", "cost_history.png", "landscape.png",
-                "robust.png")
+                "robust.png", "disturbance.png")
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -65,9 +65,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         "(unspecified names keep their default)")
     p.add_argument("--optimizer", choices=("lbfgs", "adam"), default="lbfgs",
                    help="optax L-BFGS with zoom line search (default) or Adam with a cosine schedule")
-    p.add_argument("--max-iter", type=int, default=40, metavar="N", help="iteration limit (default 40)")
-    p.add_argument("--gtol", type=float, default=1e-4, metavar="G",
-                   help="stop when |dJ/dlog(gain)| < G (default 1e-4)")
+    p.add_argument("--max-iter", type=int, default=60, metavar="N", help="iteration limit (default 60)")
+    p.add_argument("--gtol", type=float, default=1e-5, metavar="G",
+                   help="stop when |dJ/dlog(gain)| < G (default 1e-5)")
     p.add_argument("--anti-windup", action="store_true",
                    help="back-calculation anti-windup of the integrator (MODEL.md has none: off)")
     p.add_argument("--baseline", choices=("auto", "nelder-mead", "grid", "none"), default="auto",
@@ -273,6 +273,9 @@ def _run(args, T, scenario, weights, params, batch) -> int:
     plots = [plots, plot_cost_history(out / "cost_history.png", res, baseline, n_sets=n_sets)]
     if baseline is not None and baseline.grid is not None:
         plots.append(plot_landscape(out / "landscape.png", baseline, res))
+    if scenario.force:
+        plots.append(plot_disturbance(out / "disturbance.png", scenario, tuned_tr, kp=res.kp, ki=res.ki,
+                                      S_v=float(params.S_v)))
     if robust is not None:
         plots.append(plot_robust(out / "robust.png", robust, scenario))
     write_text_atomic(out / "report.md", render_report(doc, [Path(p).name for p in plots]))
@@ -376,9 +379,11 @@ def _gains_doc(T, args, source, scenario, weights, bounds, sims, res, tuned_metr
 # Text
 # --------------------------------------------------------------------------------------
 def _fmt(x, unit: str = "", digits: int = 4) -> str:
+    """A number for a table cell (the unit is in the column header); ``unit`` "s" marks a
+    time, whose None (inf) reads "not settled"."""
     if x is None:
         return "not settled" if unit == "s" else "n/a"
-    return f"{x:.{digits}g}{(' ' + unit) if unit else ''}"
+    return f"{x:.{digits}g}"
 
 
 def comparison_table(doc: dict) -> str:
@@ -453,9 +458,9 @@ def render_report(doc: dict, plots: list[str]) -> str:
         f"| 10-90 % rise time [s] | {_fmt(ms['rise_time'], 's')} | {_fmt(mt['rise_time'], 's')} | {_fmt(b.get('bang_rise_time'), 's')} |",
         f"| 2 % settling time [s] | {_fmt(ms['settling_time'], 's')} | {_fmt(mt['settling_time'], 's')} | {_fmt(b.get('bang_reach_time'), 's')} |",
         f"| first entry in the 2 % band [s] | {_fmt(ms['reach_time'], 's')} | {_fmt(mt['reach_time'], 's')} | {_fmt(b.get('bang_reach_time'), 's')} |",
-        f"| travel to Y_ref [s] | | | {_fmt(b['min_travel_time'], 's')} (at v_max), {_fmt(b.get('bang_travel_time'), 's')} (simulated) |",
-        f"| overshoot [%] | {_fmt(ms['overshoot'])} | {_fmt(mt['overshoot'])} | 0 |",
-        f"| steady-state error [mm] | {_fmt(_mm(ms['steady_state_error']))} | {_fmt(_mm(mt['steady_state_error']))} | |",
+        f"| travel to Y_ref [s] | | | {_fmt(b['min_travel_time'], 's')} (at v_max), {_fmt(b.get('bang_travel_time'), 's')} (E = E_max from t = 0) |",
+        f"| overshoot [%] | {_fmt(ms['overshoot'], digits=3)} | {_fmt(mt['overshoot'], digits=3)} | 0 |",
+        f"| steady-state error [mm] | {_fmt(_mm(ms['steady_state_error']), digits=3)} | {_fmt(_mm(mt['steady_state_error']), digits=3)} | |",
         f"| peak jerk [m/s^3] | {_fmt(ms['peak_jerk'])} | {_fmt(mt['peak_jerk'])} | |",
         f"| peak X [mm] | {_fmt(_mm(ms['peak_X']))} | {_fmt(_mm(mt['peak_X']))} | {sc['X_max_m'] * 1e3:g} (X_max) |",
     ]
@@ -473,9 +478,29 @@ def render_report(doc: dict, plots: list[str]) -> str:
         "`tuning.bang_response`): a closed loop starting from E = 0 cannot enter the 2 % band sooner. Its rise "
         "time is a reference rather than a bound: any response saturated between 10 % and 90 % travels at the "
         "same top speed (the stop's compliance lets E exceed E_max by 0.29 %, and the start transient's "
-        "compressed oil adds ~0.1 %), so it matches it to a few tenths of a percent. Settling is measured up to "
-        "the force step.",
+        "compressed oil adds ~0.1 %), so it matches it to a few tenths of a percent."
+        + (" Settling is measured up to the force step." if sc["fc_N"] else ""),
         "",
+    ]
+    if ms.get("peak_jerk") and mt.get("peak_jerk"):
+        ratio = mt["peak_jerk"] / ms["peak_jerk"]
+        lines += [
+            f"Peak jerk: the tuned gains' is {ratio:.2g} times the seed's. It is the start of the travel: the "
+            "valve opens at once, E reaches its stop within ~2 ms and the payload's acceleration rings at the "
+            "hydraulic resonance; only a slower start (a smaller k_p e(0)) lowers it. Raise `--weights jerk=...` "
+            "to trade settling time for smoothness.",
+            "",
+        ]
+    base = doc["baselines"]
+    s1, s15 = base.get("seed_xmax_1mm"), base.get("seed_xmax_1.5mm")
+    if s1 and s15 and s1["objective"] == s15["objective"]:
+        lines += [
+            f"With the seed's gains the command peaks at {ms['peak_X'] * 1e3:.2g} mm, below both saturations, so "
+            "X_max = 1 mm and 1.5 mm give the same response: under the SI reading of the gains (issue 5) this "
+            "model does not show the seed's difference between its Figs. 7 and 8 (about 400 ms against 100 ms).",
+            "",
+        ]
+    lines += [
         "## Baselines",
         "",
         "| method | k_p [m/m] | k_i [1/s] | X_max [mm] | objective J | simulations |",
@@ -510,6 +535,8 @@ def render_report(doc: dict, plots: list[str]) -> str:
                             "for gradient tuning and the derivative-free baseline.",
         "landscape.png": "The objective over the gains (grid search) with the optimiser's path.",
         "robust.png": "Position responses on every drawn parameter set.",
+        "disturbance.png": "Rejection of the force step by the tuned gains: position error, spool command, "
+                           "eccentricity and load pressure around the step.",
     }
     for p in plots:
         lines += [f"![{p}]({p})", "", captions.get(p, ""), ""]
@@ -651,7 +678,7 @@ def plot_cost_history(path, res, baseline, *, n_sets: int = 1, extra_baselines=(
     a.set_xlabel("iteration")
     a.set_ylabel("objective J")
     a.set_title("(a) gradient tuning", loc="left")
-    a.legend(frameon=False, loc="upper right")
+    a.legend(frameon=False, loc="center right")
     g.semilogy(it, [r.kp for r in res.history], "o-", color="#1f78b4", ms=3, lw=1.2, label="k$_p$ [m/m]")
     g.semilogy(it, [r.ki for r in res.history], "s-", color="#e31a1c", ms=3, lw=1.2, label="k$_i$ [1/s]")
     g.set_xlabel("iteration")
@@ -670,10 +697,12 @@ def plot_cost_history(path, res, baseline, *, n_sets: int = 1, extra_baselines=(
         st = next(styles)
         b.loglog(n, best, lw=1.3, label=f"{name}: {bl.simulations * n_sets} simulations", **st)
         b.plot(n[-1], best[-1], "s", color=st["color"], ms=4)
+    lo, hi = b.get_ylim()
+    b.set_ylim(lo, hi * 6.0)  # room for the legend above the curves
     b.set_xlabel("simulations")
     b.set_ylabel("best objective so far")
     b.set_title("(c) cost of the search", loc="left")
-    b.legend(frameon=False, loc="upper right")
+    b.legend(frameon=False, loc="upper right", fontsize=7.5)
     fig.savefig(path, bbox_inches="tight")
     plt.close(fig)
     return str(path)
@@ -684,9 +713,20 @@ def plot_landscape(path, baseline, res):
     plt = _mpl()
     g = baseline.grid
     fig, ax = plt.subplots(figsize=(5.6, 4.4))
-    C = np.log10(np.where(np.isfinite(g["cost"]), g["cost"], np.nan))
-    cs = ax.contourf(g["kp"], g["ki"], C.T, levels=24, cmap="viridis")
-    fig.colorbar(cs, ax=ax, label="log$_{10}$ J (grid of %d x %d)" % C.shape)
+    # Colour: J over the best J found (grid or gradient), on a log scale whose levels
+    # resolve the valley near the optimum (0.1 %) as well as the far field (x 1000).
+    finite = np.where(np.isfinite(g["cost"]), g["cost"], np.nan)
+    J_ref = min(float(np.nanmin(finite)), res.cost_after)
+    ratio = np.maximum(finite / J_ref, 1.0)
+    levels = np.array([1.0, 1.001, 1.003, 1.01, 1.03, 1.1, 1.3, 2.0, 5.0, 10.0, 30.0, 100.0, 300.0, 1e3, 1e4])
+    levels = levels[: int(np.searchsorted(levels, np.nanmax(ratio))) + 1]
+    from matplotlib.colors import BoundaryNorm
+
+    cs = ax.contourf(g["kp"], g["ki"], ratio.T, levels=levels, cmap="viridis",
+                     norm=BoundaryNorm(levels, 256), extend="max")
+    cb = fig.colorbar(cs, ax=ax, ticks=levels)
+    cb.ax.set_yticklabels([f"{v:g}" for v in levels])
+    cb.set_label("J / J$_{best}$  (grid of %d x %d)" % ratio.shape)
     ax.set_xscale("log")
     ax.set_yscale("log")
     kp = np.array([r.kp for r in res.history])
@@ -699,8 +739,8 @@ def plot_landscape(path, baseline, res):
     ax.plot(kp[-1], ki_plot[-1], "*", color="#e7298a", mec="w", ms=13, label="tuned gains", **kw)
     ax.plot(baseline.kp, baseline.ki, "s", mfc="none", mec="#e6ab02", mew=1.5, ms=9, label="grid best", **kw)
     if ki.min() < lo:
-        ax.annotate(f"k_i continues to {ki[-1]:.1g}", xy=(kp[-1], lo), xytext=(6, 10), textcoords="offset points",
-                    color="w", fontsize=7)
+        ax.annotate(f"path below the grid: k$_i$ down to {ki.min():.1g} 1/s", xy=(0.98, 0.02),
+                    xycoords="axes fraction", ha="right", va="bottom", color="w", fontsize=7)
     ax.set_xlabel("k$_p$ [m/m]")
     ax.set_ylabel("k$_i$ [1/s]")
     ax.grid(False)
@@ -712,19 +752,66 @@ def plot_landscape(path, baseline, res):
     return str(path)
 
 
-def plot_robust(path, robust, scenario):
-    """Y(t) for every drawn parameter set, seed's and tuned gains."""
+def plot_disturbance(path, scenario, tuned_tr, *, kp, ki, S_v):
+    """The tuned loop around the force step: Y_ref - Y [um], X and E [mm], P_v [bar]."""
     plt = _mpl()
-    fig, axes = plt.subplots(1, 2, figsize=(9.0, 3.2), sharey=True, gridspec_kw=dict(wspace=0.08))
+    t0 = scenario.t_force
+    fig, axes = plt.subplots(4, 1, figsize=(6.4, 6.4), sharex=True, gridspec_kw=dict(hspace=0.1))
+    t = np.asarray(tuned_tr.t)
+    k = (t >= t0 - 0.02) & (t <= min(scenario.duration, t0 + 0.25))
+    tt = (t[k] - t0) * 1e3
+    kw = {k_: v for k_, v in _STYLE["tuned"].items() if k_ != "label"}
+    err = (np.asarray(tuned_tr.inputs.Y_ref) - np.asarray(tuned_tr.state.Y))[k] * 1e6
+    axes[0].plot(tt, err, label=f"tuned gains: k_p = {kp:.3g} m/m, k_i = {ki:.2g} 1/s", **kw)
+    band = 0.02 * abs(scenario.y_step) * 1e6
+    if np.max(np.abs(err)) > 0.3 * band:
+        axes[0].axhline(band, color="0.5", lw=0.7, ls=":")
+    axes[1].plot(tt, np.asarray(tuned_tr.X)[k] * 1e3, **kw)
+    axes[2].plot(tt, np.asarray(tuned_tr.state.E)[k] * 1e3, **kw)
+    axes[3].plot(tt, np.asarray(tuned_tr.state.P_v)[k] * 1e-5, **kw)
+    F = scenario.force_samples()[k]
+    ax2 = axes[3].twinx()
+    ax2.plot(tt, F, color="0.4", lw=0.9, ls="--")
+    ax2.set_ylabel("F$_c$ [N] (dashed)", color="0.4")
+    ax2.set_ylim(np.asarray(axes[3].get_ylim()) * 1e5 * S_v)  # F_c / S_v on the P_v scale
+    ax2.spines["right"].set_visible(True)
+    ax2.grid(False)
+    for a, lab in zip(axes, ("error Y$_{ref}$ - Y [\u00b5m]", "spool command\nX [mm]", "eccentricity\nE [mm]",
+                             "load pressure\nP$_v$ [bar]")):
+        a.set_ylabel(lab)
+        a.axvline(0.0, color="0.6", lw=0.7, ls="--")
+    axes[-1].set_xlabel(f"time after the force step t - {t0:g} s [ms]")
+    axes[0].legend(frameon=False, loc="upper right")
+    fig.suptitle(f"Rejection of a {scenario.force:g} N load step (ramp {scenario.force_ramp * 1e3:g} ms); "
+                 "the seed's gains have not settled by then", fontsize=9, y=0.94)
+    fig.align_ylabels(axes)
+    fig.savefig(path, bbox_inches="tight")
+    plt.close(fig)
+    return str(path)
+
+
+def plot_robust(path, robust, scenario):
+    """Y(t) on every drawn parameter set for the seed's and the tuned gains, and the spread
+    of the sets around their mean response."""
+    plt = _mpl()
+    fig, axes = plt.subplots(2, 2, figsize=(9.0, 5.2), sharex=True, sharey="row",
+                             gridspec_kw=dict(wspace=0.08, hspace=0.1, height_ratios=(1.4, 1.0)))
     t = robust["t"]
     dy = scenario.y_step * 1e3
-    for ax, label in zip(axes, ("seed", "tuned")):
-        ax.axhspan(0.98 * dy, 1.02 * dy, color="0.85", lw=0, zorder=0)
-        for Y in robust[label]["Y"]:
-            ax.plot(t, Y * 1e3, color=_STYLE[label]["color"], lw=0.8, alpha=0.6)
-        ax.set_title(f"{label} gains, {len(robust[label]['Y'])} parameter sets", loc="left")
-        ax.set_xlabel("time t [s]")
-    axes[0].set_ylabel("position Y [mm]")
+    for col, label in enumerate(("seed", "tuned")):
+        Y = robust[label]["Y"] * 1e3
+        ax, ax2 = axes[0, col], axes[1, col]
+        ax.axhspan(0.98 * dy, 1.02 * dy, color="0.8", lw=0, zorder=0)
+        for y in Y:
+            ax.plot(t, y, color=_STYLE[label]["color"], lw=0.8, alpha=0.7)
+            ax2.plot(t, (y - Y.mean(axis=0)) * 1e3, color=_STYLE[label]["color"], lw=0.8, alpha=0.7)
+        J = robust[label]["cost"]
+        ax.set_title(f"{label} gains, {len(Y)} parameter sets\nJ = {np.mean(J):.4g} (mean), {np.max(J):.4g} (worst)",
+                     loc="left")
+        ax2.set_xlabel("time t [s]")
+    axes[0, 0].set_ylabel("position Y [mm]")
+    axes[1, 0].set_ylabel("Y - mean over the sets\n[\u00b5m]")
+    fig.align_ylabels(axes[:, 0])
     fig.savefig(path, bbox_inches="tight")
     plt.close(fig)
     return str(path)

@@ -49,15 +49,17 @@ relative change of the gains. The saturation clip(., -X_max, X_max) of MODEL.md
 section 3 stays in the loop (where it is active, that instant contributes no gradient
 through k_p, k_i, which is the true derivative).
 
-What the optimum looks like (nominal model, default weights)
-------------------------------------------------------------
+What the optimum looks like (nominal model, default weights, measured)
+---------------------------------------------------------------------
 Without a load the plant is an integrator (the pump's flow fills the actuator), so a
 proportional law has no steady-state error and integral action only adds overshoot:
-the optimiser drives k_i towards 0 (log k_i keeps decreasing until the stop criterion,
-at a cost change far below the tolerance) and k_p to the value where the travel at top
-speed ends without overshoot, ~0.54 for a 10 mm step. Above k_p ~ 2 the loop
-limit-cycles (valve and barrel lags), a cliff in the cost. With a load step
-(``force``), leakage needs E != 0 at rest and k_i has (a little) work.
+the optimum is on the boundary k_i -> 0 (L-BFGS stops at k_i ~ 1e-6 1/s, within
+~1e-6 of the limit's cost) with k_p = 0.541 m/m, the gain at which the travel at
+top speed ends without overshoot: a 10 mm step settles (2 %) in 0.174 s against the
+0.165 s of the fastest possible travel, with no overshoot, where the seed's gains
+overshoot by 76 % and do not settle within 2 s. Above k_p ~ 2 the loop limit-cycles
+(valve and barrel lags), a cliff in the cost. With a 200 N load step the leakage needs
+E != 0 at rest and the optimum is interior: k_p = 0.612, k_i = 1.5e-3 1/s.
 
 Cost of a simulation and of its gradient
 ----------------------------------------
@@ -66,32 +68,31 @@ The cost is integrated over a record of every second implicit step (``sample_dt 
 record (10 steps a sample) was tried first: the payload's ringing at the hydraulic
 resonance (~130 Hz) sampled at 1 kHz makes the trapezoid sum of jerk^2 depend on the
 sampling phase, i.e. ripples of ~1e-3 relative in J along the gains, local minima in
-which L-BFGS stopped 3 % above Nelder-Mead on the load-step study (measured). At 0.1,
-0.2 and 0.5 ms the same scan of k_p is smooth (monotone slopes); 0.2 ms keeps a margin.
+which L-BFGS stopped 3 % above Nelder-Mead on the load-step study. At 0.1, 0.2 and
+0.5 ms the same scan of k_p is smooth (monotone slopes); 0.2 ms keeps a margin.
 With two gains, forward mode (`forward_mode`: the primal and both tangents in one
-pass) costs about as much as a forward run, 0.30 against 0.29 s (the 20,000-step
-loop is latency-bound, so the batched tangents are nearly free), and stores no
-residuals; reverse mode (`jax.grad` of `objective`) gives the same numbers in 1.0 s
-(measured, 2 s at dt = 1e-4, 2-core CPU shared with other jobs, +-30 %).
+pass) costs little more than a forward run, 0.29 against 0.26 s (the 20,000-step loop
+is latency-bound, so the batched tangents are nearly free), and stores no residuals;
+reverse mode (`jax.grad` of `objective`) gives the same numbers in 0.80 s (2 s at
+dt = 1e-4, 2-core CPU shared with other jobs, +-30 %).
 
-Time step (measured: nominal model, 10 mm step, 2 s, 1 ms samples, SDIRK2)
+Time step (measured: default scenario, 0.2 ms samples, SDIRK2; `DT_STUDY`)
 -------------------------------------------------------------------------
-SDIRK2 is L-stable, so a coarse step stays stable; tuning runs at dt = 1e-4 s (10
-sub-steps per sample, 20,000 implicit steps, ~0.3-0.5 s a forward run on this 2-core
-machine against ~9-15 s at 1e-5). Against dt = 1e-5 s (`DT_STUDY` holds the numbers):
+SDIRK2 is L-stable, so a coarse step stays stable; tuning runs at dt = 1e-4 s (20,000
+implicit steps). Against dt = 1e-5 s (200,000 steps):
 
-* seed's gains: J = 138.7074 against 138.7177 (-7e-5 relative); rise time 0.176544
-  against 0.176531 s, overshoot 75.617 against 75.620 %, peak |jerk| 4429 against
-  4411 m/s^3 (+0.4 %), peak |X| equal to 4e-5.
-* tuned gains (k_p = 0.5416, k_i -> 0): J = 0.55398 against 0.52204 (+6 %), nearly all
-  from the jerk term (+10 %: the barrel's impact on its end stop, a 1e4 rad/s event,
-  is smoothed by the coarse step); rise time 0.132508 against 0.132511 s, settling
-  time 0.174011 against 0.174047 s (-2e-4), peak |jerk| 26,756 against 27,559 m/s^3
-  (-3 %). The offset is almost uniform in the gains: a scan of k_p in [0.3, 1] has its
-  minimum at the same point at both steps, and dJ/dlog k_p at dt = 1e-5 is -5e-4 at
-  the dt = 1e-4 optimum, i.e. the optimal k_p moves by about 1 %.
-* at dt = 5e-4 s the tuned loop is no longer resolved (the simulation rings up to
-  J ~ 1e17): do not tune with dt above 2e-4 s.
+* seed's gains: J = 138.7074 against 138.7177 (-7e-5 relative); rise time 0.176541
+  against 0.176529 s, overshoot 75.617 against 75.620 %, peak |jerk| 4486.1 against
+  4486.1 m/s^3.
+* tuned gains (0.5415, 1.3e-6): J = 0.55926 against 0.52678 (+6 %), nearly all from the
+  jerk term (the barrel's impact on its end stop, a 1e4 rad/s event, is smoothed by
+  the coarse step); rise time 0.132491 s at both, settling time 0.174014 against
+  0.174049 s (-2e-4), peak |jerk| 27,290 against 27,633 m/s^3 (-1.2 %). The offset is
+  almost uniform in the gains: dJ/dlog k_p at the dt = 1e-4 optimum is -5.8e-4 at
+  dt = 1e-5 (-1.8e-4 at 1e-4) for a curvature of ~0.045, i.e. the optimal k_p moves by
+  about 1 %.
+* with a 1 ms record, at dt = 5e-4 s the tuned loop was no longer resolved (the
+  simulation rang up to J ~ 1e17): the CLI refuses dt above 2e-4 s.
 """
 
 from __future__ import annotations
@@ -114,21 +115,22 @@ SEED_GAINS = (0.01, 0.3)
 """The seed's gains (k_p [m/m], k_i [1/s]), section 3.3, read in SI units (issue 5)."""
 
 DT_STUDY: dict[str, Any] = {
-    "scenario": "nominal model, 10 mm step, no force, X_max = 1 mm, 2 s, 1 ms samples, default weights",
+    "scenario": "nominal model, 10 mm step, no force, X_max = 1 mm, 2 s, 0.2 ms samples, default weights",
     "seed (0.01, 0.3)": {
-        "objective": {1e-5: 138.71772, 2e-5: 138.71599, 5e-5: 138.71128, 1e-4: 138.70742, 2e-4: 138.70276},
-        "rise_time_s": {1e-5: 0.176531, 1e-4: 0.176544},
-        "overshoot_pct": {1e-5: 75.6198, 1e-4: 75.6167},
-        "peak_jerk_m_s3": {1e-5: 4411.05, 1e-4: 4428.64},
+        "objective": {1e-5: 138.7177, 2e-5: 138.71597, 5e-5: 138.71126, 1e-4: 138.70741},
+        "rise_time_s": {1e-5: 0.176529, 2e-5: 0.176531, 5e-5: 0.176536, 1e-4: 0.176541},
+        "overshoot_pct": {1e-5: 75.620, 2e-5: 75.619, 5e-5: 75.618, 1e-4: 75.617},
+        "peak_jerk_m_s3": {1e-5: 4486.1, 2e-5: 4486.0, 5e-5: 4486.3, 1e-4: 4486.1},
     },
-    "tuned (0.5416, 2e-8)": {
-        "objective": {1e-5: 0.5220393, 2e-5: 0.5278333, 5e-5: 0.5472362, 1e-4: 0.5539822, 2e-4: 0.5348638,
-                      5e-4: 1.877e17},
-        "settling_time_s": {1e-5: 0.174047, 1e-4: 0.174011},
-        "rise_time_s": {1e-5: 0.132511, 1e-4: 0.132508},
-        "peak_jerk_m_s3": {1e-5: 27558.5, 1e-4: 26756.5},
-        "dJ_dlog_kp_at_dt_1e-4_optimum": {1e-5: -5.33e-4, 1e-4: -3.07e-5},
+    "tuned (0.54147, 1.3e-6)": {
+        "objective": {1e-5: 0.52677603, 2e-5: 0.53226174, 5e-5: 0.55145436, 1e-4: 0.55926315},
+        "dJ_dlog_kp": {1e-5: -5.813e-4, 2e-5: -2.096e-4, 5e-5: -6.754e-5, 1e-4: -1.818e-4},
+        "rise_time_s": {1e-5: 0.132491, 1e-4: 0.132491},
+        "settling_time_s": {1e-5: 0.174049, 2e-5: 0.174035, 5e-5: 0.174031, 1e-4: 0.174014},
+        "peak_jerk_m_s3": {1e-5: 27633, 2e-5: 27620, 5e-5: 27236, 1e-4: 27290},
     },
+    "cost_s": {"forward run": 0.263, "value and gradient, forward mode": 0.294,
+               "value and gradient, reverse mode": 0.798},
 }
 """The time-step study of the module docstring (measured with ``experiments/tune_gains.py
 --dt-study``), kept as data."""
@@ -656,9 +658,10 @@ class TuneResult:
 OPTIMIZERS = ("lbfgs", "adam")
 
 
-def iter_tuning(fun: Callable, x0, *, optimizer: str = "lbfgs", max_iter: int = 40,
-                gtol: float = 1e-4, ftol: float = 1e-6, patience: int = 3, learning_rate: float = 0.2,
-                max_linesearch_steps: int = 16) -> Iterator[IterationRecord | TuneResult]:
+def iter_tuning(fun: Callable, x0, *, optimizer: str = "lbfgs", max_iter: int = 60,
+                gtol: float = 1e-5, ftol: float = 1e-6, patience: int = 3, ki_scale: float = 0.1,
+                max_escapes: int = 2, learning_rate: float = 0.2, max_linesearch_steps: int = 16
+                ) -> Iterator[IterationRecord | TuneResult]:
     """Minimise ``fun(theta)``, yielding an `IterationRecord` per iteration and the
     `TuneResult` last.
 
@@ -672,9 +675,24 @@ def iter_tuning(fun: Callable, x0, *, optimizer: str = "lbfgs", max_iter: int = 
         simulation per iteration).
       max_iter: the iteration limit.
       gtol: stop when |dJ/dtheta|_inf < gtol: a 1 % change of either gain then changes J
-        by less than gtol / 100.
+        by less than gtol / 100 (at the k_i -> 0 boundary, J is within ~gtol of its limit).
       ftol: stop when the last ``patience`` iterations together lowered J by less than
         ftol (1 + |J|) (L-BFGS only: Adam's steps are not monotone).
+      ki_scale: a typical integral gain [1/s] for the test below (default 0.1).
+
+    The k_i -> 0 plateau. In log space dJ/dlog k_i = k_i dJ/dk_i vanishes as k_i -> 0
+    whatever the slope dJ/dk_i: a line search that overshoots towards small k_i lands on
+    a plateau where both tests above would stop, although J still falls as k_i grows
+    back (measured: the load-step study stopped 0.9 % above Nelder-Mead at k_i = 6e-6).
+    Both stops therefore also require the bound condition of k_i >= 0 (Karush-Kuhn-
+    Tucker) where k_i is far below its natural scale (k_i < ki_scale / 100): the slope in
+    natural units, dJ/dk_i * ki_scale = dJ/dlog k_i * ki_scale / k_i, must not be below
+    -gtol (J must not ask for a larger k_i). At the boundary (no load: k_i -> 0 is
+    optimal) dJ/dk_i is positive and the usual tests end the run. On the plateau L-BFGS
+    would crawl out by itself (it did, in ~80 simulations, measured), so up to
+    ``max_escapes`` times the run probes k_i = ki_scale x (0.1, 0.01, 0.001) where that is
+    10x above the current k_i (one simulation each) and restarts L-BFGS from the best
+    probe that lowers J (an iteration record of its own); when none does, the run stops.
 
     The record of iteration 0 is the starting point. Every record is a plain-Python value
     (the caller prints; the library does not).
@@ -724,9 +742,11 @@ def iter_tuning(fun: Callable, x0, *, optimizer: str = "lbfgs", max_iter: int = 
     reason, converged, finite = f"iteration limit ({max_iter})", False, math.isfinite(v0)
     if not finite:
         reason, max_iter = "the simulation at the starting point did not stay finite", 0
-    elif rec.grad_norm < gtol:
+    elif rec.grad_norm < gtol and not _on_plateau(rec, grad, ki_scale, gtol):
         reason, converged, max_iter = f"gradient below {gtol:g} at the start", True, 0
-    for it in range(1, max_iter + 1):
+    it, escapes = 0, 0
+    while it < max_iter:
+        it += 1
         if optimizer == "lbfgs":
             x, state, value, grad, n_ls = lbfgs_step(x, state, value, grad)
             sims += int(n_ls)
@@ -742,17 +762,44 @@ def iter_tuning(fun: Callable, x0, *, optimizer: str = "lbfgs", max_iter: int = 
             break
         if rec.cost < best[0]:
             best = (rec.cost, x)
-        if rec.grad_norm < gtol:
-            reason, converged = f"gradient below {gtol:g}", True
+        ki_ok = not _on_plateau(rec, grad, ki_scale, gtol)
+        small_grad = rec.grad_norm < gtol
+        flat = (optimizer == "lbfgs" and it >= patience
+                and costs[-1 - patience] - rec.cost < ftol * (1.0 + abs(rec.cost)))
+        if (small_grad or flat) and ki_ok:
+            reason = (f"gradient below {gtol:g}" if small_grad
+                      else f"cost decrease over {patience} iterations below {ftol:g} (relative)")
+            converged = True
             break
-        if (optimizer == "lbfgs" and it >= patience
-                and costs[-1 - patience] - rec.cost < ftol * (1.0 + abs(rec.cost))):
-            reason, converged = f"cost decrease over {patience} iterations below {ftol:g} (relative)", True
-            break
+        if (small_grad or flat) and optimizer == "lbfgs" and escapes < max_escapes and it < max_iter:
+            # On the plateau: probe larger k_i (natural scale) and restart L-BFGS from the best.
+            cands = [ki_scale * 10.0 ** -j for j in (1, 2, 3) if ki_scale * 10.0 ** -j > 10.0 * rec.ki]
+            trials = [(xv, value_and_grad(xv)) for xv in
+                      (jnp.stack([x[0], jnp.log(jnp.asarray(k, x.dtype))]) for k in cands)]
+            sims += len(trials)
+            escapes += 1
+            better = [(float(v), xv, v, g) for xv, (v, g) in trials if float(v) < rec.cost]
+            if not better:
+                reason, converged = ("gradient or cost change below tolerance (probes of larger k_i "
+                                     "did not lower the cost)"), True
+                break
+            _, x, value, grad = min(better, key=lambda c: c[0])
+            state = opt.init(x)
+            it += 1
+            rec = _record(it, x, value, grad, sims)
+            costs.append(rec.cost)
+            yield rec
+            if rec.cost < best[0]:
+                best = (rec.cost, x)
     cost, xb = best
     yield TuneResult(kp=float(jnp.exp(xb[0])), ki=float(jnp.exp(xb[1])), cost_before=v0,
                      cost_after=float(cost), history=(), simulations=sims, converged=converged,
                      reason=reason, finite=finite)
+
+
+def _on_plateau(rec, grad, ki_scale, gtol) -> bool:
+    """k_i far below its natural scale, and J falls as k_i grows (dJ/dk_i ki_scale < -gtol)."""
+    return rec.ki < 1e-2 * ki_scale and float(grad[1]) * ki_scale / rec.ki < -gtol
 
 
 def _record(it, x, value, grad, sims) -> IterationRecord:

@@ -196,6 +196,23 @@ def test_tuning_lowers_the_objective_below_the_seed(short_objective):
     assert m_tuned["overshoot"] < 2.0
 
 
+def test_the_stop_rules_see_through_the_log_space_plateau_of_k_i():
+    # Synthetic costs of theta = (log k_p, log k_i), no simulation.
+    # (1) Interior optimum at k_i = 1e-3, start far below it on the plateau, where
+    # dJ/dlog k_i = k_i dJ/dk_i ~ -2e-6 is below gtol although J falls as k_i grows.
+    def interior(x):
+        ki = jnp.exp(x[1])
+        return x[0] ** 2 + 100.0 * ((ki - 1e-3) / 1e-3) ** 2
+
+    res = T.tune_gains(interior, np.array([0.5, math.log(1e-11)]))
+    assert res.converged
+    assert res.ki == pytest.approx(1e-3, rel=1e-3) and res.cost_after < 1e-6
+    # (2) Optimum on the boundary k_i -> 0 (J increases with k_i): the run ends by itself.
+    boundary = lambda x: x[0] ** 2 + jnp.exp(x[1])  # noqa: E731
+    res = T.tune_gains(boundary, np.array([0.5, math.log(0.3)]))
+    assert res.converged and res.cost_after < 2e-5 and res.ki < 2e-5
+
+
 def test_adam_runs_and_improves(short_objective):
     res = T.tune_gains(short_objective, optimizer="adam", max_iter=6, learning_rate=0.3)
     assert res.simulations == 7
