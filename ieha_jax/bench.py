@@ -40,7 +40,6 @@ from .actuator import chamber_volume
 from .barrel import barrel_rest_phi
 from .friction import friction_force
 from .inputs import PiecewiseLinearInputs
-from .integrate import DEFAULT_NEWTON
 from .pump import delivered_flow
 from .simulate import DEFAULT_DT, simulate
 from .types import Params, State
@@ -81,7 +80,7 @@ def bench_initial_state(E0, P_line, omega, params: Params) -> State:
 def simulate_steady_bench(E0, P_line, omega, params: Params, *, dt: float = DEFAULT_DT,
                           revolutions: int = 4, settle_revolutions: int = 2,
                           steps_per_revolution: int | None = None, method: str = "sdirk2",
-                          n_newton: int = DEFAULT_NEWTON) -> BenchResult:
+                          newton_tol: float | None = None) -> BenchResult:
     """Simulate the steady flow bench and average over whole shaft revolutions.
 
     Args:
@@ -96,7 +95,7 @@ def simulate_steady_bench(E0, P_line, omega, params: Params, *, dt: float = DEFA
       settle_revolutions: revolutions run first and discarded (static).
       steps_per_revolution: integration steps per revolution (static); required when
         ``omega`` is traced (inside `jit` or `vmap`), e.g. ``ceil(2 pi / (min omega dt))``.
-      method, n_newton: integration scheme, as in `simulate`.
+      method, newton_tol: integration scheme and Newton tolerance, as in `simulate`.
 
     Returns:
       A `BenchResult`; compare ``flow`` with ``delivered_flow(eccentricity, pressure, omega)``.
@@ -136,7 +135,7 @@ def simulate_steady_bench(E0, P_line, omega, params: Params, *, dt: float = DEFA
     inputs = PiecewiseLinearInputs.open_loop(t, E0, F_c, omega)
     s0 = jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype=dtype),
                                 bench_initial_state(E0, P_line, omega, p))
-    traj = simulate(inputs, p, method=method, n_newton=n_newton, n_substeps=1, initial_state=s0)
+    traj = simulate(inputs, p, method=method, newton_tol=newton_tol, n_substeps=1, initial_state=s0)
 
     k0 = n * settle_revolutions
     s = jax.tree_util.tree_map(lambda a: a[k0:], traj.state)

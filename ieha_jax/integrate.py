@@ -16,27 +16,48 @@ The IEHA equations are stiff in three places (nominal parameters of MODEL.md):
   B = 1e12 (the incompressible limit) these rates grow by a factor ~600.
 
 An explicit step at dt = 1e-5 s is unstable on every one of them. The stiff rates
-touch E, dE, phi, Y, dY and P_v, i.e. every state but z, so the implicit part is the
-whole state vector (7 x 7): the schemes solve their stage equations with the exact
-Jacobian df/dy of the full vector field (`jax.linearize` + `jax.vmap`). The inputs
-(X, F_c, omega, theta, Y_ref) are known functions of time and enter explicitly.
+touch E, dE, phi, Y, dY and P_v (and z in closed loop, through the PI law), so every
+state is treated implicitly: each stage equation Y = base + gamma h f(t_i, Y) is
+solved for the whole state. The inputs (X, F_c, omega, theta, Y_ref) are known
+functions of time and enter explicitly.
+
+The stage equations are solved with their structure (`stage_solve`):
+
+* the kinematic rows E' = dE and Y' = dY are linear, so E = base_E + gamma h dE and
+  Y = base_Y + gamma h dY are substituted and Newton runs on the other states only:
+  (dE, phi, dY, P_v) in open loop, plus z in closed loop (in open loop z' = 0, z is
+  carried unchanged). The 4 x 4 (5 x 5) Newton matrix I - gamma h dG/dv, v the
+  unknowns, comes from `jax.linearize` and is factorised by Gaussian elimination
+  written out over its scalar entries (no pivoting: the matrix is I plus gamma h times
+  a damping-dominated Jacobian, its pivots stay >= 1 at the nominal parameters), which
+  XLA fuses into a few kernels instead of a LAPACK call per solve;
+* one Newton matrix per step, formed at the first stage's predictor, serves every
+  stage (SDIRK stages share gamma); the iterations are chord iterations run to a
+  tolerance (`newton_tol`, on the scaled states) in a `lax.while_loop`, and the
+  matrix is formed afresh at the iterate whenever an iteration contracts by less
+  than `REFRESH_RATE` (the orifice choking when the valve opens): Newton is then
+  converged at every stage, not just iterated a fixed number of times;
+* predictors: the first stage starts from y + c_1 h k, with k = f(t, y) carried from
+  the previous step (the last stage's rate: the schemes are stiffly accurate), the
+  next stages from the previous stage extrapolated with its rate. Measured on the
+  seed's Fig. 5 scenario at dt = 1e-5: ~2.7 chord iterations a stage (5-7 at the valve
+  steps' first instants, up to ~20 while the orifice chokes).
 
 Schemes
 -------
 * ``"sdirk2"`` (default): Alexander's (1977) two-stage SDIRK method, order 2,
-  L-stable and stiffly accurate, gamma = 1 - 1/sqrt(2). Each stage
-  Y_i = y + h sum_j a_ij f(t + c_j h, Y_j) is solved by ``n_newton`` = 5 Newton
-  iterations: four with the matrix I - gamma h J formed at the stage's predictor
-  (chord iterations), then one with the exact Jacobian at the iterate. Fully implicit stages matter here: linearly implicit
-  (Rosenbrock) schemes take one linearisation per step, and across the choking of
-  the orifice (a square root near zero) that linearisation is so poor that they
-  drift onto a wrong trajectory (measured: ROS2 errs by 0.5-1.5 % of range at
-  dt = 1e-5 on valve steps and on the seed's Fig. 5 scenario, RODAS4 by up to 70 %
-  on valve steps); SDIRK2 with Newton stays within 0.05 % (benchmarks README).
-* ``"sdirk3"``: Alexander's three-stage SDIRK, order 3, same construction.
+  L-stable and stiffly accurate, gamma = 1 - 1/sqrt(2). Fully implicit stages matter
+  here: linearly implicit (Rosenbrock) schemes take one linearisation per step, and
+  across the choking of the orifice (a square root near zero) that linearisation is
+  so poor that they drift onto a wrong trajectory (measured: ROS2 errs by 0.5-1.5 %
+  of range at dt = 1e-5 on valve steps and on the seed's Fig. 5 scenario, RODAS4 by
+  up to 70 % on valve steps); SDIRK2 with converged Newton stays within 0.013 %.
+* ``"sdirk3"``: Alexander's three-stage SDIRK, order 3, same construction (stage
+  order 1: at the valve steps it is no more accurate than sdirk2).
 * ``"ros2"``: the two-stage Rosenbrock W-method of Verwer et al. (1999),
-  gamma = 1 + 1/sqrt(2); one Jacobian a step, cheaper and less accurate.
-* ``"euler"``: implicit Euler with Newton (order 1), for convergence studies.
+  gamma = 1 + 1/sqrt(2); one 7 x 7 Jacobian a step, for comparison.
+* ``"euler"``: implicit Euler with the same Newton solver (order 1), for
+  convergence studies.
 
 Stability: for y' = lambda y all four are L-stable, R(z) -> 0 as z -> -inf, so the
 fast modes are damped in one step whatever h*lambda is, instead of ringing (the
@@ -44,18 +65,17 @@ trapezoidal rule would ring with |R| -> 1). Stiff accuracy (the step's result is
 the last stage, which satisfies the stage equation) keeps the fast, quasi-static
 variables (phi on the valve's slow manifold) consistent with the slow ones.
 
-Differentiation: no derivative flows through the chord iterations; it flows only
-through the last Newton step, whose matrix is held out of the derivative
-(`jax.lax.stop_gradient`). That step's derivative is the implicit function
-theorem's, dY = (I - gamma h J)^-1 (d base + gamma h df), so `grad` and `jacfwd`
-need no second derivatives of f and cost a small multiple of a forward run. It
-equals the derivative of the discrete map to the extent that Newton converged:
-with 5 iterations, within a few 1e-6 relative of central finite differences on
-a 20,000-step run (measured; 3 iterations gave 2e-4, hence 5).
+Differentiation: each stage solve is a `jax.lax.custom_root`, so no derivative flows
+through the iterations; the stage's derivative is the implicit function theorem's,
+dv = (I - gamma h dG/dv)^-1 (d base + gamma h df), with the exact Jacobian at the
+converged stage value. It is the derivative of the discrete scheme (to the Newton
+tolerance: 1e-10 on the scaled states in float64), needs no second derivatives of f,
+works in forward (`jvp`, `jacfwd`) and reverse (`grad`) mode, and costs a small
+multiple of a forward run.
 
 The states are scaled to order one before the step (`STATE_SCALES`): the scaling
-does not change the schemes' results in exact arithmetic but keeps the 7 x 7
-factorisation well conditioned in float32.
+does not change the schemes' results in exact arithmetic but keeps the elimination
+well conditioned in float32.
 """
 
 from __future__ import annotations
@@ -65,10 +85,23 @@ from typing import Callable
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax.scipy.linalg import lu_factor, lu_solve
 
 STATE_SCALES = (5e-4, 0.5, 1e5, 0.1, 0.1, 1e6, 0.1)
 """Typical magnitudes of (E [m], dE [m/s], phi [Pa], Y [m], dY [m/s], P_v [Pa], z [m s])."""
+
+KINEMATIC = ((0, 1), (3, 4))
+"""Pairs (i, j) of state indices with y_i' = y_j exactly: E' = dE, Y' = dY (MODEL.md section 3)."""
+IMPLICIT_OPEN_LOOP = (1, 2, 4, 5)
+"""Newton unknowns in open loop: dE, phi, dY, P_v (z' = 0)."""
+IMPLICIT_CLOSED_LOOP = (1, 2, 4, 5, 6)
+"""Newton unknowns in closed loop: dE, phi, dY, P_v, z."""
+
+MAX_NEWTON = 100
+"""Chord iterations a stage may take before it is reported as not converged."""
+REFRESH_RATE = 0.5
+"""The Newton matrix is formed afresh when an iteration shrinks the step by less than this."""
 
 _G2 = 1.0 - 1.0 / math.sqrt(2.0)
 _G3 = 0.435866521508459
@@ -81,80 +114,242 @@ SDIRK_TABLEAUS = {
            (-(6 * _G3**2 - 16 * _G3 + 1) / 4.0, (6 * _G3**2 - 20 * _G3 + 5) / 4.0, _G3)),
         c=(_G3, (1.0 + _G3) / 2.0, 1.0), gamma=_G3),
     "euler": dict(a=((1.0,),), c=(1.0,), gamma=1.0),
+    # Kennedy & Carpenter (2003), ESDIRK4(3)6L[2]SA: order 4, stage order 2, L-stable,
+    # stiffly accurate; the first stage is explicit, f(t, y), which is the previous
+    # step's last rate (the k the step is given). Rows: the implicit stages 2..6.
+    "esdirk4": dict(
+        a=((1 / 4, 1 / 4),
+           (8611 / 62500, -1743 / 31250, 1 / 4),
+           (5012029 / 34652500, -654441 / 2922500, 174375 / 388108, 1 / 4),
+           (15267082809 / 155376265600, -71443401 / 120774400, 730878875 / 902184768,
+            2285395 / 8070912, 1 / 4),
+           (82889 / 524892, 0.0, 15625 / 83664, 69875 / 102672, -2260 / 8211, 1 / 4)),
+        c=(1 / 2, 83 / 250, 31 / 50, 17 / 20, 1.0), gamma=1 / 4, explicit_first=True),
+    # Kvaerno (2004), the 4/3 ESDIRK: order 4, L-stable, stiffly accurate, 4 implicit stages.
+    "kvaerno4": dict(
+        a=((0.5728160625, 0.5728160625),
+           (0.16723546204189954, -0.14294653686128728, 0.5728160625),
+           (0.26260329027397794, -0.3119043274147849, 0.4764849746408077, 0.5728160625),
+           (0.1972165483210286, 0.1768437839066134, 0.8154421814035516, -0.762318576131193, 0.5728160625)),
+        c=(1.145632125, 0.5971049876806123, 1.0000000000000007, 1.0000000000000004), gamma=0.5728160625, explicit_first=True),
+    # Kvaerno (2004), the 5/4 ESDIRK: order 5, L-stable, stiffly accurate, 6 implicit stages.
+    "kvaerno5": dict(
+        a=((0.26, 0.26),
+           (0.13, 0.8403332099679081, 0.26),
+           (0.22371961478320504, 0.476755323197997, -0.06470895363112615, 0.26),
+           (0.16648564323248322, 0.1045001884159172, 0.03631482272098715, -0.13090704451073998, 0.26),
+           (0.13855640231268224, 0.0, -0.04245337201752043, 0.02446657898003141, 0.6194303907248068, 0.26),
+           (0.13659751177640292, 0.0, -0.05496908796538376, -0.04118626728321046, 0.629933048990164, 0.06962479448202728, 0.26)),
+        c=(0.52, 1.230333209967908, 0.8957659843500759, 0.43639360985864756, 1.0, 1.0), gamma=0.26, explicit_first=True),
 }
 GAMMA_ROS2 = 1.0 + 1.0 / math.sqrt(2.0)
-METHODS = ("sdirk2", "sdirk3", "ros2", "euler")
-ORDER = {"sdirk2": 2, "sdirk3": 3, "ros2": 2, "euler": 1}
-DEFAULT_NEWTON = 5
+METHODS = ("sdirk2", "sdirk3", "esdirk4", "kvaerno4", "kvaerno5", "ros2", "euler")
+ORDER = {"sdirk2": 2, "sdirk3": 3, "esdirk4": 4, "kvaerno4": 4, "kvaerno5": 5, "ros2": 2, "euler": 1}
 
 
-def _jacobian(f, y):
-    """f(y) and the exact Jacobian df/dy (n x n) from one linearisation."""
-    ydot, f_lin = jax.linearize(f, y)
-    eye = jnp.eye(y.shape[-1], dtype=y.dtype)
-    return ydot, jax.vmap(f_lin, out_axes=1)(eye)
+def newton_tol(dtype) -> float:
+    """Default Newton tolerance on the scaled states: 1e-10 in float64, 1e-5 in float32."""
+    return 1e-10 if jnp.finfo(dtype).bits > 32 else 1e-5
 
 
-def _newton_matrix(f, y, gh, *, differentiate=False):
-    """LU of I - gh J at y, held out of the derivative unless asked; also f(y)."""
-    fy, J = _jacobian(f, y)
-    if not differentiate:
-        J = jax.lax.stop_gradient(J)
-    W = jnp.eye(y.shape[-1], dtype=y.dtype) - gh * J
-    return fy, lu_factor(W)
+# --- small dense linear algebra, written over scalars ----------------------------------
+
+def _lu_factor_unrolled(W):
+    """In-place LU (Doolittle, no pivoting) of an n x n nested list of scalars.
+
+    Returns the factors in one nested list: the multipliers below the diagonal, U above
+    it, and 1 / U_kk on it (so that a solve needs no division)."""
+    n = len(W)
+    M = [list(row) for row in W]
+    for k in range(n):
+        inv = 1.0 / M[k][k]
+        M[k][k] = inv
+        for i in range(k + 1, n):
+            l = M[i][k] * inv
+            M[i][k] = l
+            for j in range(k + 1, n):
+                M[i][j] = M[i][j] - l * M[k][j]
+    return M
 
 
-def sdirk_step(y, f_at: Callable, h, *, tableau, n_newton: int = DEFAULT_NEWTON):
-    """One SDIRK step for y' = f(t, y); ``f_at(tau)`` returns y -> f(t + tau, y).
+def _lu_solve_unrolled(M, b):
+    """Solve with the factors of `_lu_factor_unrolled`; ``b`` is a list of n arrays
+    (scalars, or any batch of right-hand sides)."""
+    n = len(b)
+    r = list(b)
+    for k in range(n):
+        for i in range(k + 1, n):
+            r[i] = r[i] - M[i][k] * r[k]
+    x = [None] * n
+    for i in reversed(range(n)):
+        s = r[i]
+        for j in range(i + 1, n):
+            s = s - M[i][j] * x[j]
+        x[i] = s * M[i][i]
+    return x
 
-    Stage i solves G(Y) = Y - base_i - gamma h f(t + c_i h, Y) = 0 with
-    base_i = y + h sum_{j<i} a_ij k_j, by Newton from the previous stage's value
-    (y for the first stage; an explicit predictor such as y + h k_{i-1} overshoots
-    on the stiff components); the step returns the last stage.
+
+def _to_array(M):
+    return jnp.stack([jnp.stack(row) for row in M])
+
+
+def _to_lists(A):
+    n = A.shape[0]
+    return [[A[i, j] for j in range(n)] for i in range(n)]
+
+
+def _matrix(linear_fn, n, dtype):
+    """The n x n matrix of a linear map R^n -> R^n (as nested lists of scalars)."""
+    A = jax.vmap(linear_fn, out_axes=1)(jnp.eye(n, dtype=dtype))
+    return _to_lists(A)
+
+
+def _factor_at(g, v):
+    """LU factors (as an n x n array) of the Jacobian of g at v."""
+    n = v.shape[0]
+    _, lin = jax.linearize(g, v)
+    return _to_array(_lu_factor_unrolled(_matrix(lin, n, v.dtype)))
+
+
+def _solve_factored(LU, r):
+    n = r.shape[0]
+    return jnp.stack(_lu_solve_unrolled(_to_lists(LU), [r[i] for i in range(n)]))
+
+
+# --- one stage ------------------------------------------------------------------------
+
+def stage_solve(G, v0, LU=None, *, tol: float, max_iter: int = MAX_NEWTON):
+    """Solve G(v) = 0 by chord Newton from ``v0``; differentiable by the implicit function theorem.
+
+    ``LU`` is the factorised Newton matrix to start with (formed at ``v0`` when None);
+    it is formed afresh at the iterate when an iteration contracts by less than
+    `REFRESH_RATE`. Returns ``(v, LU, iterations, converged)``; only ``v`` carries
+    derivatives (`jax.lax.custom_root`: dv = -(dG/dv)^-1 dG/dparams at the root).
+    """
+    def solve(g, v_start):
+        dtype = v_start.dtype
+        lu0 = _factor_at(g, v_start) if LU is None else LU
+
+        def body(carry):
+            v, lu, k, dn, _ = carry
+            dv = _solve_factored(lu, g(v))
+            d = jnp.max(jnp.abs(dv))
+            v = v - dv
+            # Poor contraction: the matrix no longer describes G here (the orifice chokes).
+            lu = jax.lax.cond((d > REFRESH_RATE * dn) & (d > tol), lambda: _factor_at(g, v), lambda: lu)
+            return v, lu, k + 1.0, d, d <= tol
+
+        def cond(carry):
+            _, _, k, _, done = carry
+            return (~done) & (k < max_iter)
+
+        init = (v_start, lu0, jnp.zeros((), dtype), jnp.asarray(jnp.inf, dtype), jnp.asarray(False))
+        v, lu, k, _, done = jax.lax.while_loop(cond, body, init)
+        # Counters as floats: custom_root gives its auxiliary outputs float tangents.
+        return v, (lu, k, done.astype(dtype))
+
+    def tangent_solve(lin, b):
+        n = b.shape[0]
+        return jnp.stack(_lu_solve_unrolled(_lu_factor_unrolled(_matrix(lin, n, b.dtype)),
+                                            [b[i] for i in range(n)]))
+
+    v, (LU, k, done) = jax.lax.custom_root(G, v0, solve, tangent_solve, has_aux=True)
+    return v, jax.lax.stop_gradient(LU), jax.lax.stop_gradient(k), jax.lax.stop_gradient(done)
+
+
+# --- steps ----------------------------------------------------------------------------
+
+def sdirk_step(y, f_at: Callable, h, *, k_prev, tableau, implicit=IMPLICIT_OPEN_LOOP,
+               kinematic=KINEMATIC, tol: float | None = None, max_iter: int = MAX_NEWTON):
+    """One SDIRK step for y' = f(t, y) on scaled states; ``f_at(tau)`` returns y -> f(t + tau, y).
+
+    Stage i solves Y_i = base_i + gamma h f(t + c_i h, Y_i), base_i = y + h sum_{j<i}
+    a_ij k_j, for the ``implicit`` components, the ``kinematic`` ones (y_i' = s_j/s_i
+    y_j in scaled units) substituted and the others (rate identically zero) carried.
+    ``k_prev`` = f(t, y) (the previous step's last rate) makes the first predictor.
+
+    Returns ``(y_new, k_new, iterations, converged)``: k_new = f(t + h, y_new), the
+    total chord iterations of the step, and 1.0 when every stage met the tolerance.
     """
     a, c, gamma = tableau["a"], tableau["c"], tableau["gamma"]
     gh = gamma * h
-    ks = []
-    Y = y
-    for i in range(len(c)):
-        fi = f_at(c[i] * h)
-        base = y + h * sum(aij * kj for aij, kj in zip(a[i][:-1], ks)) if ks else y
-        # Chord iterations with the matrix at the predictor; no derivative flows
-        # through them (Y is cut below).
-        fY, lu = _newton_matrix(fi, Y, gh)
-        for it in range(n_newton - 1):
-            if it:
-                fY = fi(Y)
-            Y = Y - lu_solve(lu, Y - base - gh * fY)
-        # A last Newton step with the exact Jacobian at the iterate: it sharpens the
-        # solution (quadratic convergence) and carries the derivative, which is the
-        # implicit function theorem's dY = (I - gh J)^-1 (d base + gh df).
-        Y = jax.lax.stop_gradient(Y)
-        fY, lu = _newton_matrix(fi, Y, gh)
-        Y = Y - lu_solve(lu, Y - base - gh * fY)
-        ks.append((Y - base) / gh)
-    return Y
+    tol = newton_tol(y.dtype) if tol is None else tol
+    n_state, n = y.shape[0], len(implicit)
+    dtype = y.dtype
+    idx = jnp.asarray(implicit)
+    # Y = keep * base + place @ v: the unknowns in their slots, the kinematic rows
+    # y_i = base_i + gamma h (s_j / s_i) y_j (scaled units), the other rows carried.
+    keep = np.ones(n_state)
+    place = np.zeros((n_state, n))
+    for m, i in enumerate(implicit):
+        keep[i] = 0.0
+        place[i, m] = 1.0
+    kin_rows = np.zeros((n_state, n))
+    for i, j in kinematic:
+        kin_rows[i, list(implicit).index(j)] = STATE_SCALES[j] / STATE_SCALES[i]
+    keep = jnp.asarray(keep, dtype)
+    place = jnp.asarray(place, dtype) + gh * jnp.asarray(kin_rows, dtype)
+    # An explicit first stage (ESDIRK) is y itself, its rate the given k = f(t, y).
+    ks = [k_prev] if tableau.get("explicit_first") else []
+    Ys, c_last = y, 0.0
+    LU, iters, converged = None, 0.0, 1.0
+    for s in range(len(c)):
+        fi = f_at(c[s] * h)
+        base = y
+        for j, kj in enumerate(ks):
+            if a[s][j] != 0.0:
+                base = base + (h * a[s][j]) * kj
+        # Predictor: the last stage (y at first) extrapolated with its rate.
+        k_last = ks[-1] if ks else k_prev
+        v0 = (Ys + (c[s] - c_last) * h * k_last)[idx]
+
+        def assemble(v, base=base):
+            return keep * base + jnp.sum(place * v[None, :], axis=1)
+
+        base_v = base[idx]
+
+        def G(v, fi=fi, assemble=assemble, base_v=base_v):
+            return v - base_v - gh * fi(assemble(v))[idx]
+
+        v, LU, k, ok = stage_solve(G, v0, LU, tol=tol, max_iter=max_iter)
+        iters, converged = iters + k, converged * ok
+        Ys, c_last = assemble(v), c[s]
+        ks.append((Ys - base) / gh)
+    return Ys, ks[-1], iters, converged
 
 
-def ros2_step(y, f_at: Callable, h):
+def ros2_step(y, f_at: Callable, h, *, k_prev=None):
     """One ROS2 step (Verwer et al. 1999), order 2 for any Jacobian approximation:
 
         (I - gamma h J) k1 = f(t, y)
         (I - gamma h J) k2 = f(t + h, y + h k1) - 2 k1
         y_new = y + h (3/2 k1 + 1/2 k2)
+
+    Returns ``(y_new, f(t, y), 0, 1)`` in the shape of `sdirk_step`'s result.
     """
     # The matrix is part of the scheme's result here, so it is differentiated.
-    fy, lu = _newton_matrix(f_at(0.0), y, GAMMA_ROS2 * h, differentiate=True)
+    f0 = f_at(0.0)
+    fy, f_lin = jax.linearize(f0, y)
+    J = jax.vmap(f_lin, out_axes=1)(jnp.eye(y.shape[-1], dtype=y.dtype))
+    lu = lu_factor(jnp.eye(y.shape[-1], dtype=y.dtype) - GAMMA_ROS2 * h * J)
     k1 = lu_solve(lu, fy)
     k2 = lu_solve(lu, f_at(h)(y + h * k1) - 2.0 * k1)
-    return y + h * (1.5 * k1 + 0.5 * k2)
+    one = jnp.ones((), y.dtype)
+    return y + h * (1.5 * k1 + 0.5 * k2), fy, 0.0 * one, one
 
 
-def get_stepper(method: str, *, n_newton: int = DEFAULT_NEWTON):
-    """The step function ``(y, f_at, h) -> y_new`` of a method name."""
+def get_stepper(method: str, *, closed_loop: bool = False, tol: float | None = None,
+                max_iter: int = MAX_NEWTON):
+    """The step function ``(y, k, f_at, h) -> (y_new, k_new, iterations, converged)`` of a method.
+
+    ``k`` is f(t, y) (`sdirk_step`'s predictor); ``closed_loop`` adds z to the Newton
+    unknowns.
+    """
     if method == "ros2":
-        return ros2_step
+        return lambda y, k, f_at, h: ros2_step(y, f_at, h, k_prev=k)
     if method in SDIRK_TABLEAUS:
         tab = SDIRK_TABLEAUS[method]
-        return lambda y, f_at, h: sdirk_step(y, f_at, h, tableau=tab, n_newton=n_newton)
+        implicit = IMPLICIT_CLOSED_LOOP if closed_loop else IMPLICIT_OPEN_LOOP
+        return lambda y, k, f_at, h: sdirk_step(y, f_at, h, k_prev=k, tableau=tab, implicit=implicit,
+                                                tol=tol, max_iter=max_iter)
     raise ValueError(f"unknown integration method {method!r}; choose one of {METHODS}")

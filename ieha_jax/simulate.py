@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .dynamics import rest_state, state_rates, valve_command
-from .integrate import DEFAULT_NEWTON, STATE_SCALES, get_stepper
+from .integrate import MAX_NEWTON, STATE_SCALES, get_stepper
 from .pump import delivered_flow
 from .types import InputValues, Params, State
 from .valve import valve_flow, valve_opening
@@ -57,6 +57,10 @@ class Trajectory:
     """Payload jerk Y''' = d(ddY)/dt along the trajectory, by `jax.jvp` [m/s^3]."""
     finite: Any
     """True when every value stayed finite."""
+    converged: Any
+    """True when every implicit stage met the Newton tolerance (`ieha_jax.integrate`)."""
+    newton_iterations: Any
+    """Chord iterations over the whole run (the integrator's work)."""
 
     def check_finite(self) -> "Trajectory":
         """Raise ``FloatingPointError`` when the simulation produced NaN or inf (outside `jit`)."""
@@ -85,7 +89,8 @@ def substeps_for(t, dt: float) -> int:
     return max(1, math.ceil(h / dt - 1e-9))
 
 
-def simulate(inputs, params: Params, *, dt: float = DEFAULT_DT, method: str = "sdirk2", n_newton: int = DEFAULT_NEWTON,
+def simulate(inputs, params: Params, *, dt: float = DEFAULT_DT, method: str = "sdirk2",
+             newton_tol: float | None = None, max_newton: int = MAX_NEWTON,
              anti_windup: bool = False, record_every: int = 1, n_substeps: int | None = None,
              initial_state: State | None = None, checkpoint: bool = False) -> Trajectory:
     """Simulate the IEHA over the input signal's time grid.
@@ -98,7 +103,10 @@ def simulate(inputs, params: Params, *, dt: float = DEFAULT_DT, method: str = "s
       dt: maximal integration step [s] (static).
       method: ``"sdirk2"`` (default, order 2), ``"sdirk3"``, ``"ros2"`` or ``"euler"``
         (see `ieha_jax.integrate`); static.
-      n_newton: Newton iterations per implicit stage (static).
+      newton_tol: Newton tolerance on the scaled states (static; default 1e-10 in
+        float64, 1e-5 in float32).
+      max_newton: chord iterations a stage may take (static); a stage that needs more
+        leaves ``converged`` False.
       anti_windup: back-calculation anti-windup of the PI integrator (closed loop only).
       record_every: record every k-th sample only (long runs); the number of segments
         must be a multiple of it.
@@ -117,8 +125,8 @@ def simulate(inputs, params: Params, *, dt: float = DEFAULT_DT, method: str = "s
       ...                                     omega=3000 * RPM)
       >>> traj = simulate(u, Params())
     """
-    step = get_stepper(method, n_newton=n_newton)
     closed_loop = bool(inputs.closed_loop)
+    step = get_stepper(method, closed_loop=closed_loop, tol=newton_tol, max_iter=max_newton)
     if n_substeps is None:
         n_substeps = substeps_for(inputs.t, dt)
     n_substeps = int(n_substeps)
@@ -144,20 +152,22 @@ def simulate(inputs, params: Params, *, dt: float = DEFAULT_DT, method: str = "s
             return rates.to_array() / scales
         return f
 
-    def segment(y, seg):
+    def segment(carry, seg):
         h = seg["h"] / n_substeps
 
-        def sub(y, j):
+        def sub(carry, j):
+            y, k, iters, ok = carry
             tau = j * h
-            return step(y, lambda dtau: scaled_field(seg, tau + dtau), h), None
+            y, k, n_it, conv = step(y, k, lambda dtau: scaled_field(seg, tau + dtau), h)
+            return (y, k, iters + n_it, ok * conv), None
 
-        y, _ = jax.lax.scan(sub, y, jnp.arange(n_substeps, dtype=dtype))
-        return y
+        carry, _ = jax.lax.scan(sub, carry, jnp.arange(n_substeps, dtype=dtype))
+        return carry
 
-    def block(y, segs):
+    def block(carry, segs):
         # record_every segments, then record the state once.
-        y, _ = jax.lax.scan(lambda c, s: (segment(c, s), None), y, segs)
-        return y, y
+        carry, _ = jax.lax.scan(lambda c, s: (segment(c, s), None), carry, segs)
+        return carry, carry[0]
 
     if checkpoint:
         block = jax.checkpoint(block)
@@ -165,17 +175,22 @@ def simulate(inputs, params: Params, *, dt: float = DEFAULT_DT, method: str = "s
     segs = inputs.segments()
     segs = jax.tree_util.tree_map(
         lambda a: a.reshape((n_seg // record_every, record_every) + a.shape[1:]), segs)
-    _, ys = jax.lax.scan(block, y0, segs)
+    # The carry: the state, its rate (the first stage's predictor), and the Newton counters.
+    seg0 = jax.tree_util.tree_map(lambda a: a[0], inputs.segments())
+    k0 = scaled_field(seg0, jnp.zeros((), dtype))(y0)
+    zero = jnp.zeros((), dtype)
+    (_, _, iters, ok), ys = jax.lax.scan(block, (y0, k0, zero, zero + 1.0), segs)
     ys = jnp.concatenate([y0[None], ys], axis=0) * scales
     idx = slice(None, None, record_every)
     u_rec = jax.tree_util.tree_map(lambda a: a[idx], u_samples)
     du_rec = jax.tree_util.tree_map(lambda a: a[idx], inputs.rates_at_samples())
     return _outputs(inputs.t[idx], State.from_array(ys), u_rec, du_rec, params,
-                    closed_loop=closed_loop, anti_windup=anti_windup)
+                    closed_loop=closed_loop, anti_windup=anti_windup, converged=ok > 0.5,
+                    newton_iterations=jax.lax.stop_gradient(iters))
 
 
 def _outputs(t, states: State, u: InputValues, du: InputValues, params: Params, *,
-             closed_loop: bool, anti_windup: bool) -> Trajectory:
+             closed_loop: bool, anti_windup: bool, converged, newton_iterations) -> Trajectory:
     def at_sample(s, ui, dui):
         rates_fn = lambda s_, u_: state_rates(s_, u_, params, closed_loop=closed_loop,  # noqa: E731
                                               anti_windup=anti_windup)
@@ -195,4 +210,5 @@ def _outputs(t, states: State, u: InputValues, du: InputValues, params: Params, 
     out = jax.vmap(at_sample)(states, u, du)
     leaves = jax.tree_util.tree_leaves((states, out))
     finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(a)) for a in leaves]))
-    return Trajectory(t=t, state=states, inputs=u, finite=finite, **out)
+    return Trajectory(t=t, state=states, inputs=u, finite=finite, converged=converged,
+                      newton_iterations=newton_iterations, **out)

@@ -24,7 +24,7 @@ from reference_numpy import NumpyIEHA, constant_speed
 OMEGA = 3000.0 * RPM
 """Nominal shaft speed, seed Table 1 [rad/s]."""
 
-_SIM = jax.jit(simulate, static_argnames=("dt", "method", "n_newton", "anti_windup",
+_SIM = jax.jit(simulate, static_argnames=("dt", "method", "newton_tol", "max_newton", "anti_windup",
                                          "record_every", "n_substeps", "checkpoint"))
 
 

@@ -169,7 +169,8 @@ _ROLES = [
     ("params",),
     ("dt", "h"),
 ]
-_OPTIONS = {"closed_loop", "anti_windup", "method", "n_newton", "tableau", "record_every",
+_OPTIONS = {"closed_loop", "anti_windup", "method", "newton_tol", "max_newton", "tableau", "k_prev",
+            "implicit", "kinematic", "tol", "max_iter", "record_every",
             "n_substeps", "initial_state", "checkpoint", "revolutions", "settle_revolutions",
             "steps_per_revolution", "differentiate"}
 

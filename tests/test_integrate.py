@@ -59,13 +59,15 @@ def _solver(method):
         h = _H / substeps
         y0 = rest_state(_INPUTS.fn(jnp.zeros(())), p).to_array() / scales
 
-        def segment(y, k):
-            def sub(j, y):
-                return step(y, lambda dtau: field_at(k * _H + j * h)(dtau), h)
-            y = jax.lax.fori_loop(0, substeps, sub, y)
-            return y, y
+        def segment(carry, k):
+            def sub(j, carry):
+                y, rate = carry
+                y, rate, _, _ = step(y, rate, lambda dtau: field_at(k * _H + j * h)(dtau), h)
+                return y, rate
+            carry = jax.lax.fori_loop(0, substeps, sub, carry)
+            return carry, carry[0]
 
-        _, ys = jax.lax.scan(segment, y0, jnp.arange(_N, dtype=y0.dtype))
+        _, ys = jax.lax.scan(segment, (y0, field_at(0.0)(0.0)(y0)), jnp.arange(_N, dtype=y0.dtype))
         return jnp.concatenate([y0[None], ys]) * scales
 
     return solve
@@ -73,7 +75,9 @@ def _solver(method):
 
 @pytest.fixture(scope="module")
 def fine():
-    return np.asarray(_solver("sdirk2")(FINE))
+    # The fifth-order scheme at dt = 1.6e-6 s: ~1e-12 of range from the exact solution
+    # (extrapolated from its own errors below), fine enough for the fourth-order ones.
+    return np.asarray(_solver("kvaerno5")(FINE))
 
 
 def _error(states, fine):
@@ -83,19 +87,21 @@ def _error(states, fine):
     return float(np.max(err / np.ptp(fine[:, cols], axis=0)))
 
 
-@pytest.mark.parametrize("method", ["sdirk2", "euler"])
-def test_observed_order(method, fine):
-    """The slope of log(error) over log(dt) when halving dt is the method's order.
+# Allowed deviation of the observed slope from the order. Measured slopes: euler 0.95,
+# sdirk2 2.00 (errors 3.8e-5, 9.5e-6, 2.4e-6 of range), sdirk3 2.86, esdirk4 3.89
+# (4.2e-7, 3.0e-8, 1.9e-9), kvaerno4 3.74, kvaerno5 4.86. At these dt the next term of
+# the error expansion still moves the slope by a few hundredths to a few tenths (more
+# for the higher orders, whose errors reach 1e-9 of range).
+_SLOPE_TOL = {"euler": 0.15, "sdirk2": 0.2, "sdirk3": 0.3, "esdirk4": 0.3, "kvaerno4": 0.4, "kvaerno5": 0.35}
 
-    Measured: sdirk2 2.03 (errors 3.8e-5, 9.4e-6, 2.2e-6 of range), euler 0.95. The
-    asymptotic slope is the order; at these dt the next term of the error expansion
-    (and, for sdirk2, the fine solution's own error, ~1/16 of the finest) still moves it
-    by a few hundredths, so +-0.2 for sdirk2 and +-0.15 for euler.
-    """
+
+@pytest.mark.parametrize("method", sorted(_SLOPE_TOL))
+def test_observed_order(method, fine):
+    """The slope of log(error) over log(dt) when halving dt is the method's order."""
     solve = _solver(method)
     errors = [_error(solve(round(_H / dt)), fine) for dt in DTS]
     slope = np.polyfit(np.log(DTS), np.log(errors), 1)[0]
-    assert abs(slope - ORDER[method]) < (0.2 if ORDER[method] == 2 else 0.15), (slope, errors)
+    assert abs(slope - ORDER[method]) < _SLOPE_TOL[method], (slope, errors)
 
 
 def test_driver_is_simulate():
@@ -119,3 +125,18 @@ def test_methods_listed():
     assert set(ORDER) == set(METHODS)
     with pytest.raises(ValueError, match="unknown integration method"):
         get_stepper("rk4")
+
+
+def test_newton_converges_and_says_so_when_it_cannot():
+    """Every implicit stage of a valve step (the orifice choking included) meets the
+    Newton tolerance, and the trajectory reports it; capped at one chord iteration a
+    stage, the same run reports that it did not converge instead of passing silently."""
+    from scenarios import valve_step_inputs
+
+    u = valve_step_inputs(3e-4, 200.0)
+    ok = run(u, dt=1e-5)
+    assert bool(ok.converged) and bool(ok.finite)
+    steps = (u.t.shape[0] - 1) * 10
+    assert 2.0 <= float(ok.newton_iterations) / steps < 8.0  # ~2.3 a stage: the predictors work
+    capped = run(u, dt=1e-5, max_newton=1)
+    assert not bool(capped.converged)

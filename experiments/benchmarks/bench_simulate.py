@@ -6,11 +6,13 @@ Scenario: the seed's Fig. 5 (X = 0.5 mm sin(2 pi t / 50 ms), F_c = 40 kg g sin(2
 100 ms), 3000 rpm), 0.2 s, dt = 1e-5 s (20,000 steps), output every 0.1 ms.
 
 Printed in one run:
-* compile time and jitted forward time of ieha-jax;
+* compile time and jitted forward time of ieha-jax, with the default scheme (sdirk2,
+  order 2) and the fourth-order one (esdirk4), both at dt = 1e-5;
 * scipy's Radau on the same equations (tests/reference_numpy.py, numpy right-hand
-  side) at the loosest rtol whose error is no larger than ours ("matching accuracy";
-  errors are max |.|/range of Y, P_v and E against Radau at rtol = 1e-10), and the
-  ratio of wall times;
+  side) over a grid of rtol, and for each of our schemes the Radau time at matching
+  accuracy, two ways: interpolated (log-log) to exactly our error, and the loosest
+  grid rtol whose error is no larger than ours (errors are max |.|/range of Y, P_v
+  and E against Radau at rtol = 1e-10); and the ratios of wall times;
 * the cost of `jax.grad` of a scalar loss over the 6 unknowns, and of `jax.jacfwd`,
   in multiples of one forward run;
 * the throughput of `vmap` over 64 parameter sets against 64 single runs.
@@ -38,6 +40,8 @@ from ieha_jax import RPM, UNKNOWN_PARAMS, Params, PiecewiseLinearInputs, simulat
 
 OMEGA = 3000 * RPM
 DT = 1e-5
+METHODS = ("sdirk2", "esdirk4")
+"""The default scheme and the fourth-order one (`ieha_jax.integrate`)."""
 
 
 def best_of(fn, repeats):
@@ -69,33 +73,42 @@ def main(argv=None):
     ref_model = NumpyIEHA(X=lambda tt: np.interp(tt, t, Xf(t)), F_c=lambda tt: np.interp(tt, t, Ff(t)),
                           omega=om, theta=th)
 
-    print("== ieha-jax: Fig. 5 scenario, 0.2 s, dt = 1e-5 s (20,000 SDIRK2 steps) ==", flush=True)
     p0 = Params()
-    fwd = jax.jit(lambda p: simulate(u, p, dt=DT).state)
-    t0 = time.perf_counter()
-    compiled = fwd.lower(p0).compile()
-    compile_s = time.perf_counter() - t0
-    fwd_s, st = best_of(lambda: compiled(p0), reps)
-    ours = {"Y": np.asarray(st.Y), "P_v": np.asarray(st.P_v), "E": np.asarray(st.E)}
-    print(f"compile {compile_s:.2f} s, forward {1e3 * fwd_s:.1f} ms", flush=True)
+    runs = {}
+    for method in METHODS:
+        print(f"== ieha-jax {method}: Fig. 5 scenario, 0.2 s, dt = 1e-5 s (20,000 steps) ==", flush=True)
+        fwd = jax.jit(lambda p, m=method: simulate(u, p, dt=DT, method=m))
+        t0 = time.perf_counter()
+        compiled = fwd.lower(p0).compile()
+        compile_s = time.perf_counter() - t0
+        fwd_s, traj = best_of(lambda: compiled(p0), reps)
+        st = traj.state
+        runs[method] = dict(compile_s=compile_s, fwd_s=fwd_s,
+                            states={"Y": np.asarray(st.Y), "P_v": np.asarray(st.P_v), "E": np.asarray(st.E)},
+                            iters=float(traj.newton_iterations) / 20000, converged=bool(traj.converged))
+        print(f"compile {compile_s:.2f} s, forward {1e3 * fwd_s:.1f} ms, "
+              f"{runs[method]['iters']:.2f} chord iterations a step, converged {bool(traj.converged)}", flush=True)
 
     print("== scipy Radau (numpy right-hand side) ==", flush=True)
     t0 = time.perf_counter()
     sol = ref_model.solve(t, rtol=1e-10, atol_scale=1e-10)
     tight_s = time.perf_counter() - t0
     tight = {"E": sol.y[0], "Y": sol.y[3], "P_v": sol.y[5]}
-    our_err = rel_err(ours, tight)
-    print(f"reference Radau rtol=1e-10: {tight_s:.1f} s; ieha-jax error vs it: {our_err:.2e} of range", flush=True)
+    for method, r in runs.items():
+        r["err"] = rel_err(r["states"], tight)
+        print(f"reference Radau rtol=1e-10: {tight_s:.1f} s; {method} error vs it: {r['err']:.2e} of range",
+              flush=True)
     rows = []
-    for rtol in ([1e-5, 1e-6, 1e-7] if args.quick else [1e-4, 1e-5, 1e-6, 1e-7, 1e-8]):
+    grid = [1e-5, 1e-6, 1e-7] if args.quick else [1e-4, 3e-5, 1e-5, 3e-6, 1e-6, 3e-7, 1e-7, 3e-8, 1e-8]
+    for rtol in grid:
         t0 = time.perf_counter()
         s = ref_model.solve(t, rtol=rtol, atol_scale=rtol)
         el = time.perf_counter() - t0
         err = rel_err({"E": s.y[0], "Y": s.y[3], "P_v": s.y[5]}, tight)
         rows.append((rtol, el, err, s.nfev))
         print(f"  Radau rtol={rtol:.0e}: {el:7.2f} s, {s.nfev:7d} f-evals, error {err:.2e}", flush=True)
-    matching = [r for r in rows if r[2] <= our_err]
-    match = max(matching, key=lambda r: r[0]) if matching else min(rows, key=lambda r: r[2])
+    for r in runs.values():
+        r["match"], r["equal_s"] = matching_radau(rows, r["err"])
 
     print("== derivatives (loss over the 6 unknowns, log-parameters) ==", flush=True)
     x0 = jnp.log(jnp.array([getattr(p0, n) for n in UNKNOWN_PARAMS]))
@@ -127,15 +140,39 @@ def main(argv=None):
     print()
     print("| quantity | ieha-jax | comparator | ratio | target |")
     print("|---|---|---|---|---|")
-    print(f"| forward, Fig. 5 0.2 s | {1e3 * fwd_s:.0f} ms (error {our_err:.1e}) | Radau rtol={match[0]:.0e}: "
-          f"{match[1]:.2f} s (error {match[2]:.1e}) | {match[1] / fwd_s:.0f}x faster | >= 100x |")
-    print(f"| forward vs Radau rtol=1e-10 | {1e3 * fwd_s:.0f} ms | {tight_s:.1f} s | {tight_s / fwd_s:.0f}x | |")
-    print(f"| compile | {compile_s:.1f} s | - | - | < 10 s |")
+    for method, r in runs.items():
+        m = r["match"]
+        print(f"| forward {method}, Fig. 5 0.2 s | {1e3 * r['fwd_s']:.0f} ms (error {r['err']:.1e}) | Radau at "
+              f"equal error (interpolated): {r['equal_s']:.2f} s | {r['equal_s'] / r['fwd_s']:.0f}x faster | >= 100x |")
+        print(f"| forward {method}, Fig. 5 0.2 s | {1e3 * r['fwd_s']:.0f} ms (error {r['err']:.1e}) | loosest "
+              f"Radau no less accurate, rtol={m[0]:.0e}: {m[1]:.2f} s (error {m[2]:.1e}) | {m[1] / r['fwd_s']:.0f}x "
+              f"faster | >= 100x |")
+    d = runs[METHODS[0]]
+    print(f"| forward {METHODS[0]} vs Radau rtol=1e-10 | {1e3 * d['fwd_s']:.0f} ms | {tight_s:.1f} s | "
+          f"{tight_s / d['fwd_s']:.0f}x | |")
+    for method, r in runs.items():
+        print(f"| compile {method} | {r['compile_s']:.1f} s | - | - | < 10 s |")
     print(f"| grad (6 params) | {1e3 * grad_s:.0f} ms | forward {1e3 * loss_s:.0f} ms | {grad_s / loss_s:.1f}x forward | <= 5x |")
     print(f"| jacfwd (6 params) | {1e3 * jac_s:.0f} ms | forward {1e3 * loss_s:.0f} ms | {jac_s / loss_s:.1f}x forward | |")
     print(f"| 64 parameter sets | vmap {vmap_s:.2f} s | 64 single runs {singles_s:.2f} s | "
           f"{singles_s / vmap_s:.2f}x throughput | |")
 
+
+def matching_radau(rows, err):
+    """Radau at matching accuracy for a simulation error ``err``.
+
+    Returns the loosest row (rtol, seconds, error, nfev) whose error is no larger than
+    ``err``, and the Radau time at exactly ``err``, interpolated log-log between the two
+    rows that bracket it (the fairer comparator: the grid row may be more accurate than
+    needed)."""
+    ok = [r for r in rows if r[2] <= err]
+    match = max(ok, key=lambda r: r[0]) if ok else min(rows, key=lambda r: r[2])
+    by_err = sorted(rows, key=lambda r: r[2])
+    for lo, hi in zip(by_err, by_err[1:]):  # lo is more accurate (smaller error)
+        if lo[2] <= err <= hi[2]:
+            w = np.log(hi[2] / err) / np.log(hi[2] / lo[2])
+            return match, float(np.exp(np.log(hi[1]) + w * (np.log(lo[1]) - np.log(hi[1]))))
+    return match, match[1]
 
 if __name__ == "__main__":
     main()
