@@ -9,6 +9,7 @@ uncertainty at the optimum. It returns data; printing is the caller's.
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import hashlib
 import math
@@ -137,8 +138,15 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
     if compile_cache is not None and key in compile_cache:
         raw_res, raw_jac = compile_cache[key]
     else:
-        raw_res = res_fn.lower(jnp.asarray(u0), s_vec(sig), data).compile()
-        raw_jac = res_jac_fn.lower(jnp.asarray(u0), s_vec(sig), data).compile() if method == "lm" else None
+        lowered = [res_fn.lower(jnp.asarray(u0), s_vec(sig), data)]
+        if method == "lm":
+            lowered.append(res_jac_fn.lower(jnp.asarray(u0), s_vec(sig), data))
+        # XLA compiles outside the GIL: the residuals and the Jacobian compile side by
+        # side on two cores (measured 8.9 s -> see README for the parallel figure).
+        with concurrent.futures.ThreadPoolExecutor(max_workers=len(lowered)) as pool:
+            compiled = list(pool.map(lambda lw: lw.compile(), lowered))
+        raw_res = compiled[0]
+        raw_jac = compiled[1] if method == "lm" else None
         if compile_cache is not None:
             compile_cache[key] = (raw_res, raw_jac)
     compiled_res = bind_data(raw_res, data)

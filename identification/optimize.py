@@ -2,8 +2,8 @@
 
 * `levenberg_marquardt` (default): Levenberg-Marquardt with Marquardt's diagonal
   scaling and Nielsen's damping update, on the exact Jacobian of the residuals from
-  forward-mode differentiation through the simulation (`jax.linearize` + `jax.vmap`,
-  i.e. `jax.jacfwd` sharing one primal pass).
+  forward-mode differentiation through the simulation (`jax.jvp` under `jax.vmap`,
+  i.e. `jax.jacfwd` with the residuals from the same pass).
 * `adam`, `lbfgs`: optax's Adam and L-BFGS on the cost 0.5 ||r||^2 (reverse mode).
 
 All return an `OptimResult`; a progress callback receives one `IterationInfo` per
@@ -67,10 +67,12 @@ class Tolerances:
     ftol: float = 1e-12
     gtol: float = 1e-9
     max_iter: int = 60
-    max_step: float = 1.0
-    """Largest change of any fitted coordinate in one step (a factor e for a log-fitted
-    parameter): keeps a weakly determined parameter from being thrown far away, where
-    its log-space gradient vanishes and the search would stall."""
+    max_step: float = 3.0
+    """Largest change of any fitted coordinate in one step (a factor e^3 ~ 20 for a
+    log-fitted parameter): keeps a weakly determined parameter from being thrown far
+    away, where its log-space gradient vanishes and the search would stall. Measured
+    on data/ from the nominal start: 1.0 takes 21 iterations (27 Jacobians), 3.0
+    takes 14 (16), 10 takes 15 (16), all to the same cost."""
 
 
 def make_residual_functions(residuals: Callable):
@@ -78,8 +80,13 @@ def make_residual_functions(residuals: Callable):
     (u, sigma, data); J = dr/du by forward mode sharing one primal pass."""
 
     def value_and_jac(u, s, d):
-        r, lin = jax.linearize(lambda v: residuals(v, s, d), u)
-        J = jax.vmap(lin, out_axes=1)(jnp.eye(u.shape[0], dtype=u.dtype))
+        # One forward-mode pass carrying all len(u) tangents (jvp under vmap: the primal
+        # is computed once, unbatched). `jax.linearize` would instead store the whole
+        # simulation's linearisation points for a second, tangent-only pass: twice the
+        # passes over a long scan and a large memory footprint.
+        f = lambda v: residuals(v, s, d)  # noqa: E731
+        r, J = jax.vmap(lambda e: jax.jvp(f, (u,), (e,)), out_axes=(None, 1))(
+            jnp.eye(u.shape[0], dtype=u.dtype))
         return r, J
 
     return jax.jit(residuals), jax.jit(value_and_jac)

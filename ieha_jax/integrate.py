@@ -54,12 +54,21 @@ Schemes
   up to 70 % on valve steps); SDIRK2 with converged Newton stays within 0.013 %.
 * ``"sdirk3"``: Alexander's three-stage SDIRK, order 3, same construction (stage
   order 1: at the valve steps it is no more accurate than sdirk2).
+* ``"esdirk4"``: Kennedy & Carpenter's (2003) ESDIRK4(3)6L[2]SA, order 4, stage
+  order 2, L-stable, stiffly accurate: an explicit first stage (the carried rate, so
+  free) and five implicit ones. At dt = 1e-5 on the seed's Fig. 5 scenario it errs
+  by 3e-7 of range against sdirk2's 1.2e-4, for about twice the cost; at the valve
+  steps, where the choking orifice is resolved by no scheme at this dt, all schemes
+  err alike (5e-5).
+* ``"kvaerno4"``, ``"kvaerno5"``: Kvaerno's (2004) ESDIRKs of order 4 (four implicit
+  stages) and 5 (six), L-stable and stiffly accurate (stages beyond t + h evaluate
+  the inputs' current segment extrapolated).
 * ``"ros2"``: the two-stage Rosenbrock W-method of Verwer et al. (1999),
   gamma = 1 + 1/sqrt(2); one 7 x 7 Jacobian a step, for comparison.
 * ``"euler"``: implicit Euler with the same Newton solver (order 1), for
   convergence studies.
 
-Stability: for y' = lambda y all four are L-stable, R(z) -> 0 as z -> -inf, so the
+Stability: for y' = lambda y all of them are L-stable, R(z) -> 0 as z -> -inf, so the
 fast modes are damped in one step whatever h*lambda is, instead of ringing (the
 trapezoidal rule would ring with |R| -> 1). Stiff accuracy (the step's result is
 the last stage, which satisfies the stage equation) keeps the fast, quasi-static
