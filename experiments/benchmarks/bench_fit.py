@@ -14,7 +14,8 @@ unknowns in the same fitted coordinates, from the nominal start.
   it runs N Jacobian evaluations (default 1) and its time is extrapolated to the
   number of iterations ieha-jax needed; this is printed as an extrapolation.
 * (b) the same finite-difference least squares on our own jitted forward model, to
-  isolate what exact Jacobians buy.
+  isolate what exact Jacobians buy; it is compared with ieha-jax's LM on the same
+  objective (noise levels fixed, so no noise-estimation rounds), compile times apart.
 """
 
 from __future__ import annotations
@@ -83,8 +84,9 @@ def main(argv=None):
     datasets = load_datasets(files)
 
     print("== ieha-jax: ieha fit data/*.csv (LM, exact Jacobians) ==", flush=True)
+    cache: dict = {}
     t0 = time.perf_counter()
-    res = fit(datasets, progress=lambda s: print("  " + s, flush=True))
+    res = fit(datasets, progress=lambda s: print("  " + s, flush=True), compile_cache=cache)
     total = time.perf_counter() - t0
     print(f"  total {total:.1f} s = compile {res.compile_s:.1f} s + fit {res.fit_s:.1f} s; "
           f"{res.iterations} iterations, {res.n_simulations} residual and {res.n_jacobians} Jacobian "
@@ -95,10 +97,19 @@ def main(argv=None):
     u0 = problem.coords_of({})
     n_lm_iter = max(res.iterations, 1)
 
+    print("== ieha-jax LM on the comparators' objective (noise levels fixed, compiled above) ==", flush=True)
+    t0 = time.perf_counter()
+    res_fixed = fit(datasets, sigma=sigma, compile_cache=cache)
+    time_fixed = time.perf_counter() - t0
+    print(f"  {time_fixed:.1f} s, {res_fixed.iterations} iterations, {res_fixed.n_simulations} residual and "
+          f"{res_fixed.n_jacobians} Jacobian evaluations; cost {res_fixed.cost:.6g}", flush=True)
+
     print("== (b) scipy least_squares, finite-difference Jacobian, our jitted model ==", flush=True)
     res_fn, _ = make_residual_functions(problem.residuals)
     data = problem.measured_data()
+    t0 = time.perf_counter()
     f_b = bind_data(res_fn.lower(jnp.asarray(u0), s_vec, data).compile(), data)
+    compile_b = time.perf_counter() - t0
     count_b = {"n": 0}
 
     def fun_b(u):
@@ -129,13 +140,19 @@ def main(argv=None):
     print()
     print("| method | wall time | iterations | simulations | final cost | ieha-jax faster by |")
     print("|---|---|---|---|---|---|")
-    print(f"| ieha-jax LM, exact Jacobian | {total:.1f} s (compile {res.compile_s:.1f} s) | {res.iterations} | "
-          f"{res.n_simulations} residual + {res.n_jacobians} Jacobian | {res.cost:.6g} | - |")
-    print(f"| (b) scipy LSQ + FD on our jitted model | {time_b:.1f} s | {out_b.njev} Jacobians | {count_b['n']} | "
-          f"{cost_b:.6g} | {time_b / total:.1f}x |")
+    print(f"| `ieha fit` (whole job: compile, LM, noise estimation, uncertainty) | {total:.1f} s (compile "
+          f"{res.compile_s:.1f} s) | {res.iterations} | {res.n_simulations} residual + {res.n_jacobians} Jacobian | "
+          f"{res.cost:.6g} | - |")
+    print(f"| ieha-jax LM, exact Jacobian, noise fixed | {time_fixed:.1f} s (+ compile {res.compile_s:.1f} s) | "
+          f"{res_fixed.iterations} | {res_fixed.n_simulations} residual + {res_fixed.n_jacobians} Jacobian | "
+          f"{res_fixed.cost:.6g} | - |")
+    print(f"| (b) scipy LSQ + FD on our jitted model, noise fixed | {time_b:.1f} s (+ compile {compile_b:.1f} s) | "
+          f"{out_b.njev} Jacobians | {count_b['n']} | {cost_b:.6g} | {time_b / time_fixed:.1f}x "
+          f"(with compile: {(time_b + compile_b) / (time_fixed + res.compile_s):.1f}x) |")
     print(f"| (a) scipy LSQ + FD + numpy/Radau | {extrap_a:.0f} s EXTRAPOLATED ({time_a:.0f} s for {out_a.njev} "
           f"iteration(s)) | {n_lm_iter} assumed | {counter_a['sims']} run | {cost_a:.6g} (not converged) | "
-          f"{extrap_a / total:.0f}x |")
+          f"{extrap_a / total:.0f}x the whole job, {extrap_a / (time_fixed + res.compile_s):.0f}x the LM "
+          f"with compile |")
 
 
 if __name__ == "__main__":
