@@ -37,11 +37,12 @@ The stage equations are solved with their structure (`stage_solve`):
   matrix is formed afresh at the iterate whenever an iteration contracts by less
   than `REFRESH_RATE` (the orifice choking when the valve opens): Newton is then
   converged at every stage, not just iterated a fixed number of times;
-* predictors: the first stage starts from y + c_1 h k, with k = f(t, y) carried from
-  the previous step (the last stage's rate: the schemes are stiffly accurate), the
-  next stages from the previous stage extrapolated with its rate. Measured on the
-  seed's Fig. 5 scenario at dt = 1e-5: ~2.7 chord iterations a stage (5-7 at the valve
-  steps' first instants, up to ~20 while the orifice chokes).
+* predictors: each stage starts from y + h int_0^{c_i} p, p the polynomial (degree
+  <= `PREDICTOR_DEGREE`) through the rates known so far in the step: k = f(t, y),
+  carried from the previous step (its last stage's rate: the schemes are stiffly
+  accurate), and the earlier stages' rates. Measured on the seed's Fig. 5 scenario at
+  dt = 1e-5: ~2.6 chord iterations a stage with sdirk2, ~2.2 with esdirk4 (more at the
+  valve steps' first instants, up to ~40 while the orifice chokes at B = 1e12).
 
 Schemes
 -------
@@ -268,6 +269,25 @@ def stage_solve(G, v0, LU=None, *, tol: float, max_iter: int = MAX_NEWTON):
 
 # --- steps ----------------------------------------------------------------------------
 
+PREDICTOR_DEGREE = 2
+"""Degree of the polynomial through the step's known rates that predicts each stage.
+Measured on the seed's Fig. 5 at dt = 1e-5 (chord iterations a step, sdirk2 /
+esdirk4): degree 0, i.e. the last stage extrapolated with its rate, 5.33 / 12.6;
+degree 1, 5.14 / 11.5; degree 2, 5.14 / 11.2; degree 3, 5.14 / 11.1."""
+
+
+def _predictor_weights(nodes, c, degree):
+    """w_j with y + h sum_j w_j k_j = y + h int_0^c p: p interpolates the rates k_j at
+    the last ``degree + 1`` nodes (times / h) of the step; weights for every node."""
+    sel = list(range(len(nodes)))[-(degree + 1):]
+    x = np.asarray([nodes[i] for i in sel])
+    w = np.zeros(len(nodes))
+    for m, i in enumerate(sel):
+        others = np.delete(x, m)
+        poly = np.poly(others) / np.prod(x[m] - others) if len(others) else np.array([1.0])
+        w[i] = np.polyval(np.polyint(poly), c)
+    return [float(v) for v in w]
+
 def sdirk_step(y, f_at: Callable, h, *, k_prev, tableau, implicit=IMPLICIT_OPEN_LOOP,
                kinematic=KINEMATIC, tol: float | None = None, max_iter: int = MAX_NEWTON):
     """One SDIRK step for y' = f(t, y) on scaled states; ``f_at(tau)`` returns y -> f(t + tau, y).
@@ -300,7 +320,7 @@ def sdirk_step(y, f_at: Callable, h, *, k_prev, tableau, implicit=IMPLICIT_OPEN_
     place = jnp.asarray(place, dtype) + gh * jnp.asarray(kin_rows, dtype)
     # An explicit first stage (ESDIRK) is y itself, its rate the given k = f(t, y).
     ks = [k_prev] if tableau.get("explicit_first") else []
-    Ys, c_last = y, 0.0
+    nodes, rates = [0.0], [k_prev]
     LU, iters, converged = None, 0.0, 1.0
     for s in range(len(c)):
         fi = f_at(c[s] * h)
@@ -308,9 +328,11 @@ def sdirk_step(y, f_at: Callable, h, *, k_prev, tableau, implicit=IMPLICIT_OPEN_
         for j, kj in enumerate(ks):
             if a[s][j] != 0.0:
                 base = base + (h * a[s][j]) * kj
-        # Predictor: the last stage (y at first) extrapolated with its rate.
-        k_last = ks[-1] if ks else k_prev
-        v0 = (Ys + (c[s] - c_last) * h * k_last)[idx]
+        # Predictor: y plus the integral of the rates known so far in the step
+        # (k_prev at its start, then the stages'), interpolated.
+        v0 = y[idx]
+        for w, kj in zip(_predictor_weights(nodes, c[s], PREDICTOR_DEGREE), rates):
+            v0 = v0 + (h * w) * kj[idx]
 
         def assemble(v, base=base):
             return keep * base + jnp.sum(place * v[None, :], axis=1)
@@ -322,8 +344,11 @@ def sdirk_step(y, f_at: Callable, h, *, k_prev, tableau, implicit=IMPLICIT_OPEN_
 
         v, LU, k, ok = stage_solve(G, v0, LU, tol=tol, max_iter=max_iter)
         iters, converged = iters + k, converged * ok
-        Ys, c_last = assemble(v), c[s]
+        Ys = assemble(v)
         ks.append((Ys - base) / gh)
+        if all(abs(c[s] - x) > 1e-9 for x in nodes):
+            nodes.append(c[s])
+            rates.append(ks[-1])
     return Ys, ks[-1], iters, converged
 
 
