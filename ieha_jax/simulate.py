@@ -179,7 +179,13 @@ def simulate(inputs, params: Params, *, dt: float = DEFAULT_DT, method: str = "s
     seg0 = jax.tree_util.tree_map(lambda a: a[0], inputs.segments())
     k0 = scaled_field(seg0, jnp.zeros((), dtype))(y0)
     zero = jnp.zeros((), dtype)
-    (_, _, iters, ok), ys = jax.lax.scan(block, (y0, k0, zero, zero + 1.0), segs)
+    # The rest state may not depend on the differentiated parameters (a symbolic zero
+    # tangent), while the state inside the scan does: JAX's scan JVP and batching rules
+    # then trace each nested scan body twice to find that out (2^3 traces of the step
+    # for jacfwd). Adding 0 * k0 (k0 depends on every parameter of the vector field)
+    # gives y0 a tangent from the start; the value is unchanged.
+    y_init = y0 + 0.0 * k0
+    (_, _, iters, ok), ys = jax.lax.scan(block, (y_init, k0, zero, zero + 1.0), segs)
     ys = jnp.concatenate([y0[None], ys], axis=0) * scales
     idx = slice(None, None, record_every)
     u_rec = jax.tree_util.tree_map(lambda a: a[idx], u_samples)
