@@ -41,7 +41,7 @@ The stage equations are solved with their structure (`stage_solve`):
   <= `PREDICTOR_DEGREE`) through the rates known so far in the step: k = f(t, y),
   carried from the previous step (its last stage's rate: the schemes are stiffly
   accurate), and the earlier stages' rates. Measured on the seed's Fig. 5 scenario at
-  dt = 1e-5: ~2.6 chord iterations a stage with sdirk2, ~2.2 with esdirk4 (more at the
+  dt = 1e-5: ~2.2 chord iterations a stage with sdirk2, ~1.7 with esdirk4 (more at the
   valve steps' first instants, up to ~40 while the orifice chokes at B = 1e12).
 
 Schemes
@@ -79,7 +79,7 @@ Differentiation: each stage solve is a `jax.lax.custom_root`, so no derivative f
 through the iterations; the stage's derivative is the implicit function theorem's,
 dv = (I - gamma h dG/dv)^-1 (d base + gamma h df), with the exact Jacobian at the
 converged stage value. It is the derivative of the discrete scheme (to the Newton
-tolerance: 1e-10 on the scaled states in float64), needs no second derivatives of f,
+tolerance: 1e-8 on the scaled states in float64), needs no second derivatives of f,
 works in forward (`jvp`, `jacfwd`) and reverse (`grad`) mode, and costs a small
 multiple of a forward run.
 
@@ -158,8 +158,15 @@ ORDER = {"sdirk2": 2, "sdirk3": 3, "esdirk4": 4, "kvaerno4": 4, "kvaerno5": 5, "
 
 
 def newton_tol(dtype) -> float:
-    """Default Newton tolerance on the scaled states: 1e-10 in float64, 1e-5 in float32."""
-    return 1e-10 if jnp.finfo(dtype).bits > 32 else 1e-5
+    """Default Newton tolerance on the scaled states: 1e-8 in float64, 1e-5 in float32.
+
+    The tolerance bounds the last Newton correction; with chord contraction rates of
+    ~0.01-0.1 the stage is then solved to ~1e-9 of each state's scale, far below the
+    schemes' own errors. Measured (Fig. 5, dt = 1e-5): the same trajectory as with
+    1e-10 to the digits shown by the benchmarks, esdirk4 8.4 chord iterations a step
+    instead of 11.2 (~15 % faster); `grad` against central differences 5.8e-7.
+    """
+    return 1e-8 if jnp.finfo(dtype).bits > 32 else 1e-5
 
 
 # --- small dense linear algebra, written over scalars ----------------------------------
@@ -272,7 +279,7 @@ def stage_solve(G, v0, LU=None, *, tol: float, max_iter: int = MAX_NEWTON):
 PREDICTOR_DEGREE = 2
 """Degree of the polynomial through the step's known rates that predicts each stage.
 Measured on the seed's Fig. 5 at dt = 1e-5 (chord iterations a step, sdirk2 /
-esdirk4): degree 0, i.e. the last stage extrapolated with its rate, 5.33 / 12.6;
+esdirk4, Newton tolerance 1e-10): degree 0, i.e. the last stage extrapolated with its rate, 5.33 / 12.6;
 degree 1, 5.14 / 11.5; degree 2, 5.14 / 11.2; degree 3, 5.14 / 11.1."""
 
 

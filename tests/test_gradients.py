@@ -70,9 +70,9 @@ def _derivative(mode):
 
 
 # Relative error per parameter < 1e-5 is the issue's target. The derivative is the
-# implicit-function-theorem derivative of the converged Newton solve; the forward map is
-# the solve after 5 iterations, so the two differ by the residual Newton error
-# (measured at most 1.8e-6 here, F_C; ~4e-6 on a 20,000-step run). The differences themselves
+# implicit-function-theorem derivative at each stage's root; the forward map solves the
+# stages to the Newton tolerance (1e-8 on the scaled states), so the two differ by the
+# residual Newton error (measured at most 5.8e-7 here, omega_c). The differences themselves
 # err by ~(FD_STEP^2) * L''' / L' ~ 1e-10 and by rounding ~1e-16 L / (FD_STEP L') < 1e-9.
 @pytest.mark.slow
 @pytest.mark.parametrize("mode", ["grad", "jacfwd"])

@@ -123,7 +123,7 @@ def test_gradient_matches_central_differences(short_objective, gains):
     h = 1e-4
     fd = np.array([(float(f(x + h * e)) - float(f(x - h * e))) / (2 * h) for e in jnp.eye(2)])
     # The step's derivative is the implicit-function one at the converged stage values
-    # (Newton tolerance 1e-10); central differences err by ~h^2 f''' / 6.
+    # (Newton tolerance 1e-8); central differences err by ~h^2 f''' / 6.
     np.testing.assert_allclose(g_fwd, fd, rtol=1e-4, atol=1e-8 * abs(float(f(x))))
     # Forward and reverse mode compute the same derivative of the same program.
     np.testing.assert_allclose(g_fwd, g_rev, rtol=1e-9, atol=1e-14)

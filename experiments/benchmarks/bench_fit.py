@@ -11,8 +11,9 @@ unknowns in the same fitted coordinates, from the nominal start.
 * (a) what a user without this tool writes: `scipy.optimize.least_squares` with
   finite-difference Jacobians, driving the numpy model (tests/reference_numpy.py)
   solved by `solve_ivp(method="Radau", rtol=1e-7)`. It is far too slow to finish, so
-  it runs N Jacobian evaluations (default 1) and its time is extrapolated to the
-  number of iterations ieha-jax needed; this is printed as an extrapolation.
+  it runs N Jacobian evaluations (default 1) and its time per residual evaluation is
+  extrapolated to the number of residual evaluations that (b), the same algorithm on
+  the same objective, needed; this is printed as an extrapolation.
 * (b) the same finite-difference least squares on our own jitted forward model, to
   isolate what exact Jacobians buy; it is compared with ieha-jax's LM on the same
   objective (noise levels fixed, so no noise-estimation rounds), compile times apart.
@@ -46,9 +47,10 @@ from identification.optimize import bind_data, make_residual_functions  # noqa: 
 def numpy_residuals(problem, datasets, sigma, rtol):
     """The same residual vector with the numpy model and Radau."""
     chans = {c: sigma[c] for c in problem.channels}
-    counter = {"sims": 0}
+    counter = {"sims": 0, "calls": 0}
 
     def fun(u):
+        counter["calls"] += 1
         vals = {n: float(problem.transforms[n].to_value(u[i])) for i, n in enumerate(problem.free)}
         base = {k: float(v) for k, v in problem.base.as_dict().items()}
         p = {**base, **vals}
@@ -95,7 +97,6 @@ def main(argv=None):
     sigma = res.sigma
     s_vec = jnp.asarray([sigma[c] for c in problem.channels])
     u0 = problem.coords_of({})
-    n_lm_iter = max(res.iterations, 1)
 
     print("== ieha-jax LM on the comparators' objective (noise levels fixed, compiled above) ==", flush=True)
     t0 = time.perf_counter()
@@ -130,11 +131,14 @@ def main(argv=None):
     t0 = time.perf_counter()
     out_a = least_squares(fun_a, u0, method="trf", x_scale="jac", max_nfev=args.radau_iterations)
     time_a = time.perf_counter() - t0
-    per_iter_a = time_a / max(out_a.njev, 1)
-    extrap_a = per_iter_a * n_lm_iter
+    # (a) is (b)'s algorithm on the same objective with a slower residual function, so it
+    # would need (b)'s number of residual evaluations: extrapolate with that count.
+    per_eval_a = time_a / max(counter_a["calls"], 1)
+    extrap_a = per_eval_a * count_b["n"]
     cost_a = 0.5 * float(out_a.fun @ out_a.fun)
-    print(f"  ran {out_a.njev} Jacobian evaluation(s) in {time_a:.1f} s ({counter_a['sims']} Radau simulations "
-          f"of the transients); cost after them {cost_a:.6g}; EXTRAPOLATED to {n_lm_iter} iterations: "
+    print(f"  ran {out_a.njev} Jacobian evaluation(s) in {time_a:.1f} s ({counter_a['calls']} residual "
+          f"evaluations, {counter_a['sims']} Radau simulations of the transients); cost after them "
+          f"{cost_a:.6g}; EXTRAPOLATED to the {count_b['n']} residual evaluations (b) needed: "
           f"{extrap_a:.0f} s", flush=True)
 
     print()
@@ -150,7 +154,8 @@ def main(argv=None):
           f"{out_b.njev} Jacobians | {count_b['n']} | {cost_b:.6g} | {time_b / time_fixed:.1f}x "
           f"(with compile: {(time_b + compile_b) / (time_fixed + res.compile_s):.1f}x) |")
     print(f"| (a) scipy LSQ + FD + numpy/Radau | {extrap_a:.0f} s EXTRAPOLATED ({time_a:.0f} s for {out_a.njev} "
-          f"iteration(s)) | {n_lm_iter} assumed | {counter_a['sims']} run | {cost_a:.6g} (not converged) | "
+          f"iteration(s)) | {out_b.njev} Jacobians assumed, as (b) | {count_b['n']} residual evaluations assumed "
+          f"({counter_a['calls']} run) | {cost_a:.6g} (not converged) | "
           f"{extrap_a / total:.0f}x the whole job, {extrap_a / (time_fixed + res.compile_s):.0f}x the LM "
           f"with compile |")
 
