@@ -142,7 +142,8 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
         if method == "lm":
             lowered.append(res_jac_fn.lower(jnp.asarray(u0), s_vec(sig), data))
         # XLA compiles outside the GIL: the residuals and the Jacobian compile side by
-        # side on two cores (measured 8.9 s -> see README for the parallel figure).
+        # side on two cores (measured on data/: 8.9 s one after the other, 7.5 s
+        # side by side; the tracing before it stays serial).
         with concurrent.futures.ThreadPoolExecutor(max_workers=len(lowered)) as pool:
             compiled = list(pool.map(lambda lw: lw.compile(), lowered))
         raw_res = compiled[0]

@@ -215,17 +215,20 @@ def _to_lists(A):
     return [[A[i, j] for j in range(n)] for i in range(n)]
 
 
-def _matrix(linear_fn, n, dtype):
-    """The n x n matrix of a linear map R^n -> R^n (as nested lists of scalars)."""
-    A = jax.vmap(linear_fn, out_axes=1)(jnp.eye(n, dtype=dtype))
-    return _to_lists(A)
+def _dense(linear_fn, n, dtype):
+    """The n x n matrix of a linear map R^n -> R^n (its columns: the images of the unit vectors)."""
+    return jax.vmap(linear_fn, out_axes=1)(jnp.eye(n, dtype=dtype))
+
+
+def _factor(A):
+    """LU factors (as an n x n array) of the matrix A, by `_lu_factor_unrolled`."""
+    return _to_array(_lu_factor_unrolled(_to_lists(A)))
 
 
 def _factor_at(g, v):
     """LU factors (as an n x n array) of the Jacobian of g at v."""
-    n = v.shape[0]
     _, lin = jax.linearize(g, v)
-    return _to_array(_lu_factor_unrolled(_matrix(lin, n, v.dtype)))
+    return _factor(_dense(lin, v.shape[0], v.dtype))
 
 
 def _solve_factored(LU, r):
@@ -266,9 +269,7 @@ def stage_solve(G, v0, LU=None, *, tol: float, max_iter: int = MAX_NEWTON):
         return v, (lu, k, done.astype(dtype))
 
     def tangent_solve(lin, b):
-        n = b.shape[0]
-        return jnp.stack(_lu_solve_unrolled(_lu_factor_unrolled(_matrix(lin, n, b.dtype)),
-                                            [b[i] for i in range(n)]))
+        return _solve_factored(_factor(_dense(lin, b.shape[0], b.dtype)), b)
 
     v, (LU, k, done) = jax.lax.custom_root(G, v0, solve, tangent_solve, has_aux=True)
     return v, jax.lax.stop_gradient(LU), jax.lax.stop_gradient(k), jax.lax.stop_gradient(done)
@@ -279,8 +280,8 @@ def stage_solve(G, v0, LU=None, *, tol: float, max_iter: int = MAX_NEWTON):
 PREDICTOR_DEGREE = 2
 """Degree of the polynomial through the step's known rates that predicts each stage.
 Measured on the seed's Fig. 5 at dt = 1e-5 (chord iterations a step, sdirk2 /
-esdirk4, Newton tolerance 1e-10): degree 0, i.e. the last stage extrapolated with its rate, 5.33 / 12.6;
-degree 1, 5.14 / 11.5; degree 2, 5.14 / 11.2; degree 3, 5.14 / 11.1."""
+esdirk4, Newton tolerance 1e-10): degree 0, i.e. the last stage extrapolated with its
+rate, 5.33 / 12.6; degree 1, 5.14 / 11.5; degree 2, 5.14 / 11.2; degree 3, 5.14 / 11.1."""
 
 
 def _predictor_weights(nodes, c, degree):
@@ -369,14 +370,12 @@ def ros2_step(y, f_at: Callable, h, *, k_prev=None):
     Returns ``(y_new, f(t, y), 0, 1)`` in the shape of `sdirk_step`'s result.
     """
     # The matrix is part of the scheme's result here, so it is differentiated.
-    f0 = f_at(0.0)
-    fy, f_lin = jax.linearize(f0, y)
-    J = jax.vmap(f_lin, out_axes=1)(jnp.eye(y.shape[-1], dtype=y.dtype))
-    lu = lu_factor(jnp.eye(y.shape[-1], dtype=y.dtype) - GAMMA_ROS2 * h * J)
+    fy, f_lin = jax.linearize(f_at(0.0), y)
+    n = y.shape[-1]
+    lu = lu_factor(jnp.eye(n, dtype=y.dtype) - GAMMA_ROS2 * h * _dense(f_lin, n, y.dtype))
     k1 = lu_solve(lu, fy)
     k2 = lu_solve(lu, f_at(h)(y + h * k1) - 2.0 * k1)
-    one = jnp.ones((), y.dtype)
-    return y + h * (1.5 * k1 + 0.5 * k2), fy, 0.0 * one, one
+    return y + h * (1.5 * k1 + 0.5 * k2), fy, jnp.zeros((), y.dtype), jnp.ones((), y.dtype)
 
 
 def get_stepper(method: str, *, closed_loop: bool = False, tol: float | None = None,

@@ -101,8 +101,9 @@ def simulate(inputs, params: Params, *, dt: float = DEFAULT_DT, method: str = "s
         the gains in ``params``).
       params: the model parameters.
       dt: maximal integration step [s] (static).
-      method: ``"sdirk2"`` (default, order 2), ``"sdirk3"``, ``"ros2"`` or ``"euler"``
-        (see `ieha_jax.integrate`); static.
+      method: ``"sdirk2"`` (default, order 2), ``"sdirk3"``, ``"esdirk4"``,
+        ``"kvaerno4"``, ``"kvaerno5"``, ``"ros2"`` or ``"euler"`` (see
+        `ieha_jax.integrate`); static.
       newton_tol: Newton tolerance on the scaled states (static; default 1e-8 in
         float64, 1e-5 in float32).
       max_newton: chord iterations a stage may take (static); a stage that needs more

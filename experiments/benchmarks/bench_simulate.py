@@ -174,5 +174,6 @@ def matching_radau(rows, err):
             return match, float(np.exp(np.log(hi[1]) + w * (np.log(lo[1]) - np.log(hi[1]))))
     return match, match[1]
 
+
 if __name__ == "__main__":
     main()
