@@ -32,16 +32,20 @@ The stage equations are solved with their structure (`stage_solve`):
   a damping-dominated Jacobian, its pivots stay >= 1 at the nominal parameters), which
   XLA fuses into a few kernels instead of a LAPACK call per solve;
 * one Newton matrix per step, formed at the first stage's predictor, serves every
-  stage (SDIRK stages share gamma); the iterations are chord iterations run to a
-  tolerance (`newton_tol`, on the scaled states) in a `lax.while_loop`, and the
-  matrix is formed afresh at the iterate whenever an iteration contracts by less
-  than `REFRESH_RATE` (the orifice choking when the valve opens): Newton is then
-  converged at every stage, not just iterated a fixed number of times;
+  stage (SDIRK stages share gamma); the iterations are chord iterations in a
+  `lax.while_loop` (the first one as straight-line code before it), stopped when the
+  estimated remaining error, rho / (1 - rho) times the last correction (Hairer &
+  Wanner's rule, rho the contraction rate: measured in the stage, else carried from
+  the earlier stages and steps, aged towards 1 and floored at `RATE_FLOOR`), meets
+  `newton_tol` on the scaled states; the matrix is formed afresh at the iterate
+  whenever an iteration contracts by less than `REFRESH_RATE` (the orifice choking
+  when the valve opens): Newton is then converged at every stage, not just iterated
+  a fixed number of times;
 * predictors: each stage starts from y + h int_0^{c_i} p, p the polynomial (degree
   <= `PREDICTOR_DEGREE`) through the rates known so far in the step: k = f(t, y),
   carried from the previous step (its last stage's rate: the schemes are stiffly
   accurate), and the earlier stages' rates. Measured on the seed's Fig. 5 scenario at
-  dt = 1e-5: ~2.2 chord iterations a stage with sdirk2, ~1.7 with esdirk4 (more at the
+  dt = 1e-5: ~1.8 chord iterations a stage with sdirk2, ~1.3 with esdirk4 (more at the
   valve steps' first instants, up to ~40 while the orifice chokes at B = 1e12).
 
 Schemes
@@ -111,6 +115,13 @@ IMPLICIT_CLOSED_LOOP = (1, 2, 4, 5, 6)
 MAX_NEWTON = 100
 """Chord iterations a stage may take before it is reported as not converged."""
 REFRESH_RATE = 0.5
+RATE_AGEING = 0.8
+"""Exponent applied to the carried contraction rate at each step (RADAU5's choice)."""
+RATE_FLOOR = 0.01
+"""Smallest contraction rate the stopping rule believes. Measured rates can be far
+smaller than the chord iteration's (the matrix is fresh at the first stage, or was
+just refreshed); with no floor, Fig. 5 at dt = 1e-5 stopped with Newton errors of
+~5e-6 of phi's scale at a tolerance of 1e-9."""
 """The Newton matrix is formed afresh when an iteration shrinks the step by less than this."""
 
 _G2 = 1.0 - 1.0 / math.sqrt(2.0)
@@ -160,11 +171,12 @@ ORDER = {"sdirk2": 2, "sdirk3": 3, "esdirk4": 4, "kvaerno4": 4, "kvaerno5": 5, "
 def newton_tol(dtype) -> float:
     """Default Newton tolerance on the scaled states: 1e-8 in float64, 1e-5 in float32.
 
-    The tolerance bounds the last Newton correction; with chord contraction rates of
-    ~0.01-0.1 the stage is then solved to ~1e-9 of each state's scale, far below the
-    schemes' own errors. Measured (Fig. 5, dt = 1e-5): the same trajectory as with
-    1e-10 to the digits shown by the benchmarks, esdirk4 8.4 chord iterations a step
-    instead of 11.2 (~15 % faster); `grad` against central differences 5.8e-7.
+    A stage stops when its estimated remaining error, rho / (1 - rho) times the last
+    correction (rho the chord contraction rate, `stage_solve`), meets the tolerance.
+    Measured (Fig. 5, dt = 1e-5, against a solve to 1e-13): the stages are solved to
+    1e-8 (sdirk2) and 3e-8 (esdirk4) of each state's scale, far below the schemes' own
+    errors (1.2e-4 and 3.2e-7 of range, unchanged in the digits shown), with 3.6 and
+    6.4 chord iterations a step (stopping on the correction alone: 4.4 and 8.4).
     """
     return 1e-8 if jnp.finfo(dtype).bits > 32 else 1e-5
 
@@ -227,8 +239,17 @@ def _factor(A):
 
 def _factor_at(g, v):
     """LU factors (as an n x n array) of the Jacobian of g at v."""
+    n = v.shape[0]
     _, lin = jax.linearize(g, v)
-    return _factor(_dense(lin, v.shape[0], v.dtype))
+    return _factor(_dense(lin, n, v.dtype))
+
+
+def _max_abs(x):
+    """max_i |x_i| of a short vector as scalar operations (fusable, unlike a reduction)."""
+    d = jnp.abs(x[0])
+    for i in range(1, x.shape[0]):
+        d = jnp.maximum(d, jnp.abs(x[i]))
+    return d
 
 
 def _solve_factored(LU, r):
@@ -238,41 +259,57 @@ def _solve_factored(LU, r):
 
 # --- one stage ------------------------------------------------------------------------
 
-def stage_solve(G, v0, LU=None, *, tol: float, max_iter: int = MAX_NEWTON):
+def stage_solve(G, v0, LU=None, rate=None, *, tol: float, max_iter: int = MAX_NEWTON):
     """Solve G(v) = 0 by chord Newton from ``v0``; differentiable by the implicit function theorem.
 
     ``LU`` is the factorised Newton matrix to start with (formed at ``v0`` when None);
     it is formed afresh at the iterate when an iteration contracts by less than
-    `REFRESH_RATE`. Returns ``(v, LU, iterations, converged)``; only ``v`` carries
-    derivatives (`jax.lax.custom_root`: dv = -(dG/dv)^-1 dG/dparams at the root).
+    `REFRESH_RATE`. ``rate`` is a contraction rate observed before (an earlier stage's).
+    Returns ``(v, LU, rate, iterations, converged)``; only ``v`` carries derivatives
+    (`jax.lax.custom_root`: dv = -(dG/dv)^-1 dG/dparams at the root).
     """
     def solve(g, v_start):
         dtype = v_start.dtype
         lu0 = _factor_at(g, v_start) if LU is None else LU
+        rate0 = jnp.asarray(1.0, dtype) if rate is None else rate
+        noise = 1e3 * jnp.finfo(dtype).eps
+
+        def chord(v, lu, dn, rho):
+            dv = _solve_factored(lu, g(v))
+            d = _max_abs(dv)
+            # A contraction rate measured from corrections at rounding level is noise.
+            rho = jnp.where(jnp.isfinite(dn) & (d > noise), d / dn, rho)
+            # The error left after this correction is about rho / (1 - rho) times it
+            # (Hairer & Wanner, IV.8): stop when that meets the tolerance.
+            r = jnp.maximum(rho, RATE_FLOOR)
+            done = (d <= tol) | ((r < 0.5) & (r * d <= (1.0 - r) * tol))
+            return v - dv, d, rho, done
 
         def body(carry):
-            v, lu, k, dn, _ = carry
-            dv = _solve_factored(lu, g(v))
-            d = jnp.max(jnp.abs(dv))
-            v = v - dv
+            v, lu, k, dn, rho, _ = carry
+            v, d, rho, done = chord(v, lu, dn, rho)
             # Poor contraction: the matrix no longer describes G here (the orifice chokes).
             lu = jax.lax.cond((d > REFRESH_RATE * dn) & (d > tol), lambda: _factor_at(g, v), lambda: lu)
-            return v, lu, k + 1.0, d, d <= tol
+            return v, lu, k + 1.0, d, rho, done
 
         def cond(carry):
-            _, _, k, _, done = carry
+            _, _, k, _, _, done = carry
             return (~done) & (k < max_iter)
 
-        init = (v_start, lu0, jnp.zeros((), dtype), jnp.asarray(jnp.inf, dtype), jnp.asarray(False))
-        v, lu, k, _, done = jax.lax.while_loop(cond, body, init)
+        inf = jnp.asarray(jnp.inf, dtype)
+        # The first iteration as straight-line code, fused with the stage's setup; the
+        # loop runs only when it has not met the tolerance.
+        v1, d1, rho1, done1 = chord(v_start, lu0, inf, rate0)
+        init = (v1, lu0, jnp.ones((), dtype), d1, rho1, done1)
+        v, lu, k, _, rho, done = jax.lax.while_loop(cond, body, init)
         # Counters as floats: custom_root gives its auxiliary outputs float tangents.
-        return v, (lu, k, done.astype(dtype))
+        return v, (lu, rho, k, done.astype(dtype))
 
     def tangent_solve(lin, b):
         return _solve_factored(_factor(_dense(lin, b.shape[0], b.dtype)), b)
 
-    v, (LU, k, done) = jax.lax.custom_root(G, v0, solve, tangent_solve, has_aux=True)
-    return v, jax.lax.stop_gradient(LU), jax.lax.stop_gradient(k), jax.lax.stop_gradient(done)
+    v, aux = jax.lax.custom_root(G, v0, solve, tangent_solve, has_aux=True)
+    return (v,) + tuple(jax.lax.stop_gradient(a) for a in aux)
 
 
 # --- steps ----------------------------------------------------------------------------
@@ -296,7 +333,7 @@ def _predictor_weights(nodes, c, degree):
         w[i] = np.polyval(np.polyint(poly), c)
     return [float(v) for v in w]
 
-def sdirk_step(y, f_at: Callable, h, *, k_prev, tableau, implicit=IMPLICIT_OPEN_LOOP,
+def sdirk_step(y, f_at: Callable, h, *, k_prev, rate_prev=None, tableau, implicit=IMPLICIT_OPEN_LOOP,
                kinematic=KINEMATIC, tol: float | None = None, max_iter: int = MAX_NEWTON):
     """One SDIRK step for y' = f(t, y) on scaled states; ``f_at(tau)`` returns y -> f(t + tau, y).
 
@@ -313,22 +350,35 @@ def sdirk_step(y, f_at: Callable, h, *, k_prev, tableau, implicit=IMPLICIT_OPEN_
     tol = newton_tol(y.dtype) if tol is None else tol
     n_state, n = y.shape[0], len(implicit)
     dtype = y.dtype
-    idx = jnp.asarray(implicit)
-    # Y = keep * base + place @ v: the unknowns in their slots, the kinematic rows
-    # y_i = base_i + gamma h (s_j / s_i) y_j (scaled units), the other rows carried.
-    keep = np.ones(n_state)
-    place = np.zeros((n_state, n))
-    for m, i in enumerate(implicit):
-        keep[i] = 0.0
-        place[i, m] = 1.0
-    kin_rows = np.zeros((n_state, n))
-    for i, j in kinematic:
-        kin_rows[i, list(implicit).index(j)] = STATE_SCALES[j] / STATE_SCALES[i]
-    keep = jnp.asarray(keep, dtype)
-    place = jnp.asarray(place, dtype) + gh * jnp.asarray(kin_rows, dtype)
+    pos = {i: m for m, i in enumerate(implicit)}
+    kin = {i: (pos[j], STATE_SCALES[j] / STATE_SCALES[i]) for i, j in kinematic}
+
+    # Scalar expressions, not index arrays and matrix products: XLA then fuses a stage's
+    # arithmetic into a few kernels instead of a gather or a reduction apiece.
+    def unknowns(x):
+        return jnp.stack([x[i] for i in implicit])
+
+    def assemble(v, base):
+        # The unknowns in their slots, the kinematic rows y_i = base_i + gamma h
+        # (s_j / s_i) y_j (scaled units), the other rows carried.
+        rows = []
+        for i in range(n_state):
+            if i in pos:
+                rows.append(v[pos[i]])
+            elif i in kin:
+                m, ratio = kin[i]
+                rows.append(base[i] + (gh * ratio) * v[m])
+            else:
+                rows.append(base[i])
+        return jnp.stack(rows)
+
     # An explicit first stage (ESDIRK) is y itself, its rate the given k = f(t, y).
     ks = [k_prev] if tableau.get("explicit_first") else []
     nodes, rates = [0.0], [k_prev]
+    # The carried contraction rate, raised towards 1 a little every step (Hairer &
+    # Wanner's RADAU5 does the same): after a run of one-iteration stages, which measure
+    # no rate, a stage iterates twice again and measures it afresh.
+    rate = None if rate_prev is None else rate_prev ** RATE_AGEING
     LU, iters, converged = None, 0.0, 1.0
     for s in range(len(c)):
         fi = f_at(c[s] * h)
@@ -338,26 +388,22 @@ def sdirk_step(y, f_at: Callable, h, *, k_prev, tableau, implicit=IMPLICIT_OPEN_
                 base = base + (h * a[s][j]) * kj
         # Predictor: y plus the integral of the rates known so far in the step
         # (k_prev at its start, then the stages'), interpolated.
-        v0 = y[idx]
+        v0 = unknowns(y)
         for w, kj in zip(_predictor_weights(nodes, c[s], PREDICTOR_DEGREE), rates):
-            v0 = v0 + (h * w) * kj[idx]
+            v0 = v0 + (h * w) * unknowns(kj)
+        base_v = unknowns(base)
 
-        def assemble(v, base=base):
-            return keep * base + jnp.sum(place * v[None, :], axis=1)
+        def G(v, fi=fi, base=base, base_v=base_v):
+            return v - base_v - gh * unknowns(fi(assemble(v, base)))
 
-        base_v = base[idx]
-
-        def G(v, fi=fi, assemble=assemble, base_v=base_v):
-            return v - base_v - gh * fi(assemble(v))[idx]
-
-        v, LU, k, ok = stage_solve(G, v0, LU, tol=tol, max_iter=max_iter)
+        v, LU, rate, k, ok = stage_solve(G, v0, LU, rate, tol=tol, max_iter=max_iter)
         iters, converged = iters + k, converged * ok
-        Ys = assemble(v)
+        Ys = assemble(v, base)
         ks.append((Ys - base) / gh)
         if all(abs(c[s] - x) > 1e-9 for x in nodes):
             nodes.append(c[s])
             rates.append(ks[-1])
-    return Ys, ks[-1], iters, converged
+    return Ys, ks[-1], rate, iters, converged
 
 
 def ros2_step(y, f_at: Callable, h, *, k_prev=None):
@@ -378,18 +424,33 @@ def ros2_step(y, f_at: Callable, h, *, k_prev=None):
     return y + h * (1.5 * k1 + 0.5 * k2), fy, jnp.zeros((), y.dtype), jnp.ones((), y.dtype)
 
 
+def initial_carry(k0):
+    """The carry a stepper starts from: the rate k0 = f(t0, y0), and no contraction rate
+    observed yet (1.0: the first stage iterates until its correction meets the tolerance)."""
+    return k0, jnp.ones((), k0.dtype)
+
+
 def get_stepper(method: str, *, closed_loop: bool = False, tol: float | None = None,
                 max_iter: int = MAX_NEWTON):
-    """The step function ``(y, k, f_at, h) -> (y_new, k_new, iterations, converged)`` of a method.
+    """The step function ``(y, carry, f_at, h) -> (y_new, carry_new, iterations, converged)``.
 
-    ``k`` is f(t, y) (`sdirk_step`'s predictor); ``closed_loop`` adds z to the Newton
-    unknowns.
+    ``carry`` is ``(k, rate)`` (start from `initial_carry`): k = f(t, y), the first
+    stage's predictor, and the last chord contraction rate observed, for the stopping
+    rule of `stage_solve`; ``closed_loop`` adds z to the Newton unknowns.
     """
     if method == "ros2":
-        return lambda y, k, f_at, h: ros2_step(y, f_at, h, k_prev=k)
+        def ros2(y, carry, f_at, h):
+            y, k, iters, ok = ros2_step(y, f_at, h, k_prev=carry[0])
+            return y, (k, carry[1]), iters, ok
+        return ros2
     if method in SDIRK_TABLEAUS:
         tab = SDIRK_TABLEAUS[method]
         implicit = IMPLICIT_CLOSED_LOOP if closed_loop else IMPLICIT_OPEN_LOOP
-        return lambda y, k, f_at, h: sdirk_step(y, f_at, h, k_prev=k, tableau=tab, implicit=implicit,
-                                                tol=tol, max_iter=max_iter)
+
+        def sdirk(y, carry, f_at, h):
+            k, rate = carry
+            y, k, rate, iters, ok = sdirk_step(y, f_at, h, k_prev=k, rate_prev=rate, tableau=tab,
+                                               implicit=implicit, tol=tol, max_iter=max_iter)
+            return y, (k, rate), iters, ok
+        return sdirk
     raise ValueError(f"unknown integration method {method!r}; choose one of {METHODS}")

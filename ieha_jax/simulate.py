@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .dynamics import rest_state, state_rates, valve_command
-from .integrate import MAX_NEWTON, STATE_SCALES, get_stepper
+from .integrate import MAX_NEWTON, STATE_SCALES, get_stepper, initial_carry
 from .pump import delivered_flow
 from .types import InputValues, Params, State
 from .valve import valve_flow, valve_opening
@@ -186,7 +186,7 @@ def simulate(inputs, params: Params, *, dt: float = DEFAULT_DT, method: str = "s
     # for jacfwd). Adding 0 * k0 (k0 depends on every parameter of the vector field)
     # gives y0 a tangent from the start; the value is unchanged.
     y_init = y0 + 0.0 * k0
-    (_, _, iters, ok), ys = jax.lax.scan(block, (y_init, k0, zero, zero + 1.0), segs)
+    (_, _, iters, ok), ys = jax.lax.scan(block, (y_init, initial_carry(k0), zero, zero + 1.0), segs)
     ys = jnp.concatenate([y0[None], ys], axis=0) * scales
     idx = slice(None, None, record_every)
     u_rec = jax.tree_util.tree_map(lambda a: a[idx], u_samples)

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from ieha_jax import METHODS, STATE_SCALES, FunctionInputs, Params, State, rest_state, state_rates
-from ieha_jax.integrate import ORDER, get_stepper
+from ieha_jax.integrate import ORDER, get_stepper, initial_carry
 from scenarios import OMEGA, run
 
 # A smooth scenario in the asymptotic regime at dt <= 2.5e-5 s: a small sine X (0.1 mm,
@@ -42,7 +42,9 @@ _INPUTS = FunctionInputs.from_functions(jnp.arange(_N + 1) * _H, X=_X, F_c=_F_c,
 @functools.lru_cache(maxsize=None)
 def _solver(method):
     """jit((substeps) -> states at the _N + 1 output times), one compilation per method."""
-    step = get_stepper(method)
+    # Newton converged far below the discretisation errors measured here (down to 1e-9
+    # of range): the default tolerance is sized for the model's use, not for this.
+    step = get_stepper(method, tol=1e-12)
     p = Params()
     scales = jnp.asarray(STATE_SCALES)
 
@@ -67,7 +69,7 @@ def _solver(method):
             carry = jax.lax.fori_loop(0, substeps, sub, carry)
             return carry, carry[0]
 
-        _, ys = jax.lax.scan(segment, (y0, field_at(0.0)(0.0)(y0)), jnp.arange(_N, dtype=y0.dtype))
+        _, ys = jax.lax.scan(segment, (y0, initial_carry(field_at(0.0)(0.0)(y0))), jnp.arange(_N, dtype=y0.dtype))
         return jnp.concatenate([y0[None], ys]) * scales
 
     return solve
@@ -106,7 +108,7 @@ def test_observed_order(method, fine):
 
 def test_driver_is_simulate():
     """The test's driver integrates as `simulate` does: same states to rounding."""
-    traj = run(_INPUTS, dt=_H / 4)
+    traj = run(_INPUTS, dt=_H / 4, newton_tol=1e-12)
     diff = np.abs(np.asarray(traj.state.to_array()) - np.asarray(_solver("sdirk2")(4)))
     assert np.max(diff / np.asarray(STATE_SCALES)) < 1e-10
 
