@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 SUBCOMMANDS = ("simulate", "fit", "tune")
@@ -41,7 +42,33 @@ def main(argv: list[str] | None = None) -> int:
     import jax
 
     jax.config.update("jax_enable_x64", True)
+    _use_compilation_cache(jax)
     return int(args._run(args) or 0)
+
+
+def compilation_cache_dir() -> str | None:
+    """Where compiled XLA programs are kept between runs: ``$IEHA_CACHE_DIR``, by default
+    ``~/.cache/ieha-jax/xla``; None when ``IEHA_CACHE_DIR`` is empty or ``off``."""
+    path = os.environ.get("IEHA_CACHE_DIR")
+    if path is None:
+        return os.path.join(os.path.expanduser("~"), ".cache", "ieha-jax", "xla")
+    return None if path.strip().lower() in ("", "off", "0", "none") else path
+
+
+def _use_compilation_cache(jax) -> None:
+    # JAX's persistent compilation cache: a second `ieha fit` of the same experiments
+    # (same inputs, free set and dt; new measurements or sigma are arguments, not
+    # constants) skips XLA's compilation. Tracing still runs. A cache that cannot be
+    # used is not an error: the command compiles as without one.
+    path = compilation_cache_dir()
+    if path is None:
+        return
+    try:
+        os.makedirs(path, exist_ok=True)
+        jax.config.update("jax_compilation_cache_dir", path)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    except Exception as exc:  # noqa: BLE001 - any failure means: no cache
+        print(f"ieha: compilation cache at {path} not used ({exc})", file=sys.stderr)
 
 
 if __name__ == "__main__":

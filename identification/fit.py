@@ -1,7 +1,7 @@
 """The whole identification: datasets in, parameters with error bars out (issue 3).
 
 `fit` builds the experiments, chooses the free parameters, compiles the residual
-function and its exact Jacobian once, runs the optimiser from one or more starts,
+function with its exact Jacobian once, runs the optimiser from one or more starts,
 estimates the noise levels (unless given) by alternating the fit with the maximum-
 likelihood update sigma_c^2 = RSS_c / N_c until they settle, and analyses the
 uncertainty at the optimum. It returns data; printing is the caller's.
@@ -9,7 +9,6 @@ uncertainty at the optimum. It returns data; printing is the caller's.
 
 from __future__ import annotations
 
-import concurrent.futures
 import dataclasses
 import hashlib
 import math
@@ -138,28 +137,31 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
     if compile_cache is not None and key in compile_cache:
         raw_res, raw_jac = compile_cache[key]
     else:
-        lowered = [res_fn.lower(jnp.asarray(u0), s_vec(sig), data)]
+        # Levenberg-Marquardt evaluates residuals and Jacobian together at every trial
+        # point (`levenberg_marquardt` with res_fn=None), so only that function is
+        # compiled; the others need the residuals alone.
+        # Measured on data/ (2-core machine): 17.0 s to trace and compile both (compiled
+        # side by side), 15.2-16.9 s this one; and no second simulation per accepted step.
         if method == "lm":
-            lowered.append(res_jac_fn.lower(jnp.asarray(u0), s_vec(sig), data))
-        # XLA compiles outside the GIL: the residuals and the Jacobian compile side by
-        # side on two cores (measured on data/: 8.9 s one after the other, 7.5 s
-        # side by side; the tracing before it stays serial).
-        with concurrent.futures.ThreadPoolExecutor(max_workers=len(lowered)) as pool:
-            compiled = list(pool.map(lambda lw: lw.compile(), lowered))
-        raw_res = compiled[0]
-        raw_jac = compiled[1] if method == "lm" else None
+            raw_res, raw_jac = None, res_jac_fn.lower(jnp.asarray(u0), s_vec(sig), data).compile()
+        else:
+            raw_res, raw_jac = res_fn.lower(jnp.asarray(u0), s_vec(sig), data).compile(), None
         if compile_cache is not None:
             compile_cache[key] = (raw_res, raw_jac)
-    compiled_res = bind_data(raw_res, data)
     compiled_jac = bind_data(raw_jac, data) if raw_jac is not None else None
+    if raw_res is not None:
+        compiled_res = bind_data(raw_res, data)
+    else:
+        compiled_res = lambda u, s: compiled_jac(u, s)[0]  # noqa: E731
     compile_s = time.perf_counter() - t_c
     say(f"compiled in {compile_s:.1f} s")
     t_f = time.perf_counter()
 
-    def run(u_start, sig_now, k):
+    def run(u_start, sig_now, k, initial=None):
         cb = (lambda info: on_iteration(k, info)) if on_iteration else None
         if method == "lm":
-            return levenberg_marquardt(compiled_res, compiled_jac, u_start, s_vec(sig_now), tol=tol, callback=cb)
+            return levenberg_marquardt(None, compiled_jac, u_start, s_vec(sig_now), tol=tol, callback=cb,
+                                       initial=initial)
         plain = bind_data(problem.residuals, data)
         if method == "adam":
             return adam(plain, u_start, s_vec(sig_now), tol=tol, callback=cb)
@@ -188,9 +190,18 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
         reports.append(StartReport(k, _values(problem, us), r.cost, r.converged, r.iterations, r.status, vals))
     blocks = problem.blocks()
 
-    def raw_by_channel(u, sig_now):
-        """Unweighted residuals per channel (SI) from the compiled function: r * sigma."""
-        r = np.asarray(compiled_res(jnp.asarray(u), s_vec(sig_now)))
+    def weights(sig_from, sig_to):
+        """Per-residual factors that turn residuals weighted by sig_from into sig_to's."""
+        w = np.empty(blocks[-1][2].stop)
+        for _, c, sl in blocks:
+            w[sl] = sig_from[c] / sig_to[c]
+        return w
+
+    def raw_by_channel(u, sig_now, r=None):
+        """Unweighted residuals per channel (SI): r * sigma (r from the compiled function
+        unless given)."""
+        if r is None:
+            r = np.asarray(compiled_res(jnp.asarray(u), s_vec(sig_now)))
         acc: dict[str, list] = {c: [] for c in problem.channels}
         for _, c, sl in blocks:
             acc[c].append(r[sl] * sig_now[c])
@@ -204,30 +215,42 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
     history = list(best.history)
 
     # Noise estimation: alternate the fit with sigma_c^2 = RSS_c / N_c.
+    # The residuals and Jacobian at best.u are reused, rescaled to new noise levels
+    # (r = (prediction - measurement) / sigma is linear in 1 / sigma): no simulation.
+    sig_best = sig
     estimated = [c for c in problem.channels if c not in sigma_given]
     rounds = 0
     while estimated and rounds < MAX_SIGMA_ROUNDS:
         rounds += 1
-        raw = raw_by_channel(best.u, sig)
+        raw = raw_by_channel(best.u, sig, best.r)
         new = sigma_from_residuals(problem, raw, len(free))
         change = max(abs(new[c] / sig[c] - 1.0) for c in estimated)
-        sig = {**sig, **{c: new[c] for c in estimated}}
+        sig_prev, sig = sig, {**sig, **{c: new[c] for c in estimated}}
         shown = sigma_to_file_units({c: sig[c] for c in estimated})
         say(f"noise estimate round {rounds}: "
             + ", ".join(f"{c}={shown[c]:.4g} {CHANNEL_UNIT_LABELS[c]}" for c in estimated)
             + f" (max change {100 * change:.1f} %)")
         if change < SIGMA_RTOL:
             break
-        best = run(best.u, sig, best_i)
+        initial = None
+        if best.J is not None:
+            w = weights(sig_prev, sig)
+            initial = (best.r * w, best.J * w[:, None])
+        best = run(best.u, sig, best_i, initial)
+        sig_best = sig
         n_sim += best.n_evaluations
         n_jac += best.n_jacobians
         history.extend(best.history)
         if best.status == "nan":
             raise FitError(f"the fit became NaN/inf while re-estimating the noise: {best.message}")
 
-    jac_final = compiled_jac or bind_data(res_jac_fn, data)
-    r_final, J_final = (np.asarray(a) for a in jac_final(jnp.asarray(best.u), s_vec(sig)))
-    n_jac += 1
+    if best.J is not None:
+        w = weights(sig_best, sig)
+        r_final, J_final = best.r * w, best.J * w[:, None]
+    else:
+        jac_final = compiled_jac or bind_data(res_jac_fn, data)
+        r_final, J_final = (np.asarray(a) for a in jac_final(jnp.asarray(best.u), s_vec(sig)))
+        n_jac += 1
     if not (np.all(np.isfinite(r_final)) and np.all(np.isfinite(J_final))):
         raise FitError("the residuals or the Jacobian are NaN/inf at the optimum")
     unc = analyse(problem, best.u, J_final)
@@ -239,7 +262,7 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
                      iterations=sum(r.iterations for r in results) + 0, n_simulations=n_sim,
                      n_jacobians=n_jac, history=history, starts=reports, method=method, notes=notes,
                      compile_s=compile_s, fit_s=fit_s, dt=dt,
-                     residuals_si=raw_by_channel(best.u, sig))
+                     residuals_si=raw_by_channel(best.u, sig, r_final))
 
 
 def _fingerprint(problem: FitProblem, method: str, dt: float) -> str:

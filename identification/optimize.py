@@ -47,6 +47,10 @@ class OptimResult:
     """Residual evaluations (forward simulations of every experiment)."""
     n_jacobians: int
     history: list[IterationInfo]
+    r: np.ndarray | None = None
+    """Residuals at ``u`` (Levenberg-Marquardt only)."""
+    J: np.ndarray | None = None
+    """Their Jacobian at ``u`` (Levenberg-Marquardt only)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -66,6 +70,15 @@ class Tolerances:
     xtol: float = 1e-9
     ftol: float = 1e-12
     gtol: float = 1e-9
+    decrement: float = 5e-7
+    """Levenberg-Marquardt stops when the Gauss-Newton model promises a decrease of the
+    cost, 0.5 g^T (J^T J)^-1 g, below this times the residuals' variance s^2 = 2 cost /
+    (N - p): the parameters are then within sqrt(2 decrement) = 1e-3 of their standard
+    errors (estimated from the residual scatter, so this holds whether or not the noise
+    levels in use fit; noise-free data are fitted to round-off) from the model's
+    optimum, and further steps only chase round-off. Measured on data/ from the
+    nominal start: 11 + 2 iterations (first fit + re-fit after the noise estimate)
+    instead of 13 + 4 under ftol alone, the same estimates to the 6 digits reported."""
     max_iter: int = 60
     max_step: float = 3.0
     """Largest change of any fitted coordinate in one step (a factor e^3 ~ 20 for a
@@ -98,12 +111,23 @@ def bind_data(fn, data):
 
 
 def levenberg_marquardt(res_fn, res_jac_fn, u0, sigma, *, tol: Tolerances = Tolerances(),
-                        callback: Callable[[IterationInfo], None] | None = None) -> OptimResult:
-    """Minimise 0.5 ||r(u)||^2 by Levenberg-Marquardt with exact Jacobians."""
+                        callback: Callable[[IterationInfo], None] | None = None,
+                        initial: tuple | None = None) -> OptimResult:
+    """Minimise 0.5 ||r(u)||^2 by Levenberg-Marquardt with exact Jacobians.
+
+    ``initial``: the residuals and Jacobian at ``u0`` when the caller has them (a re-fit
+    after new noise levels rescales the last ones), saving their evaluation.
+    ``res_fn`` None: every trial point is evaluated by ``res_jac_fn`` (one compiled
+    function instead of two).
+    """
     t0 = time.perf_counter()
     u = np.asarray(u0, dtype=float)
-    r, J = (np.asarray(a) for a in res_jac_fn(jnp.asarray(u), sigma))
-    n_eval, n_jac = 1, 1
+    if initial is None:
+        r, J = (np.asarray(a) for a in res_jac_fn(jnp.asarray(u), sigma))
+        n_eval, n_jac = 1, 1
+    else:
+        r, J = (np.asarray(a, dtype=float) for a in initial)
+        n_eval, n_jac = 0, 0
     if not (np.all(np.isfinite(r)) and np.all(np.isfinite(J))):
         return OptimResult(u, math.nan, False, "nan",
                            "the residuals or their Jacobian are NaN/inf at the starting point",
@@ -130,6 +154,11 @@ def levenberg_marquardt(res_fn, res_jac_fn, u0, sigma, *, tol: Tolerances = Tole
             status, message = "converged", "gradient below gtol"
             it -= 1
             break
+        s2 = 2.0 * cost / max(r.shape[0] - u.shape[0], 1)
+        if 0.5 * float(g @ np.linalg.lstsq(A, g, rcond=None)[0]) < tol.decrement * s2:
+            status, message = "converged", "the model's predicted decrease is below the decrement tolerance"
+            it -= 1
+            break
         # Damp until no coordinate moves by more than max_step: the damping shrinks the
         # weakly determined directions most, which is what a trust region should do.
         step = None
@@ -145,7 +174,13 @@ def levenberg_marquardt(res_fn, res_jac_fn, u0, sigma, *, tol: Tolerances = Tole
             status, message = "converged", "the damped normal equations are singular"
             break
         u_new = u + step
-        r_new = np.asarray(res_fn(jnp.asarray(u_new), sigma))
+        if res_fn is None:
+            # Residuals and Jacobian in one pass at every trial point: a rejected trial
+            # costs a Jacobian, an accepted one no second simulation.
+            r_new, J_new = (np.asarray(a) for a in res_jac_fn(jnp.asarray(u_new), sigma))
+            n_jac += 1
+        else:
+            r_new, J_new = np.asarray(res_fn(jnp.asarray(u_new), sigma)), None
         n_eval += 1
         cost_new = 0.5 * float(r_new @ r_new) if np.all(np.isfinite(r_new)) else math.inf
         predicted = -(g @ step) - 0.5 * step @ A @ step
@@ -157,8 +192,11 @@ def levenberg_marquardt(res_fn, res_jac_fn, u0, sigma, *, tol: Tolerances = Tole
             u, cost_old, cost = u_new, cost, cost_new
             lam *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
             nu = 2.0
-            r, J = (np.asarray(a) for a in res_jac_fn(jnp.asarray(u), sigma))
-            n_jac += 1
+            if J_new is None:
+                r, J = (np.asarray(a) for a in res_jac_fn(jnp.asarray(u), sigma))
+                n_jac += 1
+            else:
+                r, J = r_new, J_new
             if not (np.all(np.isfinite(r)) and np.all(np.isfinite(J))):
                 status, message = "nan", "the Jacobian became NaN/inf during the search"
                 history.append(IterationInfo(it, cost, step_norm, math.nan, lam, True, time.perf_counter() - t0))
@@ -184,7 +222,7 @@ def levenberg_marquardt(res_fn, res_jac_fn, u0, sigma, *, tol: Tolerances = Tole
         if lam > 1e30:
             status, message = "converged", "no further decrease possible (damping exhausted)"
             break
-    return OptimResult(u, cost, status == "converged", status, message, it, n_eval, n_jac, history)
+    return OptimResult(u, cost, status == "converged", status, message, it, n_eval, n_jac, history, r, J)
 
 
 def _optax_minimise(res_fn, u0, sigma, optimizer, *, max_iter, tol: Tolerances, callback, use_value_fn):

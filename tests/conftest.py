@@ -15,6 +15,9 @@ sys.path.insert(0, os.path.dirname(__file__))
 # executables are reused by content, not by Python function identity.
 import tempfile  # noqa: E402
 
-jax.config.update("jax_compilation_cache_dir",
-                  os.environ.get("IEHA_TEST_JAX_CACHE", os.path.join(tempfile.gettempdir(), "ieha-jax-test-cache")))
+_CACHE = os.environ.get("IEHA_TEST_JAX_CACHE", os.path.join(tempfile.gettempdir(), "ieha-jax-test-cache"))
+jax.config.update("jax_compilation_cache_dir", _CACHE)
+# The `ieha` command's own cache (identification.cli) points at the same place, not
+# at the user's ~/.cache, when tests run the command in-process.
+os.environ["IEHA_CACHE_DIR"] = _CACHE
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)

@@ -226,3 +226,18 @@ def test_transient_end_to_end(tmp_path):
         assert (out / name).stat().st_size > 1000
     assert "transient" in (out / "report.md").read_text()
     assert re.search(r"^C_d +0\.6", stdout, re.M)
+
+
+def test_compilation_cache_dir_follows_the_environment(monkeypatch, tmp_path):
+    """`ieha` keeps compiled programs in ~/.cache/ieha-jax/xla unless IEHA_CACHE_DIR says
+    otherwise; an empty value or "off" turns the cache off."""
+    from identification.cli import compilation_cache_dir
+
+    monkeypatch.delenv("IEHA_CACHE_DIR", raising=False)
+    monkeypatch.setenv("HOME", str(tmp_path))
+    assert compilation_cache_dir() == str(tmp_path / ".cache" / "ieha-jax" / "xla")
+    monkeypatch.setenv("IEHA_CACHE_DIR", str(tmp_path / "c"))
+    assert compilation_cache_dir() == str(tmp_path / "c")
+    for off in ("", "off", "OFF"):
+        monkeypatch.setenv("IEHA_CACHE_DIR", off)
+        assert compilation_cache_dir() is None

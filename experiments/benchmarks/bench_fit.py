@@ -91,8 +91,8 @@ def main(argv=None):
     res = fit(datasets, progress=lambda s: print("  " + s, flush=True), compile_cache=cache)
     total = time.perf_counter() - t0
     print(f"  total {total:.1f} s = compile {res.compile_s:.1f} s + fit {res.fit_s:.1f} s; "
-          f"{res.iterations} iterations, {res.n_simulations} residual and {res.n_jacobians} Jacobian "
-          f"evaluations; cost {res.cost:.6g}", flush=True)
+          f"{res.iterations} iterations, {res.n_simulations} simulations ({res.n_jacobians} with the "
+          f"Jacobian); cost {res.cost:.6g}", flush=True)
     problem = res.problem
     sigma = res.sigma
     s_vec = jnp.asarray([sigma[c] for c in problem.channels])
@@ -102,8 +102,8 @@ def main(argv=None):
     t0 = time.perf_counter()
     res_fixed = fit(datasets, sigma=sigma, compile_cache=cache)
     time_fixed = time.perf_counter() - t0
-    print(f"  {time_fixed:.1f} s, {res_fixed.iterations} iterations, {res_fixed.n_simulations} residual and "
-          f"{res_fixed.n_jacobians} Jacobian evaluations; cost {res_fixed.cost:.6g}", flush=True)
+    print(f"  {time_fixed:.1f} s, {res_fixed.iterations} iterations, {res_fixed.n_simulations} simulations "
+          f"({res_fixed.n_jacobians} with the Jacobian); cost {res_fixed.cost:.6g}", flush=True)
 
     print("== (b) scipy least_squares, finite-difference Jacobian, our jitted model ==", flush=True)
     res_fn, _ = make_residual_functions(problem.residuals)
@@ -145,10 +145,10 @@ def main(argv=None):
     print("| method | wall time | iterations | simulations | final cost | ieha-jax faster by |")
     print("|---|---|---|---|---|---|")
     print(f"| `ieha fit` (whole job: compile, LM, noise estimation, uncertainty) | {total:.1f} s (compile "
-          f"{res.compile_s:.1f} s) | {res.iterations} | {res.n_simulations} residual + {res.n_jacobians} Jacobian | "
+          f"{res.compile_s:.1f} s) | {res.iterations} | {res.n_simulations} ({res.n_jacobians} with Jacobian) | "
           f"{res.cost:.6g} | - |")
     print(f"| ieha-jax LM, exact Jacobian, noise fixed | {time_fixed:.1f} s (+ compile {res.compile_s:.1f} s) | "
-          f"{res_fixed.iterations} | {res_fixed.n_simulations} residual + {res_fixed.n_jacobians} Jacobian | "
+          f"{res_fixed.iterations} | {res_fixed.n_simulations} ({res_fixed.n_jacobians} with Jacobian) | "
           f"{res_fixed.cost:.6g} | - |")
     print(f"| (b) scipy LSQ + FD on our jitted model, noise fixed | {time_b:.1f} s (+ compile {compile_b:.1f} s) | "
           f"{out_b.njev} Jacobians | {count_b['n']} | {cost_b:.6g} | {time_b / time_fixed:.1f}x "
