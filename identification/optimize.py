@@ -156,7 +156,8 @@ def levenberg_marquardt(res_fn, res_jac_fn, u0, sigma, *, tol: Tolerances = Tole
             break
         s2 = 2.0 * cost / max(r.shape[0] - u.shape[0], 1)
         if 0.5 * float(g @ np.linalg.lstsq(A, g, rcond=None)[0]) < tol.decrement * s2:
-            status, message = "converged", "the model's predicted decrease is below the decrement tolerance"
+            status, message = "converged", (f"further steps would move the parameters by less than "
+                                            f"{math.sqrt(2.0 * tol.decrement):.0e} standard errors")
             it -= 1
             break
         # Damp until no coordinate moves by more than max_step: the damping shrinks the

@@ -340,10 +340,12 @@ def sdirk_step(y, f_at: Callable, h, *, k_prev, rate_prev=None, tableau, implici
     Stage i solves Y_i = base_i + gamma h f(t + c_i h, Y_i), base_i = y + h sum_{j<i}
     a_ij k_j, for the ``implicit`` components, the ``kinematic`` ones (y_i' = s_j/s_i
     y_j in scaled units) substituted and the others (rate identically zero) carried.
-    ``k_prev`` = f(t, y) (the previous step's last rate) makes the first predictor.
+    ``k_prev`` = f(t, y) (the previous step's last rate) makes the first predictor;
+    ``rate_prev`` is the last chord contraction rate observed (None: not known).
 
-    Returns ``(y_new, k_new, iterations, converged)``: k_new = f(t + h, y_new), the
-    total chord iterations of the step, and 1.0 when every stage met the tolerance.
+    Returns ``(y_new, k_new, rate, iterations, converged)``: k_new = f(t + h, y_new),
+    the contraction rate to carry, the total chord iterations of the step, and 1.0
+    when every stage met the tolerance.
     """
     a, c, gamma = tableau["a"], tableau["c"], tableau["gamma"]
     gh = gamma * h
@@ -413,7 +415,7 @@ def ros2_step(y, f_at: Callable, h, *, k_prev=None):
         (I - gamma h J) k2 = f(t + h, y + h k1) - 2 k1
         y_new = y + h (3/2 k1 + 1/2 k2)
 
-    Returns ``(y_new, f(t, y), 0, 1)`` in the shape of `sdirk_step`'s result.
+    Returns ``(y_new, f(t, y), 0, 1)``: new state, rate, iterations (none), converged.
     """
     # The matrix is part of the scheme's result here, so it is differentiated.
     fy, f_lin = jax.linearize(f_at(0.0), y)
