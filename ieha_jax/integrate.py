@@ -115,6 +115,7 @@ IMPLICIT_CLOSED_LOOP = (1, 2, 4, 5, 6)
 MAX_NEWTON = 100
 """Chord iterations a stage may take before it is reported as not converged."""
 REFRESH_RATE = 0.5
+"""The Newton matrix is formed afresh when an iteration shrinks the step by less than this."""
 RATE_AGEING = 0.8
 """Exponent applied to the carried contraction rate at each step (RADAU5's choice)."""
 RATE_FLOOR = 0.01
@@ -122,7 +123,6 @@ RATE_FLOOR = 0.01
 smaller than the chord iteration's (the matrix is fresh at the first stage, or was
 just refreshed); with no floor, Fig. 5 at dt = 1e-5 stopped with Newton errors of
 ~5e-6 of phi's scale at a tolerance of 1e-9."""
-"""The Newton matrix is formed afresh when an iteration shrinks the step by less than this."""
 
 _G2 = 1.0 - 1.0 / math.sqrt(2.0)
 _G3 = 0.435866521508459
@@ -239,9 +239,8 @@ def _factor(A):
 
 def _factor_at(g, v):
     """LU factors (as an n x n array) of the Jacobian of g at v."""
-    n = v.shape[0]
     _, lin = jax.linearize(g, v)
-    return _factor(_dense(lin, n, v.dtype))
+    return _factor(_dense(lin, v.shape[0], v.dtype))
 
 
 def _max_abs(x):
@@ -264,7 +263,7 @@ def stage_solve(G, v0, LU=None, rate=None, *, tol: float, max_iter: int = MAX_NE
 
     ``LU`` is the factorised Newton matrix to start with (formed at ``v0`` when None);
     it is formed afresh at the iterate when an iteration contracts by less than
-    `REFRESH_RATE`. ``rate`` is a contraction rate observed before (an earlier stage's).
+    `REFRESH_RATE`. ``rate`` is a contraction rate observed before (earlier stages or steps).
     Returns ``(v, LU, rate, iterations, converged)``; only ``v`` carries derivatives
     (`jax.lax.custom_root`: dv = -(dG/dv)^-1 dG/dparams at the root).
     """
@@ -350,8 +349,7 @@ def sdirk_step(y, f_at: Callable, h, *, k_prev, rate_prev=None, tableau, implici
     a, c, gamma = tableau["a"], tableau["c"], tableau["gamma"]
     gh = gamma * h
     tol = newton_tol(y.dtype) if tol is None else tol
-    n_state, n = y.shape[0], len(implicit)
-    dtype = y.dtype
+    n_state = y.shape[0]
     pos = {i: m for m, i in enumerate(implicit)}
     kin = {i: (pos[j], STATE_SCALES[j] / STATE_SCALES[i]) for i, j in kinematic}
 
