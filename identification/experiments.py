@@ -10,6 +10,11 @@ predicted values of the file's measured channels (SI), beside the measured value
 * Transient and closed-loop traces predict ``y_mm``, ``p_bar`` and ``e_mm`` with the
   `lax.scan` simulator from MODEL.md's rest state at the first sample, with a step no
   larger than ``dt`` (finer than the file's sampling).
+
+`predict_all` predicts many experiments at once: traces of one kind (open or closed
+loop, the same number of sub-steps per sample, dt and method) run through one
+`ieha_jax.simulate_sequence`, so that a fit traces and compiles one simulation loop
+for all of them instead of one per file (measured on data/: see the README).
 """
 
 from __future__ import annotations
@@ -20,7 +25,8 @@ from typing import Any, Callable
 import jax.numpy as jnp
 import numpy as np
 
-from ieha_jax import Params, delivered_flow, simulate
+from ieha_jax import (Params, PiecewiseLinearInputs, delivered_flow, simulate, simulate_sequence,
+                      substeps_for)
 
 FIT_DT = 5e-6
 """Default simulation step of a fit [s]: keeps the simulation error near 1e-5 of range
@@ -51,6 +57,28 @@ class Experiment:
     x: np.ndarray
     """Abscissa for plots: time [s] of a trace, or the row index of a steady curve."""
     dataset: Any = None
+    simulation: "TraceSimulation | None" = None
+    """How a trace is simulated (None for a steady curve): lets `predict_all` run
+    traces of one kind together."""
+
+
+@dataclasses.dataclass(frozen=True)
+class TraceSimulation:
+    """The simulation behind a trace experiment: its inputs, step and method."""
+
+    inputs: Any
+    dt: float
+    method: str
+    channels: tuple[str, ...]
+
+    @property
+    def group(self) -> tuple:
+        """Traces with equal groups can share one `simulate_sequence`: same loop kind,
+        same sub-steps per sample (so each steps exactly as it would alone), dt and method."""
+        return (bool(self.inputs.closed_loop), substeps_for(self.inputs.t, self.dt), self.dt, self.method)
+
+    def predictions(self, traj) -> dict:
+        return {c: getattr(traj.state, _STATE_OF_CHANNEL[c]) for c in self.channels}
 
 
 def steady_experiment(curve) -> Experiment:
@@ -77,16 +105,17 @@ def trace_experiment(trace, *, dt: float = FIT_DT, method: str = "sdirk2") -> Ex
     if not channels:
         raise ValueError(f"{trace.path}: a trace needs at least one measured column (y_mm, p_bar, e_mm)")
 
+    sim = TraceSimulation(inputs, dt, method, tuple(channels))
+
     def predict(params: Params):
-        traj = simulate(inputs, params, dt=dt, method=method)
-        return {c: getattr(traj.state, _STATE_OF_CHANNEL[c]) for c in channels}
+        return sim.predictions(simulate(inputs, params, dt=dt, method=method))
 
     from ieha_jax import UNKNOWN_PARAMS
 
     return Experiment(
         name=str(trace.path), kind="closed_loop" if trace.closed_loop else "transient",
         measured={c: np.asarray(trace.measured[c]) for c in channels}, predict=predict,
-        informs=tuple(UNKNOWN_PARAMS), x=np.asarray(trace.t), dataset=trace)
+        informs=tuple(UNKNOWN_PARAMS), x=np.asarray(trace.t), dataset=trace, simulation=sim)
 
 
 def make_experiment(dataset, *, dt: float = FIT_DT, method: str = "sdirk2") -> Experiment:
@@ -94,3 +123,22 @@ def make_experiment(dataset, *, dt: float = FIT_DT, method: str = "sdirk2") -> E
     if dataset.kind == "steady":
         return steady_experiment(dataset)
     return trace_experiment(dataset, dt=dt, method=method)
+
+
+def predict_all(experiments, params: Params) -> list[dict]:
+    """``[e.predict(params) for e in experiments]``, with the traces of each group
+    (`TraceSimulation.group`) simulated together by one `simulate_sequence`: one traced
+    and compiled loop for the group; the predictions are those of `simulate` alone."""
+    out: list[Any] = [None] * len(experiments)
+    groups: dict[tuple, list[int]] = {}
+    for i, e in enumerate(experiments):
+        if e.simulation is None or not isinstance(e.simulation.inputs, PiecewiseLinearInputs):
+            out[i] = e.predict(params)
+        else:
+            groups.setdefault(e.simulation.group, []).append(i)
+    for (_, _, dt, method), members in groups.items():
+        sims = [experiments[i].simulation for i in members]
+        trajs = simulate_sequence([s.inputs for s in sims], params, dt=dt, method=method)
+        for i, s, traj in zip(members, sims, trajs):
+            out[i] = s.predictions(traj)
+    return out

@@ -18,7 +18,7 @@ import numpy as np
 
 from ieha_jax import PARAM_NAMES, UNKNOWN_PARAMS, Params, param_info
 
-from .experiments import CHANNEL_SI, Experiment
+from .experiments import CHANNEL_SI, Experiment, predict_all
 from .transforms import Transform
 
 CHANNELS = ("flow_lpm", "y_mm", "p_bar", "e_mm")
@@ -111,8 +111,7 @@ class FitProblem:
         return out
 
     def predictions(self, u) -> list[dict]:
-        p = self.params_of(u)
-        return [e.predict(p) for e in self.experiments]
+        return predict_all(self.experiments, self.params_of(u))
 
     def measured_data(self) -> tuple[dict, ...]:
         """The measurements as a pytree, the third argument of `residuals`."""
@@ -129,8 +128,8 @@ class FitProblem:
         p = self.params_of(u)
         sig = {c: sigma_si[k] for k, c in enumerate(self.channels)}
         parts = []
-        for e, meas in zip(self.experiments, data):
-            pred = e.predict(p)
+        # Traces of one kind are simulated together (one compiled loop, `predict_all`).
+        for pred, meas in zip(predict_all(self.experiments, p), data):
             for c in CHANNELS:
                 if c in meas:
                     parts.append((pred[c] - meas[c]) / sig[c])

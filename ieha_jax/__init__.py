@@ -12,7 +12,7 @@ from .friction import friction_force
 from .inputs import FunctionInputs, PiecewiseLinearInputs
 from .integrate import METHODS, STATE_SCALES, ros2_step, sdirk_step
 from .pump import delivered_flow, fill_efficiency, ideal_flow
-from .simulate import DEFAULT_DT, Trajectory, simulate, substeps_for
+from .simulate import DEFAULT_DT, Trajectory, simulate, simulate_sequence, substeps_for
 from .smooth import sgn_s, softplus_k, ssqrt, step_k
 from .types import (PARAM_NAMES, RPM, STATE_NAMES, UNKNOWN_PARAMS, InputValues, Params, State,
                     param_info)

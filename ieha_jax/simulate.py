@@ -18,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .dynamics import rest_state, state_rates, valve_command
+from .inputs import PiecewiseLinearInputs
 from .integrate import MAX_NEWTON, STATE_SCALES, get_stepper, initial_carry
 from .pump import delivered_flow
 from .types import InputValues, Params, State
@@ -144,26 +145,13 @@ def simulate(inputs, params: Params, *, dt: float = DEFAULT_DT, method: str = "s
     if initial_state is None:
         initial_state = rest_state(u0, params, closed_loop=closed_loop)
     y0 = initial_state.to_array().astype(dtype) / scales
-
-    def scaled_field(seg, tau):
-        def f(y):
-            u = inputs.segment_at(seg, tau)
-            rates = state_rates(State.from_array(y * scales), u, params, closed_loop=closed_loop,
-                                anti_windup=anti_windup)
-            return rates.to_array() / scales
-        return f
+    field = _scaled_field(inputs.segment_at, params, scales, closed_loop, anti_windup)
+    sub_steps = _substeps_scan(step, field, n_substeps, dtype)
 
     def segment(carry, seg):
-        h = seg["h"] / n_substeps
-
-        def sub(carry, j):
-            y, k, iters, ok = carry
-            tau = j * h
-            y, k, n_it, conv = step(y, k, lambda dtau: scaled_field(seg, tau + dtau), h)
-            return (y, k, iters + n_it, ok * conv), None
-
-        carry, _ = jax.lax.scan(sub, carry, jnp.arange(n_substeps, dtype=dtype))
-        return carry
+        y, k, iters, ok = carry
+        y, k, n_it, conv = sub_steps(y, k, seg)
+        return (y, k, iters + n_it, ok * conv)
 
     def block(carry, segs):
         # record_every segments, then record the state once.
@@ -178,26 +166,160 @@ def simulate(inputs, params: Params, *, dt: float = DEFAULT_DT, method: str = "s
         lambda a: a.reshape((n_seg // record_every, record_every) + a.shape[1:]), segs)
     # The carry: the state, its rate (the first stage's predictor), and the Newton counters.
     seg0 = jax.tree_util.tree_map(lambda a: a[0], inputs.segments())
-    k0 = scaled_field(seg0, jnp.zeros((), dtype))(y0)
+    k0 = field(seg0, jnp.zeros((), dtype))(y0)
     zero = jnp.zeros((), dtype)
-    # The rest state may not depend on the differentiated parameters (a symbolic zero
-    # tangent), while the state inside the scan does: JAX's scan JVP and batching rules
-    # then trace each nested scan body twice to find that out (2^3 traces of the step
-    # for jacfwd). Adding 0 * k0 (k0 depends on every parameter of the vector field)
-    # gives y0 a tangent from the start; the value is unchanged.
-    y_init = y0 + 0.0 * k0
-    (_, _, iters, ok), ys = jax.lax.scan(block, (y_init, initial_carry(k0), zero, zero + 1.0), segs)
+    (_, _, iters, ok), ys = jax.lax.scan(
+        block, (_with_tangent(y0, k0), initial_carry(k0), zero, zero + 1.0), segs)
     ys = jnp.concatenate([y0[None], ys], axis=0) * scales
     idx = slice(None, None, record_every)
     u_rec = jax.tree_util.tree_map(lambda a: a[idx], u_samples)
     du_rec = jax.tree_util.tree_map(lambda a: a[idx], inputs.rates_at_samples())
-    return _outputs(inputs.t[idx], State.from_array(ys), u_rec, du_rec, params,
-                    closed_loop=closed_loop, anti_windup=anti_windup, converged=ok > 0.5,
-                    newton_iterations=jax.lax.stop_gradient(iters))
+    states = State.from_array(ys)
+    out = _sample_outputs(states, u_rec, du_rec, params, closed_loop=closed_loop, anti_windup=anti_windup)
+    return _trajectory(inputs.t[idx], states, u_rec, out, converged=ok > 0.5,
+                       newton_iterations=jax.lax.stop_gradient(iters))
 
 
-def _outputs(t, states: State, u: InputValues, du: InputValues, params: Params, *,
-             closed_loop: bool, anti_windup: bool, converged, newton_iterations) -> Trajectory:
+def simulate_sequence(signals, params: Params, *, dt: float = DEFAULT_DT, method: str = "sdirk2",
+                      newton_tol: float | None = None, max_newton: int = MAX_NEWTON,
+                      anti_windup: bool = False) -> list[Trajectory]:
+    """Simulate several sampled input signals, each from its own rest state, in one scan.
+
+    The result is what `simulate` gives for each signal on its own (from MODEL.md's
+    rest state at its first sample), but the signals run one after the other through a
+    single `lax.scan`: the step is traced, differentiated and compiled once for all of
+    them, not once per signal (a fit over several transient files compiles one loop).
+
+    Args:
+      signals: `PiecewiseLinearInputs`, all open loop or all closed loop.
+      params: the model parameters.
+      dt: maximal integration step [s] (static). Every signal takes the same number of
+        sub-steps per segment, the largest that any of them needs: signals sampled at
+        the same rate step exactly as in `simulate`; a more finely sampled one steps
+        more finely.
+      method, newton_tol, max_newton, anti_windup: as in `simulate`.
+
+    Returns:
+      One `Trajectory` per signal, at its sample times; ``converged`` and
+      ``newton_iterations`` count that signal's steps only.
+    """
+    signals = list(signals)
+    if not signals:
+        raise ValueError("simulate_sequence needs at least one input signal")
+    if not all(isinstance(s, PiecewiseLinearInputs) for s in signals):
+        raise TypeError("simulate_sequence takes PiecewiseLinearInputs only (use simulate for FunctionInputs)")
+    closed = {bool(s.closed_loop) for s in signals}
+    if len(closed) != 1:
+        raise ValueError("simulate_sequence needs signals of one kind: all open loop or all closed loop")
+    closed_loop = closed.pop()
+    n_substeps = max(substeps_for(s.t, dt) for s in signals)
+    step = get_stepper(method, closed_loop=closed_loop, tol=newton_tol, max_iter=max_newton)
+    dtype = jnp.result_type(*[s.t for s in signals])
+    scales = jnp.asarray(STATE_SCALES, dtype=dtype)
+    field = _scaled_field(PiecewiseLinearInputs.segment_at, params, scales, closed_loop, anti_windup)
+    sub_steps = _substeps_scan(step, field, n_substeps, dtype)
+    n_sig = len(signals)
+
+    y0s, k0s, segs, u_all, du_all = [], [], [], [], []
+    for i, s in enumerate(signals):
+        u_s = s.values_at_samples()
+        u0 = jax.tree_util.tree_map(lambda a: a[0], u_s)
+        y0 = rest_state(u0, params, closed_loop=closed_loop).to_array().astype(dtype) / scales
+        seg = s.segments()
+        k0 = field(jax.tree_util.tree_map(lambda a: a[0], seg), jnp.zeros((), dtype))(y0)
+        y0s.append(_with_tangent(y0, k0))
+        k0s.append(k0)
+        n = s.t.shape[0] - 1
+        # Each signal's first segment restarts from its own rest state.
+        seg["restart"] = jnp.zeros((n,), dtype).at[0].set(1.0)
+        seg["signal"] = jnp.full((n,), i, dtype=jnp.int32)
+        segs.append(seg)
+        u_all.append(u_s)
+        du_all.append(s.rates_at_samples())
+    y0s, k0s = jnp.stack(y0s), jnp.stack(k0s)
+    cat = lambda parts: jax.tree_util.tree_map(lambda *a: jnp.concatenate(a), *parts)  # noqa: E731
+
+    def segment(carry, seg):
+        y, (k, rate), iters, ok = carry
+        i = seg["signal"]
+        restart = seg["restart"] > 0.5
+        y = jnp.where(restart, y0s[i], y)
+        k = jnp.where(restart, k0s[i], k)
+        rate = jnp.where(restart, jnp.ones_like(rate), rate)
+        y, carry_k, n_it, conv = sub_steps(y, (k, rate), seg)
+        this = jnp.arange(n_sig) == i
+        iters = iters + jnp.where(this, n_it, 0.0)
+        ok = ok * jnp.where(this, conv, 1.0)
+        return (y, carry_k, iters, ok), y
+
+    init = (y0s[0], initial_carry(k0s[0]), jnp.zeros((n_sig,), dtype), jnp.ones((n_sig,), dtype))
+    (_, _, iters, ok), ys = jax.lax.scan(segment, init, cat(segs))
+
+    # Each signal's states: its rest state, then the states at the ends of its segments.
+    parts, start = [], 0
+    for i, s in enumerate(signals):
+        n = s.t.shape[0] - 1
+        parts.append(jnp.concatenate([y0s[i][None], ys[start:start + n]]))
+        start += n
+    states = State.from_array(jnp.concatenate(parts) * scales)
+    u_cat, du_cat = cat(u_all), cat(du_all)
+    # The outputs of all samples in one vmap (one trace), then split by signal.
+    out = _sample_outputs(states, u_cat, du_cat, params, closed_loop=closed_loop, anti_windup=anti_windup)
+    trajs, start = [], 0
+    for i, s in enumerate(signals):
+        sl = lambda a, a0=start, n=s.t.shape[0]: a[a0:a0 + n]  # noqa: E731
+        trajs.append(_trajectory(s.t, jax.tree_util.tree_map(sl, states), jax.tree_util.tree_map(sl, u_cat),
+                                 jax.tree_util.tree_map(sl, out), converged=ok[i] > 0.5,
+                                 newton_iterations=jax.lax.stop_gradient(iters[i])))
+        start += s.t.shape[0]
+    return trajs
+
+
+def _scaled_field(segment_at, params, scales, closed_loop, anti_windup):
+    """``field(seg, tau)``: the scaled vector field y -> f(t, y) / scales at local time tau of a segment."""
+    def field(seg, tau):
+        def f(y):
+            u = segment_at(seg, tau)
+            rates = state_rates(State.from_array(y * scales), u, params, closed_loop=closed_loop,
+                                anti_windup=anti_windup)
+            return rates.to_array() / scales
+        return f
+    return field
+
+
+def _substeps_scan(step, field, n_substeps, dtype):
+    """``(y, carry, seg) -> (y, carry, iterations, converged)``: one segment in
+    ``n_substeps`` equal steps (the inner scan)."""
+    def sub_steps(y, carry, seg):
+        h = seg["h"] / n_substeps
+
+        def sub(c, j):
+            y, k, iters, ok = c
+            tau = j * h
+            y, k, n_it, conv = step(y, k, lambda dtau: field(seg, tau + dtau), h)
+            return (y, k, iters + n_it, ok * conv), None
+
+        zero = jnp.zeros((), dtype)
+        (y, carry, iters, ok), _ = jax.lax.scan(sub, (y, carry, zero, zero + 1.0),
+                                                jnp.arange(n_substeps, dtype=dtype))
+        return y, carry, iters, ok
+    return sub_steps
+
+
+def _with_tangent(y0, k0):
+    """y0 + 0 k0: the same value, with a tangent wherever k0 has one.
+
+    The rest state may not depend on the differentiated parameters (a symbolic zero
+    tangent), while the state inside the scan does: JAX's scan JVP and batching rules
+    then trace each nested scan body twice to find that out (2^3 traces of the step for
+    jacfwd). k0 depends on every parameter of the vector field."""
+    return y0 + 0.0 * k0
+
+
+def _sample_outputs(states: State, u: InputValues, du: InputValues, params: Params, *,
+                    closed_loop: bool, anti_windup: bool) -> dict:
+    """The derived outputs at every sample (vmapped): X, x_v, Q, Q_e, velocity,
+    acceleration, and the jerk by `jax.jvp` along the trajectory (MODEL.md section 3)."""
     def at_sample(s, ui, dui):
         rates_fn = lambda s_, u_: state_rates(s_, u_, params, closed_loop=closed_loop,  # noqa: E731
                                               anti_windup=anti_windup)
@@ -214,7 +336,10 @@ def _outputs(t, states: State, u: InputValues, du: InputValues, params: Params, 
             jerk=drates.dY,
         )
 
-    out = jax.vmap(at_sample)(states, u, du)
+    return jax.vmap(at_sample)(states, u, du)
+
+
+def _trajectory(t, states: State, u: InputValues, out: dict, *, converged, newton_iterations) -> Trajectory:
     leaves = jax.tree_util.tree_leaves((states, out))
     finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(a)) for a in leaves]))
     return Trajectory(t=t, state=states, inputs=u, finite=finite, converged=converged,
