@@ -10,6 +10,7 @@ dt = 1e-5 s gets 10 sub-steps of exactly 1e-5 s).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import Any
 
@@ -275,14 +276,26 @@ def simulate_sequence(signals, params: Params, *, dt: float = DEFAULT_DT, method
     return trajs
 
 
+@functools.partial(jax.jit, static_argnames=("closed_loop", "anti_windup"))
+def _scaled_rates(y, u, params, scales, *, closed_loop, anti_windup):
+    """f(t, y) / scales on scaled states.
+
+    Under `jax.jit` so that the vector field is traced once per shape and option, not
+    at every use: a stage evaluates it in its residual, its Newton matrix, its chord
+    iterations and its implicit derivative, and JAX caches the jit's trace and that
+    trace's derivatives and batched versions. XLA inlines it, so the compiled code is
+    unchanged; measured on data/ (see the README), this cut the fit's tracing time."""
+    rates = state_rates(State.from_array(y * scales), u, params, closed_loop=closed_loop,
+                        anti_windup=anti_windup)
+    return rates.to_array() / scales
+
+
 def _scaled_field(segment_at, params, scales, closed_loop, anti_windup):
     """``field(seg, tau)``: the scaled vector field y -> f(t, y) / scales at local time tau of a segment."""
     def field(seg, tau):
         def f(y):
-            u = segment_at(seg, tau)
-            rates = state_rates(State.from_array(y * scales), u, params, closed_loop=closed_loop,
-                                anti_windup=anti_windup)
-            return rates.to_array() / scales
+            return _scaled_rates(y, segment_at(seg, tau), params, scales, closed_loop=closed_loop,
+                                 anti_windup=anti_windup)
         return f
     return field
 
