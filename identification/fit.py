@@ -32,6 +32,11 @@ METHODS = ("lm", "adam", "lbfgs")
 SIGMA_RTOL = 0.01
 """The noise estimate has settled when no channel's sigma moves by more than 1 %."""
 MAX_SIGMA_ROUNDS = 6
+FIRST_ROUND_DECREMENT = 5e-3
+"""`Tolerances.decrement` of the fit before the first noise estimate: within
+sqrt(2 * 5e-3) = 0.1 standard error of that fit's optimum, the residuals give the noise
+levels to ~1e-4 relative; the re-fit with the new weights then meets the full
+tolerance. Measured on data/: see the README."""
 
 
 class FitError(RuntimeError):
@@ -157,11 +162,19 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
     say(f"compiled in {compile_s:.1f} s")
     t_f = time.perf_counter()
 
-    def run(u_start, sig_now, k, initial=None):
+    estimated = [c for c in problem.channels if c not in sigma_given]
+    # While noise levels are still to be estimated, the first fit only has to come close
+    # enough for the residuals to give them: its weights are replaced afterwards, and the
+    # re-fit converges to the full tolerance.
+    tol_first = tol
+    if estimated and method == "lm" and tol.decrement < FIRST_ROUND_DECREMENT:
+        tol_first = dataclasses.replace(tol, decrement=FIRST_ROUND_DECREMENT)
+
+    def run(u_start, sig_now, k, initial=None, tol_now=tol):
         cb = (lambda info: on_iteration(k, info)) if on_iteration else None
         if method == "lm":
-            return levenberg_marquardt(None, compiled_jac, u_start, s_vec(sig_now), tol=tol, callback=cb,
-                                       initial=initial)
+            return levenberg_marquardt(None, compiled_jac, u_start, s_vec(sig_now), tol=tol_now,
+                                       callback=cb, initial=initial)
         plain = bind_data(problem.residuals, data)
         if method == "adam":
             return adam(plain, u_start, s_vec(sig_now), tol=tol, callback=cb)
@@ -182,7 +195,7 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
     for k, us in enumerate(start_points):
         if starts > 1:
             say(f"start {k + 1}/{starts}")
-        r = run(us, sig, k)
+        r = run(us, sig, k, tol_now=tol_first)
         results.append(r)
         n_sim += r.n_evaluations
         n_jac += r.n_jacobians
@@ -218,8 +231,8 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
     # The residuals and Jacobian at best.u are reused, rescaled to new noise levels
     # (r = (prediction - measurement) / sigma is linear in 1 / sigma): no simulation.
     sig_best = sig
-    estimated = [c for c in problem.channels if c not in sigma_given]
     rounds = 0
+    loose = tol_first is not tol
     while estimated and rounds < MAX_SIGMA_ROUNDS:
         rounds += 1
         raw = raw_by_channel(best.u, sig, best.r)
@@ -230,13 +243,14 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
         say(f"noise estimate round {rounds}: "
             + ", ".join(f"{c}={shown[c]:.4g} {CHANNEL_UNIT_LABELS[c]}" for c in estimated)
             + f" (max change {100 * change:.1f} %)")
-        if change < SIGMA_RTOL:
+        if change < SIGMA_RTOL and not loose:
             break
         initial = None
         if best.J is not None:
             w = weights(sig_prev, sig)
             initial = (best.r * w, best.J * w[:, None])
         best = run(best.u, sig, best_i, initial)
+        loose = False
         sig_best = sig
         n_sim += best.n_evaluations
         n_jac += best.n_jacobians

@@ -70,15 +70,16 @@ class Tolerances:
     xtol: float = 1e-9
     ftol: float = 1e-12
     gtol: float = 1e-9
-    decrement: float = 5e-7
+    decrement: float = 5e-5
     """Levenberg-Marquardt stops when the Gauss-Newton model promises a decrease of the
     cost, 0.5 g^T (J^T J)^-1 g, below this times the residuals' variance s^2 = 2 cost /
-    (N - p): the parameters are then within sqrt(2 decrement) = 1e-3 of their standard
-    errors (estimated from the residual scatter, so this holds whether or not the noise
-    levels in use fit; noise-free data are fitted to round-off) from the model's
-    optimum, and further steps only chase round-off. Measured on data/ from the
-    nominal start: 11 + 2 iterations (first fit + re-fit after the noise estimate)
-    instead of 13 + 4 under ftol alone, the same estimates to the 6 digits reported."""
+    (N - p): the parameters are then within sqrt(2 decrement) = 0.01 of their standard
+    errors from the model's optimum (estimated from the residual scatter, so this holds
+    whether or not the noise levels in use fit; noise-free data are fitted to
+    round-off), far inside what the error bars resolve; on data/ this is what scipy's
+    default ftol = 1e-8 amounts to (a cost change of 1e-8 x 3763). Measured on data/
+    from the nominal start (with `fit`'s looser first round): 12 Jacobians instead of 13
+    at 1e-3 standard errors, the estimates moving by at most 0.003 standard errors."""
     max_iter: int = 60
     max_step: float = 3.0
     """Largest change of any fitted coordinate in one step (a factor e^3 ~ 20 for a

@@ -187,7 +187,8 @@ def test_not_converged_is_written_and_flagged(tmp_path, monkeypatch):
     from identification.optimize import Tolerances
 
     real = fit_module.fit
-    monkeypatch.setattr(fit_module, "fit", lambda *a, **k: real(*a, tol=Tolerances(max_iter=2), **k))
+    # No stopping on the predicted decrement: two iterations cannot meet the other criteria.
+    monkeypatch.setattr(fit_module, "fit", lambda *a, **k: real(*a, tol=Tolerances(max_iter=2, decrement=0.0), **k))
     out = tmp_path / "out"
     code, stdout, stderr = run_cli(["fit", *STEADY, "--out", str(out)])
     assert code == 0

@@ -200,67 +200,69 @@ def test_vmap_over_parameter_sets():
 
 # --- several signals in one scan ------------------------------------------------------
 
-def _short_steps():
-    """Open-loop signals of different lengths and loads (10 kHz, like CSV traces)."""
-    t1 = jnp.arange(121) * 1e-4
-    t2 = jnp.arange(61) * 1e-4
-    a = PiecewiseLinearInputs.open_loop(t1, jnp.where(t1 >= 2e-3, 3e-4, 0.0), 0.0, 3000 * RPM)
-    b = PiecewiseLinearInputs.open_loop(t2, jnp.where(t2 >= 1e-3, -2e-4, 0.0), 150.0, 2500 * RPM)
-    return a, b
+def _short_step():
+    """A shorter open-loop signal than the valve-step scenarios, of another load and speed."""
+    t = jnp.arange(121) * 1e-4
+    return PiecewiseLinearInputs.open_loop(t, jnp.where(t >= 2e-3, -2e-4, 0.0), 150.0, 2500 * RPM)
+
+
+def _assert_same_trajectory(got, want):
+    assert got.t.shape == want.t.shape
+    for name in ("state", "Q", "Q_e", "acceleration", "jerk"):
+        for x, y in zip(jax.tree_util.tree_leaves(getattr(got, name)),
+                        jax.tree_util.tree_leaves(getattr(want, name))):
+            np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-12,
+                                       atol=1e-12 * float(jnp.max(jnp.abs(y)) + 1e-30))
+    assert float(got.newton_iterations) == float(want.newton_iterations) > 0
+    assert bool(got.converged) and bool(got.finite)
 
 
 def test_sequence_equals_separate_simulations():
     """Each signal of `simulate_sequence` starts from its own rest state and steps as it
-    would alone: the same trajectory, outputs and Newton counts as `simulate`."""
-    a, b = _short_steps()
-    p = Params()
-    seq = jax.jit(lambda p: simulate_sequence([a, b, a], p, dt=1e-5))(p)
-    alone = [jax.jit(lambda p, s=s: simulate(s, p, dt=1e-5))(p) for s in (a, b)]
-    for got, want in zip(seq, [alone[0], alone[1], alone[0]]):
-        assert got.t.shape == want.t.shape
-        for name in ("state", "Q", "Q_e", "acceleration", "jerk"):
-            for x, y in zip(jax.tree_util.tree_leaves(getattr(got, name)),
-                            jax.tree_util.tree_leaves(getattr(want, name))):
-                np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-12,
-                                           atol=1e-12 * float(jnp.max(jnp.abs(y)) + 1e-30))
-        assert float(got.newton_iterations) == float(want.newton_iterations) > 0
-        assert bool(got.converged) and bool(got.finite)
+    would alone: the same trajectory, outputs and Newton counts as `simulate` (signals
+    of different lengths, loads and speeds, one after the other)."""
+    loaded, free, short = SCENARIOS["valve_step_against_load"][0](), SCENARIOS["valve_step_no_load"][0](), _short_step()
+    seq = jax.jit(lambda p: simulate_sequence([loaded, short, free], p, dt=1e-5))(Params())
+    alone = [simulated("valve_step_against_load", 1e-5), run(short, dt=1e-5), simulated("valve_step_no_load", 1e-5)]
+    for got, want in zip(seq, alone):
+        _assert_same_trajectory(got, want)
 
 
 def test_sequence_closed_loop_restarts_the_integrator():
-    """Closed loop: the PI integrator z restarts at 0 with each signal."""
+    """Closed loop: the second run of the same signal restarts from rest, the PI
+    integrator z at 0, so it repeats the first exactly (the first ends far from rest)."""
     t = jnp.arange(81) * 1e-4
     ref = PiecewiseLinearInputs.closed_loop(t, jnp.where(t >= 1e-3, 1e-3, 0.0), 0.0, 3000 * RPM)
-    p = Params()
-    seq = jax.jit(lambda p: simulate_sequence([ref, ref], p, dt=1e-5))(p)
-    alone = jax.jit(lambda p: simulate(ref, p, dt=1e-5))(p)
-    for got in seq:
-        np.testing.assert_allclose(np.asarray(got.state.z), np.asarray(alone.state.z), rtol=1e-12, atol=1e-18)
-        np.testing.assert_allclose(np.asarray(got.state.Y), np.asarray(alone.state.Y), rtol=1e-12, atol=1e-15)
+    first, second = jax.jit(lambda p: simulate_sequence([ref, ref], p, dt=1e-5))(Params())
+    assert abs(float(first.state.z[-1])) > 0 and abs(float(first.state.Y[-1])) > 1e-6
+    _assert_same_trajectory(second, first)
 
 
 def test_sequence_derivative_equals_separate_simulations():
     """Forward-mode derivative through the restarts (the rest states depend on the
     parameters) equals each signal's own."""
-    a, b = _short_steps()
+    short = _short_step()
+    loaded = PiecewiseLinearInputs.open_loop(short.t[:61], jnp.where(short.t[:61] >= 1e-3, 3e-4, 0.0), 300.0,
+                                             3000 * RPM)
 
-    def loss_seq(log_cd):
-        p = Params().replace(C_d=0.62 * jnp.exp(log_cd), b_v=600.0 * jnp.exp(log_cd))
-        return jnp.stack([jnp.sum(tr.state.P_v) for tr in simulate_sequence([a, b], p, dt=1e-5)])
+    def params(x):
+        return Params().replace(C_d=0.62 * jnp.exp(x), b_v=600.0 * jnp.exp(x), F_C=10.0 * jnp.exp(x))
 
-    def loss_alone(log_cd):
-        p = Params().replace(C_d=0.62 * jnp.exp(log_cd), b_v=600.0 * jnp.exp(log_cd))
-        return jnp.stack([jnp.sum(simulate(s, p, dt=1e-5).state.P_v) for s in (a, b)])
+    def loss_seq(x):
+        return jnp.stack([jnp.sum(tr.state.P_v) for tr in simulate_sequence([loaded, short], params(x), dt=1e-5)])
 
-    x = jnp.asarray(0.05)
-    got = jax.jit(jax.jacfwd(loss_seq))(x)
-    want = jax.jit(jax.jacfwd(loss_alone))(x)
+    def loss_alone(x):
+        return jnp.stack([jnp.sum(simulate(s, params(x), dt=1e-5).state.P_v) for s in (loaded, short)])
+
+    x, one = jnp.asarray(0.05), jnp.asarray(1.0)
+    got = jax.jit(lambda x: jax.jvp(loss_seq, (x,), (one,))[1])(x)
+    want = jax.jit(lambda x: jax.jvp(loss_alone, (x,), (one,))[1])(x)
     assert np.all(np.abs(np.asarray(want)) > 0)
     np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-10)
 
 
 def test_sequence_rejects_mixed_or_function_signals():
-    a, _ = _short_steps()
+    a = _short_step()
     t = jnp.arange(11) * 1e-4
     closed = PiecewiseLinearInputs.closed_loop(t, 0.0, 0.0, 3000 * RPM)
     with pytest.raises(ValueError, match="one kind"):
