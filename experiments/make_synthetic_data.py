@@ -14,7 +14,11 @@ import argparse
 import sys
 from pathlib import Path
 
-import jax
+import ieha_jax.runtime
+
+ieha_jax.runtime.use_compiled_loops()  # before JAX's first computation (ieha_jax.runtime)
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 

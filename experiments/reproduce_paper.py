@@ -760,6 +760,9 @@ def main(argv=None) -> int:
         _say(f"{out} is not empty; pass --overwrite to write into it")
         return 2
 
+    import ieha_jax.runtime
+
+    ieha_jax.runtime.use_compiled_loops()  # before JAX's first computation
     import jax
 
     jax.config.update("jax_enable_x64", True)

@@ -167,6 +167,9 @@ def main(argv=None) -> int:
     ap.add_argument("--robust", type=int, default=8, help="parameter sets for robust tuning (default 8)")
     args = ap.parse_args(argv)
 
+    import ieha_jax.runtime
+
+    ieha_jax.runtime.use_compiled_loops()  # before JAX's first computation
     import jax
 
     jax.config.update("jax_enable_x64", True)

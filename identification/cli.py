@@ -35,6 +35,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    # XLA compiles the simulation loops natively (~5x faster runs, ieha_jax.runtime);
+    # an XLA flag, so it must be set before JAX's first computation. Run in-process
+    # after JAX has started (tests), the command keeps the process's setting.
+    from ieha_jax.runtime import use_compiled_loops
+
+    use_compiled_loops(warn=False)
     parser = build_parser()
     args = parser.parse_args(argv)
     # float64 for the whole command: identification needs it (the library itself never

@@ -1,9 +1,16 @@
-"""Test entry point: float64 everywhere (the library never touches jax.config)."""
+"""Test entry point: float64 everywhere (the library never touches jax.config), and
+the simulation loops compiled natively, as the ``ieha`` command runs them."""
 
 import os
 import sys
 
-import jax
+import ieha_jax.runtime
+
+# Before JAX's first computation: XLA reads the flag when its backend starts.
+# tests/test_runtime.py checks that results agree with XLA's default.
+ieha_jax.runtime.use_compiled_loops()
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 

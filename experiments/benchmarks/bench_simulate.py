@@ -7,7 +7,10 @@ Scenario: the seed's Fig. 5 (X = 0.5 mm sin(2 pi t / 50 ms), F_c = 40 kg g sin(2
 
 Printed in one run:
 * compile time and jitted forward time of ieha-jax, with the default scheme (sdirk2,
-  order 2) and the fourth-order one (esdirk4), both at dt = 1e-5;
+  order 2) and the fourth-order one (esdirk4), both at dt = 1e-5, with the simulation
+  loops compiled natively (`ieha_jax.use_compiled_loops`, called first thing here as
+  in the ``ieha`` command), and, for sdirk2, the same run in a fresh interpreter with
+  XLA's default loop runtime;
 * scipy's Radau on the same equations (tests/reference_numpy.py, numpy right-hand
   side) over a grid of rtol, and for each of our schemes the Radau time at matching
   accuracy, two ways: interpolated (log-log) to exactly our error, and the loosest
@@ -26,7 +29,11 @@ import os
 import sys
 import time
 
-import jax
+import ieha_jax.runtime
+
+ieha_jax.runtime.use_compiled_loops()  # before JAX's first computation (ieha_jax.runtime)
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
@@ -89,6 +96,11 @@ def main(argv=None):
         print(f"compile {compile_s:.2f} s, forward {1e3 * fwd_s:.1f} ms, "
               f"{runs[method]['iters']:.2f} chord iterations a step, converged {bool(traj.converged)}", flush=True)
 
+    print("== ieha-jax sdirk2 with XLA's default loop runtime (no use_compiled_loops; fresh interpreter) ==",
+          flush=True)
+    default_fwd_s, default_compile_s = default_runtime_forward(reps)
+    print(f"compile {default_compile_s:.2f} s, forward {1e3 * default_fwd_s:.1f} ms", flush=True)
+
     print("== scipy Radau (numpy right-hand side) ==", flush=True)
     t0 = time.perf_counter()
     sol = ref_model.solve(t, rtol=1e-10, atol_scale=1e-10)
@@ -148,6 +160,9 @@ def main(argv=None):
               f"Radau no less accurate, rtol={m[0]:.0e}: {m[1]:.2f} s (error {m[2]:.1e}) | {m[1] / r['fwd_s']:.0f}x "
               f"faster | >= 100x |")
     d = runs[METHODS[0]]
+    print(f"| forward {METHODS[0]}, compiled loops vs XLA's default runtime | {1e3 * d['fwd_s']:.0f} ms | "
+          f"{1e3 * default_fwd_s:.0f} ms (compile {default_compile_s:.1f} s) | "
+          f"{default_fwd_s / d['fwd_s']:.1f}x faster | |")
     print(f"| forward {METHODS[0]} vs Radau rtol=1e-10 | {1e3 * d['fwd_s']:.0f} ms | {tight_s:.1f} s | "
           f"{tight_s / d['fwd_s']:.0f}x | |")
     for method, r in runs.items():
@@ -156,6 +171,43 @@ def main(argv=None):
     print(f"| jacfwd (6 params) | {1e3 * jac_s:.0f} ms | forward {1e3 * loss_s:.0f} ms | {jac_s / loss_s:.1f}x forward | |")
     print(f"| 64 parameter sets | vmap {vmap_s:.2f} s | 64 single runs {singles_s:.2f} s | "
           f"{singles_s / vmap_s:.2f}x throughput | |")
+
+
+DEFAULT_RUNTIME_SCRIPT = """
+import sys, time, json
+import jax, jax.numpy as jnp, numpy as np
+jax.config.update("jax_enable_x64", True)
+from ieha_jax import RPM, Params, PiecewiseLinearInputs, simulate
+t = np.linspace(0.0, 0.2, 2001)
+u = PiecewiseLinearInputs.open_loop(jnp.asarray(t), jnp.asarray(5e-4 * np.sin(2 * np.pi * t / 0.05)),
+                                    jnp.asarray(40 * 9.81 * np.sin(2 * np.pi * t / 0.1)), 3000 * RPM)
+t0 = time.perf_counter()
+c = jax.jit(lambda p: simulate(u, p, dt=1e-5)).lower(Params()).compile()
+compile_s = time.perf_counter() - t0
+jax.block_until_ready(c(Params()))
+times = []
+for _ in range(int(sys.argv[1])):
+    t0 = time.perf_counter()
+    jax.block_until_ready(c(Params()))
+    times.append(time.perf_counter() - t0)
+print(json.dumps([min(times), compile_s]))
+"""
+
+
+def default_runtime_forward(reps):
+    """(forward s, compile s) of the Fig. 5 run in a fresh interpreter whose XLA keeps
+    its default loop runtime: what `jax.jit(simulate)` costs without
+    `ieha_jax.use_compiled_loops` at the program's start."""
+    import json
+    import subprocess
+
+    env = dict(os.environ)
+    env["XLA_FLAGS"] = " ".join(f for f in env.get("XLA_FLAGS", "").split()
+                                if "small_while_loop" not in f)
+    out = subprocess.run([sys.executable, "-c", DEFAULT_RUNTIME_SCRIPT, str(reps)], env=env,
+                         capture_output=True, text=True, check=True)
+    fwd_s, compile_s = json.loads(out.stdout.strip().splitlines()[-1])
+    return fwd_s, compile_s
 
 
 def matching_radau(rows, err):
