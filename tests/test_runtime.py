@@ -117,3 +117,15 @@ def test_compiled_loops_agree_with_xla_default():
     assert float(traj.newton_iterations) == ref["iters"]
     np.testing.assert_allclose(float(value), ref["value"], rtol=1e-10)
     np.testing.assert_allclose(float(grad), ref["grad"], rtol=1e-8)
+
+
+def test_importing_the_command_does_not_start_jax():
+    # `ieha` sets the flag in main(), after its imports and argument parsing: that only
+    # works while nothing imported starts JAX's backend (a module-level jnp array would).
+    out = _run("""
+        import identification.cli as cli
+        cli.build_parser()
+        from jax._src import xla_bridge
+        print(xla_bridge.backends_are_initialized())
+    """)
+    assert out.stdout.split() == ["False"]
