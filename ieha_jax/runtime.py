@@ -24,17 +24,21 @@ and the scripts under ``experiments/`` call it first thing.
 from __future__ import annotations
 
 import os
+import re
 import warnings
 
 SMALL_WHILE_LOOP_BYTES = 10**8
 """The byte threshold below which XLA's CPU compiler compiles a while loop natively.
 
-Measured (README): 3e4 leaves the derivative loops as thunks (`grad` 1349 ms); 1e5,
-1e6 and 1e8 give the same forward and Jacobian times within noise. 1e8 covers the
-loops of long traces and many parameters too."""
+Measured on the seed's Fig. 5 and data/'s fit Jacobian (README, "Compiled loops"):
+3e4 leaves the derivative loops as thunks (`grad` 1349 ms against 124 ms); 1e5, 1e6
+and 1e8 give the same forward and Jacobian times within noise. 1e8 covers the loops
+of long traces and many parameters too."""
 
 _OPTION = "xla_cpu_small_while_loop_byte_threshold"
 _EXTRA = "--xla_backend_extra_options="
+# The flag's value: a double- or single-quoted string, or up to the next whitespace.
+_EXTRA_RE = re.compile(r"(?:^|(?<=\s))--xla_backend_extra_options=(\"[^\"]*\"|'[^']*'|\S*)")
 
 
 def xla_flags_with_compiled_loops(xla_flags: str, threshold: int = SMALL_WHILE_LOOP_BYTES) -> str:
@@ -42,18 +46,24 @@ def xla_flags_with_compiled_loops(xla_flags: str, threshold: int = SMALL_WHILE_L
 
     A threshold already present is the user's choice and is kept. Other backend
     extra options are kept: the threshold joins the comma-separated list of an
-    existing ``--xla_backend_extra_options`` rather than adding a second one.
+    existing ``--xla_backend_extra_options`` (inside its quotes, if quoted: XLA ignores
+    what follows a closing quote) rather than adding a second flag. The rest of the
+    string is left exactly as it was.
     """
     if _OPTION in xla_flags:
         return xla_flags
     entry = f"{_OPTION}={int(threshold)}"
-    parts = xla_flags.split()
-    for i, part in enumerate(parts):
-        if part.startswith(_EXTRA):
-            existing = part[len(_EXTRA):]
-            parts[i] = _EXTRA + (f"{existing},{entry}" if existing else entry)
-            return " ".join(parts)
-    return " ".join(parts + [_EXTRA + entry])
+    match = _EXTRA_RE.search(xla_flags)
+    if match is None:
+        sep = " " if xla_flags.strip() else ""
+        return xla_flags.rstrip() + sep + _EXTRA + entry
+    value = match.group(1)
+    if len(value) >= 2 and value[0] == value[-1] and value[0] in "\"'":
+        inner = value[1:-1]
+        value = value[0] + (f"{inner},{entry}" if inner else entry) + value[0]
+    else:
+        value = f"{value},{entry}" if value else entry
+    return xla_flags[:match.start(1)] + value + xla_flags[match.end(1):]
 
 
 def use_compiled_loops(threshold: int = SMALL_WHILE_LOOP_BYTES, *, warn: bool = True) -> bool:
@@ -88,8 +98,10 @@ def use_compiled_loops(threshold: int = SMALL_WHILE_LOOP_BYTES, *, warn: bool = 
 
 
 def _backends_started() -> bool:
-    # JAX has no public query for this; without the private one, assume not started
-    # (setting the variable late is harmless apart from being ignored).
+    # JAX has no public query for this. Without the private one (a future JAX), assume
+    # not started: the call belongs at an entry point, where that is true, and a late
+    # call then merely has no effect (it would also label later entries of a
+    # persistent compilation cache with a flag they were not compiled with).
     try:
         from jax._src import xla_bridge
         return bool(xla_bridge.backends_are_initialized())

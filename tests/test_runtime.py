@@ -31,6 +31,13 @@ def test_flag_joins_existing_extra_options():
     assert out.count("--xla_backend_extra_options") == 1
 
 
+def test_flag_goes_inside_quotes_and_leaves_other_flags_alone():
+    # XLA ignores what follows a closing quote, so the entry must go inside it; other
+    # flags keep their exact spelling (spaces inside quotes included).
+    out = xla_flags_with_compiled_loops('--xla_backend_extra_options="a,b" --xla_dump_to="/tmp/x  y"', 7)
+    assert out == f'--xla_backend_extra_options="a,b,{OPTION}=7" --xla_dump_to="/tmp/x  y"'
+
+
 def test_users_threshold_is_kept():
     flags = f"--xla_backend_extra_options={OPTION}=123"
     assert xla_flags_with_compiled_loops(flags) == flags
@@ -46,12 +53,14 @@ def _env_without_flag():
     env = dict(os.environ)
     flags = [f for f in env.get("XLA_FLAGS", "").split() if OPTION not in f]
     env["XLA_FLAGS"] = " ".join(flags)
-    env.pop("IEHA_CACHE_DIR", None)
     return env
 
 
-def _run(code):
-    out = subprocess.run([sys.executable, "-c", textwrap.dedent(code)], env=_env_without_flag(),
+def _run(code, xla_flags=None):
+    env = _env_without_flag()
+    if xla_flags is not None:
+        env["XLA_FLAGS"] = xla_flags
+    out = subprocess.run([sys.executable, "-c", textwrap.dedent(code)], env=env,
                          capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr
     return out
@@ -92,9 +101,19 @@ u = PiecewiseLinearInputs.open_loop(jnp.asarray(t), jnp.asarray(5e-4 * np.sin(2 
 def loss(c_d):
     s = simulate(u, Params(C_d=c_d), dt=1e-5).state
     return jnp.mean((s.P_v / 1e5) ** 2) + jnp.mean((s.E / 1e-4) ** 2)
-traj = jax.jit(lambda p: simulate(u, p, dt=1e-5))(Params())
+compiled = jax.jit(lambda p: simulate(u, p, dt=1e-5)).lower(Params()).compile()
+traj = compiled(Params())
+# XLA marks a while loop it compiles natively (a "small call") in the compiled program.
+native_loops = 'xla_cpu_small_call="true"' in compiled.as_text()
 value, grad = jax.jit(jax.value_and_grad(loss))(0.62)
 """
+
+
+def test_flag_takes_effect_in_quoted_extra_options():
+    # The flag merged into a user's quoted extra options must still reach XLA.
+    flags = xla_flags_with_compiled_loops('--xla_backend_extra_options="xla_cpu_disable_slp_vectorizer"')
+    out = _run(SCENARIO + "\nprint(native_loops)", xla_flags=flags)
+    assert out.stdout.split()[-1] == "True"
 
 
 @pytest.mark.slow
@@ -105,12 +124,15 @@ def test_compiled_loops_agree_with_xla_default():
     out = _run(SCENARIO + textwrap.dedent("""
         import json
         print(json.dumps({"Y": np.asarray(traj.state.Y).tolist(), "P_v": np.asarray(traj.state.P_v).tolist(),
-                          "iters": float(traj.newton_iterations), "value": float(value), "grad": float(grad)}))
+                          "iters": float(traj.newton_iterations), "value": float(value), "grad": float(grad),
+                          "native_loops": native_loops}))
     """))
     ref = json.loads(out.stdout.strip().splitlines()[-1])
     scope = {}
     exec(SCENARIO, scope)
     traj, value, grad = scope["traj"], scope["value"], scope["grad"]
+    # The two runs really differ in how XLA compiled the loops (not both default).
+    assert scope["native_loops"] and not ref["native_loops"]
     for key in ("Y", "P_v"):
         a, b = np.asarray(getattr(traj.state, key)), np.asarray(ref[key])
         assert np.max(np.abs(a - b)) <= 1e-10 * np.ptp(b), key

@@ -205,7 +205,7 @@ def default_runtime_forward(reps):
     env["XLA_FLAGS"] = " ".join(f for f in env.get("XLA_FLAGS", "").split()
                                 if "small_while_loop" not in f)
     out = subprocess.run([sys.executable, "-c", DEFAULT_RUNTIME_SCRIPT, str(reps)], env=env,
-                         capture_output=True, text=True, check=True)
+                         capture_output=True, text=True, check=True, timeout=600)
     fwd_s, compile_s = json.loads(out.stdout.strip().splitlines()[-1])
     return fwd_s, compile_s
 
