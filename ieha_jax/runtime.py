@@ -66,6 +66,25 @@ def xla_flags_with_compiled_loops(xla_flags: str, threshold: int = SMALL_WHILE_L
     return xla_flags[:match.start(1)] + value + xla_flags[match.end(1):]
 
 
+def xla_flags_without_compiled_loops(xla_flags: str) -> str:
+    """``XLA_FLAGS`` with the small-while-loop threshold removed (XLA's default loop runtime).
+
+    The inverse of `xla_flags_with_compiled_loops`, for comparisons in a fresh
+    interpreter: the other backend extra options and every other flag stay as they
+    were; an extra-options flag left empty is dropped.
+    """
+    match = _EXTRA_RE.search(xla_flags)
+    if match is None or _OPTION not in match.group(1):
+        return xla_flags
+    value = match.group(1)
+    quote = value[0] if len(value) >= 2 and value[0] == value[-1] and value[0] in "\"'" else ""
+    inner = value[1:-1] if quote else value
+    kept = ",".join(e for e in inner.split(",") if e and not e.startswith(_OPTION + "="))
+    if not kept:
+        return (xla_flags[:match.start()] + xla_flags[match.end():]).strip()
+    return xla_flags[:match.start(1)] + quote + kept + quote + xla_flags[match.end(1):]
+
+
 def use_compiled_loops(threshold: int = SMALL_WHILE_LOOP_BYTES, *, warn: bool = True) -> bool:
     """Have XLA's CPU compiler compile the simulation loops natively (~5x faster runs).
 

@@ -14,7 +14,8 @@ import textwrap
 import numpy as np
 import pytest
 
-from ieha_jax.runtime import SMALL_WHILE_LOOP_BYTES, use_compiled_loops, xla_flags_with_compiled_loops
+from ieha_jax.runtime import (SMALL_WHILE_LOOP_BYTES, use_compiled_loops, xla_flags_with_compiled_loops,
+                              xla_flags_without_compiled_loops)
 
 OPTION = "xla_cpu_small_while_loop_byte_threshold"
 
@@ -49,17 +50,18 @@ def test_the_test_run_uses_compiled_loops():
     assert use_compiled_loops() is True
 
 
-def _env_without_flag():
-    env = dict(os.environ)
-    flags = [f for f in env.get("XLA_FLAGS", "").split() if OPTION not in f]
-    env["XLA_FLAGS"] = " ".join(flags)
-    return env
+def test_flag_removed_keeps_other_options():
+    # The inverse, for runs with XLA's default loop runtime: other entries and flags stay.
+    for flags in ("--xla_foo=1", '--xla_backend_extra_options="a,b" --xla_dump_to="/tmp/x  y"',
+                  "--xla_backend_extra_options=a --xla_bar=2", ""):
+        assert xla_flags_without_compiled_loops(xla_flags_with_compiled_loops(flags)) == flags
+    assert xla_flags_without_compiled_loops(f"--xla_backend_extra_options={OPTION}=5,c") == \
+        "--xla_backend_extra_options=c"
 
 
 def _run(code, xla_flags=None):
-    env = _env_without_flag()
-    if xla_flags is not None:
-        env["XLA_FLAGS"] = xla_flags
+    env = dict(os.environ)
+    env["XLA_FLAGS"] = xla_flags_without_compiled_loops(env.get("XLA_FLAGS", "")) if xla_flags is None else xla_flags
     out = subprocess.run([sys.executable, "-c", textwrap.dedent(code)], env=env,
                          capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr

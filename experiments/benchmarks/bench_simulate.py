@@ -202,8 +202,7 @@ def default_runtime_forward(reps):
     import subprocess
 
     env = dict(os.environ)
-    env["XLA_FLAGS"] = " ".join(f for f in env.get("XLA_FLAGS", "").split()
-                                if "small_while_loop" not in f)
+    env["XLA_FLAGS"] = ieha_jax.runtime.xla_flags_without_compiled_loops(env.get("XLA_FLAGS", ""))
     out = subprocess.run([sys.executable, "-c", DEFAULT_RUNTIME_SCRIPT, str(reps)], env=env,
                          capture_output=True, text=True, check=True, timeout=600)
     fwd_s, compile_s = json.loads(out.stdout.strip().splitlines()[-1])
