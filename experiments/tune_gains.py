@@ -2,7 +2,7 @@
 
     python experiments/tune_gains.py [PARAMS_JSON] [--out results/tune] [--quick] [--dt-study]
 
-Runs ``ieha tune`` (identification/cli_tune.py) on
+Runs ``ieha tune`` (identification/cli/tune.py) on
 
 1. the nominal model: a 10 mm step, no external force, X_max = 1 mm, 2 s
    (``OUT/nominal``), with the grid-search baseline (and its landscape plot);
@@ -92,7 +92,7 @@ def _study(name, out, cli_args, *, nelder_mead=True):
 def _plot_search(path, doc, nm, n_sets):
     """cost_history.png of the CLI with both baselines: grid search and Nelder-Mead."""
     from identification import tuning as T
-    from identification.cli_tune import plot_cost_history
+    from identification.cli.tune import plot_cost_history
 
     hist = tuple(T.IterationRecord(r["iteration"], r["kp"], r["ki"], r["objective"], r["grad_norm"],
                                    r["simulations"] // n_sets) for r in doc["optimizer"]["history"])

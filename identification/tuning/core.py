@@ -109,7 +109,7 @@ import optax
 from ieha_jax import Params, PiecewiseLinearInputs, simulate
 from ieha_jax.pump import fill_efficiency
 
-from .transforms import Transform
+from ..transforms import Transform
 
 SEED_GAINS = (0.01, 0.3)
 """The seed's gains (k_p [m/m], k_i [1/s]), section 3.3, read in SI units (issue 5)."""

@@ -28,8 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .data import DataError, Trace, load_trace
-from .params_io import ParamsFileError, read_params, write_bytes_atomic, write_text_atomic
+from ..data import DataError, Trace, load_trace
+from ..params_io import ParamsFileError, read_params, write_bytes_atomic, write_text_atomic
 
 PROG = "ieha simulate"
 

@@ -57,7 +57,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     """Register ``ieha fit`` on the sub-command parsers of ``identification.cli``."""
     from ieha_jax import UNKNOWN_PARAMS
 
-    from .experiments import FIT_DT
+    from ..experiments import FIT_DT
 
     p = subparsers.add_parser(
         "fit",
@@ -177,7 +177,7 @@ def parse_fix(items) -> dict[str, float]:
 
 def parse_sigma(items) -> dict[str, float]:
     """``--sigma channel=value`` options as {channel: value in the channel's file unit}."""
-    from .data import CHANNEL_UNIT_LABELS, CHANNELS
+    from ..data import CHANNEL_UNIT_LABELS, CHANNELS
 
     sig = _parse_pairs(items, "--sigma", "channel")
     bad = [c for c in sig if c not in CHANNELS]
@@ -262,11 +262,11 @@ def run(args: argparse.Namespace) -> int:
     """Run ``ieha fit``; returns the exit code."""
     import numpy as np
 
-    from . import report
-    from .data import DataError, load_datasets
-    from .experiments import make_experiment
-    from .fit import FitError, fit
-    from .objective import default_free, sigma_from_file_units
+    from .. import report
+    from ..data import DataError, load_datasets
+    from ..experiments import make_experiment
+    from ..fit import FitError, fit
+    from ..objective import default_free, sigma_from_file_units
 
     started = time.perf_counter()
     out = Path(args.out)

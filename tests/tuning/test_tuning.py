@@ -1,4 +1,4 @@
-"""Tests of PI gain tuning (identification/tuning.py) and `ieha tune` (cli_tune.py).
+"""Tests of PI gain tuning (identification/tuning/) and `ieha tune` (identification/cli/tune.py).
 
 The scenarios are short (a 2 mm step, 0.2 s at dt = 1e-4 s, 2,000 implicit steps) so
 that the file runs in about a minute on a 2-core machine; the longer checks are
@@ -355,7 +355,7 @@ def test_cli_nan_exits_1(tmp_path, capsys):
 
 
 def test_cli_falls_back_to_the_grid_without_scipy(monkeypatch):
-    from identification.cli_tune import resolve_baseline
+    from identification.cli.tune import resolve_baseline
 
     pytest.importorskip("scipy")
     assert resolve_baseline("auto") == "nelder-mead"

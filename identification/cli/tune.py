@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .params_io import ParamsFileError, read_fit_document, read_params, write_json_atomic, write_text_atomic
+from ..params_io import ParamsFileError, read_fit_document, read_params, write_json_atomic, write_text_atomic
 
 PROG = "ieha tune"
 OUTPUT_FILES = ("gains.json", "report.md", "step_response.png", "cost_history.png", "landscape.png",
@@ -123,7 +123,7 @@ def _validate(args):
 
 
 def run(args) -> int:
-    from . import tuning as T
+    from .. import tuning as T
 
     try:
         _validate(args)

@@ -1,4 +1,4 @@
-"""``ieha simulate`` end to end (issue 2, item 5; `identification.cli_simulate`).
+"""``ieha simulate`` end to end (issue 2, item 5; `identification.cli.simulate`).
 
 The traces are short (20 ms at 10 kHz) so that each run costs one compilation; runs in
 this process share the compiled simulation (same dt and input shape), so only the first
@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from identification.cli import main
-from identification.cli_simulate import OUTPUT_COLUMNS
+from identification.cli.simulate import OUTPUT_COLUMNS
 from identification.data import load_trace
 from ieha_jax import Params, simulate
 

@@ -1,7 +1,7 @@
 """The ``ieha`` command: ``ieha simulate``, ``ieha fit``, ``ieha tune``.
 
-Each sub-command lives in its own module (``cli_simulate``, ``cli_fit``,
-``cli_tune``) that defines ``add_parser(subparsers)`` and ``run(args) -> int``.
+Each sub-command lives in its own module (``simulate``, ``fit``,
+``tune``) that defines ``add_parser(subparsers)`` and ``run(args) -> int``.
 Exit codes: 0 success, 1 a computation that failed (diverged, NaN), 2 bad input.
 """
 
@@ -24,9 +24,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub.required = True
     for name in SUBCOMMANDS:
         try:
-            module = importlib.import_module(f"identification.cli_{name}")
+            module = importlib.import_module(f"identification.cli.{name}")
         except ModuleNotFoundError as exc:
-            if exc.name != f"identification.cli_{name}":
+            if exc.name != f"identification.cli.{name}":
                 raise
             continue
         p = module.add_parser(sub)

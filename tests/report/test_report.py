@@ -2,7 +2,7 @@
 
 The results come from fits of the steady flow curves of data/ (no simulation to compile:
 about 2 s each), which exercise every part of the document; the transient plots are
-exercised end to end in tests/test_cli_fit.py.
+exercised end to end in tests/cli/test_cli_fit.py.
 """
 
 from __future__ import annotations
@@ -16,13 +16,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from identification import report
+from identification.report import fit as report
 from identification.data import CHANNEL_UNITS, load_dataset, load_datasets
 from identification.fit import fit
 from identification.transforms import Transform
 from ieha_jax import PARAM_NAMES, UNKNOWN_PARAMS, Params, delivered_flow, param_info
 
-DATA = Path(__file__).resolve().parents[1] / "data"
+DATA = Path(__file__).resolve().parents[2] / "data"
 STEADY = [DATA / "flow_vs_speed.csv", DATA / "flow_vs_pressure.csv"]
 
 

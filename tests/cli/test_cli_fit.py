@@ -1,4 +1,4 @@
-"""``ieha fit`` end to end (issue 3, item 5; `identification.cli_fit`).
+"""``ieha fit`` end to end (issue 3, item 5; `identification.cli.fit`).
 
 The steady flow curves of data/ fit in about 2 s (no simulation to compile), so most
 checks run on them; one slow test fits a short synthetic valve step (20 ms at 10 kHz).
@@ -22,7 +22,7 @@ from identification.cli import main
 from identification.synthetic import TRUE_VALUES
 from ieha_jax import PARAM_NAMES, Params
 
-DATA = Path(__file__).resolve().parents[1] / "data"
+DATA = Path(__file__).resolve().parents[2] / "data"
 STEADY = [str(DATA / "flow_vs_speed.csv"), str(DATA / "flow_vs_pressure.csv")]
 
 

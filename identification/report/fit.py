@@ -15,7 +15,7 @@
 * `markdown_report` writes the report for a bench engineer, `write_outputs` all files
   (each atomically: temp file + rename).
 
-Nothing here prints; the CLI (`identification.cli_fit`) does.
+Nothing here prints; the CLI (`identification.cli.fit`) does.
 """
 
 from __future__ import annotations
@@ -33,11 +33,11 @@ import numpy as np
 
 from ieha_jax import PARAM_NAMES, UNKNOWN_PARAMS, Params, delivered_flow, param_info
 
-from .data import CHANNEL_SYMBOLS, CHANNEL_UNIT_LABELS, CHANNEL_UNITS, CHANNELS
-from .objective import sigma_to_file_units
-from .optimize import IterationInfo
-from .params_io import write_bytes_atomic, write_json_atomic, write_text_atomic
-from .uncertainty import SINGULAR_RATIO, WEAK_RELATIVE_SE
+from ..data import CHANNEL_SYMBOLS, CHANNEL_UNIT_LABELS, CHANNEL_UNITS, CHANNELS
+from ..objective import sigma_to_file_units
+from ..optimize import IterationInfo
+from ..params_io import write_bytes_atomic, write_json_atomic, write_text_atomic
+from ..uncertainty import SINGULAR_RATIO, WEAK_RELATIVE_SE
 
 FORMAT = "ieha-fit/1"
 """The ``"format"`` entry of params.json."""
