@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import dataclasses
 import datetime
-import io
 import math
 import os
 import re
@@ -38,6 +37,7 @@ from ..objective import sigma_to_file_units
 from ..optimize import IterationInfo
 from ..params_io import write_bytes_atomic, write_json_atomic, write_text_atomic
 from ..uncertainty import SINGULAR_RATIO, WEAK_RELATIVE_SE
+from .common import (Plot, fmt, json_number, json_safe, md_table, new_figure, png_bytes, slug, style_axes)
 
 FORMAT = "ieha-fit/1"
 """The ``"format"`` entry of params.json."""
@@ -51,61 +51,10 @@ METHOD_NAMES = {
 CHANNEL_NAMES = {"flow_lpm": "delivered flow Q", "y_mm": "payload position Y",
                  "p_bar": "load pressure P_v", "e_mm": "barrel eccentricity E"}
 
-PLOT_DPI = 110
-
 
 # --------------------------------------------------------------------------------------
 # Small helpers
 # --------------------------------------------------------------------------------------
-def _num(x) -> float | None:
-    """A finite float, or None (JSON null) for NaN/inf/None."""
-    if x is None:
-        return None
-    try:
-        v = float(x)
-    except (TypeError, ValueError):
-        return None
-    return v if math.isfinite(v) else None
-
-
-def _clean(obj):
-    """A JSON-safe copy: numpy scalars/arrays to Python, non-finite floats to None."""
-    if isinstance(obj, dict):
-        return {str(k): _clean(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_clean(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _clean(obj.tolist())
-    if isinstance(obj, (bool, np.bool_)):
-        return bool(obj)
-    if isinstance(obj, (int, np.integer)):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        return _num(obj)
-    if isinstance(obj, (str, type(None))):
-        return obj
-    if isinstance(obj, Path):
-        return str(obj)
-    if hasattr(obj, "shape") and getattr(obj, "shape") == ():  # a 0-d jax array
-        return _num(obj)
-    if hasattr(obj, "tolist"):
-        return _clean(obj.tolist())
-    return str(obj)
-
-
-def _fmt(x, digits: int = 4) -> str:
-    v = _num(x)
-    if v is None:
-        if x is None:
-            return "n/a"
-        return "inf" if (isinstance(x, (int, float, np.floating)) and np.isinf(x)) else "n/a"
-    return f"{v:.{digits}g}"
-
-
-def _slug(name: str) -> str:
-    return re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("_") or "data"
-
-
 def _best_index(result) -> int:
     finite = [i for i, s in enumerate(result.starts) if math.isfinite(s.cost) and s.status != "nan"]
     if not finite:
@@ -159,13 +108,13 @@ def dataset_fits(result) -> list[DatasetFit]:
                 meas[c], res[c], fitted[c] = m, r, m + r
         ds = e.dataset
         path = str(getattr(ds, "path", e.name))
-        stem = _slug(Path(path).stem)
-        slug, k = stem, 2
-        while slug in used:
-            slug, k = f"{stem}_{k}", k + 1
-        used.add(slug)
+        stem = slug(Path(path).stem)
+        unique, k = stem, 2
+        while unique in used:
+            unique, k = f"{stem}_{k}", k + 1
+        used.add(unique)
         rows = int(getattr(ds, "n_samples", max((len(v) for v in meas.values()), default=0)))
-        out.append(DatasetFit(i, path, Path(path).name, slug, e.kind, rows, ds, meas, fitted, res))
+        out.append(DatasetFit(i, path, Path(path).name, unique, e.kind, rows, ds, meas, fitted, res))
     return out
 
 
@@ -210,8 +159,8 @@ def params_document(result, *, fixed: dict[str, float] | None = None,
                  "default": float(info["default"])}
         if name in free:
             i = free.index(name)
-            entry["stderr"] = _num(unc.stderr[i])
-            entry["ci95"] = [_num(unc.ci95[i, 0]), _num(unc.ci95[i, 1])]
+            entry["stderr"] = json_number(unc.stderr[i])
+            entry["ci95"] = [json_number(unc.ci95[i, 0]), json_number(unc.ci95[i, 1])]
             entry["source"] = "fitted"
         else:
             entry["source"] = "fixed (--fix)" if name in fixed else "default (MODEL.md)"
@@ -281,41 +230,12 @@ def params_document(result, *, fixed: dict[str, float] | None = None,
             for s in result.starts],
         "timings": {"compile_s": result.compile_s, "fit_s": result.fit_s},
     }
-    return _clean(doc)
+    return json_safe(doc)
 
 
 # --------------------------------------------------------------------------------------
 # Plots
 # --------------------------------------------------------------------------------------
-@dataclasses.dataclass
-class Plot:
-    filename: str
-    title: str
-    caption: str
-    dataset: int | None
-    """Index of the dataset the plot belongs to, or None (overall)."""
-    png: bytes
-
-
-def _new_figure(width, height):
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(width, height), dpi=PLOT_DPI, layout="constrained")
-    FigureCanvasAgg(fig)
-    return fig
-
-
-def _png(fig) -> bytes:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png")
-    return buf.getvalue()
-
-
-def _style(ax):
-    ax.grid(True, lw=0.5, alpha=0.5)
-
-
 _STEADY_VARS = (  # (attribute, label, file-unit factor, axis label)
     ("speed", "speed", 60.0 / (2.0 * math.pi), "shaft speed [rpm]"),
     ("pressure", "pressure", 1e-5, "output (line) pressure [bar]"),
@@ -355,7 +275,7 @@ def _steady_plot(result, f: DatasetFit) -> Plot:
     to_lpm = 60000.0
     meas = f.measured["flow_lpm"] * to_lpm
     fitted = f.fitted["flow_lpm"] * to_lpm
-    fig = _new_figure(8.0, 5.2)
+    fig = new_figure(8.0, 5.2)
     ax = fig.subplots()
     have = curve is not None and all(hasattr(curve, a) for a, *_ in _STEADY_VARS)
     xname, only = steady_axis(curve) if have else ("row", False)
@@ -390,7 +310,7 @@ def _steady_plot(result, f: DatasetFit) -> Plot:
         ax.plot(x[order], fitted[order], color="C0", marker="D", ms=4, lw=1.2, label="fitted model")
     ax.errorbar(x, meas, yerr=2 * sig, fmt="o", color="C3", ms=5, capsize=2, lw=0.8, zorder=5,
                 label=f"measured (bars: +-2 sigma = {2 * sig:.3g} L/min)")
-    _style(ax)
+    style_axes(ax)
     ax.set_xlabel(xlabel)
     ax.set_ylabel("delivered flow Q [L/min]")
     ax.legend(loc="best", fontsize=9, framealpha=0.9)
@@ -407,7 +327,7 @@ def _steady_plot(result, f: DatasetFit) -> Plot:
     cap = (f"Delivered flow against {what} in {f.name}: measurements (red, +-2 sigma bars), the fitted "
            "model (MODEL.md section 3: leakage and incomplete piston stroke), and the seed's lossless "
            "eq. 1 (dashed), as in the seed's Figs. 9 and 10.")
-    return Plot(f"fit_{f.slug}.png", f"{f.name}: flow vs {what}", cap, f.index, _png(fig))
+    return Plot(f"fit_{f.slug}.png", f"{f.name}: flow vs {what}", cap, f.index, png_bytes(fig))
 
 
 def _time_axis(t):
@@ -421,7 +341,7 @@ def _trace_plot(result, f: DatasetFit) -> Plot:
     scale, tunit = _time_axis(t) if tr is not None else (1.0, "sample")
     ts = t * scale
     chans = list(f.measured)
-    fig = _new_figure(10.0, 2.3 + 2.3 * (len(chans) + 1))
+    fig = new_figure(10.0, 2.3 + 2.3 * (len(chans) + 1))
     axes = np.atleast_1d(fig.subplots(len(chans) + 1, 1, sharex=True))
     ax = axes[0]
     if tr is not None:
@@ -444,7 +364,7 @@ def _trace_plot(result, f: DatasetFit) -> Plot:
         w = np.asarray(tr.omega) * 60.0 / (2.0 * math.pi)
         speed = f"{w[0]:.0f} rpm" if np.ptp(w) == 0 else f"{w.min():.0f}..{w.max():.0f} rpm"
         ax.set_title(f"inputs (shaft speed {speed})", fontsize=9)
-    _style(ax)
+    style_axes(ax)
     sig = sigma_to_file_units(result.sigma)
     colours = {"y_mm": "C2", "p_bar": "C3", "e_mm": "C4", "flow_lpm": "C0"}
     for ax, c in zip(axes[1:], chans):
@@ -456,20 +376,20 @@ def _trace_plot(result, f: DatasetFit) -> Plot:
         ax.set_title(f"{CHANNEL_NAMES[c]}: RMS residual {rms:.3g} {CHANNEL_UNIT_LABELS[c]} "
                      f"(sigma {sig[c]:.3g})", fontsize=9)
         ax.legend(loc="best", fontsize=8, framealpha=0.9)
-        _style(ax)
+        style_axes(ax)
     axes[-1].set_xlabel(f"time [{tunit}]")
     axes[-1].set_xlim(ts[0], ts[-1])
     kind = "closed-loop trace" if f.kind == "closed_loop" else "transient trace"
     fig.suptitle(f"{f.name} ({kind}): measured vs fitted", fontsize=11)
     cap = (f"{f.name}: the inputs (top) and each measured channel against the simulation with the "
            "fitted parameters, started at rest at the first sample (MODEL.md section 5).")
-    return Plot(f"fit_{f.slug}.png", f"{f.name}: measured vs fitted", cap, f.index, _png(fig))
+    return Plot(f"fit_{f.slug}.png", f"{f.name}: measured vs fitted", cap, f.index, png_bytes(fig))
 
 
 def _residual_plot(result, f: DatasetFit) -> Plot:
     chans = list(f.residual)
     sig = sigma_to_file_units(result.sigma)
-    fig = _new_figure(10.0, 1.0 + 2.4 * len(chans))
+    fig = new_figure(10.0, 1.0 + 2.4 * len(chans))
     axes = np.atleast_1d(fig.subplots(len(chans), 1, sharex=True, squeeze=False)[:, 0])
     if f.kind == "steady":
         curve = f.dataset
@@ -502,18 +422,18 @@ def _residual_plot(result, f: DatasetFit) -> Plot:
         ax.legend(loc="upper right", fontsize=8, framealpha=0.9)
         if hi > lo:
             ax.set_xlim(lo - 0.02 * (hi - lo), hi + 0.02 * (hi - lo))
-        _style(ax)
+        style_axes(ax)
     axes[-1].set_xlabel(xlabel)
     fig.suptitle(f"{f.name}: residuals (fitted - measured)", fontsize=11)
     cap = (f"Residuals of {f.name} with the +-2 sigma band of the channel's noise level; a fit that "
            "explains the data leaves residuals without structure inside the band.")
-    return Plot(f"residuals_{f.slug}.png", f"{f.name}: residuals", cap, f.index, _png(fig))
+    return Plot(f"residuals_{f.slug}.png", f"{f.name}: residuals", cap, f.index, png_bytes(fig))
 
 
 def _cost_plot(result, iteration_log=None) -> Plot:
     best = _best_index(result)
     runs = _segments(result.history)
-    fig = _new_figure(9.0, 6.4)
+    fig = new_figure(9.0, 6.4)
     ax, axg = fig.subplots(2, 1, sharex=True)
     # other starts (from the CLI's iteration log), each from iteration 1
     if iteration_log and len(result.starts) > 1:
@@ -551,7 +471,7 @@ def _cost_plot(result, iteration_log=None) -> Plot:
     from matplotlib.ticker import MaxNLocator
 
     for a in (ax, axg):
-        _style(a)
+        style_axes(a)
         a.xaxis.set_major_locator(MaxNLocator(integer=True))
     if ax.get_legend_handles_labels()[0]:
         ax.legend(loc="best", fontsize=8, framealpha=0.9)
@@ -560,7 +480,7 @@ def _cost_plot(result, iteration_log=None) -> Plot:
     cap = ("Cost (log scale) and gradient norm against iteration. The cost is the noise-weighted sum "
            "of squares; when the noise levels are re-estimated the weights change, so the cost jumps "
            "between runs.")
-    return Plot("cost_history.png", "cost history", cap, None, _png(fig))
+    return Plot("cost_history.png", "cost history", cap, None, png_bytes(fig))
 
 
 def make_plots(result, *, iteration_log: Sequence[tuple[int, IterationInfo]] | None = None) -> list[Plot]:
@@ -586,14 +506,8 @@ def make_plots(result, *, iteration_log: Sequence[tuple[int, IterationInfo]] | N
 # --------------------------------------------------------------------------------------
 # report.md
 # --------------------------------------------------------------------------------------
-def _md_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
-    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
-    lines += ["| " + " | ".join(str(c).replace("|", "\\|") for c in row) + " |" for row in rows]
-    return "\n".join(lines)
-
-
 def _relative(se, value) -> str:
-    se, value = _num(se), _num(value)
+    se, value = json_number(se), json_number(value)
     if se is None:
         return "undetermined"
     if not value:
@@ -614,8 +528,8 @@ def _meaning(name: str) -> str:
 def _fixed_row(name: str, e: dict) -> list[str]:
     changed = e["value"] != e["default"]
     status = "fixed (--fix)" if "--fix" in str(e.get("source")) else "fixed (default)"
-    value = _fmt(e["value"], 6) + (" **(changed)**" if changed else "")
-    return [f"`{name}`", value, e["unit"], status, _fmt(e["default"], 6), _meaning(name)]
+    value = fmt(e["value"], 6) + (" **(changed)**" if changed else "")
+    return [f"`{name}`", value, e["unit"], status, fmt(e["default"], 6), _meaning(name)]
 
 
 def markdown_report(result, doc: dict, plots: Sequence[Plot] = ()) -> str:
@@ -658,10 +572,10 @@ def markdown_report(result, doc: dict, plots: Sequence[Plot] = ()) -> str:
     for n in free:
         e = P[n]
         lo, hi = (e["ci95"] or [None, None])
-        rows.append([f"`{n}`", _fmt(e["value"], 6), _fmt(e["stderr"], 3), _relative(e["stderr"], e["value"]),
-                     f"[{_fmt(lo)}, {_fmt(hi) if hi is not None else 'inf'}]", e["unit"], "free (fitted)",
-                     _fmt(e["default"], 4)])
-    add(_md_table(["parameter", "value", "std. error", "rel. error", "95 % interval", "unit", "status",
+        rows.append([f"`{n}`", fmt(e["value"], 6), fmt(e["stderr"], 3), _relative(e["stderr"], e["value"]),
+                     f"[{fmt(lo)}, {fmt(hi) if hi is not None else 'inf'}]", e["unit"], "free (fitted)",
+                     fmt(e["default"], 4)])
+    add(md_table(["parameter", "value", "std. error", "rel. error", "95 % interval", "unit", "status",
                    "default"], rows))
     add("")
     fixed_unknowns = [n for n in UNKNOWN_PARAMS if n not in free]
@@ -671,7 +585,7 @@ def markdown_report(result, doc: dict, plots: Sequence[Plot] = ()) -> str:
         add("These loss parameters of MODEL.md section 4 kept the values below (the default of a typical "
             "prototype, or the value given with `--fix`); the fitted values above are conditional on them.")
         add("")
-        add(_md_table(["parameter", "value", "unit", "status", "default", "meaning"],
+        add(md_table(["parameter", "value", "unit", "status", "default", "meaning"],
                       [_fixed_row(n, P[n]) for n in fixed_unknowns]))
         add("")
     known = [n for n in PARAM_NAMES if n not in free and n not in UNKNOWN_PARAMS]
@@ -685,7 +599,7 @@ def markdown_report(result, doc: dict, plots: Sequence[Plot] = ()) -> str:
     add("")
     add("<details><summary>Table of the known parameters</summary>")
     add("")
-    add(_md_table(["parameter", "value", "unit", "status", "default", "meaning"],
+    add(md_table(["parameter", "value", "unit", "status", "default", "meaning"],
                   [_fixed_row(n, P[n]) for n in known]))
     add("")
     add("</details>")
@@ -704,9 +618,9 @@ def markdown_report(result, doc: dict, plots: Sequence[Plot] = ()) -> str:
         "level is the maximum-likelihood value from the residuals (RSS / degrees of freedom), "
         "alternated with the fit until it settles.")
     add("")
-    rows = [[c, CHANNEL_NAMES[c], _fmt(doc["sigma"][c], 4), doc["sigma_units"][c], doc["sigma_source"][c],
+    rows = [[c, CHANNEL_NAMES[c], fmt(doc["sigma"][c], 4), doc["sigma_units"][c], doc["sigma_source"][c],
              str(doc["samples_per_channel"].get(c, ""))] for c in doc["sigma"]]
-    add(_md_table(["channel", "quantity", "sigma", "unit", "source", "samples"], rows))
+    add(md_table(["channel", "quantity", "sigma", "unit", "source", "samples"], rows))
     add("")
 
     # ---- fit quality ----------------------------------------------------------
@@ -717,10 +631,10 @@ def markdown_report(result, doc: dict, plots: Sequence[Plot] = ()) -> str:
         "misfit in that file (a missing effect, a wrong fixed parameter, a bad sensor), or that this "
         "file's noise differs from the others'. A mean residual far from 0 is a bias.")
     add("")
-    rows = [[f"`{Path(q['file']).name}`", q["channel"], str(q["samples"]), _fmt(q["rms_residual"], 3),
-             _fmt(q["mean_residual"], 2), _fmt(q["max_abs_residual"], 3), _fmt(q["sigma"], 3), q["unit"],
-             _fmt(q["rms_over_sigma"], 3)] for q in doc["fit_quality"]]
-    add(_md_table(["file", "channel", "samples", "RMS residual", "mean residual", "max abs residual", "sigma",
+    rows = [[f"`{Path(q['file']).name}`", q["channel"], str(q["samples"]), fmt(q["rms_residual"], 3),
+             fmt(q["mean_residual"], 2), fmt(q["max_abs_residual"], 3), fmt(q["sigma"], 3), q["unit"],
+             fmt(q["rms_over_sigma"], 3)] for q in doc["fit_quality"]]
+    add(md_table(["file", "channel", "samples", "RMS residual", "mean residual", "max abs residual", "sigma",
                    "unit", "RMS / sigma"], rows))
     add("")
     bad = [q for q in doc["fit_quality"] if (q["rms_over_sigma"] or 0) > 1.5]
@@ -744,7 +658,7 @@ def markdown_report(result, doc: dict, plots: Sequence[Plot] = ()) -> str:
         ["compile time", f"{result.compile_s:.1f} s"],
         ["fit time", f"{result.fit_s:.1f} s"],
     ]
-    add(_md_table(["", ""], rows))
+    add(md_table(["", ""], rows))
     add("")
     if len(result.starts) > 1:
         best = _best_index(result)
@@ -758,9 +672,9 @@ def markdown_report(result, doc: dict, plots: Sequence[Plot] = ()) -> str:
         for s in result.starts:
             rows.append([f"{s.index + 1}" + (" (best)" if s.index == best else ""),
                          ", ".join(f"{k}={v:.3g}" for k, v in s.start.items()),
-                         _fmt(s.cost, 6), s.status, str(s.iterations),
+                         fmt(s.cost, 6), s.status, str(s.iterations),
                          ", ".join(f"{k}={v:.4g}" for k, v in s.values.items())])
-        add(_md_table(["start", "start values", "final cost", "status", "iterations", "final values"], rows))
+        add(md_table(["start", "start values", "final cost", "status", "iterations", "final values"], rows))
         add("")
         costs = np.array([s.cost for s in result.starts], dtype=float)
         finite = costs[np.isfinite(costs)]
@@ -793,12 +707,12 @@ def markdown_report(result, doc: dict, plots: Sequence[Plot] = ()) -> str:
         for k in range(s.size):
             comp = ", ".join(f"{free[i]} ({V[i, k]:+.2f})" for i in np.argsort(-np.abs(V[:, k]))
                              if abs(V[i, k]) > 0.1)
-            rows.append([str(k + 1), _fmt(s[k], 4), _fmt(s[k] / s[0], 3) if s[0] > 0 else "n/a",
-                         _fmt(1.0 / s[k], 3) if s[k] > 0 else "inf", comp])
-        add(_md_table(["direction", "singular value", "relative", "std. error along it", "made of"], rows))
+            rows.append([str(k + 1), fmt(s[k], 4), fmt(s[k] / s[0], 3) if s[0] > 0 else "n/a",
+                         fmt(1.0 / s[k], 3) if s[k] > 0 else "inf", comp])
+        add(md_table(["direction", "singular value", "relative", "std. error along it", "made of"], rows))
         add("")
         cond = s[0] / s[-1] if s[-1] > 0 else math.inf
-        add(f"Condition number {_fmt(cond, 3)}.")
+        add(f"Condition number {fmt(cond, 3)}.")
         add("")
     if unc.warnings:
         add("**Warnings**:")
@@ -819,9 +733,9 @@ def markdown_report(result, doc: dict, plots: Sequence[Plot] = ()) -> str:
     add("")
     C = np.asarray(unc.correlation, dtype=float)
     if len(free) > 1:
-        rows = [[f"`{n}`"] + [(_fmt(C[i, j], 2) if np.isfinite(C[i, j]) else "n/a") for j in range(len(free))]
+        rows = [[f"`{n}`"] + [(fmt(C[i, j], 2) if np.isfinite(C[i, j]) else "n/a") for j in range(len(free))]
                 for i, n in enumerate(free)]
-        add(_md_table(["", *[f"`{n}`" for n in free]], rows))
+        add(md_table(["", *[f"`{n}`" for n in free]], rows))
         add("")
         strong = [(free[i], free[j], C[i, j]) for i in range(len(free)) for j in range(i + 1, len(free))
                   if np.isfinite(C[i, j]) and abs(C[i, j]) > 0.9]

@@ -1,0 +1,99 @@
+"""What every report shares: JSON-safe numbers, number formats, markdown tables and the
+figure canvas (matplotlib's Agg canvas on a bare Figure, no pyplot state)."""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import math
+import re
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+PLOT_DPI = 110
+
+
+def json_number(x) -> float | None:
+    """A finite float, or None (JSON null) for NaN/inf/None."""
+    if x is None:
+        return None
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        return None
+    return v if math.isfinite(v) else None
+
+
+def json_safe(obj):
+    """A JSON-safe copy: numpy scalars/arrays to Python, non-finite floats to None."""
+    if isinstance(obj, dict):
+        return {str(k): json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return json_safe(obj.tolist())
+    if isinstance(obj, (bool, np.bool_)):
+        return bool(obj)
+    if isinstance(obj, (int, np.integer)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        return json_number(obj)
+    if isinstance(obj, (str, type(None))):
+        return obj
+    if isinstance(obj, Path):
+        return str(obj)
+    if hasattr(obj, "shape") and getattr(obj, "shape") == ():  # a 0-d jax array
+        return json_number(obj)
+    if hasattr(obj, "tolist"):
+        return json_safe(obj.tolist())
+    return str(obj)
+
+
+def fmt(x, digits: int = 4) -> str:
+    v = json_number(x)
+    if v is None:
+        if x is None:
+            return "n/a"
+        return "inf" if (isinstance(x, (int, float, np.floating)) and np.isinf(x)) else "n/a"
+    return f"{v:.{digits}g}"
+
+
+def slug(name: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("_") or "data"
+
+
+@dataclasses.dataclass
+class Plot:
+    filename: str
+    title: str
+    caption: str
+    dataset: int | None
+    """Index of the dataset the plot belongs to, or None (overall)."""
+    png: bytes
+
+
+def new_figure(width, height):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width, height), dpi=PLOT_DPI, layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def png_bytes(fig) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    return buf.getvalue()
+
+
+def style_axes(ax):
+    ax.grid(True, lw=0.5, alpha=0.5)
+
+
+def md_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(str(c).replace("|", "\\|") for c in row) + " |" for row in rows]
+    return "\n".join(lines)
