@@ -336,7 +336,7 @@ def fitted_params(base, fit_file: Path):
                 for n, e in doc["parameters"].items()}
         return p, f"`{fit_file}` (an `ieha fit` result)", vals, None
     from identification.data import load_datasets
-    from identification.fit import fit
+    from identification.fitting import fit
 
     ds = load_datasets([ROOT / "data" / "flow_vs_speed.csv", ROOT / "data" / "flow_vs_pressure.csv"])
     t0 = time.perf_counter()

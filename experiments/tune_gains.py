@@ -35,6 +35,7 @@ def _study(name, out, cli_args, *, nelder_mead=True):
     from identification import tuning as T
     from identification.cli import main
     from identification.params_io import read_fit_document, read_params
+    from identification.sampling import read_covariance, sample_params
 
     folder = out / name
     print(f"\n=== {name}: ieha tune {' '.join(cli_args)}", flush=True)
@@ -61,8 +62,8 @@ def _study(name, out, cli_args, *, nelder_mead=True):
             params = read_params(args.params).replace(X_max=args.xmax_mm * 1e-3)
             base = params
             if args.robust:
-                cov = T.read_covariance(read_fit_document(args.params), params)
-                base = T.sample_params(params, cov, args.robust, seed=args.robust_seed)
+                cov = read_covariance(read_fit_document(args.params), params)
+                base = sample_params(params, cov, args.robust, seed=args.robust_seed)
             fun = T.make_objective(base, sc, T.CostWeights.parse(args.weights),
                                    scales=T.CostScales.for_scenario(params, sc), robust=args.robust_aggregate)
             t0 = time.time()

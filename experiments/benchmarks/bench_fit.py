@@ -44,7 +44,7 @@ from reference_numpy import NumpyIEHA  # noqa: E402
 
 from identification.data import load_datasets  # noqa: E402
 from identification.experiments import FIT_DT  # noqa: E402
-from identification.fit import fit  # noqa: E402
+from identification.fitting import fit  # noqa: E402
 from identification.optimize import bind_data, make_residual_functions  # noqa: E402
 
 

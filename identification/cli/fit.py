@@ -265,7 +265,7 @@ def run(args: argparse.Namespace) -> int:
     from .. import report
     from ..data import DataError, load_datasets
     from ..experiments import make_experiment
-    from ..fit import FitError, fit
+    from ..fitting import FitError, fit
     from ..objective import default_free, sigma_from_file_units
 
     started = time.perf_counter()

@@ -124,6 +124,7 @@ def _validate(args):
 
 def run(args) -> int:
     from .. import tuning as T
+    from ..sampling import read_covariance, sample_params
 
     try:
         _validate(args)
@@ -137,8 +138,8 @@ def run(args) -> int:
         _check(abs(args.yref_mm) < half, f"--yref-mm {args.yref_mm} exceeds half the stroke (L0/2 = {half:g} mm)")
         batch = None
         if args.robust:
-            cov = T.read_covariance(read_fit_document(args.params), params)
-            batch = T.sample_params(params, cov, args.robust, seed=args.robust_seed)
+            cov = read_covariance(read_fit_document(args.params), params)
+            batch = sample_params(params, cov, args.robust, seed=args.robust_seed)
     except (_BadInput, ParamsFileError, ValueError) as exc:
         _err(str(exc))
         return 2

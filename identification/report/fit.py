@@ -1,6 +1,6 @@
 """The results of a fit as files: ``params.json``, ``report.md`` and PNG plots (issue 3, item 5).
 
-* `params_document` builds the ``params.json`` document from a `fit.FitResult`: every
+* `params_document` builds the ``params.json`` document from a `identification.fitting.FitResult`: every
   parameter of `ieha_jax.PARAM_NAMES` (value SI, standard error, 95 % interval, unit,
   free or fixed), the correlation and covariance of the free ones (the covariance in the
   format of `identification.transforms`, read by ``ieha tune --robust``), the noise
@@ -144,7 +144,7 @@ def params_document(result, *, fixed: dict[str, float] | None = None,
     """The ``params.json`` document of a fit (JSON-safe: no NaN/inf, null instead).
 
     Args:
-      result: a `fit.FitResult`.
+      result: a `identification.fitting.FitResult`.
       fixed: the values the user fixed (``--fix``), to tell them apart from defaults.
       command: the command line, recorded as is.
     """
@@ -487,7 +487,7 @@ def make_plots(result, *, iteration_log: Sequence[tuple[int, IterationInfo]] | N
     """Every figure of the report as PNG bytes.
 
     Args:
-      result: a `fit.FitResult`.
+      result: a `identification.fitting.FitResult`.
       iteration_log: the (start index, info) pairs of ``fit``'s ``on_iteration`` callback, to
         draw the other starts of a multi-start in the cost history (optional).
     """

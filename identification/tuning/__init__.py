@@ -5,8 +5,8 @@ one.
 """
 
 from .core import (AGGREGATES, METRIC_UNITS, OPTIMIZERS, SEED_GAINS, BaselineResult, CostScales, CostWeights,
-                   Covariance, IterationRecord, StepScenario, TuneResult, aggregate, bang_response, batch_size,
+                   IterationRecord, StepScenario, TuneResult, aggregate, bang_response, batch_size,
                    cost_terms, disturbance_metrics, first_crossing, forward_mode, grid_search, held_eccentricity,
-                   iter_tuning, make_objective, member, min_travel_time, nelder_mead, objective, read_covariance,
-                   sample_params, simulate_step, step_metrics, top_speed, total_cost, trajectory_metrics,
+                   iter_tuning, make_objective, min_travel_time, nelder_mead, objective,
+                   simulate_step, step_metrics, top_speed, total_cost, trajectory_metrics,
                    travel_bounds, tune_gains, with_gains)

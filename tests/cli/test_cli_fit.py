@@ -169,7 +169,7 @@ def test_failed_fit_writes_nothing(tmp_path):
 
 
 def test_fit_error_writes_nothing(tmp_path, monkeypatch):
-    import identification.fit as fit_module
+    import identification.fitting as fit_module
 
     def failing(*args, **kwargs):
         raise fit_module.FitError("the residuals or the Jacobian are NaN/inf at the optimum")
@@ -183,7 +183,7 @@ def test_fit_error_writes_nothing(tmp_path, monkeypatch):
 
 
 def test_not_converged_is_written_and_flagged(tmp_path, monkeypatch):
-    import identification.fit as fit_module
+    import identification.fitting as fit_module
     from identification.optimize import Tolerances
 
     real = fit_module.fit

@@ -18,7 +18,7 @@ import pytest
 
 from identification.report import fit as report
 from identification.data import CHANNEL_UNITS, load_dataset, load_datasets
-from identification.fit import fit
+from identification.fitting import fit
 from identification.transforms import Transform
 from ieha_jax import PARAM_NAMES, UNKNOWN_PARAMS, Params, delivered_flow, param_info
 

@@ -18,6 +18,7 @@ import pytest
 
 from ieha_jax import Params, PiecewiseLinearInputs, simulate
 from identification import tuning as T
+from identification.sampling import member, read_covariance, sample_params
 from identification.cli import main
 
 SHORT = T.StepScenario(y_step=2e-3, duration=0.2)
@@ -242,16 +243,16 @@ def test_robust_objective_vmaps_over_parameter_sets_from_a_covariance(tmp_path):
     f = tmp_path / "params.json"
     vals, sd, C = _write_fit(f)
     base = read_params(f)
-    cov = T.read_covariance(read_fit_document(f), base)
+    cov = read_covariance(read_fit_document(f), base)
     np.testing.assert_allclose(cov.u_hat, np.log([vals[n] for n in cov.names]))
     # Draws in log coordinates: positive values with the covariance of the file.
-    big = T.sample_params(base, cov, 4000, seed=2)
+    big = sample_params(base, cov, 4000, seed=2)
     u = np.log(np.stack([np.asarray(getattr(big, k)) for k in cov.names], 1))
     np.testing.assert_allclose(np.mean(u, 0), cov.u_hat, atol=4 * sd.max() / math.sqrt(4000))
     np.testing.assert_allclose(np.cov(u.T), C, atol=0.1 * sd.max() ** 2)
 
     n = 8
-    batch = T.sample_params(base, cov, n, seed=1)
+    batch = sample_params(base, cov, n, seed=1)
     assert T.batch_size(batch) == n
     assert np.shape(batch.b_v) == (n,) and np.ndim(batch.m) == 0
     sc = SHORT.replace(duration=0.1)
@@ -259,7 +260,7 @@ def test_robust_objective_vmaps_over_parameter_sets_from_a_covariance(tmp_path):
     w = T.CostWeights()
     x = jnp.log(jnp.asarray(T.SEED_GAINS))
     member_cost = jax.jit(lambda p: T.objective(x, p, sc, w, scales))
-    one_by_one = np.array([float(member_cost(T.member(batch, i))) for i in range(n)])
+    one_by_one = np.array([float(member_cost(member(batch, i))) for i in range(n)])
     assert np.ptp(one_by_one) > 0  # the sets differ
     robust = jax.jit(T.make_objective(batch, sc, w, scales=scales))
     # vmap over the batch gives the members' own costs (same program, batched).
@@ -282,13 +283,13 @@ def test_covariance_errors(tmp_path):
     f = tmp_path / "params.json"
     _write_fit(f, with_cov=False)
     with pytest.raises(ValueError, match="no \"covariance\""):
-        T.read_covariance(read_fit_document(f), read_params(f))
+        read_covariance(read_fit_document(f), read_params(f))
     doc = {"parameters": {"C_d": 0.6}, "covariance": {"names": ["C_d"], "matrix": [[-1.0]]}}
     with pytest.raises(ValueError, match="positive semi-definite"):
-        T.read_covariance(doc, Params())
+        read_covariance(doc, Params())
     doc["covariance"]["matrix"] = [[1.0, 0.0]]
     with pytest.raises(ValueError, match="1 x 1"):
-        T.read_covariance(doc, Params())
+        read_covariance(doc, Params())
 
 
 # --------------------------------------------------------------------------------------

@@ -11,7 +11,7 @@ import pytest
 
 from ieha_jax import RPM, UNKNOWN_PARAMS, Params, delivered_flow, simulate_steady_bench
 from identification.data import load_datasets
-from identification.fit import FitError, fit
+from identification.fitting import FitError, fit
 from identification.synthetic import (NOISE, add_noise, steady_columns, trace_columns, write_csv)
 
 TRUE = {"C_d": 0.66, "K_leak": 8e-14, "omega_c": 45.0, "F_C": 12.0, "b_v": 650.0, "b_e": 0.8}
