@@ -1,0 +1,164 @@
+"""Profile likelihoods (issue 14, item 1).
+
+The profile of a fitted coordinate u_i is the best cost with u_i held at each value and
+every other coordinate re-fitted. Its rise over the optimum,
+Delta(u_i) = -2 log L(profile) + 2 log L(optimum) = 2 (cost - cost_hat),
+is compared with the chi^2(1) 95 % quantile (3.84): where it crosses are the ends of
+the profile interval, exact where the Wald interval of the covariance is only the
+quadratic approximation (Venzon & Moolgavkar 1988; Raue et al. 2009).
+
+The walk steps out from the optimum on each side, each point warm-started from the
+last (with exact Jacobians, `fitting`), with an adaptive step: the first is
+``first_step`` standard errors; then each step is scaled so that Delta would rise by
+about ``target_rise`` if the profile were quadratic, within a factor 0.5-2 of the last
+step and never larger than ``max_step`` in the coordinate. A side ends when Delta
+exceeds the threshold (the crossing is interpolated linearly between the two points
+that bracket it) or at the search bound, or after ``max_points`` points.
+
+Verdicts (of the profile, not of the covariance):
+* "identifiable": both sides cross the threshold;
+* "practically non-identifiable": at least one side stays open (rises, but not enough
+  within the search bounds);
+* "structurally non-identifiable": the profile is flat: nowhere does it rise by more
+  than ``flat_rise`` (a direction the model cannot see).
+
+Noise levels: the profile holds them at the fit's estimates (the statistic is then
+the weighted least-squares one of the Wald interval, so the two agree where the
+likelihood is quadratic); with thousands of samples per channel the re-estimated
+levels would move Delta by O(1/N).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Callable
+
+import numpy as np
+
+CHI2_1_95 = 3.841458820694124
+"""The chi^2(1) 95 % quantile."""
+
+VERDICTS = ("identifiable", "practically non-identifiable", "structurally non-identifiable")
+
+
+@dataclasses.dataclass(frozen=True)
+class ProfileSettings:
+    threshold: float = CHI2_1_95
+    first_step: float = 0.5
+    """The first step, in standard errors of the coordinate (or of ``fallback_step``)."""
+    target_rise: float = 0.6
+    """Delta rise a step aims at (about 7 points to the 95 % threshold on a quadratic)."""
+    max_step: float = 1.0
+    """Largest step in the coordinate (log units for log-fitted parameters)."""
+    fallback_step: float = 0.1
+    """Step when the standard error is infinite or zero (an undetermined parameter)."""
+    max_points: int = 30
+    flat_rise: float = 0.05
+
+
+@dataclasses.dataclass
+class ProfileSide:
+    """One side's walk: coordinate values, Delta, the re-fitted coordinates."""
+
+    direction: int
+    coords: list[float]
+    delta: list[float]
+    u: list[np.ndarray]
+    crossing: float | None
+    """The coordinate where Delta crosses the threshold, or None (open)."""
+    reason: str
+    """Why the walk ended: "crossed", "bound", "max_points", "failed"."""
+    fits: int
+
+
+@dataclasses.dataclass
+class Profile:
+    name: str
+    index: int
+    coords: np.ndarray
+    """Sorted coordinate values of the points, the optimum included."""
+    delta: np.ndarray
+    ci_coords: tuple[float | None, float | None]
+    identifiability: str
+    sides: tuple[ProfileSide, ProfileSide]
+
+    @property
+    def fits(self) -> int:
+        return sum(s.fits for s in self.sides)
+
+
+RefitFn = Callable[[int, float, np.ndarray], tuple[np.ndarray, float, bool]]
+"""refit(index, coordinate value, start u) -> (u with u[index] = value, cost, converged)."""
+
+
+def _next_step(step: float, rise_last: float, settings: ProfileSettings) -> float:
+    if rise_last > 1e-12:
+        # On a quadratic, the rise per step grows with the step squared; aim at target_rise.
+        scale = math.sqrt(settings.target_rise / rise_last)
+    else:
+        scale = 2.0
+    return min(step * min(max(scale, 0.5), 2.0), settings.max_step)
+
+
+def walk(refit: RefitFn, u_hat: np.ndarray, cost_hat: float, index: int, direction: int,
+         se: float, bound: float, settings: ProfileSettings = ProfileSettings()) -> ProfileSide:
+    """One side of a profile: from the optimum towards ``bound`` (a coordinate value)."""
+    u_hat = np.asarray(u_hat, dtype=float)
+    x0 = float(u_hat[index])
+    first = settings.first_step * (se if (math.isfinite(se) and se > 0) else settings.fallback_step / settings.first_step)
+    step = min(first, settings.max_step)
+    coords, delta, us = [], [], []
+    x, d_last, u_last, fits = x0, 0.0, u_hat, 0
+    reason, crossing = "max_points", None
+    while len(coords) < settings.max_points:
+        if (bound - x) * direction <= 1e-12:
+            reason = "bound"
+            break
+        x_new = x + direction * step
+        if (bound - x_new) * direction < 0:
+            x_new = bound
+        u_new, cost, ok = refit(index, x_new, u_last)
+        fits += 1
+        d_new = 2.0 * (cost - cost_hat)
+        if not (ok and math.isfinite(d_new)):
+            reason = "failed"
+            break
+        d_new = max(d_new, 0.0)  # below the optimum only by the optimiser's tolerance
+        coords.append(x_new)
+        delta.append(d_new)
+        us.append(np.asarray(u_new, dtype=float))
+        if d_new > settings.threshold:
+            frac = (settings.threshold - d_last) / (d_new - d_last) if d_new > d_last else 1.0
+            crossing = x + (x_new - x) * frac
+            reason = "crossed"
+            break
+        step = _next_step(abs(x_new - x), d_new - d_last, settings)
+        x, d_last, u_last = x_new, d_new, u_new
+    return ProfileSide(direction, coords, delta, us, crossing, reason, fits)
+
+
+def verdict(sides: tuple[ProfileSide, ProfileSide], settings: ProfileSettings = ProfileSettings()) -> str:
+    """The identifiability verdict of a profile (module docstring)."""
+    rise = max([0.0] + [d for s in sides for d in s.delta])
+    if rise < settings.flat_rise:
+        return "structurally non-identifiable"
+    if all(s.crossing is not None for s in sides):
+        return "identifiable"
+    return "practically non-identifiable"
+
+
+def assemble(name: str, index: int, x_hat: float, sides: tuple[ProfileSide, ProfileSide],
+             settings: ProfileSettings = ProfileSettings()) -> Profile:
+    """The two sides of a profile as one sorted curve, with its interval and verdict."""
+    lo, hi = sides if sides[0].direction < 0 else sides[::-1]
+    coords = np.array(lo.coords[::-1] + [x_hat] + hi.coords)
+    delta = np.array(lo.delta[::-1] + [0.0] + hi.delta)
+    return Profile(name, index, coords, delta, (lo.crossing, hi.crossing), verdict(sides, settings), (lo, hi))
+
+
+def profile(refit: RefitFn, u_hat: np.ndarray, cost_hat: float, index: int, se: float,
+            bounds: tuple[float, float], name: str = "", settings: ProfileSettings = ProfileSettings()) -> Profile:
+    """Both sides of the profile of coordinate ``index`` (in this process)."""
+    sides = tuple(walk(refit, u_hat, cost_hat, index, d, se, b, settings) for d, b in zip((-1, 1), bounds))
+    return assemble(name, index, float(u_hat[index]), sides, settings)
