@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..params_io import write_json_atomic, write_text_atomic
+from ..tuning import METRIC_UNITS, SEED_GAINS
 from .common import json_number
 from .tune_plots import plot_cost_history, plot_disturbance, plot_landscape, plot_robust, plot_step_responses
 
@@ -79,8 +80,6 @@ def _json_metrics(m: dict) -> dict:
 
 
 def _seed_baselines(run: TuningRun) -> dict[str, Any]:
-    from ..tuning import SEED_GAINS
-
     return {"seed_xmax_%gmm" % (s.X_max * 1e3): {
         "kp": SEED_GAINS[0], "ki": SEED_GAINS[1], "X_max": s.X_max, "objective": json_number(s.cost),
         "simulations": run.n_sets, "metrics": _json_metrics(s.metrics)} for s in run.seeds.values()}
@@ -108,8 +107,6 @@ def _robust_entry(robust: RobustSpread) -> dict[str, Any]:
 
 def gains_document(run: TuningRun) -> dict:
     """The gains.json document: tuned gains, objective, metrics, bounds, baselines, history."""
-    from ..tuning import METRIC_UNITS
-
     res, sc, n_sets = run.result, run.scenario, run.n_sets
     doc = {
         "kp": res.kp,
