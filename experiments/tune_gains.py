@@ -93,7 +93,7 @@ def _study(name, out, cli_args, *, nelder_mead=True):
 def _plot_search(path, doc, nm, n_sets):
     """cost_history.png of the CLI with both baselines: grid search and Nelder-Mead."""
     from identification import tuning as T
-    from identification.cli.tune import plot_cost_history
+    from identification.report.tune_plots import plot_cost_history
 
     hist = tuple(T.IterationRecord(r["iteration"], r["kp"], r["ki"], r["objective"], r["grad_norm"],
                                    r["simulations"] // n_sets) for r in doc["optimizer"]["history"])

@@ -289,14 +289,3 @@ def _run(args, inputs: _Inputs) -> int:
     print(comparison_table(doc))
     status(PROG, f"wrote {out}/gains.json, report.md and {len(plots)} plots in {time.time() - t_start:.0f} s")
     return EXIT_OK
-
-
-def __getattr__(name: str):
-    # experiments/tune_gains.py still imports plot_cost_history from here; the plot now
-    # lives in identification.report.tune_plots (issue 12: nothing imports cli). Drop this
-    # once that script imports it from there.
-    if name == "plot_cost_history":
-        from ..report.tune_plots import plot_cost_history
-
-        return plot_cost_history
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
