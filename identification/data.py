@@ -19,8 +19,10 @@ that noise levels and plots use; `CHANNEL_UNITS` converts them back to file unit
 
 Accepted layout: comma-separated, UTF-8 (a byte-order mark is allowed; UTF-16 with
 a byte-order mark and, failing UTF-8, Latin-1 are read too), surrounding whitespace
-in headers and cells, blank lines and lines starting with ``#`` anywhere. The header
-is the first line that is neither. Every problem raises `DataError`, whose message
+in headers and cells, blank lines and lines starting with ``#`` anywhere, line ends
+LF, CRLF or CR. Cells may be quoted (``"..."``), but a record fits on one line: a quoted
+cell that runs over a line break is refused. The header is the first line that is
+neither blank nor a comment. Every problem raises `DataError`, whose message
 names the file, the line ("row": the line number in the file, the first line is 1)
 and the column, and says what was expected. Files are only ever read.
 """
@@ -32,7 +34,7 @@ import dataclasses
 import difflib
 import os
 from pathlib import Path
-from typing import Any, Iterable, Mapping
+from typing import Any, Iterable, Iterator, Mapping
 
 import numpy as np
 
@@ -255,6 +257,8 @@ def _read_text(path: Path, shown: str) -> str:
         raise DataError(shown, "is a directory, not a CSV file") from None
     except OSError as exc:
         raise DataError(shown, f"cannot read the file ({exc.strerror or exc})") from None
+    except ValueError:  # a path the operating system cannot take (a NUL character)
+        raise DataError(shown, "not a valid file name") from None
     if raw.startswith((b"\xff\xfe", b"\xfe\xff")):
         try:
             return raw.decode("utf-16")
@@ -275,28 +279,16 @@ def _read_table(path: str | os.PathLike) -> _Table:
     shown = str(path)
     text = _read_text(Path(path), shown)
     lines = text.replace("\r\n", "\n").replace("\r", "\n").split("\n")
-    kept: list[str] = []
-    numbers: list[int] = []
-    for number, line in enumerate(lines, start=1):
-        stripped = line.strip()
-        if not stripped or stripped.startswith("#"):
-            continue
-        kept.append(line)
-        numbers.append(number)
-    if not kept:
-        raise DataError(shown, "the file is empty (no header line and no data); "
-                               + _kinds_sentence())
-    try:
-        parsed = list(csv.reader(kept))
-    except csv.Error as exc:  # e.g. a NUL byte survived decoding
-        raise DataError(shown, f"not readable as CSV ({exc})") from None
+    # Comments and blank lines become empty lines: they are skipped, but the line
+    # numbers that messages give stay those of the file.
+    kept = ["" if not line.strip() or line.strip().startswith("#") else line for line in lines]
     rows: list[list[str]] = []
     lines_of_rows: list[int] = []
     header: list[str] | None = None
     header_line = 0
-    for cells, number in zip(parsed, numbers):
+    for cells, number in _records(kept, shown):
         cells = [c.strip() for c in cells]
-        if not any(cells):  # a line of bare commas, as spreadsheets export
+        if not any(cells):  # a blank line, or a line of bare commas as spreadsheets export
             continue
         if header is None:
             header, header_line = cells, number
@@ -310,6 +302,29 @@ def _read_table(path: str | os.PathLike) -> _Table:
                                "the file needs a header line naming its columns. " + _kinds_sentence(),
                         row=header_line)
     return _Table(shown, header, header_line, rows, lines_of_rows)
+
+
+def _records(lines: list[str], shown: str) -> Iterator[tuple[list[str], int]]:
+    """The cells of each line, with its line number (1-based).
+
+    One record per line: a quoted cell may not run over a line break. The csv module
+    would join the following lines into it, so that an unmatched quote in an ignored
+    text column would swallow the rest of the file without a word; it is refused.
+    """
+    reader = csv.reader(lines)
+    last = 0
+    while True:
+        try:
+            cells = next(reader)
+        except StopIteration:
+            return
+        except csv.Error as exc:  # e.g. a cell over the csv module's field size limit
+            raise DataError(shown, f"not readable as CSV ({exc})", row=last + 1) from None
+        first, last = last + 1, reader.line_num
+        if last > first:
+            raise DataError(shown, f"a quoted cell opens on this line and runs on to line {last} (an "
+                                   "unmatched '\"'?); a record must fit on one line", row=first)
+        yield cells, first
 
 
 def _is_number(cell: str) -> bool:

@@ -24,17 +24,59 @@ class ParamsFileError(ValueError):
     """A parameter file that cannot be read; the message names the file and the entry."""
 
 
-def read_param_overrides(path: str | os.PathLike) -> dict[str, float]:
-    """Parameter overrides {name: SI value} from a JSON file in either form."""
-    path = Path(path)
+def _read_json(path: Path) -> Any:
+    """The JSON document of a file: UTF-8 (a byte-order mark is allowed) or UTF-16 with a
+    byte-order mark; object keys must be unique (a repeated key would silently win)."""
     try:
-        text = path.read_text()
+        raw = path.read_bytes()
     except OSError as exc:
-        raise ParamsFileError(f"{path}: cannot read the parameter file ({exc.strerror})") from None
+        raise ParamsFileError(f"{path}: cannot read the parameter file ({exc.strerror or exc})") from None
+    except ValueError:  # a path the operating system cannot take (a NUL character)
+        raise ParamsFileError(f"{path}: not a valid file name") from None
     try:
-        doc = json.loads(text)
+        text = raw.decode("utf-16") if raw.startswith((b"\xff\xfe", b"\xfe\xff")) else raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise ParamsFileError(f"{path}: not a UTF-8 text file (byte {exc.start + 1}: {exc.reason}); "
+                              "a parameter file is JSON text") from None
+    try:
+        return json.loads(text, object_pairs_hook=_unique_keys)
     except json.JSONDecodeError as exc:
         raise ParamsFileError(f"{path}: line {exc.lineno}, column {exc.colno}: not valid JSON ({exc.msg})") from None
+    except _RepeatedKey as exc:
+        raise ParamsFileError(f"{path}: the key {exc.args[0]!r} appears twice in one object; which value "
+                              "holds is ambiguous") from None
+    except RecursionError:
+        raise ParamsFileError(f"{path}: not a parameter file (JSON nested too deeply)") from None
+    except ValueError as exc:  # e.g. an integer of more digits than Python converts
+        raise ParamsFileError(f"{path}: not valid JSON ({exc})") from None
+
+
+class _RepeatedKey(ValueError):
+    pass
+
+
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in pairs:
+        if key in out:
+            raise _RepeatedKey(key)
+        out[key] = value
+    return out
+
+
+def _finite_float(value: Any) -> float | None:
+    """A JSON number as a finite float, else None (true/false, strings, NaN, inf and
+    integers beyond float's range are not parameter values)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return None
+    try:
+        number = float(value)
+    except OverflowError:
+        return None
+    return number if math.isfinite(number) else None
+
+
+def _overrides_of(path: Path, doc: Any) -> dict[str, float]:
     if not isinstance(doc, dict):
         raise ParamsFileError(f"{path}: expected a JSON object of parameters, got {type(doc).__name__}")
     entries = doc["parameters"] if "parameters" in doc else doc
@@ -46,10 +88,25 @@ def read_param_overrides(path: str | os.PathLike) -> dict[str, float]:
             raise ParamsFileError(
                 f"{path}: unknown parameter {name!r}; the parameters are {', '.join(PARAM_NAMES)}")
         value = entry.get("value") if isinstance(entry, dict) else entry
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise ParamsFileError(f"{path}: parameter {name!r}: expected a finite number, got {value!r}")
-        out[name] = float(value)
+        number = _finite_float(value)
+        if number is None:
+            shown = repr(value) if len(repr(value)) <= 60 else repr(value)[:57] + "..."
+            raise ParamsFileError(f"{path}: parameter {name!r}: expected a finite number, got {shown}")
+        out[name] = number
     return out
+
+
+def read_param_overrides(path: str | os.PathLike) -> dict[str, float]:
+    """Parameter overrides {name: SI value} from a JSON file in either form.
+
+    Raises:
+      ParamsFileError: the file cannot be read, is not JSON (UTF-8, or UTF-16 with a
+        byte-order mark; no repeated keys), or holds an unknown name or a value that is
+        not a finite number. The message names the file (and the line and column of a
+        JSON syntax error, or the parameter).
+    """
+    path = Path(path)
+    return _overrides_of(path, _read_json(path))
 
 
 def read_params(path: str | os.PathLike | None, base: Params | None = None) -> Params:
@@ -61,10 +118,12 @@ def read_params(path: str | os.PathLike | None, base: Params | None = None) -> P
 
 
 def read_fit_document(path: str | os.PathLike) -> dict[str, Any]:
-    """The whole JSON document of a ``params.json`` written by ``ieha fit``."""
+    """The whole JSON document of a ``params.json`` written by ``ieha fit`` (its parameters
+    validated as by `read_param_overrides`; `ParamsFileError` otherwise)."""
     path = Path(path)
-    read_param_overrides(path)  # validates
-    return json.loads(path.read_text())
+    doc = _read_json(path)
+    _overrides_of(path, doc)
+    return doc
 
 
 def _umask_mode() -> int:
