@@ -28,3 +28,19 @@ jax.config.update("jax_compilation_cache_dir", _CACHE)
 # at the user's ~/.cache, when tests run the command in-process.
 os.environ["IEHA_CACHE_DIR"] = _CACHE
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+# Property-based tests (hypothesis, issue 17): a few examples by default, so the property
+# suite stays well under a minute on two slow cores; HYPOTHESIS_PROFILE=slow for a long
+# search. No deadline: the first example of a test pays for imports and disk caches.
+# No example database (it would write .hypothesis/ into the checkout); a failure prints
+# the @reproduce_failure blob instead.
+try:
+    from hypothesis import HealthCheck, settings
+except ModuleNotFoundError:  # the dev extra is not installed: the property tests skip
+    pass
+else:
+    settings.register_profile("default", max_examples=40, deadline=None, database=None, print_blob=True,
+                              suppress_health_check=[HealthCheck.too_slow])
+    settings.register_profile("slow", max_examples=2000, deadline=None, database=None, print_blob=True,
+                              suppress_health_check=[HealthCheck.too_slow])
+    settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
