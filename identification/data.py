@@ -265,6 +265,9 @@ def _read_text(path: Path, shown: str) -> str:
         except UnicodeDecodeError as exc:
             raise DataError(shown, f"not valid UTF-16 text ({exc.reason})") from None
     if b"\x00" in raw:
+        if _looks_like_utf16(raw):
+            raise DataError(shown, "looks like UTF-16 text without a byte-order mark; save it as UTF-8 "
+                                   "(or UTF-16 with a byte-order mark)")
         raise DataError(shown, "is a binary file, not CSV text (a spreadsheet workbook? "
                                "export it as comma-separated values)")
     try:
@@ -273,6 +276,13 @@ def _read_text(path: Path, shown: str) -> str:
         # Windows spreadsheet exports: Latin-1 decodes every byte; the numeric cells
         # that matter are ASCII anyway, and anything else fails as a non-number below.
         return raw.decode("latin-1")
+
+
+def _looks_like_utf16(raw: bytes) -> bool:
+    """Text saved as UTF-16 without a byte-order mark: ASCII characters leave a NUL in
+    (nearly) every other byte."""
+    half = len(raw) // 2
+    return half >= 2 and max(raw[0::2].count(0), raw[1::2].count(0)) > 0.9 * half
 
 
 def _read_table(path: str | os.PathLike) -> _Table:
@@ -322,8 +332,9 @@ def _records(lines: list[str], shown: str) -> Iterator[tuple[list[str], int]]:
             raise DataError(shown, f"not readable as CSV ({exc})", row=last + 1) from None
         first, last = last + 1, reader.line_num
         if last > first:
-            raise DataError(shown, f"a quoted cell opens on this line and runs on to line {last} (an "
-                                   "unmatched '\"'?); a record must fit on one line", row=first)
+            end = "the end of the file" if last >= len(lines) else f"line {last}"
+            raise DataError(shown, f"a quoted cell opens on this line and runs on to {end} (an unmatched "
+                                   "'\"'?); a record must fit on one line", row=first)
         yield cells, first
 
 

@@ -218,6 +218,15 @@ BAD = {
     "positive flow, negative E": (STEADY.replace("3000,10,0.13,0.21", "3000,10,-0.13,0.21"), 4,
                                   "flow_lpm", "positive flow"),
     "binary": (b"PK\x03\x04\x00\x00binary", None, None, "binary"),
+    "UTF-16 without a byte-order mark": (TRANSIENT.encode("utf-16-le"), None, None, "UTF-16"),
+    # The csv module joins a quoted cell over line breaks: the rows after it vanished into
+    # an ignored column, and every later row number was off (issue 17).
+    "quoted cell over two lines": (TRANSIENT.replace("p_bar\n", "p_bar,note\n").replace(
+        "0.01,4.5", '0.01,4.5,"two\nlines"'), 3, None, "runs on to line 4"),
+    "unmatched quote": (TRANSIENT.replace("p_bar\n", "p_bar,note\n").replace("0.01,4.5", '0.01,4.5,"oops'),
+                        3, None, "to the end of the file"),
+    "cell over the csv field limit": (TRANSIENT.replace("0.01,4.5", "0.01," + "9" * 200000), 3, None,
+                                      "field limit"),
 }
 
 
@@ -254,3 +263,17 @@ def test_unreadable(tmp_path):
     missing = error_of(tmp_path / "nope.csv")
     assert (missing.row, missing.column) == (None, None) and "not found" in str(missing)
     assert "directory" in str(error_of(tmp_path))
+
+
+def test_a_quoted_cell_on_one_line_may_hold_commas(tmp_path):
+    lines = TRANSIENT.splitlines()
+    text = "\n".join([lines[0] + ',"note, free text"'] + [line + ',"a, b"' for line in lines[1:]]) + "\n"
+    data = load_dataset(write(tmp_path, text))
+    assert data.ignored_columns == ("note, free text",) and data.n_samples == 4
+
+
+def test_a_file_name_the_system_cannot_take(tmp_path):
+    err = error_of(str(tmp_path / "bad") + "\0.csv")
+    assert "not a valid file name" in str(err)
+    with pytest.raises(DataError, match="not a valid file name"):
+        load_datasets([str(tmp_path / "bad") + "\0.csv"])
