@@ -1,0 +1,158 @@
+"""``ieha fit``, ``ieha simulate`` and ``ieha tune`` on odd input files (issue 17, item 3).
+
+The corpus in tests/data/odd/ holds one small file per oddity. A bad file gives exit
+code 2, a message on stderr that names the file, no traceback, and nothing written
+to ``--out``; it is refused before anything is compiled. The few valid-but-odd files
+(a byte-order mark with CRLF line ends, Latin-1 bytes in an extra column) are steady
+flow curves, which fit in seconds.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+from pathlib import Path
+
+import pytest
+
+from identification.cli import main
+
+ODD = Path(__file__).resolve().parents[1] / "data" / "odd"
+TRACE = Path(__file__).resolve().parents[2] / "data" / "valve_step.csv"
+
+REFUSED_CSV = {  # file -> words of the reason
+    "empty.csv": "the file is empty",
+    "header_only.csv": "at least 2 data rows",
+    "comments_only.csv": "the file is empty",
+    "semicolons.csv": "separated by ';'",
+    "decimal_commas.csv": "decimal comma",
+    "duplicate_columns.csv": "appears twice",
+    "nan_cell.csv": "finite number",
+    "inf_cell.csv": "finite number",
+    "text_cell.csv": "expected a number",
+    "binary_garbage.csv": "binary file",
+    "utf16_without_bom.csv": "UTF-16",
+    "time_repeated.csv": "strictly increasing",
+    "time_reversed.csv": "strictly increasing",
+    "ragged_rows.csv": "cell of this column is missing",
+    "unknown_kind.csv": "match no kind of file",
+    "latin1_bytes.csv": "match no kind of file",
+    "quoted_multiline_cell.csv": "a record must fit on one line",
+    "unmatched_quote.csv": "unmatched",
+    "one_data_row.csv": "at least 2 data rows",
+    "negative_speed.csv": "shaft speed",
+    "steady_flow_against_eccentricity.csv": "direction of E",
+}
+VALID_STEADY_CSV = ("bom_crlf_steady.csv", "latin1_extra_column_steady.csv")
+BAD_PARAMS = {
+    "params_empty.json": "not valid JSON",
+    "params_not_json.json": "not valid JSON",
+    "params_truncated.json": "not valid JSON",
+    "params_array.json": "JSON object",
+    "params_unknown_name.json": "unknown parameter 'C_D'",
+    "params_nan.json": "finite number",
+    "params_string_value.json": "finite number",
+    "params_duplicate_key.json": "appears twice",
+    "params_latin1.json": "UTF-8",
+    "params_huge_integer.json": "finite number",
+    "params_binary.json": "UTF-8",
+}
+
+
+def run_cli(argv) -> tuple[int, str, str]:
+    """Exit code, stdout, stderr of ``ieha ARGV`` in-process; an exception out of ``main``
+    (what a user sees as a traceback) fails the test. argparse's refusals exit 2."""
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = main([str(a) for a in argv])
+        except SystemExit as exc:
+            code = exc.code
+    return code, out.getvalue(), err.getvalue()
+
+
+def check_refused(argv, named: str, words: str, out: Path) -> str:
+    code, _, err = run_cli(argv)
+    assert code == 2, err
+    assert "Traceback" not in err and named in err and words in err, err
+    assert not out.exists() or not any(out.iterdir()), "something was written to --out"
+    return err
+
+
+def test_the_corpus_is_complete():
+    listed = set(REFUSED_CSV) | set(VALID_STEADY_CSV) | set(BAD_PARAMS) | {"closed_loop_noise_free.csv", "README.md"}
+    assert {p.name for p in ODD.iterdir()} == listed
+
+
+@pytest.mark.parametrize("name", sorted(REFUSED_CSV))
+def test_fit_refuses_an_odd_file(tmp_path, name):
+    out = tmp_path / "out"
+    check_refused(["fit", ODD / name, "--out", out], str(ODD / name), REFUSED_CSV[name], out)
+
+
+@pytest.mark.parametrize("name", sorted(REFUSED_CSV) + list(VALID_STEADY_CSV))
+def test_simulate_refuses_an_odd_file(tmp_path, name):
+    out = tmp_path / "sim.csv"
+    words = REFUSED_CSV.get(name, "steady flow curve")  # simulate needs a trace
+    code, _, err = run_cli(["simulate", ODD / name, "--out", out])
+    assert code == 2 and "Traceback" not in err and str(ODD / name) in err and words in err, err
+    assert not out.exists()
+
+
+def test_fit_names_a_missing_file_and_a_directory(tmp_path):
+    out = tmp_path / "out"
+    check_refused(["fit", tmp_path / "nope.csv", "--out", out], str(tmp_path / "nope.csv"), "not found", out)
+    check_refused(["fit", ODD, "--out", out], str(ODD), "directory", out)
+
+
+@pytest.mark.parametrize("name", sorted(BAD_PARAMS))
+def test_simulate_refuses_a_bad_params_file(tmp_path, name):
+    out = tmp_path / "sim.csv"
+    code, _, err = run_cli(["simulate", TRACE, "--params", ODD / name, "--out", out])
+    assert code == 2 and "Traceback" not in err and str(ODD / name) in err and BAD_PARAMS[name] in err, err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("name", sorted(BAD_PARAMS))
+def test_tune_refuses_a_bad_params_file(tmp_path, name):
+    out = tmp_path / "tune"
+    check_refused(["tune", "--params", ODD / name, "--out", out], str(ODD / name), BAD_PARAMS[name], out)
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["--fix", "C_d=abc"], "expected a number"),
+    (["--fix", "C_d"], "expected name=value"),
+    (["--fix", "C_d=nan"], "finite number"),
+    (["--sigma", "flow_lpm=0"], "must be positive"),
+    (["--sigma", "q=1"], "unknown channel"),
+    (["--free", "C_d,,K_leak"], "empty name"),
+    (["--free", "Cd"], "did you mean C_d"),
+    (["--starts", "0"], "at least 1"),
+    (["--dt", "-1"], "positive number of seconds"),
+])
+def test_fit_refuses_bad_options(tmp_path, argv, words):
+    out = tmp_path / "out"
+    check_refused(["fit", ODD / "bom_crlf_steady.csv", "--out", out, *argv], argv[0], words, out)
+
+
+@pytest.mark.parametrize("name", VALID_STEADY_CSV)
+def test_fit_reads_a_valid_but_odd_file(tmp_path, name):
+    out = tmp_path / "out"
+    code, stdout, err = run_cli(["fit", ODD / name, "--out", out])
+    assert code == 0 and "Traceback" not in err, err
+    assert (out / "params.json").is_file() and "C_d" in stdout
+    if name.startswith("latin1"):
+        assert "ignored columns température_°C" in err
+
+
+@pytest.mark.slow
+def test_fit_of_a_noise_free_closed_loop_trace_ends_cleanly(tmp_path):
+    """A constant measured channel: the noise level estimated from the residuals may be 0
+    (fitting.py must not divide by it). Exit 0 or a clear refusal, never a traceback."""
+    out = tmp_path / "out"
+    code, _, err = run_cli(["fit", ODD / "closed_loop_noise_free.csv", "--out", out, "--free", "C_d"])
+    assert code in (0, 2) and "Traceback" not in err, err
+    assert "ignored columns x_mm" in err
+    if code == 2:
+        assert str(ODD / "closed_loop_noise_free.csv") in err or "noise" in err, err
+        assert not out.exists() or not any(out.iterdir())
