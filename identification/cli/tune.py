@@ -153,7 +153,10 @@ def _read_inputs(args) -> _Inputs:
     _check(abs(args.yref_mm) < half, f"--yref-mm {args.yref_mm} exceeds half the stroke (L0/2 = {half:g} mm)")
     batch = None
     if args.robust:
-        cov = read_covariance(read_fit_document(args.params), params)
+        try:
+            cov = read_covariance(read_fit_document(args.params), params)
+        except ValueError as exc:  # the document's defect, named with its file
+            raise ParamsFileError(f"{args.params}: {exc}") from None
         batch = sample_params(params, cov, args.robust, seed=args.robust_seed)
     return _Inputs(weights, scenario, params, batch)
 

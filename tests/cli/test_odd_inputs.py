@@ -158,8 +158,6 @@ def test_fit_of_a_noise_free_closed_loop_trace_ends_cleanly(tmp_path):
         assert not out.exists() or not any(out.iterdir())
 
 
-@pytest.mark.xfail(strict=True, reason="identification/sampling.py read_covariance (via cli/tune.py): 'the "
-                   "parameter file has no \"covariance\" block' does not name the file")
 def test_tune_robust_names_a_params_file_without_covariance(tmp_path):
     plain = tmp_path / "plain.json"
     plain.write_text('{"C_d": 0.6}\n')
