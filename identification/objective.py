@@ -18,6 +18,7 @@ import numpy as np
 
 from ieha_jax import PARAM_NAMES, UNKNOWN_PARAMS, Params, param_info
 
+from .data import CHANNEL_UNIT_LABELS
 from .experiments import CHANNEL_SI, Experiment, predict_all
 from .transforms import Transform
 
@@ -34,6 +35,16 @@ SEARCH_BOUNDS = {
 """Plausible ranges of the unknowns for a prototype of this size: random starts of
 ``--starts`` are drawn log-uniformly inside them (a freed known parameter gets
 [default / 2, default * 2])."""
+
+NOISE_FLOOR_RELATIVE = 1e-6
+"""Smallest noise level of a channel, as a fraction of its data scale (`noise_floor`).
+
+A simulation in float64 reproduces its own output to ~1e-13 of scale, while the fit's
+own step leaves errors near 1e-5 of range (`experiments.FIT_DT`) and a bench sensor
+resolves no finer than ~1.5e-5 of its full range (16 bits): 1e-6 lies between, so it
+never binds on measured data (on data/ the estimates are 1e-3 to 1e-2 of scale) and binds
+exactly when the residuals are round-off, i.e. the file is the model's own output.
+It is also `noise_guess`'s floor, so the starting levels and the estimates agree."""
 
 
 def default_transform(name: str) -> Transform:
@@ -141,6 +152,18 @@ class FitProblem:
             counts[c] += s.stop - s.start
         return counts
 
+    def residual_scale(self, sigma_si: dict[str, float]) -> np.ndarray:
+        """The divisor of every residual of `residuals` (its channel's noise level, SI).
+
+        Changing the weighting of residuals and Jacobian already computed is a division
+        by ratios of these (`fitting`'s noise rounds); per-sample weights (robust
+        reweighting) would enter here as further factors.
+        """
+        scale = np.empty(sum(s.stop - s.start for _, _, s in self.blocks()))
+        for _, c, sl in self.blocks():
+            scale[sl] = sigma_si[c]
+        return scale
+
 
 def noise_guess(values: np.ndarray) -> float:
     """A model-free noise level of a sampled signal [its units].
@@ -155,21 +178,39 @@ def noise_guess(values: np.ndarray) -> float:
     d2 = v[2:] - 2 * v[1:-1] + v[:-2]
     mad = 1.4826 * np.median(np.abs(d2 - np.median(d2)))
     s = mad / np.sqrt(6.0)
-    floor = 1e-6 * max(np.ptp(v), np.max(np.abs(v)), 1e-30)
+    floor = NOISE_FLOOR_RELATIVE * max(np.ptp(v), np.max(np.abs(v)), 1e-30)
     return float(max(s, floor))
 
 
+def channel_scale(problem: FitProblem, channel: str) -> float:
+    """The data scale of a channel [SI]: the largest range or magnitude of its measurements
+    over all files; one file unit (1 mm, 1 bar, 1 L/min) for a channel measured as
+    identically zero, which has no scale of its own."""
+    scale = max(max(float(np.ptp(e.measured[channel])), float(np.max(np.abs(e.measured[channel]))))
+                for e in problem.experiments if channel in e.measured)
+    return scale if scale > 0 else CHANNEL_SI[channel]
+
+
+def noise_floor(problem: FitProblem, channel: str) -> float:
+    """The smallest noise level [SI] the fit uses for a channel: `NOISE_FLOOR_RELATIVE`
+    of its data scale. A channel whose residuals vanish (data the model reproduces to
+    round-off) would otherwise get a zero noise level: an infinite weight."""
+    return NOISE_FLOOR_RELATIVE * channel_scale(problem, channel)
+
+
 def initial_sigma(problem: FitProblem) -> dict[str, float]:
-    """Per-channel starting noise levels (SI), from the measurements alone."""
+    """Per-channel starting noise levels (SI), from the measurements alone, at least
+    `noise_floor`."""
     out = {}
     for c in problem.channels:
         guesses = [noise_guess(e.measured[c]) for e in problem.experiments if c in e.measured]
-        out[c] = float(np.median(guesses))
+        out[c] = max(float(np.median(guesses)), noise_floor(problem, c))
     return out
 
 
 def sigma_from_residuals(problem: FitProblem, raw_residuals: dict[str, np.ndarray], n_free: int) -> dict[str, float]:
-    """Maximum-likelihood noise per channel, sigma_c^2 = RSS_c / (N_c - p N_c / N).
+    """Maximum-likelihood noise per channel, sigma_c^2 = RSS_c / (N_c - p N_c / N), at
+    least the channel's `noise_floor` (`noise_floor_warnings` says where it binds).
 
     The degrees of freedom lost to the fit are shared among channels in proportion
     to their number of samples (with N >> p this is the plain RSS_c / N_c).
@@ -179,7 +220,22 @@ def sigma_from_residuals(problem: FitProblem, raw_residuals: dict[str, np.ndarra
     for c, r in raw_residuals.items():
         n = len(r)
         dof = max(n - n_free * n / max(n_total, 1), 1.0)
-        out[c] = float(np.sqrt(np.sum(np.square(r)) / dof))
+        out[c] = max(float(np.sqrt(np.sum(np.square(r)) / dof)), noise_floor(problem, c))
+    return out
+
+
+def noise_floor_warnings(problem: FitProblem, sigma_si: dict[str, float], channels: Sequence[str]) -> list[str]:
+    """A warning for each of ``channels`` (the estimated ones) whose noise level is at
+    its `noise_floor`: its weight, and the error bars that rest on it, are not measured."""
+    out = []
+    for c in channels:
+        floor = noise_floor(problem, c)
+        if sigma_si[c] <= floor:
+            out.append(
+                f"{c}: the residuals vanish (the model reproduces these data to round-off: noise-free or "
+                f"simulated data?); its noise level is set to the floor {floor / CHANNEL_SI[c]:.3g} "
+                f"{CHANNEL_UNIT_LABELS[c]} ({NOISE_FLOOR_RELATIVE:g} of the channel's scale), so its weight "
+                f"and the error bars are not measured; give --sigma {c}=... for the bench's noise level")
     return out
 
 
