@@ -111,17 +111,48 @@ def bind_data(fn, data):
     return lambda u, s: fn(u, s, data)
 
 
-def levenberg_marquardt(res_fn, res_jac_fn, u0, sigma, *, tol: Tolerances = Tolerances(),
-                        callback: Callable[[IterationInfo], None] | None = None,
-                        initial: tuple | None = None) -> OptimResult:
-    """Minimise 0.5 ||r(u)||^2 by Levenberg-Marquardt with exact Jacobians.
+class LMState(NamedTuple):
+    """Where Levenberg-Marquardt stands between iterations (optax-style: the counters
+    live in the state)."""
 
-    ``initial``: the residuals and Jacobian at ``u0`` when the caller has them (a re-fit
-    after new noise levels rescales the last ones), saving their evaluation.
-    ``res_fn`` None: every trial point is evaluated by ``res_jac_fn`` (one compiled
-    function instead of two).
-    """
-    t0 = time.perf_counter()
+    u: np.ndarray
+    r: np.ndarray
+    """Residuals at ``u``."""
+    J: np.ndarray
+    """Their Jacobian at ``u``."""
+    cost: float
+    damping: float
+    """lambda, relative to the Marquardt scaling."""
+    nu: float
+    """Nielsen's growth factor of the damping after a rejected step."""
+    scaling: np.ndarray | None
+    """Marquardt's diagonal scaling so far (None before the first iteration)."""
+    n_evaluations: int
+    n_jacobians: int
+
+
+class LMTrial(NamedTuple):
+    """A trial step and the point it leads to."""
+
+    u: np.ndarray
+    step: np.ndarray
+    r: np.ndarray
+    J: np.ndarray | None
+    """None when the trial was evaluated without its Jacobian (``res_fn`` given)."""
+    cost: float
+    predicted: float
+    """The decrease of the cost that the Gauss-Newton model promises."""
+    rho: float
+    """Actual over predicted decrease (-1 when none is predicted)."""
+
+
+def _all_finite(*arrays) -> bool:
+    return all(bool(np.all(np.isfinite(a))) for a in arrays)
+
+
+def _lm_start(res_jac_fn, u0, sigma, initial) -> LMState:
+    """The state at ``u0``: residuals and Jacobian evaluated, or the caller's (the cost
+    is NaN where they are not finite)."""
     u = np.asarray(u0, dtype=float)
     if initial is None:
         r, J = (np.asarray(a) for a in res_jac_fn(jnp.asarray(u), sigma))
@@ -129,102 +160,167 @@ def levenberg_marquardt(res_fn, res_jac_fn, u0, sigma, *, tol: Tolerances = Tole
     else:
         r, J = (np.asarray(a, dtype=float) for a in initial)
         n_eval, n_jac = 0, 0
-    if not (np.all(np.isfinite(r)) and np.all(np.isfinite(J))):
-        return OptimResult(u, math.nan, False, "nan",
+    cost = 0.5 * float(r @ r) if _all_finite(r, J) else math.nan
+    return LMState(u, r, J, cost, 1e-3, 2.0, None, n_eval, n_jac)
+
+
+def _marquardt_scaling(A: np.ndarray, previous: np.ndarray | None) -> np.ndarray:
+    """diag(J^T J), floored, and kept non-decreasing over the iterations (as MINPACK
+    does): a parameter whose sensitivity fades (a loss drifting to zero in log space)
+    keeps the damping it had, instead of being left free to run away."""
+    d_now = np.maximum(np.diag(A), 1e-12 * max(np.max(np.diag(A)), 1e-300))
+    return d_now if previous is None else np.maximum(previous, d_now)
+
+
+def _stationary(state: LMState, g: np.ndarray, A: np.ndarray, tol: Tolerances) -> str | None:
+    """Why no further step is needed (gtol, or the promised decrement), or None."""
+    col = np.sqrt(np.maximum(np.diag(A), 1e-300))
+    if np.max(np.abs(g) / col) < tol.gtol * math.sqrt(2.0 * max(state.cost, 1e-300)):
+        return "gradient below gtol"
+    s2 = 2.0 * state.cost / max(state.r.shape[0] - state.u.shape[0], 1)
+    if 0.5 * float(g @ np.linalg.lstsq(A, g, rcond=None)[0]) < tol.decrement * s2:
+        return (f"further steps would move the parameters by less than "
+                f"{math.sqrt(2.0 * tol.decrement):.0e} standard errors")
+    return None
+
+
+def _damped_step(A, g, scaling, damping, max_step) -> tuple[np.ndarray | None, float]:
+    """The step of the damped normal equations (A + lambda D) step = -g, with the damping
+    raised until no coordinate moves by more than max_step: the damping shrinks the
+    weakly determined directions most, which is what a trust region should do.
+    Returns (step or None where the equations stay singular, the damping used)."""
+    step = None
+    for _ in range(60):
+        try:
+            step = np.linalg.solve(A + damping * np.diag(scaling), -g)
+        except np.linalg.LinAlgError:
+            step = None
+        if step is not None and np.max(np.abs(step)) <= max_step:
+            break
+        damping *= 4.0
+    return step, damping
+
+
+def _trial(res_fn, res_jac_fn, state: LMState, step, g, A, sigma) -> tuple[LMTrial, int]:
+    """Evaluate the trial point u + step; returns it and the Jacobians this cost."""
+    u_new = state.u + step
+    if res_fn is None:
+        # Residuals and Jacobian in one pass at every trial point: a rejected trial
+        # costs a Jacobian, an accepted one no second simulation.
+        r_new, J_new = (np.asarray(a) for a in res_jac_fn(jnp.asarray(u_new), sigma))
+        n_jac = 1
+    else:
+        r_new, J_new, n_jac = np.asarray(res_fn(jnp.asarray(u_new), sigma)), None, 0
+    cost_new = 0.5 * float(r_new @ r_new) if np.all(np.isfinite(r_new)) else math.inf
+    predicted = -(g @ step) - 0.5 * step @ A @ step
+    rho = (state.cost - cost_new) / predicted if predicted > 0 else -1.0
+    return LMTrial(u_new, step, r_new, J_new, cost_new, predicted, rho), n_jac
+
+
+def _is_accepted(trial: LMTrial) -> bool:
+    """A trial is taken when it is finite and decreases the cost."""
+    return bool(np.isfinite(trial.cost) and trial.rho > 0)
+
+
+def _accept(res_jac_fn, state: LMState, trial: LMTrial, damping, n_jac, sigma) -> LMState:
+    """Move to the trial point; Nielsen's damping decrease; its Jacobian (evaluated here
+    when the trial was evaluated without it)."""
+    damping *= max(1.0 / 3.0, 1.0 - (2.0 * trial.rho - 1.0) ** 3)
+    if trial.J is None:
+        r, J = (np.asarray(a) for a in res_jac_fn(jnp.asarray(trial.u), sigma))
+        n_jac += 1
+    else:
+        r, J = trial.r, trial.J
+    return LMState(trial.u, r, J, trial.cost, damping, 2.0, state.scaling, state.n_evaluations + 1, n_jac)
+
+
+def _reject(state: LMState, damping, n_jac) -> LMState:
+    """Stay; Nielsen's damping increase (by nu, which doubles at every rejection in a row)."""
+    return state._replace(damping=damping * state.nu, nu=state.nu * 2.0, n_evaluations=state.n_evaluations + 1,
+                          n_jacobians=n_jac)
+
+
+def _small_step(state: LMState, step_norm: float, tol: Tolerances) -> bool:
+    return step_norm < tol.xtol * (np.linalg.norm(state.u) + tol.xtol)
+
+
+def _converged_after(state: LMState, trial: LMTrial, accepted: bool, cost_old: float,
+                     tol: Tolerances) -> str | None:
+    """Why the search ends after this step (xtol, ftol, exhausted damping), or None."""
+    step_norm = float(np.linalg.norm(trial.step))
+    if accepted:
+        if _small_step(state, step_norm, tol):
+            return "step below xtol"
+        rel_red = (cost_old - trial.cost) / max(cost_old, 1e-300)
+        if rel_red < tol.ftol and trial.predicted / max(cost_old, 1e-300) < tol.ftol:
+            return "relative cost reduction below ftol"
+    if _small_step(state, step_norm, tol):
+        return "step below xtol"
+    if state.damping > 1e30:
+        return "no further decrease possible (damping exhausted)"
+    return None
+
+
+def levenberg_marquardt(res_fn, res_jac_fn, u0, sigma, *, tol: Tolerances = Tolerances(),
+                        callback: Callable[[IterationInfo], None] | None = None,
+                        initial: tuple | None = None) -> OptimResult:
+    """Minimise 0.5 ||r(u)||^2 by Levenberg-Marquardt with exact Jacobians.
+
+    Each iteration: the Marquardt scaling, the stationarity tests, a damped step
+    (`_damped_step`), its trial point (`_trial`), then its acceptance with Nielsen's
+    damping update (`_accept` / `_reject`) and the stopping tests (`_converged_after`).
+
+    ``initial``: the residuals and Jacobian at ``u0`` when the caller has them (a re-fit
+    after new noise levels rescales the last ones), saving their evaluation.
+    ``res_fn`` None: every trial point is evaluated by ``res_jac_fn`` (one compiled
+    function instead of two).
+    """
+    t0 = time.perf_counter()
+    state = _lm_start(res_jac_fn, u0, sigma, initial)
+    if not _all_finite(state.r, state.J):
+        return OptimResult(state.u, math.nan, False, "nan",
                            "the residuals or their Jacobian are NaN/inf at the starting point",
-                           0, n_eval, n_jac, [])
-    cost = 0.5 * float(r @ r)
-    lam, nu = None, 2.0
-    d_prev = None
+                           0, state.n_evaluations, state.n_jacobians, [])
     history: list[IterationInfo] = []
     status, message = "max_iter", f"stopped after {tol.max_iter} iterations without meeting the tolerances"
     it = 0
     for it in range(1, tol.max_iter + 1):
-        g = J.T @ r
-        A = J.T @ J
-        # Marquardt's scaling, kept non-decreasing over the iterations (as MINPACK does):
-        # a parameter whose sensitivity fades (a loss drifting to zero in log space) keeps
-        # the damping it had, instead of being left free to run away.
-        d_now = np.maximum(np.diag(A), 1e-12 * max(np.max(np.diag(A)), 1e-300))
-        d = d_now if d_prev is None else np.maximum(d_prev, d_now)
-        d_prev = d
-        if lam is None:
-            lam = 1e-3  # relative to Marquardt's scaling diag(J^T J)
-        col = np.sqrt(np.maximum(np.diag(A), 1e-300))
-        if np.max(np.abs(g) / col) < tol.gtol * math.sqrt(2.0 * max(cost, 1e-300)):
-            status, message = "converged", "gradient below gtol"
+        g = state.J.T @ state.r
+        A = state.J.T @ state.J
+        state = state._replace(scaling=_marquardt_scaling(A, state.scaling))
+        reason = _stationary(state, g, A, tol)
+        if reason is not None:
+            status, message = "converged", reason
             it -= 1
             break
-        s2 = 2.0 * cost / max(r.shape[0] - u.shape[0], 1)
-        if 0.5 * float(g @ np.linalg.lstsq(A, g, rcond=None)[0]) < tol.decrement * s2:
-            status, message = "converged", (f"further steps would move the parameters by less than "
-                                            f"{math.sqrt(2.0 * tol.decrement):.0e} standard errors")
-            it -= 1
-            break
-        # Damp until no coordinate moves by more than max_step: the damping shrinks the
-        # weakly determined directions most, which is what a trust region should do.
-        step = None
-        for _ in range(60):
-            try:
-                step = np.linalg.solve(A + lam * np.diag(d), -g)
-            except np.linalg.LinAlgError:
-                step = None
-            if step is not None and np.max(np.abs(step)) <= tol.max_step:
-                break
-            lam *= 4.0
+        step, damping = _damped_step(A, g, state.scaling, state.damping, tol.max_step)
         if step is None:
             status, message = "converged", "the damped normal equations are singular"
             break
-        u_new = u + step
-        if res_fn is None:
-            # Residuals and Jacobian in one pass at every trial point: a rejected trial
-            # costs a Jacobian, an accepted one no second simulation.
-            r_new, J_new = (np.asarray(a) for a in res_jac_fn(jnp.asarray(u_new), sigma))
-            n_jac += 1
-        else:
-            r_new, J_new = np.asarray(res_fn(jnp.asarray(u_new), sigma)), None
-        n_eval += 1
-        cost_new = 0.5 * float(r_new @ r_new) if np.all(np.isfinite(r_new)) else math.inf
-        predicted = -(g @ step) - 0.5 * step @ A @ step
-        rho = (cost - cost_new) / predicted if predicted > 0 else -1.0
-        accepted = bool(np.isfinite(cost_new) and rho > 0)
+        trial, n_jac_trial = _trial(res_fn, res_jac_fn, state, step, g, A, sigma)
+        accepted = _is_accepted(trial)
         step_norm = float(np.linalg.norm(step))
+        cost_old, n_jac = state.cost, state.n_jacobians + n_jac_trial
         if accepted:
-            rel_red = (cost - cost_new) / max(cost, 1e-300)
-            u, cost_old, cost = u_new, cost, cost_new
-            lam *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
-            nu = 2.0
-            if J_new is None:
-                r, J = (np.asarray(a) for a in res_jac_fn(jnp.asarray(u), sigma))
-                n_jac += 1
-            else:
-                r, J = r_new, J_new
-            if not (np.all(np.isfinite(r)) and np.all(np.isfinite(J))):
+            state = _accept(res_jac_fn, state, trial, damping, n_jac, sigma)
+            if not _all_finite(state.r, state.J):
                 status, message = "nan", "the Jacobian became NaN/inf during the search"
-                history.append(IterationInfo(it, cost, step_norm, math.nan, lam, True, time.perf_counter() - t0))
+                history.append(IterationInfo(it, state.cost, step_norm, math.nan, state.damping, True,
+                                             time.perf_counter() - t0))
                 break
         else:
-            lam *= nu
-            nu *= 2.0
-        info = IterationInfo(it, cost, step_norm, float(np.max(np.abs(J.T @ r))), float(lam), accepted,
-                             time.perf_counter() - t0)
+            state = _reject(state, damping, n_jac)
+        info = IterationInfo(it, state.cost, step_norm, float(np.max(np.abs(state.J.T @ state.r))),
+                             float(state.damping), accepted, time.perf_counter() - t0)
         history.append(info)
         if callback is not None:
             callback(info)
-        if accepted:
-            if step_norm < tol.xtol * (np.linalg.norm(u) + tol.xtol):
-                status, message = "converged", "step below xtol"
-                break
-            if rel_red < tol.ftol and predicted / max(cost_old, 1e-300) < tol.ftol:
-                status, message = "converged", "relative cost reduction below ftol"
-                break
-        if step_norm < tol.xtol * (np.linalg.norm(u) + tol.xtol):
-            status, message = "converged", "step below xtol"
+        reason = _converged_after(state, trial, accepted, cost_old, tol)
+        if reason is not None:
+            status, message = "converged", reason
             break
-        if lam > 1e30:
-            status, message = "converged", "no further decrease possible (damping exhausted)"
-            break
-    return OptimResult(u, cost, status == "converged", status, message, it, n_eval, n_jac, history, r, J)
+    return OptimResult(state.u, state.cost, status == "converged", status, message, it, state.n_evaluations,
+                       state.n_jacobians, history, state.r, state.J)
 
 
 def _optax_minimise(res_fn, u0, sigma, optimizer, *, max_iter, tol: Tolerances, callback, use_value_fn):
