@@ -44,7 +44,7 @@ own step leaves errors near 1e-5 of range (`experiments.FIT_DT`) and a bench sen
 resolves no finer than ~1.5e-5 of its full range (16 bits): 1e-6 lies between, so it
 never binds on measured data (on data/ the estimates are 1e-3 to 1e-2 of scale) and binds
 exactly when the residuals are round-off, i.e. the file is the model's own output.
-It is also `noise_guess`'s floor, so the starting levels and the estimates agree."""
+`noise_guess` uses the same fraction."""
 
 
 def default_transform(name: str) -> Transform:
@@ -184,18 +184,23 @@ def noise_guess(values: np.ndarray) -> float:
 
 def channel_scale(problem: FitProblem, channel: str) -> float:
     """The data scale of a channel [SI]: the largest range or magnitude of its measurements
-    over all files; one file unit (1 mm, 1 bar, 1 L/min) for a channel measured as
-    identically zero, which has no scale of its own."""
-    scale = max(max(float(np.ptp(e.measured[channel])), float(np.max(np.abs(e.measured[channel]))))
-                for e in problem.experiments if channel in e.measured)
-    return scale if scale > 0 else CHANNEL_SI[channel]
+    over all files."""
+    return max(max(float(np.ptp(e.measured[channel])), float(np.max(np.abs(e.measured[channel]))))
+               for e in problem.experiments if channel in e.measured)
 
 
 def noise_floor(problem: FitProblem, channel: str) -> float:
     """The smallest noise level [SI] the fit uses for a channel: `NOISE_FLOOR_RELATIVE`
-    of its data scale. A channel whose residuals vanish (data the model reproduces to
-    round-off) would otherwise get a zero noise level: an infinite weight."""
-    return NOISE_FLOOR_RELATIVE * channel_scale(problem, channel)
+    of its data scale, and at least of one file unit. A channel whose residuals vanish
+    (data the model reproduces to round-off) would otherwise get a zero noise level: an
+    infinite weight.
+
+    The file units are chosen so that the signals are of order one (mm of stroke, bar,
+    L/min), so 1e-6 of a unit (1 nm, 0.1 Pa, 1e-6 L/min) is below any bench's resolution;
+    it takes over where the data have no scale of their own: a channel at rest, which the
+    simulation reproduces as zero or as round-off like 1e-239 mm.
+    """
+    return NOISE_FLOOR_RELATIVE * max(channel_scale(problem, channel), CHANNEL_SI[channel])
 
 
 def initial_sigma(problem: FitProblem) -> dict[str, float]:
