@@ -1,15 +1,30 @@
 """The whole identification: datasets in, parameters with error bars out (issue 3).
 
-`fit` builds the experiments, chooses the free parameters, compiles the residual
-function with its exact Jacobian once, runs the optimiser from one or more starts,
-estimates the noise levels (unless given) by alternating the fit with the maximum-
-likelihood update sigma_c^2 = RSS_c / N_c until they settle, and analyses the
-uncertainty at the optimum. It returns data; printing is the caller's.
+`fit` runs these stages, each a function of this module, in this order:
+
+1. `build_setup`: the experiments, the free parameters, the problem
+   (`objective.FitProblem`) and the noise levels to start from;
+2. `compile_residuals`: the residual function with its exact Jacobian, compiled once;
+3. `first_fit`: the optimiser from every start (`start_points`); the best one is kept;
+4. `noise_rounds`: unless given, the noise levels, by alternating the fit with the
+   maximum-likelihood update sigma_c^2 = RSS_c / N_c until they settle; each re-fit
+   starts from the last residuals and Jacobian reweighted (`reweighted`): no simulation;
+5. `linearise_at_optimum`, `uncertainty_at_optimum`: the error bars at the optimum;
+6. `assemble_result`: the `FitResult`.
+
+Where issue 13's additions go: sensor offsets and fitted initial states are further
+coordinates of the problem (`build_setup`, `FitProblem`); per-sample robust weights
+are further factors of the residuals' divisor (`FitProblem.residual_scale`, which
+`reweighted` rescales by) with their update rounds beside `noise_rounds`.
+
+It returns data; progress goes out through the ``progress`` and ``on_iteration``
+callbacks, and printing is the caller's.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import math
 import time
@@ -22,8 +37,8 @@ from ieha_jax import PARAM_NAMES, Params
 
 from .data import CHANNEL_UNIT_LABELS
 from .experiments import FIT_DT, Experiment, make_experiment
-from .objective import (FitProblem, default_free, initial_sigma, search_bounds, sigma_from_residuals,
-                        sigma_to_file_units)
+from .objective import (FitProblem, default_free, initial_sigma, noise_floor_warnings, search_bounds,
+                        sigma_from_residuals, sigma_to_file_units)
 from .optimize import (IterationInfo, OptimResult, Tolerances, adam, bind_data, lbfgs,
                        levenberg_marquardt, make_residual_functions)
 from .uncertainty import Uncertainty, analyse
@@ -37,6 +52,8 @@ FIRST_ROUND_DECREMENT = 5e-3
 sqrt(2 * 5e-3) = 0.1 standard error of that fit's optimum, the residuals give the noise
 levels to ~1e-4 relative; the re-fit with the new weights then meets the full
 tolerance. Measured on data/: see the README."""
+
+Say = Callable[[str], None]
 
 
 class FitError(RuntimeError):
@@ -79,6 +96,80 @@ class FitResult:
     dt: float
     residuals_si: dict[str, np.ndarray]
 
+    @property
+    def warnings(self) -> list[str]:
+        """What qualifies the result: noise levels at their floor, then the parameters
+        the data do not determine. They are the uncertainty's warnings (the error bars
+        rest on both), which params.json, report.md and the command line pass on."""
+        return list(self.uncertainty.warnings)
+
+
+@dataclasses.dataclass(frozen=True)
+class FitSetup:
+    """What the stages share: the problem, where its noise levels come from, the options."""
+
+    problem: FitProblem
+    notes: tuple[str, ...]
+    sigma_given: tuple[str, ...]
+    """Channels whose noise level the caller gave; the others are estimated."""
+    sigma_start: dict[str, float]
+    """Noise levels (SI) of the first fit: the given ones, else `initial_sigma`."""
+    method: str
+    tol: Tolerances
+    tol_first: Tolerances
+    """The first fit's tolerances: looser (`FIRST_ROUND_DECREMENT`) while noise levels are
+    still to be estimated, since its weights are replaced afterwards and the re-fit
+    converges to the full tolerance; ``tol`` itself otherwise."""
+    dt: float
+
+    @property
+    def estimated(self) -> tuple[str, ...]:
+        return tuple(c for c in self.problem.channels if c not in self.sigma_given)
+
+    def sigma_vector(self, sigma: dict[str, float]) -> jnp.ndarray:
+        """Noise levels as the residual functions take them (over `FitProblem.channels`)."""
+        return jnp.asarray([sigma[c] for c in self.problem.channels])
+
+
+@dataclasses.dataclass(frozen=True)
+class CompiledResiduals:
+    """The residual functions of (u, sigma vector), bound to the measurements."""
+
+    residuals: Callable
+    residuals_and_jacobian: Callable | None
+    """Compiled for Levenberg-Marquardt only (None for the first-order methods)."""
+    jitted_residuals_and_jacobian: Callable
+    """Compiled on first use: the first-order methods' Jacobian at their optimum."""
+    plain_residuals: Callable
+    """Not compiled: the first-order methods differentiate it in reverse mode."""
+    compile_s: float
+
+
+@dataclasses.dataclass(frozen=True)
+class FirstFit:
+    """The optimiser's results from every start, and which is best."""
+
+    results: tuple[OptimResult, ...]
+    reports: tuple[StartReport, ...]
+    best_index: int
+
+    @property
+    def best(self) -> OptimResult:
+        return self.results[self.best_index]
+
+
+@dataclasses.dataclass(frozen=True)
+class NoiseRounds:
+    """The fit after the noise rounds."""
+
+    fitted: OptimResult
+    """The last fit (the first fit's best where no re-fit ran)."""
+    sigma_of_fit: dict[str, float]
+    """The noise levels that weight its residuals and Jacobian."""
+    sigma: dict[str, float]
+    """The final noise levels: the last estimate, newer than ``sigma_of_fit`` when it settled."""
+    refits: tuple[OptimResult, ...]
+
 
 def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[str, float] | None = None,
         sigma: dict[str, float] | None = None, method: str = "lm", starts: int = 1, dt: float = FIT_DT,
@@ -107,50 +198,86 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
     if starts < 1:
         raise ValueError("starts must be at least 1")
     say = progress or (lambda s: None)
+    setup = build_setup(datasets, free=free, fixed=fixed, sigma=sigma, method=method, dt=dt, base=base, tol=tol)
+    compiled = compile_residuals(setup, compile_cache, say)
+    t_f = time.perf_counter()
+    optimise = functools.partial(_optimise, setup, compiled, on_iteration)
+    first = first_fit(setup, optimise, starts=starts, seed=seed, say=say)
+    rounds = noise_rounds(setup, compiled, optimise, first, say)
+    r_final, J_final, n_jac_final = linearise_at_optimum(setup, compiled, rounds)
+    unc = uncertainty_at_optimum(setup, rounds, J_final)
+    return assemble_result(setup, first, rounds, unc, r_final, n_jacobians_final=n_jac_final,
+                           compile_s=compiled.compile_s, fit_s=time.perf_counter() - t_f)
+
+
+# --- 1. the problem -----------------------------------------------------------------
+
+def build_setup(datasets: Sequence, *, free, fixed, sigma, method: str, dt: float, base: Params | None,
+                tol: Tolerances) -> FitSetup:
+    """The experiments, the free set, the `FitProblem` and the starting noise levels;
+    a `ValueError` that names what is wrong with the arguments."""
     base = (Params() if base is None else base).replace(**(fixed or {}))
     experiments = [d if isinstance(d, Experiment) else make_experiment(d, dt=dt) for d in datasets]
     if not experiments:
         raise ValueError("no datasets to fit")
-    notes: list[str] = []
-    if free is None:
-        free, notes = default_free(experiments)
-        free = tuple(n for n in free if n not in (fixed or {}))
-    bad = [n for n in free if n not in PARAM_NAMES]
-    if bad:
-        raise ValueError(f"unknown parameter(s) {bad}; the parameters are {', '.join(PARAM_NAMES)}")
-    clash = sorted(set(free) & set(fixed or {}))
-    if clash:
-        raise ValueError(f"parameter(s) {clash} are both free and fixed")
-    if not free:
-        raise ValueError("no free parameters to fit")
+    free, notes = _free_set(experiments, free, fixed or {})
     problem = FitProblem.build(experiments, free, base)
     sigma_given = tuple(c for c in (sigma or {}) if c in problem.channels)
     unknown_ch = [c for c in (sigma or {}) if c not in problem.channels]
     if unknown_ch:
         raise ValueError(f"--sigma for channel(s) {unknown_ch} that no file measures; channels: "
                          f"{', '.join(problem.channels)}")
-    sig = {**initial_sigma(problem), **(sigma or {})}
+    sigma_start = {**initial_sigma(problem), **(sigma or {})}
+    estimated = [c for c in problem.channels if c not in sigma_given]
+    tol_first = tol
+    if estimated and method == "lm" and tol.decrement < FIRST_ROUND_DECREMENT:
+        tol_first = dataclasses.replace(tol, decrement=FIRST_ROUND_DECREMENT)
+    return FitSetup(problem, tuple(notes), sigma_given, sigma_start, method, tol, tol_first, dt)
 
+
+def _free_set(experiments, free, fixed: dict) -> tuple[Sequence[str], list[str]]:
+    """The free parameters (given, or MODEL.md's unknowns that the data inform, less the
+    fixed ones) and the notes on those left out."""
+    notes: list[str] = []
+    if free is None:
+        free, notes = default_free(experiments)
+        free = tuple(n for n in free if n not in fixed)
+    bad = [n for n in free if n not in PARAM_NAMES]
+    if bad:
+        raise ValueError(f"unknown parameter(s) {bad}; the parameters are {', '.join(PARAM_NAMES)}")
+    clash = sorted(set(free) & set(fixed))
+    if clash:
+        raise ValueError(f"parameter(s) {clash} are both free and fixed")
+    if not free:
+        raise ValueError("no free parameters to fit")
+    return free, notes
+
+
+# --- 2. the compiled residuals ------------------------------------------------------
+
+def compile_residuals(setup: FitSetup, compile_cache: dict | None, say: Say) -> CompiledResiduals:
+    """The residual functions of the problem, compiled once (or taken from the cache)."""
+    problem = setup.problem
     res_fn, res_jac_fn = make_residual_functions(problem.residuals)
     u0 = problem.coords_of({})
-    s_vec = lambda d: jnp.asarray([d[c] for c in problem.channels])  # noqa: E731
     t_c = time.perf_counter()
-    say(f"compiling the simulation and its exact Jacobian ({len(experiments)} experiments, "
-        f"{len(free)} free parameters) ...")
+    say(f"compiling the simulation and its exact Jacobian ({len(problem.experiments)} experiments, "
+        f"{len(problem.free)} free parameters) ...")
     data = problem.measured_data()
-    key = _fingerprint(problem, method, dt)
+    key = _fingerprint(problem, setup.method, setup.dt)
     if compile_cache is not None and key in compile_cache:
         raw_res, raw_jac = compile_cache[key]
     else:
+        args = (jnp.asarray(u0), setup.sigma_vector(setup.sigma_start), data)
         # Levenberg-Marquardt evaluates residuals and Jacobian together at every trial
         # point (`levenberg_marquardt` with res_fn=None), so only that function is
         # compiled; the others need the residuals alone.
         # Measured on data/ (2-core machine): 17.0 s to trace and compile both (compiled
         # side by side), 15.2-16.9 s this one; and no second simulation per accepted step.
-        if method == "lm":
-            raw_res, raw_jac = None, res_jac_fn.lower(jnp.asarray(u0), s_vec(sig), data).compile()
+        if setup.method == "lm":
+            raw_res, raw_jac = None, res_jac_fn.lower(*args).compile()
         else:
-            raw_res, raw_jac = res_fn.lower(jnp.asarray(u0), s_vec(sig), data).compile(), None
+            raw_res, raw_jac = res_fn.lower(*args).compile(), None
         if compile_cache is not None:
             compile_cache[key] = (raw_res, raw_jac)
     compiled_jac = bind_data(raw_jac, data) if raw_jac is not None else None
@@ -160,123 +287,158 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
         compiled_res = lambda u, s: compiled_jac(u, s)[0]  # noqa: E731
     compile_s = time.perf_counter() - t_c
     say(f"compiled in {compile_s:.1f} s")
-    t_f = time.perf_counter()
+    return CompiledResiduals(compiled_res, compiled_jac, bind_data(res_jac_fn, data),
+                             bind_data(problem.residuals, data), compile_s)
 
-    estimated = [c for c in problem.channels if c not in sigma_given]
-    # While noise levels are still to be estimated, the first fit only has to come close
-    # enough for the residuals to give them: its weights are replaced afterwards, and the
-    # re-fit converges to the full tolerance.
-    tol_first = tol
-    if estimated and method == "lm" and tol.decrement < FIRST_ROUND_DECREMENT:
-        tol_first = dataclasses.replace(tol, decrement=FIRST_ROUND_DECREMENT)
 
-    def run(u_start, sig_now, k, initial=None, tol_now=tol):
-        cb = (lambda info: on_iteration(k, info)) if on_iteration else None
-        if method == "lm":
-            return levenberg_marquardt(None, compiled_jac, u_start, s_vec(sig_now), tol=tol_now,
-                                       callback=cb, initial=initial)
-        plain = bind_data(problem.residuals, data)
-        if method == "adam":
-            return adam(plain, u_start, s_vec(sig_now), tol=tol, callback=cb)
-        return lbfgs(plain, u_start, s_vec(sig_now), tol=tol, callback=cb)
+def _optimise(setup: FitSetup, compiled: CompiledResiduals, on_iteration, u_start, sigma: dict[str, float],
+              start_index: int, *, tol: Tolerances, initial: tuple | None = None) -> OptimResult:
+    """One run of the chosen optimiser from u_start with the residuals weighted by sigma."""
+    cb = (lambda info: on_iteration(start_index, info)) if on_iteration else None
+    s = setup.sigma_vector(sigma)
+    if setup.method == "lm":
+        return levenberg_marquardt(None, compiled.residuals_and_jacobian, u_start, s, tol=tol, callback=cb,
+                                   initial=initial)
+    if setup.method == "adam":
+        return adam(compiled.plain_residuals, u_start, s, tol=tol, callback=cb)
+    return lbfgs(compiled.plain_residuals, u_start, s, tol=tol, callback=cb)
 
+
+# --- 3. the first fit ---------------------------------------------------------------
+
+def start_points(problem: FitProblem, starts: int, seed: int) -> list[np.ndarray]:
+    """The base values, then ``starts - 1`` points drawn inside `search_bounds`
+    (log-uniformly for a positive range)."""
     rng = np.random.default_rng(seed)
-    start_points = [u0]
+    points = [problem.coords_of({})]
     for _ in range(starts - 1):
         vals = {}
-        for n in free:
+        for n in problem.free:
             lo, hi = search_bounds(n)
             vals[n] = float(np.exp(rng.uniform(np.log(lo), np.log(hi)))) if lo > 0 else float(rng.uniform(lo, hi))
-        start_points.append(problem.coords_of(vals))
+        points.append(problem.coords_of(vals))
+    return points
 
-    reports: list[StartReport] = []
+
+def first_fit(setup: FitSetup, optimise: Callable, *, starts: int, seed: int, say: Say) -> FirstFit:
+    """The optimiser from every start with the starting noise levels; `FitError` when
+    every start ends in NaN/inf."""
+    problem = setup.problem
     results: list[OptimResult] = []
-    n_sim, n_jac = 0, 0
-    for k, us in enumerate(start_points):
+    reports: list[StartReport] = []
+    for k, us in enumerate(start_points(problem, starts, seed)):
         if starts > 1:
             say(f"start {k + 1}/{starts}")
-        r = run(us, sig, k, tol_now=tol_first)
+        r = optimise(us, setup.sigma_start, k, tol=setup.tol_first)
         results.append(r)
-        n_sim += r.n_evaluations
-        n_jac += r.n_jacobians
-        vals = _values(problem, r.u)
-        reports.append(StartReport(k, _values(problem, us), r.cost, r.converged, r.iterations, r.status, vals))
-    blocks = problem.blocks()
-
-    def weights(sig_from, sig_to):
-        """Per-residual factors that turn residuals weighted by sig_from into sig_to's."""
-        w = np.empty(blocks[-1][2].stop)
-        for _, c, sl in blocks:
-            w[sl] = sig_from[c] / sig_to[c]
-        return w
-
-    def raw_by_channel(u, sig_now, r=None):
-        """Unweighted residuals per channel (SI): r * sigma (r from the compiled function
-        unless given)."""
-        if r is None:
-            r = np.asarray(compiled_res(jnp.asarray(u), s_vec(sig_now)))
-        acc: dict[str, list] = {c: [] for c in problem.channels}
-        for _, c, sl in blocks:
-            acc[c].append(r[sl] * sig_now[c])
-        return {c: np.concatenate(v) for c, v in acc.items()}
-
+        reports.append(StartReport(k, _values(problem, us), r.cost, r.converged, r.iterations, r.status,
+                                   _values(problem, r.u)))
     finite = [i for i, r in enumerate(results) if math.isfinite(r.cost) and r.status != "nan"]
     if not finite:
         raise FitError("every start ended in NaN/inf: " + "; ".join(r.message for r in results))
-    best_i = min(finite, key=lambda i: results[i].cost)
-    best = results[best_i]
-    history = list(best.history)
+    return FirstFit(tuple(results), tuple(reports), min(finite, key=lambda i: results[i].cost))
 
-    # Noise estimation: alternate the fit with sigma_c^2 = RSS_c / N_c.
-    # The residuals and Jacobian at best.u are reused, rescaled to new noise levels
-    # (r = (prediction - measurement) / sigma is linear in 1 / sigma): no simulation.
-    sig_best = sig
-    rounds = 0
-    loose = tol_first is not tol
-    while estimated and rounds < MAX_SIGMA_ROUNDS:
-        rounds += 1
-        raw = raw_by_channel(best.u, sig, best.r)
-        new = sigma_from_residuals(problem, raw, len(free))
-        change = max(abs(new[c] / sig[c] - 1.0) for c in estimated)
-        sig_prev, sig = sig, {**sig, **{c: new[c] for c in estimated}}
-        shown = sigma_to_file_units({c: sig[c] for c in estimated})
-        say(f"noise estimate round {rounds}: "
-            + ", ".join(f"{c}={shown[c]:.4g} {CHANNEL_UNIT_LABELS[c]}" for c in estimated)
-            + f" (max change {100 * change:.1f} %)")
+
+# --- 4. the noise rounds ------------------------------------------------------------
+
+def noise_rounds(setup: FitSetup, compiled: CompiledResiduals, optimise: Callable, first: FirstFit,
+                 say: Say) -> NoiseRounds:
+    """Alternate the noise estimate sigma_c^2 = RSS_c / N_c (of the estimated channels)
+    with a re-fit, until no sigma moves by more than `SIGMA_RTOL` (at most
+    `MAX_SIGMA_ROUNDS`); a loose first fit is re-fitted at least once."""
+    fitted, sigma = first.best, setup.sigma_start
+    sigma_of_fit = sigma
+    refits: list[OptimResult] = []
+    loose = setup.tol_first is not setup.tol
+    for round_no in range(1, MAX_SIGMA_ROUNDS + 1) if setup.estimated else ():
+        r = fitted.r if fitted.r is not None else np.asarray(
+            compiled.residuals(jnp.asarray(fitted.u), setup.sigma_vector(sigma)))
+        new = sigma_from_residuals(setup.problem, _raw_by_channel(setup.problem, r, sigma), len(setup.problem.free))
+        change = max(abs(new[c] / sigma[c] - 1.0) for c in setup.estimated)
+        sigma = {**sigma, **{c: new[c] for c in setup.estimated}}
+        say(_noise_round_line(round_no, sigma, setup.estimated, change))
         if change < SIGMA_RTOL and not loose:
             break
-        initial = None
-        if best.J is not None:
-            w = weights(sig_prev, sig)
-            initial = (best.r * w, best.J * w[:, None])
-        best = run(best.u, sig, best_i, initial)
+        fitted = optimise(fitted.u, sigma, first.best_index, tol=setup.tol,
+                          initial=reweighted(setup.problem, fitted, sigma_of_fit, sigma))
         loose = False
-        sig_best = sig
-        n_sim += best.n_evaluations
-        n_jac += best.n_jacobians
-        history.extend(best.history)
-        if best.status == "nan":
-            raise FitError(f"the fit became NaN/inf while re-estimating the noise: {best.message}")
+        sigma_of_fit = sigma
+        refits.append(fitted)
+        if fitted.status == "nan":
+            raise FitError(f"the fit became NaN/inf while re-estimating the noise: {fitted.message}")
+    return NoiseRounds(fitted, sigma_of_fit, sigma, tuple(refits))
 
-    if best.J is not None:
-        w = weights(sig_best, sig)
-        r_final, J_final = best.r * w, best.J * w[:, None]
+
+def reweighted(problem: FitProblem, fitted: OptimResult, sigma_from: dict[str, float],
+               sigma_to: dict[str, float]) -> tuple[np.ndarray, np.ndarray] | None:
+    """The fit's residuals and Jacobian, weighted by sigma_from, as sigma_to weights them:
+    r = (prediction - measurement) / sigma is linear in 1 / sigma, so no simulation.
+    None where the optimiser returned no Jacobian."""
+    if fitted.J is None:
+        return None
+    w = problem.residual_scale(sigma_from) / problem.residual_scale(sigma_to)
+    return fitted.r * w, fitted.J * w[:, None]
+
+
+def _raw_by_channel(problem: FitProblem, r: np.ndarray, sigma: dict[str, float]) -> dict[str, np.ndarray]:
+    """Unweighted residuals per channel (SI): r * sigma."""
+    acc: dict[str, list] = {c: [] for c in problem.channels}
+    for _, c, sl in problem.blocks():
+        acc[c].append(r[sl] * sigma[c])
+    return {c: np.concatenate(v) for c, v in acc.items()}
+
+
+def _noise_round_line(round_no: int, sigma: dict[str, float], estimated, change: float) -> str:
+    shown = sigma_to_file_units({c: sigma[c] for c in estimated})
+    return (f"noise estimate round {round_no}: "
+            + ", ".join(f"{c}={shown[c]:.4g} {CHANNEL_UNIT_LABELS[c]}" for c in estimated)
+            + f" (max change {100 * change:.1f} %)")
+
+
+# --- 5. the uncertainty -------------------------------------------------------------
+
+def linearise_at_optimum(setup: FitSetup, compiled: CompiledResiduals,
+                         rounds: NoiseRounds) -> tuple[np.ndarray, np.ndarray, int]:
+    """Residuals and Jacobian at the optimum weighted by the final noise levels, and the
+    Jacobians evaluated for them (0 where the optimiser returned one); `FitError` where
+    they are not finite."""
+    fitted = rounds.fitted
+    n_jacobians = 0
+    if fitted.J is not None:
+        r, J = reweighted(setup.problem, fitted, rounds.sigma_of_fit, rounds.sigma)
     else:
-        jac_final = compiled_jac or bind_data(res_jac_fn, data)
-        r_final, J_final = (np.asarray(a) for a in jac_final(jnp.asarray(best.u), s_vec(sig)))
-        n_jac += 1
-    if not (np.all(np.isfinite(r_final)) and np.all(np.isfinite(J_final))):
+        jac = compiled.residuals_and_jacobian or compiled.jitted_residuals_and_jacobian
+        r, J = (np.asarray(a) for a in jac(jnp.asarray(fitted.u), setup.sigma_vector(rounds.sigma)))
+        n_jacobians = 1
+    if not (np.all(np.isfinite(r)) and np.all(np.isfinite(J))):
         raise FitError("the residuals or the Jacobian are NaN/inf at the optimum")
-    unc = analyse(problem, best.u, J_final)
-    cost = 0.5 * float(r_final @ r_final)
-    fit_s = time.perf_counter() - t_f
-    return FitResult(problem=problem, u=np.asarray(best.u), params=problem.params_of(jnp.asarray(best.u)),
-                     uncertainty=unc, sigma=sig, sigma_given=sigma_given, cost=cost,
-                     converged=best.converged, status=best.status, message=best.message,
-                     iterations=sum(r.iterations for r in results) + 0, n_simulations=n_sim,
-                     n_jacobians=n_jac, history=history, starts=reports, method=method, notes=notes,
-                     compile_s=compile_s, fit_s=fit_s, dt=dt,
-                     residuals_si=raw_by_channel(best.u, sig, r_final))
+    return r, J, n_jacobians
+
+
+def uncertainty_at_optimum(setup: FitSetup, rounds: NoiseRounds, J: np.ndarray) -> Uncertainty:
+    """`uncertainty.analyse` at the optimum, its warnings led by the estimated channels
+    whose noise level is at its floor (`objective.noise_floor`): the error bars rest on it."""
+    unc = analyse(setup.problem, rounds.fitted.u, J)
+    floors = noise_floor_warnings(setup.problem, rounds.sigma, setup.estimated)
+    return dataclasses.replace(unc, warnings=[*floors, *unc.warnings]) if floors else unc
+
+
+# --- 6. the result ------------------------------------------------------------------
+
+def assemble_result(setup: FitSetup, first: FirstFit, rounds: NoiseRounds, unc: Uncertainty,
+                    r_final: np.ndarray, *, n_jacobians_final: int, compile_s: float, fit_s: float) -> FitResult:
+    problem, fitted = setup.problem, rounds.fitted
+    runs = (*first.results, *rounds.refits)
+    history = [*first.best.history, *(info for r in rounds.refits for info in r.history)]
+    return FitResult(problem=problem, u=np.asarray(fitted.u), params=problem.params_of(jnp.asarray(fitted.u)),
+                     uncertainty=unc, sigma=rounds.sigma, sigma_given=setup.sigma_given,
+                     cost=0.5 * float(r_final @ r_final), converged=fitted.converged, status=fitted.status,
+                     message=fitted.message, iterations=sum(r.iterations for r in first.results),
+                     n_simulations=sum(r.n_evaluations for r in runs),
+                     n_jacobians=sum(r.n_jacobians for r in runs) + n_jacobians_final, history=history,
+                     starts=list(first.reports), method=setup.method, notes=list(setup.notes),
+                     compile_s=compile_s, fit_s=fit_s, dt=setup.dt,
+                     residuals_si=_raw_by_channel(problem, r_final, rounds.sigma))
 
 
 def _fingerprint(problem: FitProblem, method: str, dt: float) -> str:
