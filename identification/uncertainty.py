@@ -60,7 +60,10 @@ def analyse(problem: FitProblem, u: np.ndarray, J: np.ndarray) -> Uncertainty:
     # infinite variance instead of a meaningless huge number.
     determined = s > SINGULAR_RATIO * smax
     inv_s2 = np.full_like(s, np.inf)
-    inv_s2[determined] = 1.0 / s[determined] ** 2
+    # A singular value so small that 1 / s^2 overflows (data with no information at all,
+    # e.g. a channel at rest whatever the parameters) is undetermined too: inf, quietly.
+    with np.errstate(divide="ignore", over="ignore"):
+        inv_s2[determined] = 1.0 / s[determined] ** 2
     V = vt.T
     with np.errstate(invalid="ignore"):
         cov_u = (V * inv_s2) @ V.T
@@ -73,9 +76,9 @@ def analyse(problem: FitProblem, u: np.ndarray, J: np.ndarray) -> Uncertainty:
         for k in np.flatnonzero(bad_dirs):
             comp = ", ".join(f"{names[i]} ({V[i, k]:+.2f})" for i in np.argsort(-np.abs(V[:, k]))
                              if abs(V[i, k]) > 0.1)
-            warnings.append(
-                f"the data cannot determine the combination {comp}: singular value "
-                f"{s[k]:.3g} is below {SINGULAR_RATIO:g} x the largest ({smax:.3g})")
+            why = (f"is below {SINGULAR_RATIO:g} x the largest ({smax:.3g})" if not determined[k]
+                   else "is too small for a finite standard error")
+            warnings.append(f"the data cannot determine the combination {comp}: singular value {s[k]:.3g} {why}")
     se_u = np.sqrt(np.diag(cov_u))
     dpdu = problem.value_derivative(u)
     stderr = np.abs(dpdu) * se_u
