@@ -6,12 +6,17 @@ The files are written by `identification.synthetic` into tmp paths and loaded th
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from ieha_jax import RPM, UNKNOWN_PARAMS, Params, delivered_flow, simulate_steady_bench
 from identification.data import load_datasets
 from identification.fitting import FitError, fit
+from identification.experiments import make_experiment
+from identification.objective import (NOISE_FLOOR_RELATIVE, FitProblem, initial_sigma, noise_floor,
+                                      noise_floor_warnings, sigma_from_residuals)
 from identification.synthetic import (NOISE, add_noise, steady_columns, trace_columns, write_csv)
 
 TRUE = {"C_d": 0.66, "K_leak": 8e-14, "omega_c": 45.0, "F_C": 12.0, "b_v": 650.0, "b_e": 0.8}
@@ -140,6 +145,51 @@ def test_alternative_optimisers_reach_the_lm_cost(tmp_path, clean_columns, metho
     other = fit(data, sigma=sigma, method=method)
     # Adam is a first-order method: within 1 % of the LM cost; L-BFGS within 0.1 %.
     assert other.cost <= lm.cost * (1.01 if method == "adam" else 1.001)
+
+
+def test_vanishing_residuals_get_the_noise_floor(tmp_path, clean_columns):
+    """The noise estimate of a channel predicted exactly is a floor relative to its data
+    scale, never 0 (which the reweighting divides by), and a warning says so."""
+    (curve,) = _write(tmp_path, {"speed.csv": clean_columns["speed.csv"]})
+    problem = FitProblem.build([make_experiment(curve)], ("K_leak", "omega_c"))
+    flow = np.asarray(curve.flow)
+    # The flows here reach ~1 L/min: the floor is 1e-6 of the larger of that and one file unit.
+    floor = NOISE_FLOOR_RELATIVE * max(np.ptp(flow), np.max(np.abs(flow)), 1.0 / 60000.0)
+    assert noise_floor(problem, "flow_lpm") == floor
+    exact = sigma_from_residuals(problem, {"flow_lpm": np.zeros(len(flow))}, 2)
+    assert exact == {"flow_lpm": floor}
+    (warning,) = noise_floor_warnings(problem, exact, ["flow_lpm"])
+    assert warning.startswith("flow_lpm") and "floor" in warning
+    # A channel with residuals keeps its maximum-likelihood estimate and no warning.
+    noisy = sigma_from_residuals(problem, {"flow_lpm": np.full(len(flow), 1e-7)}, 0)
+    assert noisy["flow_lpm"] == pytest.approx(1e-7, rel=1e-12)
+    assert noise_floor_warnings(problem, noisy, ["flow_lpm"]) == []
+    # Measured as identically zero, a channel has no scale of its own: one file unit.
+    zero = FitProblem.build([dataclasses.replace(make_experiment(curve), measured={"flow_lpm": 0 * flow})],
+                            ("K_leak",))
+    assert noise_floor(zero, "flow_lpm") == NOISE_FLOOR_RELATIVE / 60000.0
+    assert initial_sigma(zero)["flow_lpm"] == noise_floor(zero, "flow_lpm")
+
+
+def test_a_noise_free_file_fits_with_its_noise_level_at_the_floor(tmp_path, true_params):
+    """Issue 17, item 1: a closed-loop file that also logs x_mm, whose only measured channel
+    is constant and predicted exactly (the model's own output at rest): its residuals are
+    zero, and the noise estimate used to be 0 and the reweighting to divide by it."""
+    t = np.arange(101) / 10_000.0
+    cols = trace_columns(t, 0.0, 0.0, 3000.0, true_params, dt=DT, closed_loop=True)
+    cols = {k: cols[k] for k in ("time_s", "yref_mm", "fc_N", "speed_rpm", "y_mm")}
+    cols["x_mm"] = np.zeros_like(t)  # the logged controller output
+    # The premise: a channel at rest (the simulation leaves round-off near 1e-239 mm).
+    assert np.max(np.abs(cols["y_mm"])) < 1e-200
+    data = _write(tmp_path, {"at_rest.csv": cols})
+    assert data[0].kind == "closed_loop"
+    res = fit(data, dt=DT)
+    floor = NOISE_FLOOR_RELATIVE * 1e-3  # the channel has no scale of its own: one file unit (1 mm)
+    assert res.sigma["y_mm"] == pytest.approx(floor, rel=1e-12)
+    assert np.isfinite(res.cost)
+    floored = [w for w in res.warnings if w.startswith("y_mm") and "floor" in w]
+    assert len(floored) == 1 and floored == res.uncertainty.warnings[:1]
+    assert res.warnings[0] == floored[0]  # it leads: the error bars rest on it
 
 
 @pytest.mark.slow
