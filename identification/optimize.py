@@ -266,9 +266,8 @@ def levenberg_marquardt(res_fn, res_jac_fn, u0, sigma, *, tol: Tolerances = Tole
                         initial: tuple | None = None) -> OptimResult:
     """Minimise 0.5 ||r(u)||^2 by Levenberg-Marquardt with exact Jacobians.
 
-    Each iteration: the Marquardt scaling, the stationarity tests, a damped step
-    (`_damped_step`), its trial point (`_trial`), then its acceptance with Nielsen's
-    damping update (`_accept` / `_reject`) and the stopping tests (`_converged_after`).
+    An iteration: the Marquardt scaling, the stationarity tests, a damped step, its trial
+    point, its acceptance (`_accept` / `_reject`, Nielsen's update), the stopping tests.
 
     ``initial``: the residuals and Jacobian at ``u0`` when the caller has them (a re-fit
     after new noise levels rescales the last ones), saving their evaluation.

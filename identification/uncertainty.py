@@ -44,6 +44,18 @@ class Uncertainty:
     warnings: list[str]
 
 
+def _undetermined_directions(names, s, V, determined, bad_dirs) -> list[str]:
+    """A warning for each direction of infinite variance, naming the parameters it is made of."""
+    out = []
+    for k in np.flatnonzero(bad_dirs):
+        comp = ", ".join(f"{names[i]} ({V[i, k]:+.2f})" for i in np.argsort(-np.abs(V[:, k]))
+                         if abs(V[i, k]) > 0.1)
+        why = (f"is below {SINGULAR_RATIO:g} x the largest ({s[0]:.3g})" if not determined[k]
+               else "is too small for a finite standard error")
+        out.append(f"the data cannot determine the combination {comp}: singular value {s[k]:.3g} {why}")
+    return out
+
+
 def analyse(problem: FitProblem, u: np.ndarray, J: np.ndarray) -> Uncertainty:
     """Covariance, standard errors, intervals, correlation and identifiability at u."""
     u = np.asarray(u, dtype=float)
@@ -73,12 +85,7 @@ def analyse(problem: FitProblem, u: np.ndarray, J: np.ndarray) -> Uncertainty:
         weight = np.sum(np.abs(V[:, bad_dirs]), axis=1)
         finite_cov = (V[:, ~bad_dirs] * inv_s2[~bad_dirs]) @ V[:, ~bad_dirs].T
         cov_u = np.where(np.outer(weight > 1e-3, weight > 1e-3), np.inf, finite_cov)
-        for k in np.flatnonzero(bad_dirs):
-            comp = ", ".join(f"{names[i]} ({V[i, k]:+.2f})" for i in np.argsort(-np.abs(V[:, k]))
-                             if abs(V[i, k]) > 0.1)
-            why = (f"is below {SINGULAR_RATIO:g} x the largest ({smax:.3g})" if not determined[k]
-                   else "is too small for a finite standard error")
-            warnings.append(f"the data cannot determine the combination {comp}: singular value {s[k]:.3g} {why}")
+        warnings += _undetermined_directions(names, s, V, determined, bad_dirs)
     se_u = np.sqrt(np.diag(cov_u))
     dpdu = problem.value_derivative(u)
     stderr = np.abs(dpdu) * se_u
