@@ -52,6 +52,7 @@ def json_safe(obj):
 
 
 def fmt(x, digits: int = 4) -> str:
+    """A number for a table: ``digits`` significant digits, "inf", or "n/a" (None, NaN)."""
     v = json_number(x)
     if v is None:
         if x is None:
@@ -61,11 +62,14 @@ def fmt(x, digits: int = 4) -> str:
 
 
 def slug(name: str) -> str:
+    """A file-name-safe stem: runs of other characters become ``_`` ("data" if nothing is left)."""
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("_") or "data"
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(frozen=True)
 class Plot:
+    """One figure of a report: its file name, title and caption (for the markdown) and PNG."""
+
     filename: str
     title: str
     caption: str
@@ -75,6 +79,8 @@ class Plot:
 
 
 def new_figure(width, height):
+    """A bare Figure (inches, `PLOT_DPI`, constrained layout) on its own Agg canvas: no pyplot
+    state."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -84,16 +90,25 @@ def new_figure(width, height):
 
 
 def png_bytes(fig) -> bytes:
+    """The figure as PNG bytes."""
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
     return buf.getvalue()
 
 
 def style_axes(ax):
+    """The reports' grid: thin and light, under the data."""
     ax.grid(True, lw=0.5, alpha=0.5)
 
 
+def time_axis(t) -> tuple[float, str]:
+    """(scale, unit) of a time axis: milliseconds for a record shorter than 2 s, else seconds."""
+    span = float(t[-1] - t[0]) if len(t) > 1 else 0.0
+    return (1e3, "ms") if span < 2.0 else (1.0, "s")
+
+
 def md_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    """A Markdown table; ``|`` inside a cell is escaped."""
     lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
     lines += ["| " + " | ".join(str(c).replace("|", "\\|") for c in row) + " |" for row in rows]
     return "\n".join(lines)

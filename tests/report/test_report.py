@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from identification.report import fit as report
+from identification.report import fit_plots
 from identification.data import CHANNEL_UNITS, load_dataset, load_datasets
 from identification.fitting import fit
 from identification.transforms import Transform
@@ -175,10 +176,29 @@ def test_mixed_operating_points_plot(tmp_path):
     rows = "\n".join(f"{a},{b},{c},{float(d)!r}" for a, b, c, d in zip(speed, pressure, ecc, q))
     path.write_text("speed_rpm,pressure_bar,eccentricity_mm,flow_lpm\n" + rows + "\n")
     result = fit(load_datasets([path]))
-    plot = report._steady_plot(result, report.dataset_fits(result)[0])
+    plot = fit_plots.steady_plot(result, report.dataset_fits(result)[0])
     assert plot.filename == "fit_mixed.png" and "flow vs speed" in plot.title
     png_size(plot.png)
     doc = report.params_document(result)
     q_file = doc["fit_quality"][0]
     assert q_file["rms_residual"] == pytest.approx(
         float(np.sqrt(np.mean((result.residuals_si["flow_lpm"] / CHANNEL_UNITS["flow_lpm"]) ** 2))), rel=1e-12)
+
+
+def test_report_sections_in_order(steady_result):
+    md = report.markdown_report(steady_result, report.params_document(steady_result), [])
+    sections = [line for line in md.splitlines() if line.startswith("## ")]
+    assert sections == ["## Fitted parameters", "## Noise levels", "## Fit quality", "## Convergence",
+                        "## Identifiability", "## Correlation of the free parameters",
+                        "## Measured against fitted, per file", "## Files"]
+    assert md.startswith("# Parameter identification report\n") and md.endswith("\n")
+
+
+def test_parameter_table(steady_result):
+    doc = report.params_document(steady_result)
+    lines = report.parameter_table(doc).splitlines()
+    assert lines[0].split()[:2] == ["parameter", "value"]
+    assert [line.split()[0] for line in lines[1:3]] == ["K_leak", "omega_c"]
+    assert all(line.endswith(" free") for line in lines[1:3])
+    assert lines[-2].startswith("noise: flow_lpm = ") and "(estimated)" in lines[-2]
+    assert lines[-1].startswith("cost ") and "converged" in lines[-1]

@@ -1,0 +1,198 @@
+"""A fit's ``params.json`` document (issue 3, item 5), and the per-file view of a fit
+(measured, fitted, residual) that the plots and the markdown report read.
+
+`params_document` builds the document from a `identification.fitting.FitResult`: every
+parameter of `ieha_jax.PARAM_NAMES` (value SI, standard error, 95 % interval, unit, free
+or fixed), the correlation and covariance of the free ones (the covariance in the format
+of `identification.transforms`, read by ``ieha tune --robust``), the noise levels in file
+units (MODEL.md section 5), the cost, convergence, datasets, identifiability and timings.
+Non-finite numbers (an undetermined parameter's infinite error) are written as null.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import math
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from ieha_jax import PARAM_NAMES, param_info
+
+from ..data import CHANNEL_UNIT_LABELS, CHANNEL_UNITS, CHANNELS
+from ..objective import sigma_to_file_units
+from .common import json_number, json_safe, slug
+
+FORMAT = "ieha-fit/1"
+"""The ``"format"`` entry of params.json."""
+
+CHANNEL_NAMES = {"flow_lpm": "delivered flow Q", "y_mm": "payload position Y",
+                 "p_bar": "load pressure P_v", "e_mm": "barrel eccentricity E"}
+"""What each measured channel is, for titles and tables (MODEL.md section 5)."""
+
+
+def best_start_index(result) -> int:
+    """Index of the start with the lowest finite cost (0 when none is finite): the start the
+    fit kept."""
+    finite = [i for i, s in enumerate(result.starts) if math.isfinite(s.cost) and s.status != "nan"]
+    if not finite:
+        return 0
+    return min(finite, key=lambda i: result.starts[i].cost)
+
+
+@dataclasses.dataclass(frozen=True)
+class DatasetFit:
+    """One file's measured and fitted channels (SI) and its residual statistics."""
+
+    index: int
+    path: str
+    name: str
+    """Short name for titles (file name)."""
+    slug: str
+    """Unique file-name-safe stem for plot files."""
+    kind: str
+    rows: int
+    dataset: Any
+    measured: dict[str, np.ndarray]
+    fitted: dict[str, np.ndarray]
+    residual: dict[str, np.ndarray]
+
+
+def dataset_fits(result) -> list[DatasetFit]:
+    """Per-file measured values, fitted predictions and residuals (SI), from the result's
+    residuals (no new simulation: prediction = measured + residual)."""
+    offsets = {c: 0 for c in result.residuals_si}
+    out: list[DatasetFit] = []
+    used: set[str] = set()
+    for i, e in enumerate(result.problem.experiments):
+        res, fitted, meas = {}, {}, {}
+        for c in CHANNELS:
+            if c in e.measured:
+                m = np.asarray(e.measured[c], dtype=float)
+                r = np.asarray(result.residuals_si[c][offsets[c]:offsets[c] + len(m)], dtype=float)
+                offsets[c] += len(m)
+                meas[c], res[c], fitted[c] = m, r, m + r
+        ds = e.dataset
+        path = str(getattr(ds, "path", e.name))
+        stem = slug(Path(path).stem)
+        unique, k = stem, 2
+        while unique in used:
+            unique, k = f"{stem}_{k}", k + 1
+        used.add(unique)
+        rows = int(getattr(ds, "n_samples", max((len(v) for v in meas.values()), default=0)))
+        out.append(DatasetFit(i, path, Path(path).name, unique, e.kind, rows, ds, meas, fitted, res))
+    return out
+
+
+def fit_quality(result, fits: list[DatasetFit]) -> list[dict]:
+    """Residual statistics per file and channel, in file units."""
+    sig = sigma_to_file_units(result.sigma)
+    rows = []
+    for f in fits:
+        for c, r in f.residual.items():
+            rf = r / CHANNEL_UNITS[c]
+            rms = float(np.sqrt(np.mean(rf ** 2))) if rf.size else math.nan
+            rows.append({
+                "file": f.path, "dataset": f.index, "channel": c, "unit": CHANNEL_UNIT_LABELS[c],
+                "samples": int(rf.size), "rms_residual": rms,
+                "mean_residual": float(np.mean(rf)) if rf.size else math.nan,
+                "max_abs_residual": float(np.max(np.abs(rf))) if rf.size else math.nan,
+                "sigma": sig[c], "rms_over_sigma": rms / sig[c] if sig[c] > 0 else math.nan,
+            })
+    return rows
+
+
+def params_document(result, *, fixed: dict[str, float] | None = None,
+                    command: Sequence[str] | None = None) -> dict:
+    """The ``params.json`` document of a fit (JSON-safe: no NaN/inf, null instead).
+
+    Args:
+      result: a `identification.fitting.FitResult`.
+      fixed: the values the user fixed (``--fix``), to tell them apart from defaults.
+      command: the command line, recorded as is.
+    """
+    unc = result.uncertainty
+    free = list(unc.names)
+    fixed = dict(fixed or {})
+    params = {}
+    for name in PARAM_NAMES:
+        info = param_info(name)
+        value = float(np.asarray(getattr(result.params, name)))
+        entry = {"value": value, "stderr": None, "ci95": None, "unit": info["unit"], "free": name in free,
+                 "default": float(info["default"])}
+        if name in free:
+            i = free.index(name)
+            entry["stderr"] = json_number(unc.stderr[i])
+            entry["ci95"] = [json_number(unc.ci95[i, 0]), json_number(unc.ci95[i, 1])]
+            entry["source"] = "fitted"
+        else:
+            entry["source"] = "fixed (--fix)" if name in fixed else "default (MODEL.md)"
+        params[name] = entry
+
+    transforms = {n: result.problem.transforms[n].as_json() for n in free}
+    cov_finite = bool(np.all(np.isfinite(unc.cov_u)))
+    fits = dataset_fits(result)
+    quality = fit_quality(result, fits)
+    datasets = []
+    for f in fits:
+        datasets.append({
+            "path": f.path, "kind": f.kind, "rows": f.rows, "channels": list(f.measured),
+            "rms_residual": {q["channel"]: q["rms_residual"] for q in quality if q["dataset"] == f.index},
+            "rms_over_sigma": {q["channel"]: q["rms_over_sigma"] for q in quality if q["dataset"] == f.index},
+        })
+    sig_file = sigma_to_file_units(result.sigma)
+    counts = result.problem.channel_counts()
+    warnings = list(unc.warnings)
+    if not result.converged:
+        warnings.insert(0, f"the fit did not converge ({result.status}: {result.message}); the values are "
+                           "the best found, not an optimum")
+    if not cov_finite:
+        warnings.append("the covariance has undetermined directions (null entries): it cannot be sampled "
+                        "by ieha tune --robust; fix the undetermined parameters and fit again")
+    best = best_start_index(result)
+    V = unc.singular_vectors
+    doc = {
+        "format": FORMAT,
+        "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "command": list(command) if command is not None else None,
+        "parameters": params,
+        "free": free,
+        "correlation": {"names": free, "matrix": unc.correlation},
+        "covariance": {
+            "names": free, "transforms": transforms, "matrix": unc.cov_u,
+            "u_hat": np.asarray(result.u, dtype=float), "finite": cov_finite,
+            "description": "cov(u) of the fitted coordinates u of the free parameters "
+                           "(identification.transforms); null = infinite (undetermined)",
+        },
+        "sigma": {c: sig_file[c] for c in result.problem.channels},
+        "sigma_units": {c: CHANNEL_UNIT_LABELS[c] for c in result.problem.channels},
+        "sigma_source": {c: ("given" if c in result.sigma_given else "estimated") for c in result.problem.channels},
+        "samples_per_channel": counts,
+        "cost": result.cost,
+        "cost_definition": "0.5 * sum(((prediction - measurement) / sigma_channel)^2)",
+        "converged": bool(result.converged),
+        "status": result.status,
+        "message": result.message,
+        "iterations": int(result.iterations),
+        "iterations_refit": max(len(result.history) - (result.starts[best].iterations if result.starts else 0), 0),
+        "n_simulations": int(result.n_simulations),
+        "n_jacobians": int(result.n_jacobians),
+        "method": result.method,
+        "dt": result.dt,
+        "datasets": datasets,
+        "fit_quality": quality,
+        "singular_values": unc.singular_values,
+        "singular_vectors": {"names": free, "matrix": V,
+                             "description": "right singular vectors (columns) of the noise-weighted Jacobian, "
+                                            "in the fitted coordinates"},
+        "warnings": warnings,
+        "notes": list(result.notes),
+        "starts": [
+            {"index": s.index, "start": s.start, "cost": s.cost, "converged": s.converged,
+             "iterations": s.iterations, "status": s.status, "values": s.values, "best": s.index == best}
+            for s in result.starts],
+        "timings": {"compile_s": result.compile_s, "fit_s": result.fit_s},
+    }
+    return json_safe(doc)
