@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
+from pathlib import Path
 
 EXIT_OK = 0
 """Success (also a fit that stopped at its iteration limit: results say so)."""
@@ -54,3 +56,35 @@ def fail(prog: str, message: str, code: int) -> int:
     """An error line on stderr; returns ``code`` for ``return fail(...)``."""
     print(f"{prog}: error: {message}", file=sys.stderr, flush=True)
     return code
+
+
+class CommandError(Exception):
+    """A step of a command that cannot go on: the message for `fail` and the exit code.
+
+    The steps of a command's ``run`` raise it; ``run`` catches it once and returns
+    ``fail(PROG, error.message, error.code)``.
+    """
+
+    def __init__(self, message: str, code: int = EXIT_BAD_INPUT):
+        super().__init__(message)
+        self.message = message
+        self.code = code
+
+
+def check_output_file(path: Path, input_path: Path, *, overwrite: bool, what: str) -> str | None:
+    """None when the file ``path`` may be written, else the reason it may not: it is the
+    input, a directory, exists without ``overwrite``, or its parent is not a directory."""
+    if path.exists() or path.is_symlink():
+        try:
+            same = input_path.exists() and os.path.samefile(path, input_path)
+        except OSError:
+            same = False
+        if same:
+            return f"{what} {path} is the input file; never overwriting an input"
+        if path.is_dir():
+            return f"{what} {path} is a directory; give a file name"
+        if not overwrite:
+            return f"{what} {path} exists; pass --overwrite to replace it"
+    if path.parent.exists() and not path.parent.is_dir():
+        return f"{what} {path}: {path.parent} is not a directory"
+    return None
