@@ -19,38 +19,14 @@ from __future__ import annotations
 
 import argparse
 import math
-import sys
 import time
 from pathlib import Path
 
+from ..report.fit import parameter_table
+from .common import (EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, CommandError, fail, positive_int, positive_seconds,
+                     status, whole_number)
+
 PROG = "ieha fit"
-
-
-def _positive_seconds(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a time step in seconds, got {text!r}") from None
-    if not math.isfinite(value) or value <= 0:
-        raise argparse.ArgumentTypeError(f"the time step must be a positive number of seconds, got {text!r}")
-    return value
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected at least 1, got {text!r}")
-    return value
-
-
-def _int(text: str) -> int:
-    try:
-        return int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -86,31 +62,22 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--sigma", metavar="channel=value", action="append", default=[],
                    help="noise level of a channel in its file unit (flow_lpm in L/min, y_mm in mm, p_bar in "
                         "bar, e_mm in mm) instead of estimating it; repeatable")
-    p.add_argument("--starts", metavar="N", type=_positive_int, default=1,
+    p.add_argument("--starts", metavar="N", type=positive_int, default=1,
                    help="number of starts: the defaults, then N-1 random starts inside plausible ranges; "
                         "the best is kept, all are reported (default 1)")
     p.add_argument("--method", choices=("lm", "adam", "lbfgs"), default="lm",
                    help="optimiser: Levenberg-Marquardt with exact Jacobians (default), optax Adam or L-BFGS")
-    p.add_argument("--dt", metavar="S", type=_positive_seconds, default=FIT_DT,
+    p.add_argument("--dt", metavar="S", type=positive_seconds, default=FIT_DT,
                    help=f"maximal simulation step of the transients in seconds (default {FIT_DT:g})")
-    p.add_argument("--seed", metavar="N", type=_int, default=0, help="random seed of the random starts (default 0)")
+    p.add_argument("--seed", metavar="N", type=whole_number, default=0, help="random seed of the random starts (default 0)")
     p.add_argument("--overwrite", action="store_true",
                    help="write into an existing non-empty --out directory (replaces params.json, report.md and "
                         "the plots of the same names; other files are left alone)")
     return p
 
 
-def _status(message: str) -> None:
-    print(f"{PROG}: {message}", file=sys.stderr, flush=True)
-
-
-def _fail(message: str, code: int) -> int:
-    print(f"{PROG}: error: {message}", file=sys.stderr, flush=True)
-    return code
-
-
 class _InputError(ValueError):
-    pass
+    """A bad option value (``--free``, ``--fix``, ``--sigma``), with the message to show."""
 
 
 def parse_free(text: str | None) -> tuple[str, ...] | None:
@@ -230,140 +197,166 @@ def _format_iteration(k: int, info, starts: int) -> str:
             f"({info.elapsed_s:.1f} s)")
 
 
-def parameter_table(doc: dict) -> str:
-    """The parameter table printed on stdout: the free parameters, then the fixed unknowns and
-    any fixed parameter that differs from its default."""
-    from ieha_jax import UNKNOWN_PARAMS
-
-    P = doc["parameters"]
-    lines = [f"{'parameter':10s} {'value':>13s} {'std. error':>11s}  {'95 % interval':>27s}  {'unit':12s} status"]
-
-    def f(v, spec):
-        return "inf" if v is None else format(v, spec)
-
-    free = doc["free"]
-    for n in free:
-        e = P[n]
-        lo, hi = e["ci95"] or (None, None)
-        ci = f"[{f(lo, '.4g')}, {f(hi, '.4g')}]"
-        lines.append(f"{n:10s} {e['value']:13.6g} {f(e['stderr'], '11.3g'):>11s}  {ci:>27s}  {e['unit']:12s} free")
-    others = [n for n in P if n not in free and (n in UNKNOWN_PARAMS or P[n]["value"] != P[n]["default"])]
-    for n in others:
-        e = P[n]
-        lines.append(f"{n:10s} {e['value']:13.6g} {'':>11s}  {'':>27s}  {e['unit']:12s} {e['source']}")
-    lines.append("noise: " + ", ".join(f"{c} = {v:.4g} {doc['sigma_units'][c]} ({doc['sigma_source'][c]})"
-                                      for c, v in doc["sigma"].items()))
-    lines.append(f"cost {doc['cost']:.6g}, {'converged' if doc['converged'] else 'NOT CONVERGED'}, "
-                 f"{doc['iterations']} iterations, method {doc['method']}")
-    return "\n".join(lines)
-
-
 def run(args: argparse.Namespace) -> int:
     """Run ``ieha fit``; returns the exit code."""
-    import numpy as np
-
-    from .. import report
-    from ..data import DataError, load_datasets
-    from ..experiments import make_experiment
-    from ..fitting import FitError, fit
-    from ..objective import default_free, sigma_from_file_units
-
     started = time.perf_counter()
     out = Path(args.out)
+    try:
+        free, fixed, sigma_file = _options(args)
+        datasets = _load_datasets(args.files, sigma_file)
+        experiments = _experiments(datasets, args.dt)
+        chosen = _free_parameters(experiments, free, fixed)
+        if fixed:
+            status(PROG, "fixed: " + ", ".join(f"{n} = {v:g}" for n, v in fixed.items()) + " (SI)")
+        status(PROG, f"free parameters: {', '.join(chosen)}; method {args.method}, {args.starts} start(s), "
+                     f"dt = {args.dt:g} s")
+        result, iteration_log = _fit(experiments, args, free=free, fixed=fixed, sigma_file=sigma_file)
+        _announce_result(result)
+        doc = _write_outputs(result, out, fixed=fixed, command=command_line(args), iteration_log=iteration_log)
+    except CommandError as error:
+        return fail(PROG, error.message, error.code)
+    _warn(result)
+    print(parameter_table(doc), flush=True)
+    status(PROG, f"done in {time.perf_counter() - started:.1f} s")
+    return EXIT_OK
+
+
+def _options(args: argparse.Namespace) -> tuple[tuple[str, ...] | None, dict[str, float], dict[str, float]]:
+    """``--free``, ``--fix`` and ``--sigma`` parsed and checked against each other, and the
+    output directory checked; (free or None, fixed SI values, sigma in file units)."""
     try:
         free = parse_free(args.free)
         fixed = parse_fix(args.fix)
         sigma_file = parse_sigma(args.sigma)
     except _InputError as exc:
-        return _fail(str(exc), 2)
+        raise CommandError(str(exc), EXIT_BAD_INPUT) from None
     if free is not None:
         clash = [n for n in free if n in fixed]
         if clash:
-            return _fail(f"{', '.join(clash)} both in --free and --fix; a parameter is either fitted or fixed", 2)
-    problem = _check_out(out, args.overwrite, args.files)
+            raise CommandError(f"{', '.join(clash)} both in --free and --fix; a parameter is either fitted or "
+                               "fixed", EXIT_BAD_INPUT)
+    problem = _check_out(Path(args.out), args.overwrite, args.files)
     if problem:
-        return _fail(problem, 2)
+        raise CommandError(problem, EXIT_BAD_INPUT)
+    return free, fixed, sigma_file
+
+
+def _load_datasets(files, sigma_file: dict[str, float]) -> list:
+    """The measurement files (MODEL.md section 5), each announced; a ``--sigma`` must name a
+    channel that some file measures."""
+    from ..data import DataError, load_datasets
 
     try:
-        datasets = load_datasets(args.files)
+        datasets = load_datasets(files)
     except DataError as exc:
-        return _fail(str(exc), 2)
+        raise CommandError(str(exc), EXIT_BAD_INPUT) from None
     present = sorted({c for d in datasets for c in d.measured})
     absent = [c for c in sigma_file if c not in present]
     if absent:
-        return _fail(f"--sigma for {', '.join(absent)}, which no given file measures; the files measure "
-                     f"{', '.join(present)}", 2)
+        raise CommandError(f"--sigma for {', '.join(absent)}, which no given file measures; the files measure "
+                           f"{', '.join(present)}", EXIT_BAD_INPUT)
     for d in datasets:
         chans = ", ".join(d.measured)
         extra = f"; ignored columns {', '.join(d.ignored_columns)}" if d.ignored_columns else ""
-        _status(f"{d.path}: {d.kind.replace('_', '-')}, {d.n_samples} rows, measures {chans}{extra}")
+        status(PROG, f"{d.path}: {d.kind.replace('_', '-')}, {d.n_samples} rows, measures {chans}{extra}")
+    return datasets
+
+
+def _experiments(datasets, dt: float) -> list:
+    """Each file as an experiment (file to prediction, `identification.experiments`)."""
+    from ..experiments import make_experiment
 
     try:
-        experiments = [make_experiment(d, dt=args.dt) for d in datasets]
+        return [make_experiment(d, dt=dt) for d in datasets]
     except ValueError as exc:
-        return _fail(str(exc), 2)
-    if free is None:
-        chosen, notes = default_free(experiments)
-        chosen = tuple(n for n in chosen if n not in fixed)
-        for note in notes:
-            _status(f"note: {note}")
-        if not chosen:
-            return _fail("nothing to fit: every parameter the files inform is fixed; free some with --free", 2)
-    else:
-        chosen = free
-    if fixed:
-        _status("fixed: " + ", ".join(f"{n} = {v:g}" for n, v in fixed.items()) + " (SI)")
-    _status(f"free parameters: {', '.join(chosen)}; method {args.method}, {args.starts} start(s), dt = {args.dt:g} s")
+        raise CommandError(str(exc), EXIT_BAD_INPUT) from None
+
+
+def _free_parameters(experiments, free: tuple[str, ...] | None, fixed: dict[str, float]) -> tuple[str, ...]:
+    """The parameters to fit: ``--free``, or MODEL.md's unknowns that the files inform less the
+    fixed ones (with a note for each one left out)."""
+    from ..objective import default_free
+
+    if free is not None:
+        return free
+    chosen, notes = default_free(experiments)
+    chosen = tuple(n for n in chosen if n not in fixed)
+    for note in notes:
+        status(PROG, f"note: {note}")
+    if not chosen:
+        raise CommandError("nothing to fit: every parameter the files inform is fixed; free some with --free",
+                           EXIT_BAD_INPUT)
+    return chosen
+
+
+def _fit(experiments, args: argparse.Namespace, *, free, fixed, sigma_file):
+    """The fit (`identification.fitting.fit`), one status line per iteration; returns the
+    result and the (start, iteration) log that the cost history plot draws."""
+    import numpy as np
+
+    from .. import fitting
+    from ..objective import sigma_from_file_units
 
     iteration_log = []
 
     def on_iteration(k, info):
         iteration_log.append((k, info))
-        _status(_format_iteration(k, info, args.starts))
+        status(PROG, _format_iteration(k, info, args.starts))
 
     try:
-        result = fit(experiments, free=free, fixed=fixed or None, sigma=sigma_from_file_units(sigma_file) or None,
-                     method=args.method, starts=args.starts, dt=args.dt, seed=args.seed,
-                     progress=_status, on_iteration=on_iteration)
-    except FitError as exc:
-        return _fail(f"the fit failed: {exc}. Nothing written. Check the data and the fixed values, or try "
-                     "other starts (--starts) or fewer free parameters", 1)
+        result = fitting.fit(experiments, free=free, fixed=fixed or None,
+                             sigma=sigma_from_file_units(sigma_file) or None, method=args.method,
+                             starts=args.starts, dt=args.dt, seed=args.seed,
+                             progress=lambda message: status(PROG, message), on_iteration=on_iteration)
+    except fitting.FitError as exc:
+        raise CommandError(f"the fit failed: {exc}. Nothing written. Check the data and the fixed values, or try "
+                           "other starts (--starts) or fewer free parameters", EXIT_FAILED) from None
     except ValueError as exc:
-        return _fail(str(exc), 2)
+        raise CommandError(str(exc), EXIT_BAD_INPUT) from None
+    if not (math.isfinite(result.cost) and np.all(np.isfinite(result.uncertainty.values))):
+        raise CommandError("the fit produced NaN/inf (cost or parameter values); nothing written. Check the data "
+                           "and the fixed values, or try other starts (--starts)", EXIT_FAILED)
+    return result, iteration_log
 
-    unc = result.uncertainty
-    if not (math.isfinite(result.cost) and np.all(np.isfinite(unc.values))):
-        return _fail("the fit produced NaN/inf (cost or parameter values); nothing written. Check the data "
-                     "and the fixed values, or try other starts (--starts)", 1)
 
-    _status(f"fit {'converged' if result.converged else 'stopped'}: {result.message}; {result.iterations} "
-            f"iterations, {result.n_simulations} simulations, {result.n_jacobians} Jacobians; cost "
-            f"{result.cost:.6g}; compile {result.compile_s:.1f} s, fit {result.fit_s:.1f} s")
+def _announce_result(result) -> None:
+    """Status lines: how the fit ended, and each start of a multi-start."""
+    status(PROG, f"fit {'converged' if result.converged else 'stopped'}: {result.message}; {result.iterations} "
+                 f"iterations, {result.n_simulations} simulations, {result.n_jacobians} Jacobians; cost "
+                 f"{result.cost:.6g}; compile {result.compile_s:.1f} s, fit {result.fit_s:.1f} s")
     if len(result.starts) > 1:
         for s in result.starts:
-            _status(f"start {s.index + 1}: cost {s.cost:.6g}, {s.status}, {s.iterations} iterations: "
-                    + ", ".join(f"{k}={v:.4g}" for k, v in s.values.items()))
+            status(PROG, f"start {s.index + 1}: cost {s.cost:.6g}, {s.status}, {s.iterations} iterations: "
+                         + ", ".join(f"{k}={v:.4g}" for k, v in s.values.items()))
+
+
+def _write_outputs(result, out: Path, *, fixed, command, iteration_log) -> dict:
+    """params.json first (the result), then the plots and report.md (`identification.report`);
+    returns the params.json document."""
+    from .. import report
 
     try:
-        pj, doc = report.write_params(result, out, fixed=fixed, command=command_line(args))
+        pj, doc = report.write_params(result, out, fixed=fixed, command=command)
     except OSError as exc:
-        return _fail(f"cannot write {out / 'params.json'} ({exc.strerror or exc})", 2)
-    _status(f"wrote {pj}")
+        raise CommandError(f"cannot write {out / 'params.json'} ({exc.strerror or exc})", EXIT_BAD_INPUT) from None
+    status(PROG, f"wrote {pj}")
     try:
         md, plots = report.write_report(result, out, doc, iteration_log=iteration_log)
     except OSError as exc:
-        return _fail(f"cannot write the report into {out} ({exc.strerror or exc}); params.json is written", 2)
-    _status(f"wrote {md} and {len(plots)} plots ({', '.join(p.name for p in plots)})")
+        raise CommandError(f"cannot write the report into {out} ({exc.strerror or exc}); params.json is written",
+                           EXIT_BAD_INPUT) from None
+    status(PROG, f"wrote {md} and {len(plots)} plots ({', '.join(p.name for p in plots)})")
+    return doc
 
-    for w in unc.warnings:
-        _status(f"warning: {w}")
+
+def _warn(result) -> None:
+    """The identifiability warnings, and a banner when the fit did not converge."""
+    for w in result.uncertainty.warnings:
+        status(PROG, f"warning: {w}")
     if not result.converged:
         bar = "!" * 78
-        _status(bar)
-        _status(f"WARNING: the fit did NOT converge ({result.status}: {result.message}).")
-        _status("The results are written with \"converged\": false: they are the best point found, not an")
-        _status("optimum, and the error bars are unreliable. Try --starts, fewer free parameters or more data.")
-        _status(bar)
-    print(parameter_table(doc), flush=True)
-    _status(f"done in {time.perf_counter() - started:.1f} s")
-    return 0
+        status(PROG, bar)
+        status(PROG, f"WARNING: the fit did NOT converge ({result.status}: {result.message}).")
+        status(PROG, "The results are written with \"converged\": false: they are the best point found, not an")
+        status(PROG, "optimum, and the error bars are unreliable. Try --starts, fewer free parameters or more data.")
+        status(PROG, bar)

@@ -12,6 +12,8 @@ import importlib
 import os
 import sys
 
+from .common import status
+
 SUBCOMMANDS = ("simulate", "fit", "tune")
 
 
@@ -74,7 +76,7 @@ def _use_compilation_cache(jax) -> None:
         jax.config.update("jax_compilation_cache_dir", path)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
     except Exception as exc:  # noqa: BLE001 - any failure means: no cache
-        print(f"ieha: compilation cache at {path} not used ({exc})", file=sys.stderr)
+        status("ieha", f"compilation cache at {path} not used ({exc})")
 
 
 if __name__ == "__main__":
