@@ -119,6 +119,8 @@ def _parse_pairs(items, option: str, what: str) -> dict[str, float]:
             raise _InputError(f"{option} {item!r}: expected {what}=value")
         name, _, text = item.partition("=")
         name, text = name.strip(), text.strip()
+        if not name:
+            raise _InputError(f"{option} {item!r}: the {what} before '=' is empty")
         try:
             value = float(text)
         except ValueError:

@@ -82,8 +82,6 @@ def test_fix_refuses_a_repeated_name():
     assert "C_d given twice" in check_refused(parse_fix, ["C_d=0.6", "C_d=0.7"], "--fix")
 
 
-@pytest.mark.xfail(strict=True, reason="identification/cli/fit.py: '--fix =1' is refused as 'unknown "
-                   "parameter(s) ; the parameters are ...': the empty name is not shown or called empty")
 def test_fix_says_when_the_name_is_empty():
     message = check_refused(parse_fix, ["=1"], "--fix")
     assert "empty" in message or "'=1'" in message
