@@ -101,8 +101,10 @@ class ChannelResiduals:
 
     ``file``: file name without folder; ``channel``: "flow_lpm" | "y_mm" | "p_bar" | "e_mm";
     ``residuals``: measured - predicted [file units]; ``sigma``: the fit's noise level of the
-    channel [file units]; ``time``: sample times [s] of a trace, None for a steady curve (rows
-    in file order); ``weights``: robust-loss weights in [0, 1] per sample, if a robust loss ran.
+    channel [file units] (reported, with the mean in its units; the checks use the file's own
+    spread, which misfits cannot have inflated as they inflate an estimated sigma); ``time``:
+    sample times [s] of a trace, None for a steady curve (rows in file order); ``weights``:
+    robust-loss weights in [0, 1] per sample, if a robust loss ran.
     """
 
     file: str
@@ -315,14 +317,14 @@ def start_misfit(residuals: np.ndarray, time: np.ndarray) -> dict[str, Any] | No
     if not windows:
         return None
     rest = residuals[windows[-1]:]
-    med = float(np.median(rest))
-    rest_kept = rest[np.abs(rest - med) <= OUTLIER_SIGMAS * robust_scale(rest)]
+    inlier = np.abs(rest - np.median(rest)) <= OUTLIER_SIGMAS * robust_scale(rest)
+    rest_kept = rest[inlier]
     if rest_kept.size < MIN_SAMPLES:
         return None
     loc, scale = float(np.mean(rest_kept)), float(np.std(rest_kept, ddof=1))
     if not scale > 0.0:
         return None
-    rest_z = np.where(np.abs(rest - med) <= OUTLIER_SIGMAS * robust_scale(rest), rest - loc, 0.0)
+    rest_z = np.where(inlier, rest - loc, 0.0)
     rho = float(np.clip(autocorrelations(rest_z, 1)[0], 0.0, 0.95))
     rest_dof = (rest_kept.size - 1) * (1.0 - rho ** 2) / (1.0 + rho ** 2)
     z2 = ((residuals - loc) / scale) ** 2
@@ -465,6 +467,8 @@ def diagnose_channel(c: ChannelResiduals, remedies: Remedies = Remedies()) -> tu
     start, begin = _start_entry(r, time)
     stats = _segment_statistics(r[begin:])
     entry["n_analysed"] = int(r.size - begin)
+    sigma = entry["sigma"]
+    entry["mean_in_sigma"] = _float(stats["mean"] / sigma) if sigma is not None and sigma > 0 else None
     entry.update({k: (_float(v) if isinstance(v, float) else v) for k, v in {**stats, **start}.items()})
     p_values = {"bias": stats["mean_p"], "correlation": stats["corr_p"], "start": start["start_p"]}
     fired = [k for k in CHECKS if k != "outliers" and (p_values[k] is not None and p_values[k] < ALPHA)]

@@ -259,6 +259,9 @@ def test_too_few_or_non_finite_residuals():
     assert e["n"] == 2 and e["fired"] == [] and d.warnings == []
     flat = _only(diagnose([ChannelResiduals("flat.csv", "flow_lpm", np.zeros(20), 0.2)]))
     assert flat["fired"] == []
+    no_sigma = _only(diagnose([ChannelResiduals("c.csv", "flow_lpm", np.random.default_rng(0).normal(size=20),
+                                                float("nan"))]))
+    assert no_sigma["sigma"] is None and no_sigma["mean_in_sigma"] is None and no_sigma["fired"] == []
 
 
 def test_unit_labels_agree_with_the_data_module():

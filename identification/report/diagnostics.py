@@ -41,8 +41,9 @@ def diagnostics_markdown(d: Diagnostics, heading: str = "## Residual diagnostics
              "standard error (**bias**), the Ljung-Box test of their autocorrelation (**correlation**; the "
              "error-bar factor sqrt((1 + r1)/(1 - r1)) says how optimistic the error bars then are), the "
              f"residuals beyond {OUTLIER_SIGMAS:g} robust sigma (more in short files; **outliers**) and, on "
-             f"traces, the misfit of the first samples against the rest (**start**). A check fires at p < {ALPHA:g} (about 1 clean file-channel "
-             "in 250 draws a false alarm); a check in parentheses fired but its remedy is in force.", ""]
+             f"traces, the misfit of the first samples against the rest (**start**). A check fires at "
+             f"p < {ALPHA:g} (about 1 clean file-channel in 250 draws a false alarm); a check in parentheses "
+             "fired but its remedy is in force.", ""]
     if d.entries:
         lines += [md_table(_HEADER, [_row(e) for e in d.entries]), ""]
     if d.warnings:
