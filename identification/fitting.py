@@ -36,17 +36,24 @@ import numpy as np
 from ieha_jax import PARAM_NAMES, Params
 
 from .data import CHANNEL_UNIT_LABELS
-from .experiments import FIT_DT, Experiment, make_experiment
+from .experiments import CHANNEL_SI, FIT_DT, Experiment, make_experiment
 from .objective import (FitProblem, default_free, initial_sigma, noise_floor_warnings, search_bounds,
                         sigma_from_residuals, sigma_to_file_units)
+from .objective import noise_floor
+from .offsets import offset_estimates
 from .optimize import (IterationInfo, OptimResult, Tolerances, adam, bind_data, lbfgs,
                        levenberg_marquardt, make_residual_functions)
+from .residual_model import ResidualModel, next_round
+from .robust import mad_sigma, rho, variance_factor as robust_variance_factor
+from .fit_result import FitError, FitResult, OffsetEstimate, StartReport
 from .uncertainty import Uncertainty, analyse
 
 METHODS = ("lm", "adam", "lbfgs")
 SIGMA_RTOL = 0.01
 """The noise estimate has settled when no channel's sigma moves by more than 1 %."""
 MAX_SIGMA_ROUNDS = 6
+MAX_ROBUST_ROUNDS = 15
+"""Rounds of noise levels and weights with a robust loss (IRLS converges linearly)."""
 FIRST_ROUND_DECREMENT = 5e-3
 """`Tolerances.decrement` of the fit before the first noise estimate: within
 sqrt(2 * 5e-3) = 0.1 standard error of that fit's optimum, the residuals give the noise
@@ -54,54 +61,6 @@ levels to ~1e-4 relative; the re-fit with the new weights then meets the full
 tolerance. Measured on data/: see the README."""
 
 Say = Callable[[str], None]
-
-
-class FitError(RuntimeError):
-    """A fit that failed (NaN, divergence): no result may be written."""
-
-
-@dataclasses.dataclass
-class StartReport:
-    index: int
-    start: dict[str, float]
-    cost: float
-    converged: bool
-    iterations: int
-    status: str
-    values: dict[str, float]
-
-
-@dataclasses.dataclass
-class FitResult:
-    problem: FitProblem
-    u: np.ndarray
-    params: Params
-    uncertainty: Uncertainty
-    sigma: dict[str, float]
-    """Noise level per channel, SI."""
-    sigma_given: tuple[str, ...]
-    cost: float
-    converged: bool
-    status: str
-    message: str
-    iterations: int
-    n_simulations: int
-    n_jacobians: int
-    history: list[IterationInfo]
-    starts: list[StartReport]
-    method: str
-    notes: list[str]
-    compile_s: float
-    fit_s: float
-    dt: float
-    residuals_si: dict[str, np.ndarray]
-
-    @property
-    def warnings(self) -> list[str]:
-        """What qualifies the result: noise levels at their floor, then the parameters
-        the data do not determine. They are the uncertainty's warnings (the error bars
-        rest on both), which params.json, report.md and the command line pass on."""
-        return list(self.uncertainty.warnings)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -121,6 +80,8 @@ class FitSetup:
     still to be estimated, since its weights are replaced afterwards and the re-fit
     converges to the full tolerance; ``tol`` itself otherwise."""
     dt: float
+    model: ResidualModel = ResidualModel()
+    """Offsets and robust loss between the compiled residuals and the optimiser."""
 
     @property
     def estimated(self) -> tuple[str, ...]:
@@ -169,6 +130,8 @@ class NoiseRounds:
     sigma: dict[str, float]
     """The final noise levels: the last estimate, newer than ``sigma_of_fit`` when it settled."""
     refits: tuple[OptimResult, ...]
+    model: ResidualModel = ResidualModel()
+    """The residual model of the last fit (its robust weights)."""
 
 
 def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[str, float] | None = None,
@@ -176,7 +139,8 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
         seed: int = 0, base: Params | None = None, tol: Tolerances = Tolerances(),
         progress: Callable[[str], None] | None = None,
         on_iteration: Callable[[int, IterationInfo], None] | None = None,
-        compile_cache: dict | None = None) -> FitResult:
+        compile_cache: dict | None = None, offsets: Sequence[str] = (), loss: str = "l2",
+        loss_scale: float | None = None) -> FitResult:
     """Fit the free parameters to the datasets by weighted least squares.
 
     Args:
@@ -192,17 +156,25 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
       compile_cache: a dict kept by the caller across fits; a fit of the same
         experiments (same inputs, free set, fixed values, dt, method) with new
         measurements then reuses the compiled functions (noise studies, bootstraps).
+      offsets: channels whose every file gets its own constant offset (nuisance,
+        eliminated analytically: `offsets`).
+      loss, loss_scale: "l2" (default), "huber" or "cauchy", and the tuning constant in
+        noise levels (`robust.DEFAULT_SCALE`); a robust loss estimates the noise levels
+        from the median absolute residual.
     """
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
     if starts < 1:
         raise ValueError("starts must be at least 1")
     say = progress or (lambda s: None)
-    setup = build_setup(datasets, free=free, fixed=fixed, sigma=sigma, method=method, dt=dt, base=base, tol=tol)
+    setup = build_setup(datasets, free=free, fixed=fixed, sigma=sigma, method=method, dt=dt, base=base, tol=tol,
+                        offsets=offsets, loss=loss, loss_scale=loss_scale)
     compiled = compile_residuals(setup, compile_cache, say)
     t_f = time.perf_counter()
     optimise = functools.partial(_optimise, setup, compiled, on_iteration)
     first = first_fit(setup, optimise, starts=starts, seed=seed, say=say)
+    if setup.model.active:
+        return _fit_with_model(setup, compiled, optimise, first, say, t_f)
     rounds = noise_rounds(setup, compiled, optimise, first, say)
     r_final, J_final, n_jac_final = linearise_at_optimum(setup, compiled, rounds)
     unc = uncertainty_at_optimum(setup, rounds, J_final)
@@ -213,7 +185,8 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
 # --- 1. the problem -----------------------------------------------------------------
 
 def build_setup(datasets: Sequence, *, free, fixed, sigma, method: str, dt: float, base: Params | None,
-                tol: Tolerances) -> FitSetup:
+                tol: Tolerances, offsets: Sequence[str] = (), loss: str = "l2",
+                loss_scale: float | None = None) -> FitSetup:
     """The experiments, the free set, the `FitProblem` and the starting noise levels;
     a `ValueError` that names what is wrong with the arguments."""
     base = (Params() if base is None else base).replace(**(fixed or {}))
@@ -227,12 +200,20 @@ def build_setup(datasets: Sequence, *, free, fixed, sigma, method: str, dt: floa
     if unknown_ch:
         raise ValueError(f"--sigma for channel(s) {unknown_ch} that no file measures; channels: "
                          f"{', '.join(problem.channels)}")
+    missing = [c for c in offsets if c not in problem.channels]
+    if missing:
+        raise ValueError(f"--offsets for channel(s) {missing} that no file measures; channels: "
+                         f"{', '.join(problem.channels)}")
+    model = ResidualModel.build(problem.blocks(), offsets, loss, loss_scale)
+    if model.active and method != "lm":
+        raise ValueError("sensor offsets and robust losses need --method lm (they act on the residuals "
+                         "and the exact Jacobian)")
     sigma_start = {**initial_sigma(problem), **(sigma or {})}
     estimated = [c for c in problem.channels if c not in sigma_given]
     tol_first = tol
     if estimated and method == "lm" and tol.decrement < FIRST_ROUND_DECREMENT:
         tol_first = dataclasses.replace(tol, decrement=FIRST_ROUND_DECREMENT)
-    return FitSetup(problem, tuple(notes), sigma_given, sigma_start, method, tol, tol_first, dt)
+    return FitSetup(problem, tuple(notes), sigma_given, sigma_start, method, tol, tol_first, dt, model)
 
 
 def _free_set(experiments, free, fixed: dict) -> tuple[Sequence[str], list[str]]:
@@ -292,13 +273,16 @@ def compile_residuals(setup: FitSetup, compile_cache: dict | None, say: Say) -> 
 
 
 def _optimise(setup: FitSetup, compiled: CompiledResiduals, on_iteration, u_start, sigma: dict[str, float],
-              start_index: int, *, tol: Tolerances, initial: tuple | None = None) -> OptimResult:
-    """One run of the chosen optimiser from u_start with the residuals weighted by sigma."""
+              start_index: int, *, tol: Tolerances, initial: tuple | None = None,
+              model: ResidualModel | None = None) -> OptimResult:
+    """One run of the chosen optimiser from u_start with the residuals weighted by sigma
+    (and transformed by ``model``, by default the setup's: offsets, robust weights)."""
     cb = (lambda info: on_iteration(start_index, info)) if on_iteration else None
     s = setup.sigma_vector(sigma)
+    model = setup.model if model is None else model
     if setup.method == "lm":
-        return levenberg_marquardt(None, compiled.residuals_and_jacobian, u_start, s, tol=tol, callback=cb,
-                                   initial=initial)
+        res_jac = model.wrap(compiled.residuals_and_jacobian) if model.active else compiled.residuals_and_jacobian
+        return levenberg_marquardt(None, res_jac, u_start, s, tol=tol, callback=cb, initial=initial)
     if setup.method == "adam":
         return adam(compiled.plain_residuals, u_start, s, tol=tol, callback=cb)
     return lbfgs(compiled.plain_residuals, u_start, s, tol=tol, callback=cb)
@@ -393,6 +377,78 @@ def _noise_round_line(round_no: int, sigma: dict[str, float], estimated, change:
     return (f"noise estimate round {round_no}: "
             + ", ".join(f"{c}={shown[c]:.4g} {CHANNEL_UNIT_LABELS[c]}" for c in estimated)
             + f" (max change {100 * change:.1f} %)")
+
+
+# --- 4'. with sensor offsets or a robust loss ------------------------------------------
+
+def model_rounds(setup: FitSetup, optimise: Callable, first: FirstFit, say: Say) -> NoiseRounds:
+    """`noise_rounds` with a `ResidualModel`: each round re-estimates the noise levels
+    (root mean square, or median absolute residual for a robust loss) and the robust
+    weights from the last fit's residuals, and re-fits from its residuals and Jacobian
+    carried over (no simulation), until both settle."""
+    model, sigma = setup.model, setup.sigma_start
+    fitted, sigma_of_fit, refits = first.best, sigma, []
+    estimate = _estimator(setup)
+    loose = setup.tol_first is not setup.tol
+    blocks = setup.problem.blocks()
+    if not (setup.estimated or model.robust):
+        return NoiseRounds(fitted, sigma, sigma, (), model)
+    for round_no in range(1, (MAX_ROBUST_ROUNDS if model.robust else MAX_SIGMA_ROUNDS) + 1):
+        z, _ = model.unweighted(fitted.r)
+        sigma, new_model, moved = next_round(model, z, sigma_of_fit, blocks, setup.estimated, estimate, SIGMA_RTOL)
+        say(_model_round_line(round_no, sigma, setup.estimated, new_model, moved))
+        if moved <= 1.0 and not loose:
+            break
+        ratio = setup.problem.residual_scale(sigma_of_fit) / setup.problem.residual_scale(sigma)
+        initial = model.carry(new_model, fitted.r, fitted.J, ratio)
+        fitted = optimise(fitted.u, sigma, first.best_index, tol=setup.tol, initial=initial, model=new_model)
+        model, sigma_of_fit, loose = new_model, sigma, False
+        refits.append(fitted)
+        if fitted.status == "nan":
+            raise FitError(f"the fit became NaN/inf while re-estimating noise and weights: {fitted.message}")
+    return NoiseRounds(fitted, sigma_of_fit, sigma, tuple(refits), model)
+
+
+def _estimator(setup: FitSetup) -> Callable:
+    """The noise levels (SI) from unweighted residuals per channel: maximum likelihood
+    (each offset costs its channel a degree of freedom), or the median absolute residual
+    for a robust loss; never below the channel's `noise_floor`."""
+    problem, model = setup.problem, setup.model
+    if model.robust:
+        return lambda raw: {c: max(mad_sigma(r), noise_floor(problem, c)) for c, r in raw.items()}
+    return lambda raw: sigma_from_residuals(problem, raw, len(problem.free) + len(model.offsets))
+
+
+def _model_round_line(round_no: int, sigma, estimated, model: ResidualModel, moved: float) -> str:
+    shown = sigma_to_file_units({c: sigma[c] for c in estimated})
+    parts = [f"{c}={shown[c]:.4g} {CHANNEL_UNIT_LABELS[c]}" for c in estimated]
+    if model.robust:
+        parts.append(f"{int(np.sum(model.down_weighted()))} samples down-weighted")
+    return f"noise and weights round {round_no}: " + ", ".join(parts) + f" (moved {moved:.2g} x tolerance)"
+
+
+def _fit_with_model(setup: FitSetup, compiled: CompiledResiduals, optimise: Callable, first: FirstFit,
+                    say: Say, t_f: float) -> FitResult:
+    """Stages 4-6 with a `ResidualModel`: the rounds, then the error bars from the
+    projected Jacobian (the offsets' marginal covariance; the robust sandwich), the
+    offsets' values and errors, and the result."""
+    rounds = model_rounds(setup, optimise, first, say)
+    model = rounds.model
+    s = setup.sigma_vector(rounds.sigma)
+    r_raw, J_raw = (np.asarray(a) for a in compiled.residuals_and_jacobian(jnp.asarray(rounds.fitted.u), s))
+    if not (np.all(np.isfinite(r_raw)) and np.all(np.isfinite(J_raw))):
+        raise FitError("the residuals or the Jacobian are NaN/inf at the optimum")
+    z, J_proj = model.projected(r_raw, J_raw)
+    n_fitted = len(setup.problem.free) + len(model.offsets)
+    unc = uncertainty_at_optimum(setup, rounds, model.covariance_rows(z, J_proj, n_fitted))
+    unit = lambda c: rounds.sigma[c] / CHANNEL_SI[c]  # noqa: E731 - offsets in file units
+    found = offset_estimates(r_raw, J_raw, model.offsets, unit, unc.cov_u, model.weights,
+                             robust_variance_factor(z, model.loss, model.scale, n_fitted))
+    offsets = tuple(OffsetEstimate(b.experiment, b.channel, v, se) for b, (v, se) in zip(model.offsets, found))
+    result = assemble_result(setup, first, rounds, unc, z, n_jacobians_final=1, compile_s=compiled.compile_s,
+                             fit_s=time.perf_counter() - t_f)
+    return dataclasses.replace(result, cost=float(np.sum(rho(z, model.loss, model.scale))), loss=model.loss,
+                               loss_scale=model.scale, offsets=offsets, sample_weights=model.weights)
 
 
 # --- 5. the uncertainty -------------------------------------------------------------

@@ -107,8 +107,15 @@ def covariance_rows(z: np.ndarray, J: np.ndarray, loss: str, k: float, n_free: i
     J = np.asarray(J, dtype=float)
     if loss == "l2":
         return J
+    d = np.clip(psi_prime(z, loss, k), 0.0, None)  # Cauchy's psi' < 0 far out: no information
+    return J * np.sqrt(d / variance_factor(z, loss, k, n_free))[:, None]
+
+
+def variance_factor(z: np.ndarray, loss: str, k: float, n_free: int) -> float:
+    """c = [sum psi^2 / (n - p)] / [sum psi' / n] of the sandwich (1 for l2)."""
+    if loss == "l2":
+        return 1.0
     z = np.asarray(z, dtype=float)
     n = z.size
-    d = np.clip(psi_prime(z, loss, k), 0.0, None)  # Cauchy's psi' < 0 far out: no information
-    c = (np.sum(psi(z, loss, k) ** 2) / max(n - n_free, 1)) / max(np.sum(d) / n, 1e-300)
-    return J * np.sqrt(d / c)[:, None]
+    d = np.clip(psi_prime(z, loss, k), 0.0, None)
+    return float((np.sum(psi(z, loss, k) ** 2) / max(n - n_free, 1)) / max(np.sum(d) / n, 1e-300))
