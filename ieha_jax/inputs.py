@@ -61,6 +61,17 @@ class PiecewiseLinearInputs:
         t, Y_ref, F_c, omega = _broadcast_samples(t, Y_ref=Y_ref, F_c=F_c, omega=omega)
         return cls(t, jnp.zeros_like(t), F_c, omega, Y_ref, _shaft_angle_samples(t, omega), True)
 
+    def with_initial_angle(self, theta0) -> "PiecewiseLinearInputs":
+        """The same inputs with the shaft angle at the first sample ``theta0`` [rad].
+
+        MODEL.md section 1 counts theta from 0 at the first sample; a recording that
+        starts after the test began (MODEL.md section 5) has an unknown theta(0) = theta0,
+        which enters the barrel's force balance through cos(theta). ``theta0`` may be
+        traced (a nuisance parameter of the file): theta is a data field, so derivatives
+        with respect to it flow through the simulation.
+        """
+        return dataclasses.replace(self, theta=self.theta + jnp.asarray(theta0, dtype=self.theta.dtype))
+
     # --- what the simulation uses ---------------------------------------------
     def segments(self):
         """Per-segment data (leading axis: segment), the ``xs`` of the outer scan."""

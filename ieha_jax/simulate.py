@@ -114,7 +114,8 @@ def simulate(inputs, params: Params, *, dt: float = DEFAULT_DT, method: str = "s
       record_every: record every k-th sample only (long runs); the number of segments
         must be a multiple of it.
       n_substeps: sub-steps per segment; by default derived from ``dt`` and ``inputs.t``.
-      initial_state: by default rest at the first sample (MODEL.md section 5).
+      initial_state: by default rest at the first sample (MODEL.md section 5); may be
+        traced and differentiated (a late-started recording's state, MODEL.md section 5).
       checkpoint: rematerialise each recorded block in reverse mode (memory for time).
 
     Returns:
@@ -183,13 +184,14 @@ def simulate(inputs, params: Params, *, dt: float = DEFAULT_DT, method: str = "s
 
 def simulate_sequence(signals, params: Params, *, dt: float = DEFAULT_DT, method: str = "sdirk2",
                       newton_tol: float | None = None, max_newton: int = MAX_NEWTON,
-                      anti_windup: bool = False) -> list[Trajectory]:
-    """Simulate several sampled input signals, each from its own rest state, in one scan.
+                      anti_windup: bool = False, initial_states=None) -> list[Trajectory]:
+    """Simulate several sampled input signals, each from its own initial state, in one scan.
 
-    The result is what `simulate` gives for each signal on its own (from MODEL.md's
-    rest state at its first sample), but the signals run one after the other through a
-    single `lax.scan`: the step is traced, differentiated and compiled once for all of
-    them, not once per signal (a fit over several transient files compiles one loop).
+    The result is what `simulate` gives for each signal on its own (with the same
+    ``initial_state``; by default MODEL.md's rest state at its first sample), but the
+    signals run one after the other through a single `lax.scan`: the step is traced,
+    differentiated and compiled once for all of them, not once per signal (a fit over
+    several transient files compiles one loop).
 
     Args:
       signals: `PiecewiseLinearInputs`, all open loop or all closed loop.
@@ -199,20 +201,21 @@ def simulate_sequence(signals, params: Params, *, dt: float = DEFAULT_DT, method
         the same rate step exactly as in `simulate`; a more finely sampled one steps
         more finely.
       method, newton_tol, max_newton, anti_windup: as in `simulate`.
+      initial_states: None (every signal from rest), or one entry per signal: a `State`
+        at that signal's first sample, or None for MODEL.md section 5's rest state. The
+        states may be traced (a recording that starts after the test began carries its
+        state at the first sample as nuisance parameters, MODEL.md section 5): the
+        trajectories are differentiable with respect to every field. Y is 0 at the first
+        sample by MODEL.md's convention (``y_mm`` is the displacement from there); a
+        nonzero Y is simulated as given (it enters the chamber volume V_v(Y)). The shaft
+        angle at the first sample belongs to the inputs:
+        `PiecewiseLinearInputs.with_initial_angle`.
 
     Returns:
       One `Trajectory` per signal, at its sample times; ``converged`` and
       ``newton_iterations`` count that signal's steps only.
     """
-    signals = list(signals)
-    if not signals:
-        raise ValueError("simulate_sequence needs at least one input signal")
-    if not all(isinstance(s, PiecewiseLinearInputs) for s in signals):
-        raise TypeError("simulate_sequence takes PiecewiseLinearInputs only (use simulate for FunctionInputs)")
-    closed = {bool(s.closed_loop) for s in signals}
-    if len(closed) != 1:
-        raise ValueError("simulate_sequence needs signals of one kind: all open loop or all closed loop")
-    closed_loop = closed.pop()
+    signals, closed_loop, initial_states = _checked_sequence(signals, initial_states)
     n_substeps = max(substeps_for(s.t, dt) for s in signals)
     step = get_stepper(method, closed_loop=closed_loop, tol=newton_tol, max_iter=max_newton)
     dtype = jnp.result_type(*[s.t for s in signals])
@@ -225,13 +228,16 @@ def simulate_sequence(signals, params: Params, *, dt: float = DEFAULT_DT, method
     for i, s in enumerate(signals):
         u_s = s.values_at_samples()
         u0 = jax.tree_util.tree_map(lambda a: a[0], u_s)
-        y0 = rest_state(u0, params, closed_loop=closed_loop).to_array().astype(dtype) / scales
+        start = initial_states[i]
+        if start is None:
+            start = rest_state(u0, params, closed_loop=closed_loop)
+        y0 = start.to_array().astype(dtype) / scales
         seg = s.segments()
         k0 = field(jax.tree_util.tree_map(lambda a: a[0], seg), jnp.zeros((), dtype))(y0)
         y0s.append(_with_tangent(y0, k0))
         k0s.append(k0)
         n = s.t.shape[0] - 1
-        # Each signal's first segment restarts from its own rest state.
+        # Each signal's first segment restarts from its own initial state.
         seg["restart"] = jnp.zeros((n,), dtype).at[0].set(1.0)
         seg["signal"] = jnp.full((n,), i, dtype=jnp.int32)
         segs.append(seg)
@@ -256,7 +262,7 @@ def simulate_sequence(signals, params: Params, *, dt: float = DEFAULT_DT, method
     init = (y0s[0], initial_carry(k0s[0]), jnp.zeros((n_sig,), dtype), jnp.ones((n_sig,), dtype))
     (_, _, iters, ok), ys = jax.lax.scan(segment, init, cat(segs))
 
-    # Each signal's states: its rest state, then the states at the ends of its segments.
+    # Each signal's states: its initial state, then the states at the ends of its segments.
     parts, start = [], 0
     for i, s in enumerate(signals):
         n = s.t.shape[0] - 1
@@ -274,6 +280,30 @@ def simulate_sequence(signals, params: Params, *, dt: float = DEFAULT_DT, method
                                  newton_iterations=jax.lax.stop_gradient(iters[i])))
         start += s.t.shape[0]
     return trajs
+
+
+def _checked_sequence(signals, initial_states) -> tuple[list, bool, list]:
+    """The signals as a list, whether they are closed loop, and one initial `State` or
+    None per signal; trace-time mistakes raise with a sentence that says which."""
+    signals = list(signals)
+    if not signals:
+        raise ValueError("simulate_sequence needs at least one input signal")
+    if not all(isinstance(s, PiecewiseLinearInputs) for s in signals):
+        raise TypeError("simulate_sequence takes PiecewiseLinearInputs only (use simulate for FunctionInputs)")
+    closed = {bool(s.closed_loop) for s in signals}
+    if len(closed) != 1:
+        raise ValueError("simulate_sequence needs signals of one kind: all open loop or all closed loop")
+    if initial_states is None:
+        return signals, closed.pop(), [None] * len(signals)
+    initial_states = list(initial_states)
+    if len(initial_states) != len(signals):
+        raise ValueError(f"initial_states has {len(initial_states)} entries for {len(signals)} signals; "
+                         "give one State (or None for the rest state) per signal")
+    for i, start in enumerate(initial_states):
+        if start is not None and not isinstance(start, State):
+            raise TypeError(f"initial_states[{i}] is a {type(start).__name__}; give an ieha_jax.State "
+                            "or None (the rest state)")
+    return signals, closed.pop(), initial_states
 
 
 @functools.partial(jax.jit, static_argnames=("closed_loop", "anti_windup"))

@@ -3,6 +3,7 @@ the derived outputs (acceleration, jerk), the status flag, dtypes, `jit` and `vm
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 import jax
@@ -271,3 +272,116 @@ def test_sequence_rejects_mixed_or_function_signals():
         simulate_sequence([FunctionInputs.from_functions(t, X=lambda tt: 0.0 * tt, omega=300.0)], Params())
     with pytest.raises(ValueError, match="at least one"):
         simulate_sequence([], Params())
+    with pytest.raises(ValueError, match="one State"):
+        simulate_sequence([a, a], Params(), initial_states=[None])
+    with pytest.raises(TypeError, match="ieha_jax.State"):
+        simulate_sequence([a], Params(), initial_states=[jnp.zeros(7)])
+
+
+# --- recordings that start after the test began (MODEL.md section 5) -----------------
+
+CUT = 40
+"""The late start: the recording begins at sample 40 (4 ms) of `_closed_loop_test`, with
+the payload moving towards the reference and the PI integrator wound up."""
+
+
+def _closed_loop_test(n=121, level=5e-3):
+    """A closed-loop test on a 10 kHz grid: Y_ref steps to ``level`` at 1 ms against a
+    varying load, 3000 rpm (the PI command stays far from X_max, so the map is smooth)."""
+    t = np.arange(n) * 1e-4
+    return t, np.where(t >= 1e-3, level, 0.0), 100.0 + 50.0 * np.sin(2 * np.pi * t / 0.01)
+
+
+def _recording(t, y_ref, f_c, first=0):
+    """The closed-loop inputs from sample ``first`` on, time and shaft angle from 0 there."""
+    return PiecewiseLinearInputs.closed_loop(jnp.asarray(t[first:] - t[first]), jnp.asarray(y_ref[first:]),
+                                             jnp.asarray(f_c[first:]), 3000 * RPM)
+
+
+@functools.lru_cache(maxsize=None)
+def _late_start():
+    """(the whole test, the late recording, its state and shaft angle at its first sample,
+    a second signal of the same length from rest)."""
+    t, y_ref, f_c = _closed_loop_test()
+    whole = run(_recording(t, y_ref, f_c), dt=1e-5)
+    start = jax.tree_util.tree_map(lambda a: a[CUT], whole.state)
+    theta0 = whole.inputs.theta[CUT]
+    late = _recording(t, y_ref, f_c, CUT)
+    t2, y_ref2, f_c2 = _closed_loop_test(n=t.shape[0] - CUT, level=-2e-3)
+    return whole, late, start, theta0, _recording(t2, y_ref2, f_c2)
+
+
+def test_sequence_initial_states_equal_simulate():
+    """`simulate_sequence` with ``initial_states`` gives what `simulate` gives for each
+    signal with its ``initial_state`` (one late-started, one from rest: None), and the
+    late recording, started from the whole test's state and shaft angle at its first
+    sample, continues the whole test. The continuation differs from the uncut run only
+    within the Newton tolerance (1e-8 of the scaled states; the first step's predictor
+    restarts from f(y0) instead of the previous step's rate): measured 4e-11 of range
+    (phi), bounded at 1e-9. Without theta0 the barrel's cos(theta) forcing is out of
+    phase: phi is off by most of its range (measured 0.8)."""
+    whole, late_from_zero, start, theta0, other = _late_start()
+    late = late_from_zero.with_initial_angle(theta0)
+    assert abs(float(start.dY)) > 1e-3 and abs(float(start.z)) > 0 and abs(float(start.E)) > 1e-5
+    seq = jax.jit(lambda p, s: simulate_sequence([late, other], p, dt=1e-5, initial_states=[s, None]))(
+        Params(), start)
+    _assert_same_trajectory(seq[0], run(late, initial_state=start, dt=1e-5))
+    _assert_same_trajectory(seq[1], run(other, dt=1e-5))
+    np.testing.assert_allclose(np.asarray(seq[0].inputs.theta), np.asarray(whole.inputs.theta[CUT:]),
+                               rtol=1e-14)
+    for k in ("E", "phi", "Y", "dY", "P_v", "z"):
+        assert relative_error(getattr(seq[0].state, k), getattr(whole.state, k)[CUT:]) < 1e-9, k
+    wrong_angle = run(late_from_zero, initial_state=start, dt=1e-5)
+    assert relative_error(wrong_angle.state.phi, whole.state.phi[CUT:]) > 0.1
+
+
+# The nuisance quantities of a late-started recording: the state at its first sample
+# (Y stays 0 by MODEL.md's convention) and the shaft angle there.
+NUISANCE = ("E", "dE", "phi", "dY", "P_v", "z", "theta0")
+# Unit steps of the scaled coordinates: STATE_SCALES, but 1e-3 m s for z (k_i z = 0.3 mm
+# of spool, a third of X_max: 0.1 m s would be a hundred X_max), and 1 rad.
+NUISANCE_SCALES = np.array([5e-4, 0.5, 1e5, 0.1, 1e6, 1e-3, 1.0])
+FD_STEP = 3e-5  # central differences in the scaled nuisance coordinates
+
+
+def _nuisance_outputs(late, other, start, theta0):
+    """x (scaled nuisance coordinates) -> (the late recording's Y, P_v, E at every 4th
+    sample, the second signal's), simulated in one sequence at a tight Newton tolerance."""
+    def outputs(x):
+        d = x * NUISANCE_SCALES
+        s = dataclasses.replace(start, **{k: getattr(start, k) + d[i] for i, k in enumerate(NUISANCE[:-1])})
+        a, b = simulate_sequence([late.with_initial_angle(theta0 + d[-1]), other], Params(), dt=1e-5,
+                                 newton_tol=1e-12, initial_states=[s, None])
+        pick = lambda tr: jnp.concatenate([tr.state.Y[::4] / 0.1, tr.state.P_v[::4] / 1e6,  # noqa: E731
+                                           tr.state.E[::4] / 5e-4])
+        return pick(a), pick(b)
+    return outputs
+
+
+def test_initial_state_and_angle_derivatives_match_finite_differences():
+    """`jax.jacfwd` with respect to the late recording's state at its first sample (E, dE,
+    phi, dY, P_v, z) and its shaft angle theta0, through the whole sequence, against
+    central differences in float64.
+
+    Errors relative to each column's largest entry, measured at steps 1e-3..1e-6: the
+    truncation error (h^2/6 times the third derivative) falls 100x per decade of h
+    (largest for dE, 3e-6 at h = 1e-4: the Coulomb tanh(dY / v_eps) and the valve's
+    sgn_s(x_v / x_eps) bend the map) and the forward runs' solver error (Newton
+    tolerance 1e-12) divided by the 2h span grows 10x per decade (largest for phi, whose
+    column is smallest: 4e-7 at h = 1e-5). At h = 3e-5 both stay below ~3e-7; 1e-5
+    leaves 30x. The second signal starts from rest: its derivatives are exactly zero
+    (the restart cuts the first signal off)."""
+    _, late, start, theta0, other = _late_start()
+    start = dataclasses.replace(start, Y=jnp.zeros_like(start.Y))
+    outputs = _nuisance_outputs(late, other, start, theta0)
+    x0 = jnp.zeros(len(NUISANCE))
+    jac_late, jac_other = jax.jit(jax.jacfwd(outputs))(x0)
+    forward = jax.jit(outputs)
+    fd = np.stack([(np.asarray(forward(x0 + FD_STEP * e)[0]) - np.asarray(forward(x0 - FD_STEP * e)[0]))
+                   / (2 * FD_STEP) for e in np.eye(len(NUISANCE))], axis=1)
+    jac_late = np.asarray(jac_late)
+    column_size = np.max(np.abs(fd), axis=0)
+    assert np.all(column_size > 1e-4), dict(zip(NUISANCE, column_size))
+    err = np.max(np.abs(jac_late - fd), axis=0) / column_size
+    assert np.max(err) < 1e-5, dict(zip(NUISANCE, err))
+    np.testing.assert_array_equal(np.asarray(jac_other), 0.0)
