@@ -1,11 +1,17 @@
-"""Make the synthetic measurement files of data/ from stated true values.
+"""Make the synthetic measurement files of data/ (or data/realistic/) from stated true values.
 
     python experiments/make_synthetic_data.py [--out data] [--seed 2026] [--overwrite]
+    python experiments/make_synthetic_data.py --realistic [--out data/realistic] [--seed 2026] [--overwrite]
 
 The files are simulated with identification.synthetic.TRUE_VALUES (all other
 parameters at MODEL.md's values) at a step of 2.5e-6 s, sampled at 10 kHz
 (transients), with white Gaussian noise of identification.synthetic.NOISE.
 data/README.md states the same values.
+
+With --realistic: the same files with the same noise, plus a real bench's defects
+(issue 13; identification.synthetic.realistic_datasets): per-file sensor offsets,
+isolated pressure spikes, and a trace recorded from 25 ms into its test. The
+README.md written beside them states every defect (values, files, samples, seed).
 """
 
 from __future__ import annotations
@@ -25,29 +31,49 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np  # noqa: E402
 
 from ieha_jax import Params  # noqa: E402
-from identification.synthetic import NOISE, SCENARIOS, TRUE_VALUES, add_noise, write_csv  # noqa: E402
+from identification.params_io import write_text_atomic  # noqa: E402
+from identification.synthetic import (NOISE, SCENARIOS, TRUE_VALUES, add_noise, realistic_datasets,  # noqa: E402
+                                      realistic_readme, write_csv)
+
+
+def clean_files(seed: int) -> dict[str, dict]:
+    """The columns of data/'s files (noise drawn in SCENARIOS order from the seed)."""
+    params = Params().replace(**TRUE_VALUES)
+    rng = np.random.default_rng(seed)
+    return {name: add_noise(make(params), NOISE, rng) for name, make in SCENARIOS.items()}
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default="data")
+    ap.add_argument("--out", default=None, help="output folder (default data, or data/realistic with --realistic)")
     ap.add_argument("--seed", type=int, default=2026)
+    ap.add_argument("--realistic", action="store_true", help="write the realistic bench variant (issue 13)")
     ap.add_argument("--overwrite", action="store_true")
     args = ap.parse_args(argv)
-    params = Params().replace(**TRUE_VALUES)
-    rng = np.random.default_rng(args.seed)
-    out = Path(args.out)
+    out = Path(args.out or ("data/realistic" if args.realistic else "data"))
+    comment = (f"SYNTHETIC data made by experiments/make_synthetic_data.py (seed {args.seed}); "
+               f"true values {TRUE_VALUES}; noise {NOISE} (file units)")
+    if args.realistic:
+        made = realistic_datasets(args.seed)
+        files = made.columns
+        comment += "; realistic bench variant: sensor offsets, spikes, late start (see README.md beside it)"
+    else:
+        files = clean_files(args.seed)
     out.mkdir(parents=True, exist_ok=True)
-    for name, make in SCENARIOS.items():
-        cols = add_noise(make(params), NOISE, rng)
-        comment = (f"SYNTHETIC data made by experiments/make_synthetic_data.py (seed {args.seed}); "
-                   f"true values {TRUE_VALUES}; noise {NOISE} (file units)")
+    readme = out / "README.md"
+    if args.realistic and readme.exists() and not args.overwrite:
+        print(f"error: {readme} exists; pass --overwrite to replace it", file=sys.stderr)
+        return 2
+    for name, cols in files.items():
         try:
             write_csv(out / name, cols, comment=comment, overwrite=args.overwrite)
         except FileExistsError as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 2
         print(f"wrote {out / name} ({len(next(iter(cols.values())))} rows)", file=sys.stderr)
+    if args.realistic:
+        write_text_atomic(readme, realistic_readme(made))
+        print(f"wrote {readme}", file=sys.stderr)
     return 0
 
 
