@@ -29,6 +29,20 @@ class StartReport:
     values: dict[str, float]
 
 
+@dataclasses.dataclass(frozen=True)
+class InitialStateEstimate:
+    """A trace's fitted state at its first sample (``--initial-state fit``), SI.
+
+    ``name`` is one of "initial_E", "initial_dE", "initial_phi", "initial_dY",
+    "initial_P_v", "initial_z" (closed loop), "initial_theta" (the shaft angle)."""
+
+    experiment: int
+    name: str
+    value: float
+    stderr: float
+    unit: str
+
+
 @dataclasses.dataclass
 class FitResult:
     problem: FitProblem
@@ -59,6 +73,9 @@ class FitResult:
     offsets: tuple["OffsetEstimate", ...] = ()
     sample_weights: np.ndarray | None = None
     """The robust loss's final weight of every residual (None for l2)."""
+    initial_state: str = "rest"
+    """"rest" (MODEL.md section 5) or "fit" (each trace's first state fitted)."""
+    initial_states: tuple[InitialStateEstimate, ...] = ()
 
     @property
     def warnings(self) -> list[str]:
