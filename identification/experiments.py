@@ -125,10 +125,14 @@ def make_experiment(dataset, *, dt: float = FIT_DT, method: str = "sdirk2") -> E
     return trace_experiment(dataset, dt=dt, method=method)
 
 
-def predict_all(experiments, params: Params) -> list[dict]:
+def predict_all(experiments, params: Params, initial: dict | None = None) -> list[dict]:
     """``[e.predict(params) for e in experiments]``, with the traces of each group
     (`TraceSimulation.group`) simulated together by one `simulate_sequence`: one traced
-    and compiled loop for the group; the predictions are those of `simulate` alone."""
+    and compiled loop for the group; the predictions are those of `simulate` alone.
+
+    ``initial``: {experiment index: (State, theta0)} for traces that start from a given
+    state and shaft angle instead of rest (a fit's nuisance coordinates; traceable)."""
+    initial = initial or {}
     out: list[Any] = [None] * len(experiments)
     groups: dict[tuple, list[int]] = {}
     for i, e in enumerate(experiments):
@@ -138,7 +142,10 @@ def predict_all(experiments, params: Params) -> list[dict]:
             groups.setdefault(e.simulation.group, []).append(i)
     for (_, _, dt, method), members in groups.items():
         sims = [experiments[i].simulation for i in members]
-        trajs = simulate_sequence([s.inputs for s in sims], params, dt=dt, method=method)
+        signals = [s.inputs if i not in initial else s.inputs.with_initial_angle(initial[i][1])
+                   for i, s in zip(members, sims)]
+        states = [initial[i][0] if i in initial else None for i in members] if initial else None
+        trajs = simulate_sequence(signals, params, dt=dt, method=method, initial_states=states)
         for i, s, traj in zip(members, sims, trajs):
             out[i] = s.predictions(traj)
     return out

@@ -67,7 +67,7 @@ class FitResult:
     fit_s: float
     dt: float
     residuals_si: dict[str, np.ndarray]
-    """measured - model per channel (SI), in `FitProblem.blocks` order, offsets removed."""
+    """prediction - measurement per channel (SI), in `FitProblem.blocks` order, offsets removed."""
     loss: str = "l2"
     loss_scale: float = float("inf")
     offsets: tuple["OffsetEstimate", ...] = ()

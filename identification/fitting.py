@@ -28,6 +28,7 @@ import functools
 import hashlib
 import math
 import time
+from pathlib import Path
 from typing import Callable, Sequence
 
 import jax.numpy as jnp
@@ -43,9 +44,11 @@ from .objective import noise_floor
 from .offsets import offset_estimates
 from .optimize import (IterationInfo, OptimResult, Tolerances, adam, bind_data, lbfgs,
                        levenberg_marquardt, make_residual_functions)
-from .residual_model import ResidualModel, next_round
+from .residual_model import DOWN_WEIGHTED, ResidualModel, next_round
 from .robust import mad_sigma, rho, variance_factor as robust_variance_factor
 from .fit_result import FitError, FitResult, OffsetEstimate, StartReport
+from .initial_state import THETA_SCAN, initial_coords
+from .nuisance import full_covariance, initial_estimates, marginal_jacobian
 from .uncertainty import Uncertainty, analyse
 
 METHODS = ("lm", "adam", "lbfgs")
@@ -140,7 +143,7 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
         progress: Callable[[str], None] | None = None,
         on_iteration: Callable[[int, IterationInfo], None] | None = None,
         compile_cache: dict | None = None, offsets: Sequence[str] = (), loss: str = "l2",
-        loss_scale: float | None = None) -> FitResult:
+        loss_scale: float | None = None, initial_state: str = "rest") -> FitResult:
     """Fit the free parameters to the datasets by weighted least squares.
 
     Args:
@@ -161,6 +164,9 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
       loss, loss_scale: "l2" (default), "huber" or "cauchy", and the tuning constant in
         noise levels (`robust.DEFAULT_SCALE`); a robust loss estimates the noise levels
         from the median absolute residual.
+      initial_state: "rest" (MODEL.md section 5) or "fit": each trace's state at its
+        first sample (E, dE, dY, P_v, z in closed loop, and the shaft angle) is fitted
+        as nuisance (`initial_state`, `nuisance`).
     """
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
@@ -168,13 +174,20 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
         raise ValueError("starts must be at least 1")
     say = progress or (lambda s: None)
     setup = build_setup(datasets, free=free, fixed=fixed, sigma=sigma, method=method, dt=dt, base=base, tol=tol,
-                        offsets=offsets, loss=loss, loss_scale=loss_scale)
+                        offsets=offsets, loss=loss, loss_scale=loss_scale, initial_state=initial_state)
     compiled = compile_residuals(setup, compile_cache, say)
+    if setup.problem.initial:
+        setup = scan_initial_angles(setup, compiled, say)
     t_f = time.perf_counter()
     optimise = functools.partial(_optimise, setup, compiled, on_iteration)
-    first = first_fit(setup, optimise, starts=starts, seed=seed, say=say)
-    if setup.model.active:
+    if setup.model.active or setup.problem.initial:
+        # The first fit is least squares with the initial states held at their guesses:
+        # from the defaults a robust loss sits in its linear arms (slow steps), and free
+        # initial states would absorb the parameters' misfit; both are freed after it.
+        first = first_fit(setup, functools.partial(_staged_first_fit, setup, optimise),
+                          starts=starts, seed=seed, say=say)
         return _fit_with_model(setup, compiled, optimise, first, say, t_f)
+    first = first_fit(setup, optimise, starts=starts, seed=seed, say=say)
     rounds = noise_rounds(setup, compiled, optimise, first, say)
     r_final, J_final, n_jac_final = linearise_at_optimum(setup, compiled, rounds)
     unc = uncertainty_at_optimum(setup, rounds, J_final)
@@ -186,7 +199,7 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
 
 def build_setup(datasets: Sequence, *, free, fixed, sigma, method: str, dt: float, base: Params | None,
                 tol: Tolerances, offsets: Sequence[str] = (), loss: str = "l2",
-                loss_scale: float | None = None) -> FitSetup:
+                loss_scale: float | None = None, initial_state: str = "rest") -> FitSetup:
     """The experiments, the free set, the `FitProblem` and the starting noise levels;
     a `ValueError` that names what is wrong with the arguments."""
     base = (Params() if base is None else base).replace(**(fixed or {}))
@@ -195,6 +208,14 @@ def build_setup(datasets: Sequence, *, free, fixed, sigma, method: str, dt: floa
         raise ValueError("no datasets to fit")
     free, notes = _free_set(experiments, free, fixed or {})
     problem = FitProblem.build(experiments, free, base)
+    if initial_state not in ("rest", "fit"):
+        raise ValueError(f"unknown initial state {initial_state!r}; choose rest or fit")
+    if initial_state == "fit":
+        traces = [i for i, e in enumerate(experiments) if e.simulation is not None]
+        if not traces:
+            raise ValueError("--initial-state fit needs a transient or closed-loop trace; the files are "
+                             "steady flow curves only")
+        problem = problem.with_initial(initial_coords(i, experiments[i].dataset, base) for i in traces)
     sigma_given = tuple(c for c in (sigma or {}) if c in problem.channels)
     unknown_ch = [c for c in (sigma or {}) if c not in problem.channels]
     if unknown_ch:
@@ -205,9 +226,9 @@ def build_setup(datasets: Sequence, *, free, fixed, sigma, method: str, dt: floa
         raise ValueError(f"--offsets for channel(s) {missing} that no file measures; channels: "
                          f"{', '.join(problem.channels)}")
     model = ResidualModel.build(problem.blocks(), offsets, loss, loss_scale)
-    if model.active and method != "lm":
-        raise ValueError("sensor offsets and robust losses need --method lm (they act on the residuals "
-                         "and the exact Jacobian)")
+    if (model.active or problem.initial) and method != "lm":
+        raise ValueError("sensor offsets, robust losses and fitted initial states need --method lm (they "
+                         "act on the residuals and the exact Jacobian)")
     sigma_start = {**initial_sigma(problem), **(sigma or {})}
     estimated = [c for c in problem.channels if c not in sigma_given]
     tol_first = tol
@@ -240,7 +261,7 @@ def compile_residuals(setup: FitSetup, compile_cache: dict | None, say: Say) -> 
     """The residual functions of the problem, compiled once (or taken from the cache)."""
     problem = setup.problem
     res_fn, res_jac_fn = make_residual_functions(problem.residuals)
-    u0 = problem.coords_of({})
+    u0 = problem.start_coords()
     t_c = time.perf_counter()
     say(f"compiling the simulation and its exact Jacobian ({len(problem.experiments)} experiments, "
         f"{len(problem.free)} free parameters) ...")
@@ -272,17 +293,63 @@ def compile_residuals(setup: FitSetup, compile_cache: dict | None, say: Say) -> 
                              bind_data(problem.residuals, data), compile_s)
 
 
+def scan_initial_angles(setup: FitSetup, compiled: CompiledResiduals, say: Say) -> FitSetup:
+    """The first guess of each fitted trace's shaft angle: the best of `THETA_SCAN`
+    angles around the turn by that trace's own residuals (the cost is periodic in the
+    angle, and a step from the wrong half-turn would climb the wrong side)."""
+    problem = setup.problem
+    u0 = problem.start_coords()
+    theta_at = {}
+    k = problem.n_free
+    for b in problem.initial:
+        theta_at[b.experiment] = k + b.fields.index("theta")
+        k += b.size
+    costs = {i: [] for i in theta_at}
+    angles = 2.0 * np.pi * np.arange(THETA_SCAN) / THETA_SCAN
+    for a in angles:
+        u = u0.copy()
+        u[list(theta_at.values())] = a
+        r, _ = setup.model.apply(np.asarray(compiled.residuals(jnp.asarray(u),
+                                                              setup.sigma_vector(setup.sigma_start))))
+        for i in theta_at:
+            costs[i].append(sum(float(r[sl] @ r[sl]) for e, _, sl in problem.blocks() if e == i))
+    initial = []
+    for b in problem.initial:
+        start = b.start.copy()
+        start[b.fields.index("theta")] = angles[int(np.argmin(costs[b.experiment]))]
+        initial.append(dataclasses.replace(b, start=start))
+    say(f"initial shaft angles (first guess of {THETA_SCAN} tried): "
+        + ", ".join(f"{Path(problem.experiments[b.experiment].name).name} {b.start[b.fields.index('theta')]:.2f} rad"
+                    for b in initial))
+    return dataclasses.replace(setup, problem=problem.with_initial(initial))
+
+
 def _optimise(setup: FitSetup, compiled: CompiledResiduals, on_iteration, u_start, sigma: dict[str, float],
               start_index: int, *, tol: Tolerances, initial: tuple | None = None,
-              model: ResidualModel | None = None) -> OptimResult:
+              model: ResidualModel | None = None, hold: Sequence[int] = ()) -> OptimResult:
     """One run of the chosen optimiser from u_start with the residuals weighted by sigma
-    (and transformed by ``model``, by default the setup's: offsets, robust weights)."""
+    (and transformed by ``model``, by default the setup's: offsets, robust loss), the
+    coordinates ``hold`` kept at their start values."""
     cb = (lambda info: on_iteration(start_index, info)) if on_iteration else None
     s = setup.sigma_vector(sigma)
     model = setup.model if model is None else model
     if setup.method == "lm":
         res_jac = model.wrap(compiled.residuals_and_jacobian) if model.active else compiled.residuals_and_jacobian
-        return levenberg_marquardt(None, res_jac, u_start, s, tol=tol, callback=cb, initial=initial)
+        if not hold:
+            return levenberg_marquardt(None, res_jac, u_start, s, tol=tol, callback=cb, initial=initial)
+        u_full = np.asarray(u_start, dtype=float)
+        keep = np.array([i for i in range(u_full.size) if i not in set(hold)])
+
+        def sub(v, s_):
+            u = u_full.copy()
+            u[keep] = v
+            r, J = res_jac(jnp.asarray(u), s_)
+            return np.asarray(r), np.asarray(J)[:, keep]
+
+        out = levenberg_marquardt(None, sub, u_full[keep], s, tol=tol, callback=cb)
+        u_out = u_full.copy()
+        u_out[keep] = out.u
+        return dataclasses.replace(out, u=u_out, J=None)
     if setup.method == "adam":
         return adam(compiled.plain_residuals, u_start, s, tol=tol, callback=cb)
     return lbfgs(compiled.plain_residuals, u_start, s, tol=tol, callback=cb)
@@ -294,13 +361,13 @@ def start_points(problem: FitProblem, starts: int, seed: int) -> list[np.ndarray
     """The base values, then ``starts - 1`` points drawn inside `search_bounds`
     (log-uniformly for a positive range)."""
     rng = np.random.default_rng(seed)
-    points = [problem.coords_of({})]
+    points = [problem.start_coords()]
     for _ in range(starts - 1):
         vals = {}
         for n in problem.free:
             lo, hi = search_bounds(n)
             vals[n] = float(np.exp(rng.uniform(np.log(lo), np.log(hi)))) if lo > 0 else float(rng.uniform(lo, hi))
-        points.append(problem.coords_of(vals))
+        points.append(problem.start_coords(vals))
     return points
 
 
@@ -383,30 +450,48 @@ def _noise_round_line(round_no: int, sigma: dict[str, float], estimated, change:
 
 def model_rounds(setup: FitSetup, optimise: Callable, first: FirstFit, say: Say) -> NoiseRounds:
     """`noise_rounds` with a `ResidualModel`: each round re-estimates the noise levels
-    (root mean square, or median absolute residual for a robust loss) and the robust
-    weights from the last fit's residuals, and re-fits from its residuals and Jacobian
-    carried over (no simulation), until both settle."""
+    (root mean square, or median absolute residual for a robust loss) from the last
+    fit's residuals and re-fits (from its residuals and Jacobian rescaled where the
+    model is linear), until they settle."""
     model, sigma = setup.model, setup.sigma_start
     fitted, sigma_of_fit, refits = first.best, sigma, []
+    fitted_by = setup.model.first_fit_model()  # what produced fitted.r (`fit`'s first stage)
     estimate = _estimator(setup)
-    loose = setup.tol_first is not setup.tol
     blocks = setup.problem.blocks()
-    if not (setup.estimated or model.robust):
-        return NoiseRounds(fitted, sigma, sigma, (), model)
     for round_no in range(1, (MAX_ROBUST_ROUNDS if model.robust else MAX_SIGMA_ROUNDS) + 1):
-        z, _ = model.unweighted(fitted.r)
-        sigma, new_model, moved = next_round(model, z, sigma_of_fit, blocks, setup.estimated, estimate, SIGMA_RTOL)
-        say(_model_round_line(round_no, sigma, setup.estimated, new_model, moved))
-        if moved <= 1.0 and not loose:
+        z = fitted_by.residuals_of(fitted.r)
+        sigma, moved = next_round(model, z, sigma_of_fit, blocks, setup.estimated, estimate, SIGMA_RTOL)
+        if setup.estimated:
+            say(_model_round_line(round_no, sigma, setup.estimated, model, z, moved))
+        if moved <= 1.0 and refits:
             break
         ratio = setup.problem.residual_scale(sigma_of_fit) / setup.problem.residual_scale(sigma)
-        initial = model.carry(new_model, fitted.r, fitted.J, ratio)
-        fitted = optimise(fitted.u, sigma, first.best_index, tol=setup.tol, initial=initial, model=new_model)
-        model, sigma_of_fit, loose = new_model, sigma, False
+        fitted = optimise(fitted.u, sigma, first.best_index, tol=setup.tol,
+                          initial=model.carry(fitted.r, fitted.J, ratio) if refits else None)
+        sigma_of_fit, fitted_by = sigma, model
         refits.append(fitted)
         if fitted.status == "nan":
-            raise FitError(f"the fit became NaN/inf while re-estimating noise and weights: {fitted.message}")
+            raise FitError(f"the fit became NaN/inf while re-estimating the noise: {fitted.message}")
     return NoiseRounds(fitted, sigma_of_fit, sigma, tuple(refits), model)
+
+
+def _staged_first_fit(setup: FitSetup, optimise: Callable, u_start, sigma, start_index: int, *,
+                      tol: Tolerances) -> OptimResult:
+    """The first fit with a `ResidualModel`, by least squares (`ResidualModel.first_fit_model`):
+    with fitted initial states, first those alone at the starting parameters (the guesses
+    from the first samples are rough, and the free parameters would absorb their misfit),
+    then everything."""
+    model = setup.model.first_fit_model()
+    if setup.problem.initial:
+        physical = tuple(range(setup.problem.n_free))
+        warm = optimise(u_start, sigma, start_index, tol=tol, model=model, hold=physical)
+        u_start = warm.u if math.isfinite(warm.cost) else u_start
+    return optimise(u_start, sigma, start_index, tol=tol, model=model)
+
+
+def _nuisance_indices(problem: FitProblem) -> tuple[int, ...]:
+    """Where the fitted initial states sit in u (after the free parameters)."""
+    return tuple(range(problem.n_free, len(problem.start_coords())))
 
 
 def _estimator(setup: FitSetup) -> Callable:
@@ -416,15 +501,17 @@ def _estimator(setup: FitSetup) -> Callable:
     problem, model = setup.problem, setup.model
     if model.robust:
         return lambda raw: {c: max(mad_sigma(r), noise_floor(problem, c)) for c, r in raw.items()}
-    return lambda raw: sigma_from_residuals(problem, raw, len(problem.free) + len(model.offsets))
+    return lambda raw: sigma_from_residuals(problem, raw, len(problem.start_coords()) + len(model.offsets))
 
 
-def _model_round_line(round_no: int, sigma, estimated, model: ResidualModel, moved: float) -> str:
+def _model_round_line(round_no: int, sigma, estimated, model: ResidualModel, z, moved: float) -> str:
     shown = sigma_to_file_units({c: sigma[c] for c in estimated})
     parts = [f"{c}={shown[c]:.4g} {CHANNEL_UNIT_LABELS[c]}" for c in estimated]
     if model.robust:
-        parts.append(f"{int(np.sum(model.down_weighted()))} samples down-weighted")
-    return f"noise and weights round {round_no}: " + ", ".join(parts) + f" (moved {moved:.2g} x tolerance)"
+        w = model.projected(z)[2]
+        parts.append(f"{int(np.sum(w < DOWN_WEIGHTED))} samples down-weighted")
+    return (f"noise estimate round {round_no}: " + ", ".join(parts)
+            + f" (max change {100 * SIGMA_RTOL * moved:.1f} %)")
 
 
 def _fit_with_model(setup: FitSetup, compiled: CompiledResiduals, optimise: Callable, first: FirstFit,
@@ -438,17 +525,23 @@ def _fit_with_model(setup: FitSetup, compiled: CompiledResiduals, optimise: Call
     r_raw, J_raw = (np.asarray(a) for a in compiled.residuals_and_jacobian(jnp.asarray(rounds.fitted.u), s))
     if not (np.all(np.isfinite(r_raw)) and np.all(np.isfinite(J_raw))):
         raise FitError("the residuals or the Jacobian are NaN/inf at the optimum")
-    z, J_proj = model.projected(r_raw, J_raw)
-    n_fitted = len(setup.problem.free) + len(model.offsets)
-    unc = uncertainty_at_optimum(setup, rounds, model.covariance_rows(z, J_proj, n_fitted))
+    z, J_proj, w = model.projected(r_raw, J_raw)
+    problem = setup.problem
+    n_fitted = J_raw.shape[1] + len(model.offsets)
+    J_eff = model.covariance_rows(z, J_proj, n_fitted)
+    unc = uncertainty_at_optimum(setup, rounds, marginal_jacobian(J_eff, problem.n_free))
+    cov_all = full_covariance(J_eff) if problem.initial else unc.cov_u
     unit = lambda c: rounds.sigma[c] / CHANNEL_SI[c]  # noqa: E731 - offsets in file units
-    found = offset_estimates(r_raw, J_raw, model.offsets, unit, unc.cov_u, model.weights,
+    found = offset_estimates(r_raw, J_raw, model.offsets, unit, cov_all, w,
                              robust_variance_factor(z, model.loss, model.scale, n_fitted))
     offsets = tuple(OffsetEstimate(b.experiment, b.channel, v, se) for b, (v, se) in zip(model.offsets, found))
     result = assemble_result(setup, first, rounds, unc, z, n_jacobians_final=1, compile_s=compiled.compile_s,
                              fit_s=time.perf_counter() - t_f)
+    initial = initial_estimates(problem, rounds.fitted.u, cov_all)
     return dataclasses.replace(result, cost=float(np.sum(rho(z, model.loss, model.scale))), loss=model.loss,
-                               loss_scale=model.scale, offsets=offsets, sample_weights=model.weights)
+                               initial_state="fit" if problem.initial else "rest", initial_states=initial,
+                               loss_scale=model.scale, offsets=offsets,
+                               sample_weights=w if model.robust else None)
 
 
 # --- 5. the uncertainty -------------------------------------------------------------

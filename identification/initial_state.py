@@ -24,9 +24,11 @@ A channel that is missing falls back on MODEL.md's rest state for what it would 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Mapping
 
+import jax.numpy as jnp
 import numpy as np
 
 from ieha_jax import Params, State, delivered_flow, stop_force
@@ -131,3 +133,63 @@ def _robust_quadratic(t, values, window_s: float) -> tuple[float, float, float]:
         if sse < best_sse:
             best, best_sse = coef, sse
     return float(best[0]), float(best[1]), 2.0 * float(best[2])
+
+
+# --------------------------------------------------------------------------------------
+# The initial state as nuisance coordinates of a fit (``--initial-state fit``)
+# --------------------------------------------------------------------------------------
+FITTED_FIELDS = ("E", "dE", "dY", "P_v", "theta")
+"""What a fit takes as the free initial state of an open-loop trace (plus ``z`` in
+closed loop). phi is not free: the valve chamber relaxes in microseconds (V_e/B against
+the orifice's conductance), so its initial value is forgotten at once; its Jacobian
+column is ~3e-4 of the others', and a free phi would be an undetermined direction. It
+is set from the barrel's force balance at zero acceleration instead, as in
+`initial_state_guess`. theta is the shaft angle at the first sample (MODEL.md section 5):
+it sets the phase of the pistons' force S_p P_v cos(theta) on the barrel."""
+COORD_SCALES = {"E": 1e-4, "dE": 1e-2, "dY": 1e-2, "P_v": 1e5, "z": 1e-4, "theta": 1.0}
+"""A fitted coordinate is the field divided by this (SI): O(1) steps for the optimiser."""
+UNITS = {"E": "m", "dE": "m/s", "phi": "Pa", "dY": "m/s", "P_v": "Pa", "z": "m s", "theta": "rad"}
+THETA_SCAN = 8
+"""Shaft angles tried for the first guess (the cost is periodic in theta, and a
+Gauss-Newton step from the wrong half-turn climbs the wrong side)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class InitialStateCoords:
+    """One trace's block of nuisance coordinates: which fields, and their first guess."""
+
+    experiment: int
+    fields: tuple[str, ...]
+    start: np.ndarray
+    """The guess, in coordinates (field / `COORD_SCALES`)."""
+
+    @property
+    def size(self) -> int:
+        return len(self.fields)
+
+    def values(self, coords) -> dict:
+        """{field: SI value} of coordinates (traceable)."""
+        return {f: coords[k] * COORD_SCALES[f] for k, f in enumerate(self.fields)}
+
+    def state(self, coords, params: Params) -> tuple[State, object]:
+        """The `State` at the first sample and theta0 (traceable; phi from the barrel's
+        force balance at zero acceleration)."""
+        v = self.values(coords)
+        return State(E=v["E"], dE=v["dE"], phi=quasi_static_phi(v["E"], v["dE"], v["P_v"], v["theta"], params),
+                     Y=0.0 * v["E"], dY=v["dY"], P_v=v["P_v"], z=v.get("z", 0.0 * v["E"])), v["theta"]
+
+
+def quasi_static_phi(E, dE, P_v, theta0, params: Params):
+    """phi with the barrel unaccelerated: 2 S_e phi = -S_p P_v cos(theta0) + b_e dE - F_stop
+    (seed eq. 12 / 36, MODEL.md section 3); traceable."""
+    p = params
+    return (-p.S_p * P_v * jnp.cos(theta0) + p.b_e * dE - stop_force(E, dE, p)) / (2.0 * p.S_e)
+
+
+def initial_coords(experiment_index: int, trace: Trace, params: Params, theta0: float = 0.0) -> InitialStateCoords:
+    """The nuisance block of a trace, started at `initial_state_guess`."""
+    fields = FITTED_FIELDS + (("z",) if trace.closed_loop else ())
+    s = initial_state_guess(trace, params, theta0=theta0)
+    guess = {"E": s.E, "dE": s.dE, "dY": s.dY, "P_v": s.P_v, "z": s.z, "theta": theta0}
+    return InitialStateCoords(experiment_index, fields,
+                              np.array([float(guess[f]) / COORD_SCALES[f] for f in fields]))

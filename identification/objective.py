@@ -72,6 +72,9 @@ class FitProblem:
     free: tuple[str, ...]
     base: Params
     transforms: dict[str, Transform]
+    initial: tuple = ()
+    """`initial_state.InitialStateCoords` of the traces whose first state is fitted: their
+    coordinates follow the free parameters' in u."""
 
     @classmethod
     def build(cls, experiments: Sequence[Experiment], free: Sequence[str], base: Params | None = None,
@@ -92,6 +95,27 @@ class FitProblem:
     def params_of(self, u) -> Params:
         """`Params` for fitted coordinates u (traceable)."""
         return self.base.replace(**{n: self.transforms[n].to_value(u[i]) for i, n in enumerate(self.free)})
+
+    def with_initial(self, initial) -> "FitProblem":
+        """The problem with these traces' initial states as nuisance coordinates."""
+        return dataclasses.replace(self, initial=tuple(initial))
+
+    @property
+    def n_free(self) -> int:
+        """Number of free physical coordinates (the first of u)."""
+        return len(self.free)
+
+    def start_coords(self, values: dict[str, float] | None = None) -> np.ndarray:
+        """The whole u to start from: `coords_of` then the initial states' guesses."""
+        return np.concatenate([self.coords_of(values or {})] + [b.start for b in self.initial])
+
+    def initial_of(self, u, params: Params) -> dict:
+        """{experiment index: (State, theta0)} of the fitted initial states (traceable)."""
+        out, k = {}, self.n_free
+        for b in self.initial:
+            out[b.experiment] = b.state(u[k:k + b.size], params)
+            k += b.size
+        return out
 
     def coords_of(self, values: dict[str, float]) -> np.ndarray:
         """Fitted coordinates of parameter values (missing names: the base values)."""
@@ -122,7 +146,8 @@ class FitProblem:
         return out
 
     def predictions(self, u) -> list[dict]:
-        return predict_all(self.experiments, self.params_of(u))
+        p = self.params_of(u)
+        return predict_all(self.experiments, p, initial=self.initial_of(u, p))
 
     def measured_data(self) -> tuple[dict, ...]:
         """The measurements as a pytree, the third argument of `residuals`."""
@@ -140,7 +165,7 @@ class FitProblem:
         sig = {c: sigma_si[k] for k, c in enumerate(self.channels)}
         parts = []
         # Traces of one kind are simulated together (one compiled loop, `predict_all`).
-        for pred, meas in zip(predict_all(self.experiments, p), data):
+        for pred, meas in zip(predict_all(self.experiments, p, initial=self.initial_of(u, p)), data):
             for c in CHANNELS:
                 if c in meas:
                     parts.append((pred[c] - meas[c]) / sig[c])

@@ -44,14 +44,19 @@ def offset_blocks(blocks, channels) -> tuple[OffsetBlock, ...]:
 def project(r: np.ndarray, J: np.ndarray | None, blocks, w: np.ndarray | None = None):
     """Residuals (and Jacobian) with each block's weighted mean removed (``P r``, ``P J``)."""
     r = np.array(r, dtype=float)
-    J = None if J is None else np.array(J, dtype=float)
     for b in blocks:
         wb = np.ones(b.rows.stop - b.rows.start) if w is None else w[b.rows]
-        sw = np.sum(wb)
-        r[b.rows] -= np.sum(wb * r[b.rows]) / sw
-        if J is not None:
-            J[b.rows] -= (wb @ J[b.rows]) / sw
-    return r, J
+        r[b.rows] -= np.sum(wb * r[b.rows]) / np.sum(wb)
+    return r, (None if J is None else project_jacobian(J, blocks, w))
+
+
+def project_jacobian(J: np.ndarray, blocks, w: np.ndarray | None = None) -> np.ndarray:
+    """``P_w J``: each block's rows less their w-weighted mean row."""
+    J = np.array(J, dtype=float)
+    for b in blocks:
+        wb = np.ones(b.rows.stop - b.rows.start) if w is None else w[b.rows]
+        J[b.rows] -= (wb @ J[b.rows]) / np.sum(wb)
+    return J
 
 
 def offset_estimates(r_raw: np.ndarray, J_raw: np.ndarray, blocks, sigma_of, cov_u: np.ndarray,

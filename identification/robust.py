@@ -85,6 +85,51 @@ def rho(z: np.ndarray, loss: str, k: float) -> np.ndarray:
     raise ValueError(f"unknown loss {loss!r}")
 
 
+def sqrt_rho(z: np.ndarray, loss: str, k: float) -> np.ndarray:
+    """Signed sqrt(2 rho(z)): least squares on these minimises sum rho (Triggs et al.
+    2000, the form scipy's least_squares uses for its losses)."""
+    z = np.asarray(z, dtype=float)
+    return np.sign(z) * np.sqrt(2.0 * rho(z, loss, k))
+
+
+def sqrt_rho_slope(z: np.ndarray, loss: str, k: float) -> np.ndarray:
+    """d sqrt_rho / dz = psi(z) / |sqrt_rho(z)| (1 at z = 0, and wherever rho = z^2/2)."""
+    z = np.asarray(z, dtype=float)
+    s = np.abs(sqrt_rho(z, loss, k))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        d = np.abs(psi(z, loss, k)) / s
+    return np.where(s > 1e-12, d, 1.0)
+
+
+def z_of_sqrt_rho(t: np.ndarray, loss: str, k: float) -> np.ndarray:
+    """The inverse of `sqrt_rho` (it is odd and increasing)."""
+    t = np.asarray(t, dtype=float)
+    a = np.abs(t)
+    if loss == "l2":
+        return t
+    if loss == "huber":
+        return np.sign(t) * np.where(a <= k, a, (0.5 * a ** 2 + 0.5 * k ** 2) / k)
+    if loss == "cauchy":
+        return np.sign(t) * k * np.sqrt(np.expm1((a / k) ** 2))
+    raise ValueError(f"unknown loss {loss!r}")
+
+
+def location(r: np.ndarray, loss: str, k: float, iterations: int = 30) -> float:
+    """The M-estimate of location of standardised residuals (their mean for l2): the
+    fixed point c = sum w(r - c) r / sum w(r - c), from the median."""
+    r = np.asarray(r, dtype=float)
+    if loss == "l2" or r.size == 0:
+        return float(np.mean(r)) if r.size else 0.0
+    c = float(np.median(r))
+    for _ in range(iterations):
+        w = weights(r - c, loss, k)
+        c_new = float(np.sum(w * r) / np.sum(w))
+        if abs(c_new - c) < 1e-12 * (1.0 + abs(c)):
+            return c_new
+        c = c_new
+    return c
+
+
 def mad_sigma(residuals: np.ndarray) -> float:
     """Noise level from the median absolute residual (residuals centred on 0 by the fit).
 
