@@ -503,3 +503,59 @@ def diagnose(channels: Sequence[ChannelResiduals], remedies: Remedies = Remedies
         entries.append(entry)
         warnings.extend(sentences)
     return Diagnostics(entries=entries, warnings=warnings)
+
+
+# --------------------------------------------------------------------------------------
+# From a fit
+# --------------------------------------------------------------------------------------
+def _file_name(experiment) -> str:
+    """The file name without folder (the experiment's name when it has no file)."""
+    path = getattr(getattr(experiment, "dataset", None), "path", None)
+    return str(path if path is not None else experiment.name).replace("\\", "/").rsplit("/", 1)[-1]
+
+
+def fit_channels(result) -> list[ChannelResiduals]:
+    """One `ChannelResiduals` per file and channel of a fit (``identification.fitting.FitResult``),
+    in `FitProblem.blocks` order.
+
+    The result's ``residuals_si`` are prediction - measurement (offsets removed) per channel,
+    SI, the channel's blocks one after the other; here they become measured - predicted in
+    file units (MODEL.md section 5), with the fit's noise level of the channel in file units,
+    the sample times of a trace (``Experiment.x``) and the robust weights of the block's rows
+    (``result.sample_weights``, per row of the residual vector; None for l2).
+    """
+    from .data import CHANNEL_UNITS  # here, so that the checks above need numpy only
+
+    cursor = {c: 0 for c in result.residuals_si}
+    weights = None if result.sample_weights is None else np.asarray(result.sample_weights, dtype=float)
+    channels = []
+    for i, c, rows in result.problem.blocks():
+        e = result.problem.experiments[i]
+        n = rows.stop - rows.start
+        unit = CHANNEL_UNITS[c]
+        r_si = np.asarray(result.residuals_si[c], dtype=float)[cursor[c]:cursor[c] + n]
+        cursor[c] += n
+        channels.append(ChannelResiduals(
+            file=_file_name(e), channel=c, residuals=-r_si / unit, sigma=float(result.sigma[c]) / unit,
+            time=None if e.kind == "steady" else np.asarray(e.x, dtype=float),
+            weights=None if weights is None else weights[rows]))
+    return channels
+
+
+def fit_remedies(result) -> Remedies:
+    """What a fit already does about each defect: the channels with fitted offsets, its loss
+    and its initial state."""
+    return Remedies(offsets=frozenset(o.channel for o in result.offsets), loss=result.loss,
+                    initial_state=getattr(result, "initial_state", "rest"))
+
+
+def fit_diagnostics(result) -> Diagnostics:
+    """The four checks (module docstring) on every file and channel of a fit, quiet about the
+    defects the fit remedies (`fit_channels`, `fit_remedies`).
+
+    Example::
+
+        d = fit_diagnostics(fit(datasets))
+        d.warnings  # ['valve_step.csv, p_bar: the residuals have a mean of 0.15 bar ...']
+    """
+    return diagnose(fit_channels(result), fit_remedies(result))

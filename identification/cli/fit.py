@@ -23,10 +23,25 @@ import time
 from pathlib import Path
 
 from ..report.fit import parameter_table
+from ..report.fit_document import nuisance_table
 from .common import (EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, CommandError, fail, positive_int, positive_seconds,
                      status, whole_number)
 
 PROG = "ieha fit"
+LOSSES = ("l2", "huber", "cauchy")
+OFFSET_CHANNELS = ("p_bar", "e_mm", "y_mm", "flow_lpm")
+"""The channels ``--offsets`` accepts (`identification.offsets.OFFSET_CHANNELS`)."""
+
+
+def positive_number(text: str) -> float:
+    """argparse type: a finite number > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return value
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -34,6 +49,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     from ieha_jax import UNKNOWN_PARAMS
 
     from ..experiments import FIT_DT
+    from ..robust import DEFAULT_SCALE
 
     p = subparsers.add_parser(
         "fit",
@@ -70,6 +86,23 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--dt", metavar="S", type=positive_seconds, default=FIT_DT,
                    help=f"maximal simulation step of the transients in seconds (default {FIT_DT:g})")
     p.add_argument("--seed", metavar="N", type=whole_number, default=0, help="random seed of the random starts (default 0)")
+    p.add_argument("--offsets", metavar="CH[,CH...]",
+                   help="fit a constant sensor offset (measured = true + offset) per file for each listed channel "
+                        "(p_bar, e_mm, y_mm, flow_lpm), jointly with the parameters; the offsets are reported in "
+                        "file units and the parameters' error bars include their correlation (default: none)")
+    p.add_argument("--loss", choices=LOSSES, default="l2",
+                   help="l2 (default, least squares), or a robust loss that down-weights outliers (spikes) by "
+                        "iteratively reweighted least squares, the noise levels then estimated from the median "
+                        "absolute residual: huber or cauchy")
+    p.add_argument("--loss-scale", metavar="K", type=positive_number, default=None,
+                   help="the robust loss's tuning constant in noise levels (sigma), positive; residuals beyond "
+                        f"about K sigma are down-weighted (default: Huber {DEFAULT_SCALE['huber']:g}, Cauchy "
+                        f"{DEFAULT_SCALE['cauchy']:g}, 95 %% efficiency on Gaussian noise); only with --loss "
+                        "huber or cauchy")
+    p.add_argument("--initial-state", choices=("rest", "fit"), default="rest",
+                   help="rest (default): every trace starts at rest at its first sample (MODEL.md section 5); "
+                        "fit: each trace's state at its first sample is fitted (for recordings that start after "
+                        "the test began) and reported per file")
     p.add_argument("--overwrite", action="store_true",
                    help="write into an existing non-empty --out directory (replaces params.json, report.md and "
                         "the plots of the same names; other files are left alone)")
@@ -160,6 +193,24 @@ def parse_sigma(items) -> dict[str, float]:
     return sig
 
 
+def parse_offsets(text: str | None) -> tuple[str, ...]:
+    """``--offsets p_bar,e_mm`` as a tuple of channels (empty when not given)."""
+    if text is None:
+        return ()
+    names = [n.strip() for n in text.split(",")]
+    if not any(names):
+        raise _InputError("--offsets is empty; give comma-separated channels, e.g. --offsets p_bar,e_mm")
+    if any(not n for n in names):
+        raise _InputError(f"--offsets {text!r}: an empty channel (doubled or trailing comma?)")
+    bad = [n for n in names if n not in OFFSET_CHANNELS]
+    if bad:
+        raise _InputError(_unknown_names(bad, OFFSET_CHANNELS, "--offsets", "channel"))
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise _InputError(f"--offsets: channel(s) {', '.join(dup)} listed twice")
+    return tuple(names)
+
+
 def _check_out(out: Path, overwrite: bool, inputs) -> str | None:
     """None when DIR may be written, else why not."""
     if out.exists() and not out.is_dir():
@@ -186,6 +237,15 @@ def command_line(args: argparse.Namespace) -> list[str]:
     for item in args.sigma:
         cmd += ["--sigma", item]
     cmd += ["--starts", str(args.starts), "--method", args.method, "--dt", f"{args.dt:g}", "--seed", str(args.seed)]
+    # The options of issue 13 only when given, so that a plain fit records the command as before.
+    if args.offsets is not None:
+        cmd += ["--offsets", args.offsets]
+    if args.loss != "l2":
+        cmd += ["--loss", args.loss]
+    if args.loss_scale is not None:
+        cmd += ["--loss-scale", f"{args.loss_scale:g}"]
+    if args.initial_state != "rest":
+        cmd += ["--initial-state", args.initial_state]
     if args.overwrite:
         cmd.append("--overwrite")
     return cmd
@@ -204,34 +264,44 @@ def run(args: argparse.Namespace) -> int:
     started = time.perf_counter()
     out = Path(args.out)
     try:
-        free, fixed, sigma_file = _options(args)
-        datasets = _load_datasets(args.files, sigma_file)
+        free, fixed, sigma_file, offsets = _options(args)
+        datasets = _load_datasets(args.files, sigma_file, offsets)
         experiments = _experiments(datasets, args.dt)
         chosen = _free_parameters(experiments, free, fixed)
         if fixed:
             status(PROG, "fixed: " + ", ".join(f"{n} = {v:g}" for n, v in fixed.items()) + " (SI)")
         status(PROG, f"free parameters: {', '.join(chosen)}; method {args.method}, {args.starts} start(s), "
                      f"dt = {args.dt:g} s")
-        result, iteration_log = _fit(experiments, args, free=free, fixed=fixed, sigma_file=sigma_file)
+        result, iteration_log = _fit(experiments, args, free=free, fixed=fixed, sigma_file=sigma_file,
+                                     offsets=offsets)
         _announce_result(result)
         doc = _write_outputs(result, out, fixed=fixed, command=command_line(args), iteration_log=iteration_log)
     except CommandError as error:
         return fail(PROG, error.message, error.code)
-    _warn(result)
+    _warn(result, doc)
     print(parameter_table(doc), flush=True)
+    nuisance = nuisance_table(doc)
+    if nuisance:
+        print(nuisance, flush=True)
     status(PROG, f"done in {time.perf_counter() - started:.1f} s")
     return EXIT_OK
 
 
-def _options(args: argparse.Namespace) -> tuple[tuple[str, ...] | None, dict[str, float], dict[str, float]]:
-    """``--free``, ``--fix`` and ``--sigma`` parsed and checked against each other, and the
-    output directory checked; (free or None, fixed SI values, sigma in file units)."""
+def _options(args: argparse.Namespace) -> tuple[tuple[str, ...] | None, dict[str, float], dict[str, float],
+                                                tuple[str, ...]]:
+    """``--free``, ``--fix``, ``--sigma``, ``--offsets`` and ``--loss-scale`` parsed and checked
+    against each other, and the output directory checked; (free or None, fixed SI values, sigma
+    in file units, offset channels)."""
     try:
         free = parse_free(args.free)
         fixed = parse_fix(args.fix)
         sigma_file = parse_sigma(args.sigma)
+        offsets = parse_offsets(args.offsets)
     except _InputError as exc:
         raise CommandError(str(exc), EXIT_BAD_INPUT) from None
+    if args.loss_scale is not None and args.loss == "l2":
+        raise CommandError(f"--loss-scale {args.loss_scale:g} needs a robust loss: add --loss huber or --loss "
+                           "cauchy (the l2 loss has no tuning constant)", EXIT_BAD_INPUT)
     if free is not None:
         clash = [n for n in free if n in fixed]
         if clash:
@@ -240,12 +310,12 @@ def _options(args: argparse.Namespace) -> tuple[tuple[str, ...] | None, dict[str
     problem = _check_out(Path(args.out), args.overwrite, args.files)
     if problem:
         raise CommandError(problem, EXIT_BAD_INPUT)
-    return free, fixed, sigma_file
+    return free, fixed, sigma_file, offsets
 
 
-def _load_datasets(files, sigma_file: dict[str, float]) -> list:
-    """The measurement files (MODEL.md section 5), each announced; a ``--sigma`` must name a
-    channel that some file measures."""
+def _load_datasets(files, sigma_file: dict[str, float], offsets: tuple[str, ...] = ()) -> list:
+    """The measurement files (MODEL.md section 5), each announced; a ``--sigma`` or an
+    ``--offsets`` channel must be one that some file measures."""
     from ..data import DataError, load_datasets
 
     try:
@@ -256,6 +326,11 @@ def _load_datasets(files, sigma_file: dict[str, float]) -> list:
     absent = [c for c in sigma_file if c not in present]
     if absent:
         raise CommandError(f"--sigma for {', '.join(absent)}, which no given file measures; the files measure "
+                           f"{', '.join(present)}", EXIT_BAD_INPUT)
+    absent = [c for c in offsets if c not in present]
+    if absent:
+        raise CommandError(f"--offsets {', '.join(absent)}: no given file measures "
+                           f"{'this channel' if len(absent) == 1 else 'these channels'}; the files measure "
                            f"{', '.join(present)}", EXIT_BAD_INPUT)
     for d in datasets:
         chans = ", ".join(d.measured)
@@ -291,7 +366,21 @@ def _free_parameters(experiments, free: tuple[str, ...] | None, fixed: dict[str,
     return chosen
 
 
-def _fit(experiments, args: argparse.Namespace, *, free, fixed, sigma_file):
+def _nuisance_options(fit_function, args: argparse.Namespace, offsets: tuple[str, ...]) -> dict:
+    """The keywords of issue 13 for ``fit``: offsets and loss always; ``initial_state`` only
+    when not "rest" (the default), and then only if ``fit`` takes it, else bad input."""
+    import inspect
+
+    options = {"offsets": offsets, "loss": args.loss, "loss_scale": args.loss_scale}
+    if args.initial_state != "rest":
+        if "initial_state" not in inspect.signature(fit_function).parameters:
+            raise CommandError(f"--initial-state {args.initial_state} is not available in this version of the "
+                               "fit; use --initial-state rest (the default)", EXIT_BAD_INPUT)
+        options["initial_state"] = args.initial_state
+    return options
+
+
+def _fit(experiments, args: argparse.Namespace, *, free, fixed, sigma_file, offsets=()):
     """The fit (`identification.fitting.fit`), one status line per iteration; returns the
     result and the (start, iteration) log that the cost history plot draws."""
     import numpy as np
@@ -309,7 +398,8 @@ def _fit(experiments, args: argparse.Namespace, *, free, fixed, sigma_file):
         result = fitting.fit(experiments, free=free, fixed=fixed or None,
                              sigma=sigma_from_file_units(sigma_file) or None, method=args.method,
                              starts=args.starts, dt=args.dt, seed=args.seed,
-                             progress=lambda message: status(PROG, message), on_iteration=on_iteration)
+                             progress=lambda message: status(PROG, message), on_iteration=on_iteration,
+                             **_nuisance_options(fitting.fit, args, offsets))
     except fitting.FitError as exc:
         raise CommandError(f"the fit failed: {exc}. Nothing written. Check the data and the fixed values, or try "
                            "other starts (--starts) or fewer free parameters", EXIT_FAILED) from None
@@ -351,9 +441,10 @@ def _write_outputs(result, out: Path, *, fixed, command, iteration_log) -> dict:
     return doc
 
 
-def _warn(result) -> None:
-    """The identifiability warnings, and a banner when the fit did not converge."""
-    for w in result.uncertainty.warnings:
+def _warn(result, doc: dict) -> None:
+    """The identifiability warnings, the residual diagnostics' sentences, and a banner when
+    the fit did not converge."""
+    for w in [*result.uncertainty.warnings, *doc["diagnostics"]["warnings"]]:
         status(PROG, f"warning: {w}")
     if not result.converged:
         bar = "!" * 78

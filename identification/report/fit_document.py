@@ -22,7 +22,9 @@ import numpy as np
 from ieha_jax import PARAM_NAMES, param_info
 
 from ..data import CHANNEL_UNIT_LABELS, CHANNEL_UNITS, CHANNELS
+from ..diagnostics import Diagnostics, fit_diagnostics
 from ..objective import sigma_to_file_units
+from ..residual_model import DOWN_WEIGHTED
 from .common import json_number, json_safe, slug
 
 FORMAT = "ieha-fit/1"
@@ -57,12 +59,29 @@ class DatasetFit:
     dataset: Any
     measured: dict[str, np.ndarray]
     fitted: dict[str, np.ndarray]
+    """The fitted model as the sensor reads it: the prediction plus the channel's fitted offset."""
     residual: dict[str, np.ndarray]
+    """fitted - measured (SI), the offset removed."""
+    offsets: dict[str, float] = dataclasses.field(default_factory=dict)
+    """The fitted sensor offset of each channel given ``--offsets`` [file units]."""
+    weights: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
+    """The robust loss's final weight of each sample per channel (empty for l2)."""
+
+    def down_weighted(self, channel: str) -> np.ndarray:
+        """The channel's samples below `residual_model.DOWN_WEIGHTED` (none for l2)."""
+        w = self.weights.get(channel)
+        if w is None:
+            return np.zeros(len(self.residual.get(channel, ())), dtype=bool)
+        return w < DOWN_WEIGHTED
 
 
 def dataset_fits(result) -> list[DatasetFit]:
     """Per-file measured values, fitted predictions and residuals (SI), from the result's
-    residuals (no new simulation: prediction = measured + residual)."""
+    residuals (no new simulation: fitted = measured + residual, which includes the fitted
+    offset, as ``residuals_si`` has the offsets removed), with the offsets and robust
+    weights of each file's channels."""
+    offset_values = {(o.experiment, o.channel): float(o.value) for o in result.offsets}
+    weights = _block_weights(result)
     offsets = {c: 0 for c in result.residuals_si}
     out: list[DatasetFit] = []
     used: set[str] = set()
@@ -82,8 +101,19 @@ def dataset_fits(result) -> list[DatasetFit]:
             unique, k = f"{stem}_{k}", k + 1
         used.add(unique)
         rows = int(getattr(ds, "n_samples", max((len(v) for v in meas.values()), default=0)))
-        out.append(DatasetFit(i, path, Path(path).name, unique, e.kind, rows, ds, meas, fitted, res))
+        out.append(DatasetFit(i, path, Path(path).name, unique, e.kind, rows, ds, meas, fitted, res,
+                              offsets={c: v for (k, c), v in offset_values.items() if k == i},
+                              weights={c: w for (k, c), w in weights.items() if k == i}))
     return out
+
+
+def _block_weights(result) -> dict[tuple[int, str], np.ndarray]:
+    """The robust weights per (experiment, channel) block (empty for l2): ``sample_weights``
+    is per row of the residual vector, in `FitProblem.blocks` order."""
+    if result.sample_weights is None:
+        return {}
+    w = np.asarray(result.sample_weights, dtype=float)
+    return {(i, c): w[rows] for i, c, rows in result.problem.blocks()}
 
 
 def fit_quality(result, fits: list[DatasetFit]) -> list[dict]:
@@ -100,8 +130,59 @@ def fit_quality(result, fits: list[DatasetFit]) -> list[dict]:
                 "mean_residual": float(np.mean(rf)) if rf.size else math.nan,
                 "max_abs_residual": float(np.max(np.abs(rf))) if rf.size else math.nan,
                 "sigma": sig[c], "rms_over_sigma": rms / sig[c] if sig[c] > 0 else math.nan,
+                "down_weighted": int(np.sum(f.down_weighted(c))),
             })
     return rows
+
+
+def _interval(value: float, stderr: float) -> list:
+    """value +- 1.96 stderr (a nuisance quantity enters additively: a symmetric interval)."""
+    return [value - 1.959963984540054 * stderr, value + 1.959963984540054 * stderr]
+
+
+def nuisance_document(result, fits: list[DatasetFit]) -> dict[str, dict]:
+    """The ``"nuisance"`` block of params.json (issue 13, items 1 and 3): per file (name
+    without folder) its fitted sensor offsets ``offset_<channel>`` in file units (measured =
+    true + offset) and its fitted initial state ``initial_<state>`` in SI, each with value,
+    standard error, 95 % interval and unit. Empty for a fit without nuisance quantities."""
+    names, used = {}, set()
+    for f in fits:  # two files of one name in different folders: the second by its path
+        names[f.index] = f.name if f.name not in used else f.path
+        used.add(f.name)
+    out: dict[str, dict] = {}
+    for o in result.offsets:
+        out.setdefault(names[o.experiment], {})[f"offset_{o.channel}"] = {
+            "value": o.value, "stderr": o.stderr, "ci95": _interval(o.value, o.stderr),
+            "unit": CHANNEL_UNIT_LABELS[o.channel]}
+    for s in getattr(result, "initial_states", ()):
+        out.setdefault(names[s.experiment], {})[s.name] = {
+            "value": s.value, "stderr": s.stderr, "ci95": _interval(s.value, s.stderr), "unit": s.unit}
+    return out
+
+
+def loss_document(result) -> dict[str, Any]:
+    """The ``"loss"`` block: the loss's name and its tuning constant in noise levels (null for l2)."""
+    return {"name": result.loss, "scale": result.loss_scale if result.loss != "l2" else None,
+            "scale_unit": "noise levels (sigma)", "down_weighted_below": DOWN_WEIGHTED}
+
+
+def _cost_definition(loss: str) -> str:
+    if loss == "l2":
+        return "0.5 * sum(((prediction - measurement) / sigma_channel)^2)"
+    return f"sum({loss} rho((prediction - measurement - offset) / sigma_channel, scale))"
+
+
+def _warnings(result, cov_finite: bool, diagnostics: Diagnostics) -> list[str]:
+    """Convergence, then identifiability (the uncertainty's), the covariance, then the residual
+    diagnostics' sentences."""
+    warnings = list(result.uncertainty.warnings)
+    if not result.converged:
+        warnings.insert(0, f"the fit did not converge ({result.status}: {result.message}); the values are "
+                           "the best found, not an optimum")
+    if not cov_finite:
+        warnings.append("the covariance has undetermined directions (null entries): it cannot be sampled "
+                        "by ieha tune --robust; fix the undetermined parameters and fit again")
+    return warnings + list(diagnostics.warnings)
 
 
 def params_document(result, *, fixed: dict[str, float] | None = None,
@@ -141,16 +222,11 @@ def params_document(result, *, fixed: dict[str, float] | None = None,
             "path": f.path, "kind": f.kind, "rows": f.rows, "channels": list(f.measured),
             "rms_residual": {q["channel"]: q["rms_residual"] for q in quality if q["dataset"] == f.index},
             "rms_over_sigma": {q["channel"]: q["rms_over_sigma"] for q in quality if q["dataset"] == f.index},
+            "down_weighted": {q["channel"]: q["down_weighted"] for q in quality if q["dataset"] == f.index},
         })
     sig_file = sigma_to_file_units(result.sigma)
     counts = result.problem.channel_counts()
-    warnings = list(unc.warnings)
-    if not result.converged:
-        warnings.insert(0, f"the fit did not converge ({result.status}: {result.message}); the values are "
-                           "the best found, not an optimum")
-    if not cov_finite:
-        warnings.append("the covariance has undetermined directions (null entries): it cannot be sampled "
-                        "by ieha tune --robust; fix the undetermined parameters and fit again")
+    diagnostics = fit_diagnostics(result)
     best = best_start_index(result)
     V = unc.singular_vectors
     doc = {
@@ -171,7 +247,7 @@ def params_document(result, *, fixed: dict[str, float] | None = None,
         "sigma_source": {c: ("given" if c in result.sigma_given else "estimated") for c in result.problem.channels},
         "samples_per_channel": counts,
         "cost": result.cost,
-        "cost_definition": "0.5 * sum(((prediction - measurement) / sigma_channel)^2)",
+        "cost_definition": _cost_definition(result.loss),
         "converged": bool(result.converged),
         "status": result.status,
         "message": result.message,
@@ -187,7 +263,10 @@ def params_document(result, *, fixed: dict[str, float] | None = None,
         "singular_vectors": {"names": free, "matrix": V,
                              "description": "right singular vectors (columns) of the noise-weighted Jacobian, "
                                             "in the fitted coordinates"},
-        "warnings": warnings,
+        "nuisance": nuisance_document(result, fits),
+        "loss": loss_document(result),
+        "diagnostics": diagnostics.to_json(),
+        "warnings": _warnings(result, cov_finite, diagnostics),
         "notes": list(result.notes),
         "starts": [
             {"index": s.index, "start": s.start, "cost": s.cost, "converged": s.converged,
@@ -196,3 +275,31 @@ def params_document(result, *, fixed: dict[str, float] | None = None,
         "timings": {"compile_s": result.compile_s, "fit_s": result.fit_s},
     }
     return json_safe(doc)
+
+
+def nuisance_table(doc: dict) -> str:
+    """The nuisance quantities of a `params_document` as plain text (``ieha fit`` prints it after
+    the parameter table): one line per file and quantity, then the robust loss and its
+    down-weighted samples per file and channel. Empty for a plain fit."""
+    lines = []
+
+    def g(v, spec):
+        return "inf" if v is None else format(v, spec)
+
+    rows = [(f, q, e) for f, quantities in doc.get("nuisance", {}).items() for q, e in quantities.items()]
+    if rows:
+        width = max(len(f) for f, _, _ in rows)
+        lines.append(f"{'file':{width}s} {'quantity':14s} {'value':>13s} {'std. error':>11s}  "
+                     f"{'95 % interval':>27s}  unit")
+        for f, q, e in rows:
+            lo, hi = e["ci95"] if e.get("ci95") else (None, None)
+            ci = f"[{g(lo, '.4g')}, {g(hi, '.4g')}]"
+            lines.append(f"{f:{width}s} {q:14s} {g(e['value'], '13.6g'):>13s} {g(e['stderr'], '11.3g'):>11s}  "
+                         f"{ci:>27s}  {e['unit']}")
+    loss = doc.get("loss", {})
+    if loss.get("name", "l2") != "l2":
+        counts = [f"{Path(q['file']).name} {q['channel']} {q['down_weighted']} of {q['samples']}"
+                  for q in doc["fit_quality"]]
+        lines.append(f"loss {loss['name']} (scale {loss['scale']:.4g} sigma); down-weighted samples: "
+                     + ", ".join(counts))
+    return "\n".join(lines)
