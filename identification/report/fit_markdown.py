@@ -13,7 +13,9 @@ import numpy as np
 from ieha_jax import PARAM_NAMES, UNKNOWN_PARAMS, param_info
 
 from ..uncertainty import SINGULAR_RATIO, WEAK_RELATIVE_SE
+from ..diagnostics import Diagnostics
 from .common import Plot, fmt, json_number, md_table
+from .diagnostics import diagnostics_markdown
 from .fit_document import CHANNEL_NAMES, best_start_index
 
 METHOD_NAMES = {
@@ -72,10 +74,72 @@ def _title_and_summary(result, doc: dict) -> list[str]:
         add(f"> **WARNING: the fit did NOT converge** ({result.status}: {result.message}). The values below "
             "are the best point found, not an optimum, and their error bars are not reliable. Run again "
             "with more data, fewer free parameters, or another start (`--starts`).")
-    if doc["warnings"] and result.converged:
+    diagnosed = len(doc.get("diagnostics", {}).get("warnings", []))
+    if result.loss != "l2" or doc.get("nuisance"):
+        add(f"- **Bench-data remedies**: {_robust_summary(result, doc)}.")
+    if doc["warnings"] and result.converged and not diagnosed:
         add(f"- **Identifiability**: {len(doc['warnings'])} warning(s), see [Identifiability](#identifiability).")
+    elif doc["warnings"] and result.converged:
+        add(f"- **Warnings**: {len(doc['warnings']) - diagnosed} on identifiability (see "
+            f"[Identifiability](#identifiability)), {diagnosed} from the residual diagnostics (see "
+            "[Residual diagnostics](#residual-diagnostics)).")
     add("")
     return lines
+
+
+def _robust_summary(result, doc: dict) -> str:
+    """What the fit did about a real bench's defects (issue 13), in one line."""
+    parts = []
+    if result.offsets:
+        parts.append("sensor offsets fitted for " + ", ".join(sorted({o.channel for o in result.offsets})))
+    if getattr(result, "initial_state", "rest") == "fit":
+        parts.append("each trace's initial state fitted")
+    if parts:
+        parts[-1] += " (see [Sensor offsets and initial states](#sensor-offsets-and-initial-states))"
+    if result.loss != "l2":
+        parts.append(f"{result.loss} loss with scale {result.loss_scale:.4g} sigma (see [Loss](#loss))")
+    return "; ".join(parts) if parts else "none"
+
+
+def _nuisance(doc: dict) -> list[str]:
+    """## Sensor offsets and initial states: the nuisance quantities fitted per file (issue 13)."""
+    if not doc.get("nuisance"):
+        return []
+    rows = [[f"`{f}`", f"`{q}`", fmt(e["value"], 6), fmt(e["stderr"], 3),
+             f"[{fmt(e['ci95'][0], 4)}, {fmt(e['ci95'][1], 4)}]" if e.get("ci95") else "n/a", e["unit"]]
+            for f, quantities in doc["nuisance"].items() for q, e in quantities.items()]
+    return ["## Sensor offsets and initial states", "",
+            "Fitted jointly with the parameters, per file: `offset_<channel>` is a constant sensor offset in "
+            "the file's unit (measured = true + offset; the fitted curves on the plots include it), "
+            "`initial_<state>` a trace's state at its first sample (SI). The parameters' error bars are the "
+            "marginal ones: they include the correlation with these quantities. The 95 % interval is "
+            "value +- 1.96 standard errors.", "",
+            md_table(["file", "quantity", "value", "std. error", "95 % interval", "unit"], rows), ""]
+
+
+def _loss(result, doc: dict) -> list[str]:
+    """## Loss: the robust loss and how many samples of each file and channel it down-weighted."""
+    if result.loss == "l2":
+        return []
+    below = doc["loss"]["down_weighted_below"]
+    rows = [[f"`{Path(q['file']).name}`", q["channel"], str(q["samples"]), str(q["down_weighted"]),
+             f"{100 * q['down_weighted'] / q['samples']:.2g} %" if q["samples"] else "n/a"]
+            for q in doc["fit_quality"]]
+    return ["## Loss", "",
+            f"A {result.loss} loss with tuning constant {result.loss_scale:.4g} noise levels, minimised by "
+            "iteratively reweighted Levenberg-Marquardt: a residual beyond about that many sigma weighs less "
+            "than in least squares, so that spikes do not pull the fit. The noise levels are estimated from "
+            "the median absolute residual (robust to spikes) and the error bars are the robust (sandwich) "
+            f"ones. A sample counts as down-weighted below weight {below:g}; the residual plots mark them.",
+            "", md_table(["file", "channel", "samples", "down-weighted", "share"], rows), ""]
+
+
+def _diagnostics(doc: dict) -> list[str]:
+    """## Residual diagnostics (`report.diagnostics.diagnostics_markdown`), from the document."""
+    d = doc.get("diagnostics")
+    if d is None:
+        return []
+    return [diagnostics_markdown(Diagnostics(entries=list(d["entries"]), warnings=list(d["warnings"])))]
 
 
 def _fitted_parameters(result, doc: dict) -> list[str]:
@@ -149,9 +213,11 @@ def _noise_levels(doc: dict) -> list[str]:
     add = lines.append
     add("## Noise levels")
     add("")
+    robust = doc.get("loss", {}).get("name", "l2") != "l2"
+    how = ("the robust value from the median absolute residual (1.4826 x MAD: spikes do not inflate it)"
+           if robust else "the maximum-likelihood value from the residuals (RSS / degrees of freedom)")
     add("One noise level (standard deviation) per measured channel, shared by all files. An *estimated* "
-        "level is the maximum-likelihood value from the residuals (RSS / degrees of freedom), "
-        "alternated with the fit until it settles.")
+        f"level is {how}, alternated with the fit until it settles.")
     add("")
     rows = [[c, CHANNEL_NAMES[c], fmt(doc["sigma"][c], 4), doc["sigma_units"][c], doc["sigma_source"][c],
              str(doc["samples_per_channel"].get(c, ""))] for c in doc["sigma"]]
@@ -359,7 +425,10 @@ def markdown_report(result, doc: dict, plots: Sequence[Plot] = ()) -> str:
         _fitted_parameters(result, doc),
         _parameters_not_fitted(result, doc),
         _noise_levels(doc),
+        _nuisance(doc),
+        _loss(result, doc),
         _fit_quality(doc),
+        _diagnostics(doc),
         _convergence(result, doc, plots),
         _identifiability(result),
         _correlation(result),

@@ -5,8 +5,8 @@ on a bare Figure, no pyplot state; `identification.report.common`).
   eccentricity), measured against fitted and against the seed's lossless eq. 1 (like the
   seed's Figs. 9 and 10);
 * per trace, each measured channel against the fitted simulation, with the inputs in a
-  panel;
-* per file, the residuals with +-2 sigma bands;
+  panel (a fitted sensor offset is in the fitted curve and named in the legend and title);
+* per file, the residuals with +-2 sigma bands, the robust loss's down-weighted samples marked;
 * the cost history.
 """
 
@@ -22,6 +22,7 @@ from ieha_jax import UNKNOWN_PARAMS, Params, delivered_flow, param_info
 from ..data import CHANNEL_SYMBOLS, CHANNEL_UNIT_LABELS, CHANNEL_UNITS
 from ..objective import sigma_to_file_units
 from ..optimize import IterationInfo
+from ..residual_model import DOWN_WEIGHTED
 from .common import Plot, new_figure, png_bytes, style_axes, time_axis
 from .fit_document import CHANNEL_NAMES, DatasetFit, best_start_index, dataset_fits
 
@@ -89,16 +90,17 @@ def steady_plot(result, f: DatasetFit) -> Plot:
         args[xname] = grid
         xg = grid * factor
         qf = np.asarray(delivered_flow(args["eccentricity"], args["pressure"], args["speed"], result.params)) * to_lpm
+        qf = qf + f.offsets.get("flow_lpm", 0.0)  # the fitted curve as the sensor reads it
         qi = np.asarray(delivered_flow(args["eccentricity"], args["pressure"], args["speed"], ideal_params)) * to_lpm
         ax.plot(xg, qi, color="0.35", ls="--", lw=1.3, label="seed ideal model (eq. 1, lossless)")
-        ax.plot(xg, qf, color="C0", lw=1.8, label="fitted model")
+        ax.plot(xg, qf, color="C0", lw=1.8, label=_fitted_label(f, "flow_lpm"))
     else:
         order = np.argsort(x, kind="stable")
         if have:
             qi = np.asarray(delivered_flow(E, P, w, ideal_params)) * to_lpm
             ax.plot(x[order], qi[order], color="0.35", ls="--", marker="s", ms=4, mfc="none", lw=1.0,
                     label="seed ideal model (eq. 1, lossless)")
-        ax.plot(x[order], fitted[order], color="C0", marker="D", ms=4, lw=1.2, label="fitted model")
+        ax.plot(x[order], fitted[order], color="C0", marker="D", ms=4, lw=1.2, label=_fitted_label(f, "flow_lpm"))
     ax.errorbar(x, meas, yerr=2 * sig, fmt="o", color="C3", ms=5, capsize=2, lw=0.8, zorder=5,
                 label=f"measured (bars: +-2 sigma = {2 * sig:.3g} L/min)")
     style_axes(ax)
@@ -158,11 +160,11 @@ def trace_plot(result, f: DatasetFit) -> Plot:
     for ax, c in zip(axes[1:], chans):
         unit = CHANNEL_UNITS[c]
         ax.plot(ts, f.measured[c] / unit, color="0.72", lw=2.2, label="measured")
-        ax.plot(ts, f.fitted[c] / unit, color=colours[c], lw=1.0, label="fitted model")
+        ax.plot(ts, f.fitted[c] / unit, color=colours[c], lw=1.0, label=_fitted_label(f, c))
         ax.set_ylabel(f"{CHANNEL_SYMBOLS[c]} [{CHANNEL_UNIT_LABELS[c]}]")
         rms = float(np.sqrt(np.mean((f.residual[c] / unit) ** 2)))
         ax.set_title(f"{CHANNEL_NAMES[c]}: RMS residual {rms:.3g} {CHANNEL_UNIT_LABELS[c]} "
-                     f"(sigma {sig[c]:.3g})", fontsize=9)
+                     f"(sigma {sig[c]:.3g}){_offset_note(f, c)}", fontsize=9)
         ax.legend(loc="best", fontsize=8, framealpha=0.9)
         style_axes(ax)
     axes[-1].set_xlabel(f"time [{tunit}]")
@@ -202,10 +204,11 @@ def residual_plot(result, f: DatasetFit) -> Plot:
         ax.axhspan(-2 * s, 2 * s, color="C2", alpha=0.15, label=f"+-2 sigma ({2 * s:.3g} {CHANNEL_UNIT_LABELS[c]})")
         ax.axhline(0.0, color="k", lw=0.8)
         ax.plot(x, r, color="C0", label="fitted - measured", **style)
+        down = _mark_down_weighted(ax, f, c, x, r)
         outside = float(np.mean(np.abs(r) > 2 * s)) * 100 if r.size else 0.0
         rms = float(np.sqrt(np.mean(r ** 2))) if r.size else math.nan
         ax.set_title(f"{CHANNEL_NAMES[c]}: RMS {rms:.3g} {CHANNEL_UNIT_LABELS[c]} = {rms / s:.2f} sigma; "
-                     f"{outside:.1f} % of points outside +-2 sigma (about 5 % expected for white noise)",
+                     f"{outside:.1f} % of points outside +-2 sigma (about 5 % expected for white noise){down}",
                      fontsize=9)
         ax.set_ylabel(f"residual {CHANNEL_SYMBOLS[c]} [{CHANNEL_UNIT_LABELS[c]}]")
         ax.legend(loc="upper right", fontsize=8, framealpha=0.9)
@@ -217,6 +220,32 @@ def residual_plot(result, f: DatasetFit) -> Plot:
     cap = (f"Residuals of {f.name} with the +-2 sigma band of the channel's noise level; a fit that "
            "explains the data leaves residuals without structure inside the band.")
     return Plot(f"residuals_{f.slug}.png", f"{f.name}: residuals", cap, f.index, png_bytes(fig))
+
+
+def _fitted_label(f: DatasetFit, channel: str) -> str:
+    """The fitted curve's legend entry, with the channel's fitted sensor offset if any."""
+    if channel not in f.offsets:
+        return "fitted model"
+    return f"fitted model + sensor offset {f.offsets[channel]:+.3g} {CHANNEL_UNIT_LABELS[channel]}"
+
+
+def _offset_note(f: DatasetFit, channel: str) -> str:
+    """The title's note of a fitted sensor offset ("" without one)."""
+    if channel not in f.offsets:
+        return ""
+    return f"\nfitted sensor offset {f.offsets[channel]:+.3g} {CHANNEL_UNIT_LABELS[channel]} (measured = true + offset)"
+
+
+def _mark_down_weighted(ax, f: DatasetFit, channel: str, x: np.ndarray, r: np.ndarray) -> str:
+    """Draw the robust loss's down-weighted samples on a residual axis (a distinct marker);
+    returns the title's note of their count ("" for an l2 fit)."""
+    if channel not in f.weights:
+        return ""
+    mask = f.down_weighted(channel)
+    n = int(np.sum(mask))
+    ax.plot(x[mask], r[mask], ls="none", marker="x", color="C3", ms=7, mew=1.5, zorder=6,
+            label=f"down-weighted by the robust loss ({n})")
+    return f"\n{n} sample{'' if n == 1 else 's'} down-weighted by the robust loss (weight < {DOWN_WEIGHTED:g}, marked x)"
 
 
 def _segments(history: Sequence[IterationInfo]) -> list[list[IterationInfo]]:
