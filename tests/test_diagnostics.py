@@ -288,3 +288,65 @@ def test_markdown_has_table_and_sentences():
     quiet = diagnostics_markdown(diagnose(_clean_fit(1)[:2]))
     assert "No check warns" in quiet
     assert ALPHA == 1e-3
+
+
+# --------------------------------------------------------------------------------------
+# fit_diagnostics: from a FitResult (steady curves of data/: a fit of about 2 s, no simulation)
+# --------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def spiky_curves():
+    import dataclasses
+    from pathlib import Path
+
+    from identification.data import CHANNEL_UNITS, load_datasets
+
+    data = Path(__file__).resolve().parents[1] / "data"
+    curves = load_datasets([data / "flow_vs_speed.csv", data / "flow_vs_pressure.csv"])
+    flow = np.array(curves[0].flow, dtype=float)
+    flow[4] += 0.12 * CHANNEL_UNITS["flow_lpm"]  # 40 noise levels
+    return [dataclasses.replace(curves[0], flow=flow), curves[1]]
+
+
+def _model_flow_lpm(curve, params):
+    from ieha_jax import delivered_flow
+
+    return np.asarray(delivered_flow(curve.eccentricity, curve.pressure, curve.speed, params)) * 60000.0
+
+
+def test_fit_diagnostics_residuals_are_measured_minus_predicted_in_file_units(spiky_curves):
+    from identification.diagnostics import fit_channels, fit_diagnostics, fit_remedies
+    from identification.fitting import fit
+
+    result = fit(spiky_curves)
+    channels = fit_channels(result)
+    assert [(c.file, c.channel, c.time, c.weights) for c in channels] == [
+        ("flow_vs_speed.csv", "flow_lpm", None, None), ("flow_vs_pressure.csv", "flow_lpm", None, None)]
+    for c, curve in zip(channels, spiky_curves):
+        measured = np.asarray(curve.flow) * 60000.0
+        np.testing.assert_allclose(c.residuals, measured - _model_flow_lpm(curve, result.params), atol=1e-12)
+        assert c.sigma == pytest.approx(result.sigma["flow_lpm"] * 60000.0)
+    assert channels[0].residuals[4] > 0.1  # the spike reads high: measured above the model
+    assert fit_remedies(result) == Remedies()
+    d = fit_diagnostics(result)
+    assert [e["file"] for e in d.entries] == ["flow_vs_speed.csv", "flow_vs_pressure.csv"]
+    assert len(d.warnings) == 1 and d.warnings[0].startswith("flow_vs_speed.csv, flow_lpm: 1 residual lies")
+    assert "try --loss huber" in d.warnings[0]
+
+
+def test_fit_diagnostics_carry_the_robust_weights_and_the_remedies(spiky_curves):
+    from identification.diagnostics import fit_channels, fit_diagnostics, fit_remedies
+    from identification.fitting import fit
+    from identification.residual_model import DOWN_WEIGHTED
+
+    result = fit(spiky_curves, offsets=("flow_lpm",), loss="huber")
+    channels = fit_channels(result)
+    weights = np.concatenate([c.weights for c in channels])
+    np.testing.assert_array_equal(weights, result.sample_weights)
+    assert channels[0].weights[4] < DOWN_WEIGHTED
+    # the offsets are removed from the residuals: each file's weighted mean residual is 0
+    for c in channels:
+        assert abs(np.sum(c.weights * c.residuals) / np.sum(c.weights)) < 1e-9 * c.sigma
+    assert fit_remedies(result) == Remedies(offsets=frozenset({"flow_lpm"}), loss="huber", initial_state="rest")
+    d = fit_diagnostics(result)
+    assert d.warnings == []
+    assert d.entries[0]["n_downweighted"] >= 1 and "outliers" in d.entries[0]["remedied"]
