@@ -136,7 +136,10 @@ def fit_quality(result, fits: list[DatasetFit]) -> list[dict]:
 
 
 def _interval(value: float, stderr: float) -> list:
-    """value +- 1.96 stderr (a nuisance quantity enters additively: a symmetric interval)."""
+    """value +- 1.96 stderr (a nuisance quantity enters additively: a symmetric interval);
+    [-inf, inf] (null, null in the JSON) for an undetermined one."""
+    if not math.isfinite(stderr):
+        return [-math.inf, math.inf]
     return [value - 1.959963984540054 * stderr, value + 1.959963984540054 * stderr]
 
 
@@ -293,7 +296,7 @@ def nuisance_table(doc: dict) -> str:
                      f"{'95 % interval':>27s}  unit")
         for f, q, e in rows:
             lo, hi = e["ci95"] if e.get("ci95") else (None, None)
-            ci = f"[{g(lo, '.4g')}, {g(hi, '.4g')}]"
+            ci = f"[{'-inf' if lo is None else format(lo, '.4g')}, {g(hi, '.4g')}]"
             lines.append(f"{f:{width}s} {q:14s} {g(e['value'], '13.6g'):>13s} {g(e['stderr'], '11.3g'):>11s}  "
                          f"{ci:>27s}  {e['unit']}")
     loss = doc.get("loss", {})

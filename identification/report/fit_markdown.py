@@ -105,8 +105,9 @@ def _nuisance(doc: dict) -> list[str]:
     """## Sensor offsets and initial states: the nuisance quantities fitted per file (issue 13)."""
     if not doc.get("nuisance"):
         return []
-    rows = [[f"`{f}`", f"`{q}`", fmt(e["value"], 6), fmt(e["stderr"], 3),
-             f"[{fmt(e['ci95'][0], 4)}, {fmt(e['ci95'][1], 4)}]" if e.get("ci95") else "n/a", e["unit"]]
+    rows = [[f"`{f}`", f"`{q}`", fmt(e["value"], 6), fmt(e["stderr"], 3) if e["stderr"] is not None else "inf",
+             f"[{fmt(e['ci95'][0], 4)}, {fmt(e['ci95'][1], 4)}]" if e["stderr"] is not None else "undetermined",
+             e["unit"]]
             for f, quantities in doc["nuisance"].items() for q, e in quantities.items()]
     return ["## Sensor offsets and initial states", "",
             "Fitted jointly with the parameters, per file: `offset_<channel>` is a constant sensor offset in "

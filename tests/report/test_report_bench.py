@@ -162,3 +162,17 @@ def test_down_weighted_note_only_for_a_robust_fit(bench_result, plain_result):
     plain = fit_document.dataset_fits(plain_result)[0]
     assert fit_plots._mark_down_weighted(ax, plain, "flow_lpm", np.arange(r.size), r) == ""
     assert plain.offsets == {} and fit_plots._fitted_label(plain, "flow_lpm") == "fitted model"
+
+
+def test_an_undetermined_offset_is_written_as_null_and_read_as_undetermined(bench_result):
+    import math
+
+    from identification.fit_result import OffsetEstimate
+
+    result = dataclasses.replace(bench_result, offsets=(OffsetEstimate(0, "flow_lpm", 0.01, math.inf),))
+    doc = _strict(report.params_document(result))
+    assert doc["nuisance"]["flow_vs_speed.csv"]["offset_flow_lpm"] == {
+        "value": 0.01, "stderr": None, "ci95": [None, None], "unit": "L/min"}
+    assert "| `flow_vs_speed.csv` | `offset_flow_lpm` | 0.01 | inf | undetermined | L/min |" in \
+        fit_document_markdown(result, doc)
+    assert "[-inf, inf]" in fit_document.nuisance_table(doc)
