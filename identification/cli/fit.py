@@ -23,6 +23,7 @@ import time
 from pathlib import Path
 
 from ..report.fit import parameter_table
+from . import fit_extras  # issue 14: --profile, --compare, --scheduler, --workers
 from .common import (EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, CommandError, fail, positive_int, positive_seconds,
                      status, whole_number)
 
@@ -73,6 +74,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true",
                    help="write into an existing non-empty --out directory (replaces params.json, report.md and "
                         "the plots of the same names; other files are left alone)")
+    fit_extras.add_arguments(p)
     return p
 
 
@@ -186,6 +188,7 @@ def command_line(args: argparse.Namespace) -> list[str]:
     for item in args.sigma:
         cmd += ["--sigma", item]
     cmd += ["--starts", str(args.starts), "--method", args.method, "--dt", f"{args.dt:g}", "--seed", str(args.seed)]
+    cmd += fit_extras.command_args(args)
     if args.overwrite:
         cmd.append("--overwrite")
     return cmd
@@ -208,13 +211,16 @@ def run(args: argparse.Namespace) -> int:
         datasets = _load_datasets(args.files, sigma_file)
         experiments = _experiments(datasets, args.dt)
         chosen = _free_parameters(experiments, free, fixed)
+        fit_extras.validate(args, chosen)
         if fixed:
             status(PROG, "fixed: " + ", ".join(f"{n} = {v:g}" for n, v in fixed.items()) + " (SI)")
         status(PROG, f"free parameters: {', '.join(chosen)}; method {args.method}, {args.starts} start(s), "
                      f"dt = {args.dt:g} s")
         result, iteration_log = _fit(experiments, args, free=free, fixed=fixed, sigma_file=sigma_file)
         _announce_result(result)
-        doc = _write_outputs(result, out, fixed=fixed, command=command_line(args), iteration_log=iteration_log)
+        extras = fit_extras.run_extras(args, result, datasets)
+        doc = fit_extras.write_outputs(result, out, extras, fixed=fixed, command=command_line(args),
+                                       iteration_log=iteration_log, otherwise=_write_outputs)
     except CommandError as error:
         return fail(PROG, error.message, error.code)
     _warn(result)

@@ -15,6 +15,7 @@ from ieha_jax import PARAM_NAMES, UNKNOWN_PARAMS, param_info
 from ..uncertainty import SINGULAR_RATIO, WEAK_RELATIVE_SE
 from .common import Plot, fmt, json_number, md_table
 from .fit_document import CHANNEL_NAMES, best_start_index
+from .profile import markdown_sections as _profile_sections  # issue 14: profiles, comparison, waterfall
 
 METHOD_NAMES = {
     "lm": "Levenberg-Marquardt with the exact Jacobian (forward-mode differentiation through the simulation)",
@@ -362,6 +363,7 @@ def markdown_report(result, doc: dict, plots: Sequence[Plot] = ()) -> str:
         _fit_quality(doc),
         _convergence(result, doc, plots),
         _identifiability(result),
+        _profile_sections(doc, plots),  # issue 14
         _correlation(result),
         _plots_per_file(doc, plots),
         _files(plots),
