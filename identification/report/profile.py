@@ -49,7 +49,7 @@ def document_additions(result, profiles: dict | None = None, comparisons: dict |
     out: dict = {}
     if profiles:
         out["parameters"] = {n: profile_entry(result, p) for n, p in profiles.items()}
-        out["profile_noise"] = ("noise levels held at the fit's estimates (the weighted least-squares "
+        out["profile_noise"] = ("Noise levels held at the fit's estimates (the weighted least-squares "
                                 "statistic of the Wald interval); Delta = 2 (cost - cost at the optimum)")
     if comparisons:
         out["model_comparison"] = {n: c.as_json() for n, c in comparisons.items()}
@@ -87,7 +87,8 @@ def profile_plot(name: str, entry: dict) -> Plot:
     delta = np.asarray(pr["delta"], dtype=float)
     fig = new_figure(6.0, 4.0)
     ax = fig.add_subplot(1, 1, 1)
-    log_axis = pr["coordinate"] == "log"
+    # A log axis only where the profile spans a decade or more (its ticks say nothing on less).
+    log_axis = pr["coordinate"] == "log" and values.size and float(values.max() / values.min()) > 10.0
     ax.plot(values, delta, "o-", color="C0", ms=4, label="profile (others re-fitted)")
     if pr.get("se_u") and math.isfinite(pr["se_u"] or math.nan):
         lo, hi = float(np.min(pr["u"])), float(np.max(pr["u"]))
