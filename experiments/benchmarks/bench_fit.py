@@ -1,6 +1,8 @@
-"""Fit benchmark (issue 3, item 8): `ieha fit` of data/ against two comparators, one run.
+"""Fit benchmark (issue 3, item 8): `ieha fit` of data/ against two comparators, one run;
+and (issue 14) the profile likelihood of all six parameters on three engines.
 
-    python experiments/benchmarks/bench_fit.py [--radau-iterations N]
+    python experiments/benchmarks/bench_fit.py [--radau-iterations N] [--section all|fit|profile]
+        [--workers N]
 
 All three minimise the same objective: the weighted residuals of data/*.csv with the
 noise levels that ieha-jax estimated (held fixed for the comparison), over the six
@@ -17,6 +19,12 @@ unknowns in the same fitted coordinates, from the nominal start.
 * (b) the same finite-difference least squares on our own jitted forward model, to
   isolate what exact Jacobians buy; it is compared with ieha-jax's LM on the same
   objective (noise levels fixed, so no noise-estimation rounds), compile times apart.
+
+Section "profile" (issue 14): `profiling.profile_fit` of all six parameters of the fit of
+data/ (12 chains, each a task), serial in this process vs a local pool of spawned
+processes vs a Dask LocalCluster (loopback), N workers each. Wall times include starting
+the workers and each worker's compile (a cold worker loads the persistent compile cache);
+the speed-up is against the serial run, and the intervals must agree.
 """
 
 from __future__ import annotations
@@ -81,13 +89,68 @@ def numpy_residuals(problem, datasets, sigma, rtol):
     return fun, counter
 
 
+def profile_section(datasets, res, workers: int) -> None:
+    """Issue 14: the profiles of every free parameter, serial vs pool vs LocalCluster."""
+    from identification.cli.worker import init_worker
+    from identification.engine import DaskExecutor, ProcessExecutor, SerialExecutor
+    from identification.profiling import profile_fit
+
+    def dask_executor():
+        """The executor and what closes it: the bench owns the cluster and its client."""
+        from distributed import Client, LocalCluster
+
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                               dashboard_address=None)
+        client = Client(cluster)
+        return DaskExecutor(client, initializer=init_worker), lambda: (client.close(), cluster.close())
+
+    def pool():
+        ex = ProcessExecutor(workers, init_worker)
+        return ex, ex.close
+
+    engines = [("serial (this process)", lambda: (SerialExecutor(), lambda: None)),
+               (f"local pool, {workers} spawned processes", pool),
+               (f"Dask LocalCluster, {workers} workers (loopback)", dask_executor)]
+    rows, reference = [], None
+    for label, make in engines:
+        print(f"== profile of {', '.join(res.problem.free)}: {label} ==", flush=True)
+        t0 = time.perf_counter()
+        ex, close = make()
+        t_start = time.perf_counter() - t0
+        profiles = profile_fit(res, executor=ex, progress=lambda s: print("  " + s, flush=True))
+        close()
+        wall = time.perf_counter() - t0
+        ends = {n: p.ci_coords for n, p in profiles.items()}
+        reference = reference or ends
+        same = all(np.allclose(np.array(ends[n], float), np.array(reference[n], float), rtol=1e-9, atol=0,
+                               equal_nan=True)
+                   for n in ends)
+        fits = sum(p.fits for p in profiles.values())
+        rows.append((label, wall, t_start, fits, same))
+        print(f"  {wall:.1f} s ({t_start:.1f} s to start the engine), {fits} profile fits", flush=True)
+    print()
+    print("| engine | wall time | of which starting it | profile fits | speed-up vs serial | intervals equal serial |")
+    print("|---|---|---|---|---|---|")
+    for label, wall, t_start, fits, same in rows:
+        print(f"| {label} | {wall:.1f} s | {t_start:.1f} s | {fits} | {rows[0][1] / wall:.2f}x | "
+              f"{'yes' if same else 'NO'} |")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--radau-iterations", type=int, default=1,
                     help="Jacobian evaluations that comparator (a) is allowed before extrapolating")
+    ap.add_argument("--section", choices=("all", "fit", "profile"), default="all",
+                    help="fit: the comparators; profile: the profile engines (issue 14); all: both")
+    ap.add_argument("--workers", type=int, default=os.cpu_count() or 1,
+                    help="workers of the pool and the LocalCluster (default: one per core)")
     args = ap.parse_args(argv)
     files = sorted(glob.glob(os.path.join(os.path.dirname(__file__), "..", "..", "data", "*.csv")))
     datasets = load_datasets(files)
+    if args.section == "profile":
+        res = fit(datasets, progress=lambda s: print("  " + s, flush=True))
+        profile_section(datasets, res, args.workers)
+        return
 
     print("== ieha-jax: ieha fit data/*.csv (LM, exact Jacobians) ==", flush=True)
     cache: dict = {}
@@ -162,6 +225,9 @@ def main(argv=None):
           f"({counter_a['calls']} run) | {cost_a:.6g} (not converged) | "
           f"{extrap_a / total:.0f}x the whole job, {extrap_a / (time_fixed + res.compile_s):.0f}x the LM "
           f"with compile |")
+    if args.section == "all":
+        print()
+        profile_section(datasets, res, args.workers)
 
 
 if __name__ == "__main__":
