@@ -57,7 +57,11 @@ LOSS_MECHANISMS = ("K_leak", "omega_c", "F_C", "b_v", "b_e")
 VANISHING_FACTOR = 1e-30
 """A removed mechanism's parameter, as a fraction of its fitted value (module docstring)."""
 NOISE_RTOL = 0.01
+"""The reduced models' noise re-estimation has settled when no sigma moves by more (as
+`fitting.SIGMA_RTOL`)."""
 MAX_NOISE_ROUNDS = 4
+KEPT_PROBLEMS = 4
+"""Rebuilt problems a worker keeps (their compiled programs stay in the compile cache)."""
 
 Progress = Callable[[str], None]
 
@@ -130,8 +134,9 @@ def prepared(spec: FitSpec) -> Prepared:
     from . import fitting
 
     cache = worker_cache()
-    key = ("profiling", spec.token)
-    if key not in cache:
+    kept = cache.setdefault("profiling", {})
+    key = spec.token
+    if key not in kept:
         setup = fitting.build_setup(list(spec.datasets), free=spec.free, fixed=None, sigma=dict(spec.sigma),
                                     method="lm", dt=spec.dt, base=Params().replace(**dict(spec.base)),
                                     tol=spec.tol, **dict(spec.options))
@@ -139,8 +144,10 @@ def prepared(spec: FitSpec) -> Prepared:
         res_jac = compiled.residuals_and_jacobian
         if setup.model.active:
             res_jac = setup.model.wrap(res_jac)
-        cache[key] = Prepared(setup, res_jac)
-    return cache[key]
+        while len(kept) >= KEPT_PROBLEMS:  # a long-lived worker serves many fits: keep the latest
+            kept.pop(next(iter(kept)))
+        kept[key] = Prepared(setup, res_jac)
+    return kept[key]
 
 
 def refit_holding(res_jac: Callable, sigma_vec, u_start, held: dict[int, float], tol: Tolerances,
@@ -191,10 +198,10 @@ class ChainTask:
     settings: prof.ProfileSettings
 
 
-def coordinate_bounds(problem_transform, name: str, x_hat: float) -> tuple[float, float]:
+def coordinate_bounds(transform, name: str, x_hat: float) -> tuple[float, float]:
     """`objective.search_bounds` of a parameter in its fitted coordinate, widened to
     include the optimum."""
-    lo, hi = (float(problem_transform.to_coord(v)) for v in search_bounds(name))
+    lo, hi = (float(transform.to_coord(v)) for v in search_bounds(name))
     lo, hi = sorted((lo, hi))
     return min(lo, x_hat), max(hi, x_hat)
 

@@ -22,9 +22,11 @@ unknowns in the same fitted coordinates, from the nominal start.
 
 Section "profile" (issue 14): `profiling.profile_fit` of all six parameters of the fit of
 data/ (12 chains, each a task), serial in this process vs a local pool of spawned
-processes vs a Dask LocalCluster (loopback), N workers each. Wall times include starting
-the workers and each worker's compile (a cold worker loads the persistent compile cache);
-the speed-up is against the serial run, and the intervals must agree.
+processes vs a Dask LocalCluster (loopback), N workers each, twice on each engine: "cold"
+includes starting the workers and each worker's imports and compile (loaded from the
+persistent compile cache where another process wrote it), "warm" is the same engine again
+with every worker holding its compiled program. The speed-up is against the serial run of
+the same kind, and the intervals must agree with the serial ones.
 """
 
 from __future__ import annotations
@@ -117,23 +119,26 @@ def profile_section(datasets, res, workers: int) -> None:
         t0 = time.perf_counter()
         ex, close = make()
         t_start = time.perf_counter() - t0
-        profiles = profile_fit(res, executor=ex, progress=lambda s: print("  " + s, flush=True))
+        for run in ("cold", "warm"):
+            # cold: the workers import, compile (persistent cache) and walk; warm: the
+            # same engine again, every worker holding its compiled program.
+            t1 = time.perf_counter()
+            profiles = profile_fit(res, executor=ex, progress=lambda s: print("  " + s, flush=True))
+            wall = time.perf_counter() - t1 + (t_start if run == "cold" else 0.0)
+            ends = {n: p.ci_coords for n, p in profiles.items()}
+            reference = reference or ends
+            same = all(np.allclose(np.array(ends[n], float), np.array(reference[n], float), rtol=1e-9, atol=0,
+                                   equal_nan=True) for n in ends)
+            fits = sum(p.fits for p in profiles.values())
+            rows.append((label, run, wall, fits, same))
+            print(f"  {run}: {wall:.1f} s, {fits} profile fits", flush=True)
         close()
-        wall = time.perf_counter() - t0
-        ends = {n: p.ci_coords for n, p in profiles.items()}
-        reference = reference or ends
-        same = all(np.allclose(np.array(ends[n], float), np.array(reference[n], float), rtol=1e-9, atol=0,
-                               equal_nan=True)
-                   for n in ends)
-        fits = sum(p.fits for p in profiles.values())
-        rows.append((label, wall, t_start, fits, same))
-        print(f"  {wall:.1f} s ({t_start:.1f} s to start the engine), {fits} profile fits", flush=True)
     print()
-    print("| engine | wall time | of which starting it | profile fits | speed-up vs serial | intervals equal serial |")
+    print("| engine | run | wall time | profile fits | speed-up vs serial (same run) | intervals equal serial |")
     print("|---|---|---|---|---|---|")
-    for label, wall, t_start, fits, same in rows:
-        print(f"| {label} | {wall:.1f} s | {t_start:.1f} s | {fits} | {rows[0][1] / wall:.2f}x | "
-              f"{'yes' if same else 'NO'} |")
+    serial = {run: wall for label, run, wall, *_ in rows[:2]}
+    for label, run, wall, fits, same in rows:
+        print(f"| {label} | {run} | {wall:.1f} s | {fits} | {serial[run] / wall:.2f}x | {'yes' if same else 'NO'} |")
 
 
 def main(argv=None):

@@ -120,13 +120,14 @@ def run_extras(args, result, datasets=None, *, say=None) -> dict | None:
     names = _profile_names(args)
     if names is None and not args.compare:
         return {}
-    n_tasks = 2 * len(profiling.check_names(result, None if names == ("all",) else names) if names else ()) + (
-        len(profiling.mechanisms_of(result)) if args.compare else 0)
+    chosen = None if names in (None, ("all",)) else names
+    n_chains = 0 if names is None else 2 * len(profiling.check_names(result, chosen))
+    n_tasks = n_chains + (len(profiling.mechanisms_of(result)) if args.compare else 0)
     started = time.perf_counter()
     ex = _executor(args, n_tasks)
     try:
         profiles, comps = profiling.profile_and_compare(
-            result, () if names is None else (None if names == ("all",) else names), bool(args.compare),
+            result, () if names is None else chosen, bool(args.compare),
             datasets=datasets, executor=ex, progress=say)
     except ValueError as exc:
         raise CommandError(str(exc), EXIT_BAD_INPUT) from None
