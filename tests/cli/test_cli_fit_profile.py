@@ -91,3 +91,28 @@ def test_scheduler_defaults_to_the_environment(monkeypatch):
     monkeypatch.setenv("IEHA_SCHEDULER", "tcp://127.0.0.1:8786")
     args = build_parser().parse_args(["fit", "a.csv", "--out", "o"])
     assert args.scheduler == "tcp://127.0.0.1:8786"
+
+
+def test_scheduler_address_runs_the_fits_on_that_cluster(tmp_path):
+    """--scheduler ADDRESS: the profile and variants run on a Dask LocalCluster's workers
+    (2, loopback) and give the intervals of the serial run."""
+    pytest.importorskip("distributed")
+    from distributed import LocalCluster
+
+    serial_out, dask_out = tmp_path / "serial", tmp_path / "dask"
+    code, _, err = run_cli(["fit", *STEADY, "--out", str(serial_out), "--profile", "all", "--compare",
+                            "--workers", "1"])
+    assert code == 0, err
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                      dashboard_address=None) as cluster:
+        code, _, err = run_cli(["fit", *STEADY, "--out", str(dask_out), "--profile", "all", "--compare",
+                                "--scheduler", cluster.scheduler_address])
+    assert code == 0, err
+    assert "on dask (2 worker(s))" in err
+    a, b = (json.loads((d / "params.json").read_text()) for d in (serial_out, dask_out))
+    for n in a["free"]:
+        assert b["parameters"][n]["profile_ci95"] == pytest.approx(a["parameters"][n]["profile_ci95"], rel=1e-12)
+    for n, c in a["model_comparison"].items():
+        assert b["model_comparison"][n]["lr_statistic"] == pytest.approx(c["lr_statistic"], rel=1e-9)
+        assert b["model_comparison"][n]["supported"] == c["supported"]
+    assert b["engine"] == "dask (2 worker(s))"
