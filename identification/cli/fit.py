@@ -24,6 +24,7 @@ from pathlib import Path
 
 from ..report.fit import parameter_table
 from ..report.fit_document import nuisance_table
+from . import fit_extras  # issue 14: --profile, --compare, --scheduler, --workers
 from .common import (EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, CommandError, fail, positive_int, positive_seconds,
                      status, whole_number)
 
@@ -106,6 +107,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true",
                    help="write into an existing non-empty --out directory (replaces params.json, report.md and "
                         "the plots of the same names; other files are left alone)")
+    fit_extras.add_arguments(p)
     return p
 
 
@@ -246,6 +248,7 @@ def command_line(args: argparse.Namespace) -> list[str]:
         cmd += ["--loss-scale", f"{args.loss_scale:g}"]
     if args.initial_state != "rest":
         cmd += ["--initial-state", args.initial_state]
+    cmd += fit_extras.command_args(args)
     if args.overwrite:
         cmd.append("--overwrite")
     return cmd
@@ -268,6 +271,7 @@ def run(args: argparse.Namespace) -> int:
         datasets = _load_datasets(args.files, sigma_file, offsets)
         experiments = _experiments(datasets, args.dt)
         chosen = _free_parameters(experiments, free, fixed)
+        fit_extras.validate(args, chosen)
         if fixed:
             status(PROG, "fixed: " + ", ".join(f"{n} = {v:g}" for n, v in fixed.items()) + " (SI)")
         status(PROG, f"free parameters: {', '.join(chosen)}; method {args.method}, {args.starts} start(s), "
@@ -275,7 +279,9 @@ def run(args: argparse.Namespace) -> int:
         result, iteration_log = _fit(experiments, args, free=free, fixed=fixed, sigma_file=sigma_file,
                                      offsets=offsets)
         _announce_result(result)
-        doc = _write_outputs(result, out, fixed=fixed, command=command_line(args), iteration_log=iteration_log)
+        extras = fit_extras.run_extras(args, result, datasets)
+        doc = fit_extras.write_outputs(result, out, extras, fixed=fixed, command=command_line(args),
+                                       iteration_log=iteration_log, otherwise=_write_outputs)
     except CommandError as error:
         return fail(PROG, error.message, error.code)
     _warn(result, doc)
@@ -367,17 +373,9 @@ def _free_parameters(experiments, free: tuple[str, ...] | None, fixed: dict[str,
 
 
 def _nuisance_options(fit_function, args: argparse.Namespace, offsets: tuple[str, ...]) -> dict:
-    """The keywords of issue 13 for ``fit``: offsets and loss always; ``initial_state`` only
-    when not "rest" (the default), and then only if ``fit`` takes it, else bad input."""
-    import inspect
-
-    options = {"offsets": offsets, "loss": args.loss, "loss_scale": args.loss_scale}
-    if args.initial_state != "rest":
-        if "initial_state" not in inspect.signature(fit_function).parameters:
-            raise CommandError(f"--initial-state {args.initial_state} is not available in this version of the "
-                               "fit; use --initial-state rest (the default)", EXIT_BAD_INPUT)
-        options["initial_state"] = args.initial_state
-    return options
+    """The keywords of issue 13 for ``fit``: offsets, loss, initial state."""
+    return {"offsets": offsets, "loss": args.loss, "loss_scale": args.loss_scale,
+            "initial_state": args.initial_state}
 
 
 def _fit(experiments, args: argparse.Namespace, *, free, fixed, sigma_file, offsets=()):

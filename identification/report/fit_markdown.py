@@ -17,6 +17,7 @@ from ..diagnostics import Diagnostics
 from .common import Plot, fmt, json_number, md_table
 from .diagnostics import diagnostics_markdown
 from .fit_document import CHANNEL_NAMES, best_start_index
+from .profile import markdown_sections as _profile_sections  # issue 14: profiles, comparison, waterfall
 
 METHOD_NAMES = {
     "lm": "Levenberg-Marquardt with the exact Jacobian (forward-mode differentiation through the simulation)",
@@ -432,6 +433,7 @@ def markdown_report(result, doc: dict, plots: Sequence[Plot] = ()) -> str:
         _diagnostics(doc),
         _convergence(result, doc, plots),
         _identifiability(result),
+        _profile_sections(doc, plots),  # issue 14
         _correlation(result),
         _plots_per_file(doc, plots),
         _files(plots),
