@@ -1,0 +1,111 @@
+"""The whole experiment design: references, descent, final prediction, robustness (issue 16).
+
+`run_design` is what ``ieha design`` computes: the reference excitations' sweeps scored
+on the criterion (each family keeps its best setting), the designed signals by gradient
+descent, their predicted standard errors at the fit's step, and the robustness of the
+design and of the best references: the criterion and the largest relative standard
+error re-evaluated at parameter sets drawn from the prior's covariance
+(`identification.sampling`). Returns data; nothing prints.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable
+
+import jax.numpy as jnp
+import numpy as np
+
+from identification.sampling import Covariance, member, sample_params
+
+from .information import DesignProblem, Prediction, make_information_function, predict
+from .optimize import DescentSettings, DesignResult, IterationRecord, design_signals
+from .signals import DesignSignals, Reference, SignalLimits, reference_signals
+
+
+@dataclasses.dataclass(frozen=True)
+class ScoredReference:
+    reference: Reference
+    prediction: Prediction
+    sweep: tuple[tuple[dict, float], ...]
+    """(setting, criterion) of every setting tried."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Robustness:
+    """The criterion and the largest relative stderr at draws from the prior's covariance."""
+
+    n_draws: int
+    criterion: dict[str, list[float]]
+    """{test label: criterion at each draw}."""
+    worst_rel_stderr: dict[str, list[float]]
+
+
+@dataclasses.dataclass(frozen=True)
+class DesignStudy:
+    problem: DesignProblem
+    limits: SignalLimits
+    design: DesignResult
+    prediction: Prediction
+    references: dict[str, ScoredReference]
+    robustness: Robustness | None
+
+
+def score_references(problem: DesignProblem, limits: SignalLimits, info_fn) -> dict[str, ScoredReference]:
+    """Each family's best setting on the criterion, with its prediction."""
+    out = {}
+    for family, refs in reference_signals(limits).items():
+        preds = [predict(problem, r.x, r.fc, info_fn=info_fn) for r in refs]
+        finite = [i for i, p in enumerate(preds) if np.isfinite(p.criterion)]
+        if not finite:
+            continue
+        best = min(finite, key=lambda i: preds[i].criterion)
+        out[family] = ScoredReference(refs[best], preds[best],
+                                      tuple((r.setting, p.criterion) for r, p in zip(refs, preds)))
+    return out
+
+
+def robustness(problem: DesignProblem, tests: dict[str, tuple[np.ndarray, np.ndarray]], cov: Covariance,
+               n_draws: int, info_fn, *, seed: int = 0) -> Robustness:
+    """Criterion and largest relative stderr of each test at ``n_draws`` parameter sets
+    drawn from the prior's covariance (the same draws for every test)."""
+    draws = sample_params(problem.prior, cov, n_draws, seed=seed)
+    crit: dict[str, list[float]] = {k: [] for k in tests}
+    worst: dict[str, list[float]] = {k: [] for k in tests}
+    for i in range(n_draws):
+        p_i = member(draws, i)
+        u_i = np.array([float(problem.transforms[n].to_coord(float(getattr(p_i, n)))) for n in problem.free])
+        local = dataclasses.replace(problem, prior=p_i)
+        for label, (x, fc) in tests.items():
+            pred = predict(local, x, fc, info_fn=info_fn, u=u_i)
+            crit[label].append(pred.criterion)
+            worst[label].append(pred.worst_rel_stderr[1])
+    return Robustness(n_draws, crit, worst)
+
+
+def run_design(problem: DesignProblem, limits: SignalLimits, settings: DescentSettings = DescentSettings(), *,
+               covariance: Covariance | None = None, robustness_draws: int = 0,
+               progress: Callable[[str], None] | None = None,
+               on_iteration: Callable[[IterationRecord], None] | None = None,
+               value_and_grad=None) -> DesignStudy:
+    """References, design, prediction and robustness (module docstring)."""
+    say = progress or (lambda s: None)
+    info_fn = make_information_function(problem)
+    say("scoring the reference excitations (step+sine, chirp, PRBS, multisine sweeps) ...")
+    refs = score_references(problem, limits, info_fn)
+    for fam, r in refs.items():
+        say(f"reference {r.reference.label}: criterion {r.prediction.criterion:.4g}, largest rel. stderr "
+            f"{100 * r.prediction.worst_rel_stderr[1]:.3g} % ({r.prediction.worst_rel_stderr[0]})")
+    signals = DesignSignals.build(limits)
+    design = design_signals(problem, signals, settings, on_iteration=on_iteration, progress=say,
+                            value_and_grad=value_and_grad)
+    pred = predict(problem, design.x, design.fc, info_fn=info_fn)
+    rob = None
+    if covariance is not None and robustness_draws > 0:
+        say(f"robustness: the criterion at {robustness_draws} parameter sets drawn from the prior's covariance ...")
+        tests = {"design": (design.x, design.fc)}
+        tests.update({r.reference.label: (r.reference.x, r.reference.fc) for r in refs.values()})
+        rob = robustness(problem, tests, covariance, robustness_draws, info_fn, seed=settings.seed)
+    return DesignStudy(problem, limits, design, pred, refs, rob)
+
+
