@@ -11,7 +11,7 @@
 Numerics only: nothing here prints; progress goes through callbacks.
 """
 
-from .information import (CRITERIA, INNER_DT, TRACE_CHANNELS, DesignProblem, Prediction, design_criterion,
+from .information import (CRITERIA, INNER_DT, TRACE_CHANNELS, DesignProblem, Prediction, default_free, design_criterion,
                           make_information_function, predict, prediction_of, trace_information,
                           with_information)
 from .optimize import DescentSettings, DesignResult, IterationRecord, design_signals, make_criterion_gradient
@@ -22,7 +22,7 @@ from .signals import (REFERENCE_FAMILIES, SAMPLE_RATE, DesignSignals, Reference,
 __all__ = [
     "CRITERIA", "INNER_DT", "REFERENCE_FAMILIES", "SAMPLE_RATE", "TRACE_CHANNELS", "DescentSettings",
     "DesignProblem", "DesignResult", "DesignSignals", "IterationRecord", "Prediction", "Reference",
-    "DesignStudy", "Robustness", "ScoredReference", "SignalLimits", "design_criterion", "design_signals", "make_criterion_gradient",
+    "DesignStudy", "Robustness", "ScoredReference", "SignalLimits", "default_free", "design_criterion", "design_signals", "make_criterion_gradient",
     "make_information_function", "predict", "prediction_of", "reference_signals", "run_design", "score_references", "smoothing_kernel",
     "trace_information", "with_information",
 ]

@@ -13,7 +13,6 @@ from __future__ import annotations
 import dataclasses
 from typing import Callable
 
-import jax.numpy as jnp
 import numpy as np
 
 from identification.sampling import Covariance, member, sample_params

@@ -1,0 +1,227 @@
+"""``ieha design --out DIR``: the bench test that pins the parameters down (issue 16).
+
+Designs X(t) and F_c(t) within the bench's limits by gradient descent on a criterion of
+the Fisher information (`identification.design`), scores the reference excitations
+against it, and writes DIR/design.csv (the inputs, ready for the bench), DIR/design.json
+(predicted standard errors of the design and the references, criterion history,
+limits, robustness), DIR/report.md and plots (`identification.report.design`).
+
+Progress goes to stderr, the table of predicted relative standard errors to stdout.
+Exit codes (``identification.cli.common``): 0 success, 1 the computation failed
+(NaN/inf), 2 bad input (an option value, a file, an existing --out).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+from .common import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, fail, positive_int, status, whole_number
+
+PROG = "ieha design"
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return value
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    """Register ``ieha design`` on the sub-command parsers of ``identification.cli``."""
+    p = subparsers.add_parser(
+        "design", help="design the bench test that determines the parameters best (design.csv, report)",
+        description=(
+            "Optimise the spool command X(t) and the load force F_c(t) of a transient bench test, within the "
+            "limits and the valve drive's bandwidth, on a criterion of the Fisher information (the exact "
+            "Jacobian of the simulated channels at the prior parameters, plus the --with files' information); "
+            "compare with reference excitations (step + sine, chirp, PRBS, multisine) of the same duration."),
+        epilog="Exit codes: 0 success; 1 the computation failed (NaN/inf); 2 bad input.")
+    p.add_argument("--out", metavar="DIR", required=True, help="output directory; new or empty unless --overwrite")
+    p.add_argument("--params", metavar="P.json", help="the prior: a fit's params.json (default: MODEL.md defaults)")
+    p.add_argument("--duration-s", metavar="T", type=_positive_float, default=0.26, help="test duration (default 0.26)")
+    p.add_argument("--speed-rpm", metavar="N", type=_positive_float, default=3000.0, help="shaft speed (default 3000)")
+    p.add_argument("--x-max-mm", metavar="A", type=_positive_float, default=0.45,
+                   help="limit on the spool command |X| (default 0.45)")
+    p.add_argument("--fc-max-N", metavar="F", dest="fc_max_N", type=_positive_float, default=150.0,
+                   help="limit on the load force |F_c| the bench can apply (default 150)")
+    p.add_argument("--bandwidth-hz", metavar="B", type=_positive_float, default=300.0,
+                   help="the valve drive's bandwidth: the signals carry no content much above it (default 300)")
+    p.add_argument("--channels", metavar="y_mm,p_bar,e_mm", default="y_mm,p_bar,e_mm", help="the sensors available")
+    p.add_argument("--sigma", metavar="ch=v", nargs="+", action="extend", default=[],
+                   help="noise level of a channel in its file unit (default: the prior's estimates, else those of "
+                        "data/'s synthetic bench)")
+    p.add_argument("--with", metavar="FILE", dest="with_files", nargs="+", action="extend", default=[],
+                   help="experiments already measured whose information the design adds to (e.g. the steady "
+                        "flow curves)")
+    p.add_argument("--target", metavar="all|NAME,...", default="all", help="which parameters to pin down")
+    p.add_argument("--criterion", choices=("D", "A", "E"), default="D",
+                   help="D: log det of the targeted relative covariance; A: its trace; E: its largest eigenvalue")
+    p.add_argument("--starts", metavar="N", type=positive_int, default=1, help="multi-start (default 1)")
+    p.add_argument("--iterations", metavar="N", type=positive_int, default=100,
+                   help="gradient steps per start (default 100)")
+    p.add_argument("--robust", metavar="N", type=whole_number, default=8,
+                   help="parameter sets drawn from the prior's covariance for the robustness check (default 8; "
+                        "0: none; needs a params.json with a covariance)")
+    p.add_argument("--seed", metavar="N", type=whole_number, default=0, help="random seed (default 0)")
+    p.add_argument("--overwrite", action="store_true", help="write into an existing non-empty --out")
+    return p
+
+
+class _InputError(ValueError):
+    pass
+
+
+def _parse_channels(text: str) -> tuple[str, ...]:
+    from ..design import TRACE_CHANNELS
+
+    chans = tuple(c.strip() for c in text.split(",") if c.strip())
+    bad = [c for c in chans if c not in TRACE_CHANNELS]
+    if bad or not chans or len(set(chans)) != len(chans):
+        raise _InputError(f"--channels: expected distinct names among {', '.join(TRACE_CHANNELS)}, got {text!r}")
+    return tuple(c for c in TRACE_CHANNELS if c in chans)
+
+
+def _parse_sigma(items) -> dict[str, float]:
+    from ..experiments import CHANNEL_SI
+
+    out = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep or name not in CHANNEL_SI:
+            raise _InputError(f"--sigma: expected channel=value with a channel among {', '.join(CHANNEL_SI)}, "
+                              f"got {item!r}")
+        try:
+            v = float(value)
+        except ValueError:
+            raise _InputError(f"--sigma {name}: expected a number, got {value!r}") from None
+        if not math.isfinite(v) or v <= 0:
+            raise _InputError(f"--sigma {name}: the noise level must be positive, got {value!r}")
+        out[name] = v * CHANNEL_SI[name]
+    return out
+
+
+def _parse_target(text: str, free) -> tuple[str, ...]:
+    if text.strip() == "all":
+        return tuple(free)
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    bad = [n for n in names if n not in free]
+    if bad or not names or len(set(names)) != len(names):
+        raise _InputError(f"--target: expected 'all' or distinct names among {', '.join(free)}, got {text!r}")
+    return names
+
+
+def _check_out(out: Path, overwrite: bool) -> str | None:
+    if out.exists() and not out.is_dir():
+        return f"--out {out} exists and is not a directory"
+    if out.is_dir() and any(out.iterdir()) and not overwrite:
+        return f"--out {out} exists and is not empty; pass --overwrite to write into it, or choose another directory"
+    return None
+
+
+def _prior(args):
+    """(prior Params, its document or None, its noise levels in SI)."""
+    from ..experiments import CHANNEL_SI
+    from ..params_io import read_fit_document, read_params
+    from ..synthetic import NOISE
+
+    if args.params is None:
+        return read_params(None), None, {c: v * CHANNEL_SI[c] for c, v in NOISE.items()}, "synthetic bench (NOISE)"
+    doc = read_fit_document(args.params)
+    block = doc.get("sigma") or doc.get("noise") or {}
+    sigma = {c: float(v) * CHANNEL_SI[c] for c, v in block.items() if c in CHANNEL_SI}
+    sigma = {**{c: v * CHANNEL_SI[c] for c, v in NOISE.items() if c not in sigma}, **sigma}
+    return read_params(args.params), doc, sigma, "the prior's estimates"
+
+
+def build_problem(args):
+    """The validated inputs of the design: (problem, limits, covariance or None, sigma sources)."""
+    from ..data import DataError, load_datasets
+    from ..design import DesignProblem, SignalLimits, default_free, with_information
+    from ..params_io import ParamsFileError
+    from ..sampling import read_covariance
+
+    limits = SignalLimits(duration=args.duration_s, omega=args.speed_rpm * 2 * math.pi / 60,
+                          x_max=args.x_max_mm * 1e-3, fc_max=args.fc_max_N, bandwidth=args.bandwidth_hz)
+    if args.duration_s < 0.01:
+        raise _InputError(f"--duration-s: a test of at least 0.01 s is needed, got {args.duration_s:g}")
+    if args.bandwidth_hz * args.duration_s < 1.0 or args.bandwidth_hz > 1000.0:
+        raise _InputError(f"--bandwidth-hz: expected 1/duration .. 1000 Hz (the 10 kHz grid), got {args.bandwidth_hz:g}")
+    channels = _parse_channels(args.channels)
+    given = _parse_sigma(args.sigma)
+    try:
+        prior, doc, sigma, source = _prior(args)
+    except (ParamsFileError, OSError, ValueError) as exc:
+        raise _InputError(f"--params: {exc}") from None
+    sigma = {**sigma, **given}
+    sources = {c: ("given (--sigma)" if c in given else source) for c in sigma}
+    free = default_free()
+    target = _parse_target(args.target, free)
+    try:
+        datasets = load_datasets(args.with_files) if args.with_files else []
+    except DataError as exc:
+        raise _InputError(f"--with: {exc}") from None
+    info, _ = with_information(datasets, prior, free, sigma)
+    problem = DesignProblem(prior, free, target, channels, {c: sigma[c] for c in channels}, limits.times(),
+                            limits.omega, info, args.criterion)
+    cov = None
+    if doc is not None and args.robust > 0 and isinstance(doc.get("covariance"), dict):
+        try:
+            cov = read_covariance(doc, prior)
+        except ValueError:
+            cov = None
+    return problem, limits, cov, sources
+
+
+def command_line(args) -> list[str]:
+    return ["ieha", "design"] + sys.argv[2:] if sys.argv[1:2] == ["design"] else ["ieha", "design", "--out", args.out]
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..design import DescentSettings, run_design
+    from ..report.design import write_design
+
+    out = Path(args.out)
+    problem_msg = _check_out(out, args.overwrite)
+    if problem_msg:
+        return fail(PROG, problem_msg, EXIT_BAD_INPUT)
+    if args.robust < 0:
+        return fail(PROG, f"--robust: expected 0 or more parameter sets, got {args.robust}", EXIT_BAD_INPUT)
+    try:
+        problem, limits, cov, sources = build_problem(args)
+    except _InputError as exc:
+        return fail(PROG, str(exc), EXIT_BAD_INPUT)
+    status(PROG, f"{limits.duration:g} s test, criterion {problem.criterion}, targets {', '.join(problem.target)}, "
+                 f"channels {', '.join(problem.channels)}, with {len(args.with_files)} file(s)")
+
+    def on_iteration(rec):
+        if rec.iteration % 10 == 0:
+            status(PROG, f"start {rec.start + 1} iter {rec.iteration:4d}: criterion {rec.criterion:.5g}  "
+                         f"|grad| {rec.grad_norm:.3g}  ({rec.elapsed_s:.0f} s)")
+
+    settings = DescentSettings(iterations=args.iterations, starts=args.starts, seed=args.seed)
+    try:
+        study = run_design(problem, limits, settings, covariance=cov, robustness_draws=args.robust if cov else 0,
+                           progress=lambda s: status(PROG, s), on_iteration=on_iteration)
+    except FloatingPointError as exc:
+        return fail(PROG, f"the design failed: {exc}", EXIT_FAILED)
+    files = write_design(out, study, command=command_line(args), with_files=args.with_files, sigma_source=sources)
+    status(PROG, f"wrote {', '.join(files)} in {out}")
+    _print_table(study)
+    return EXIT_OK
+
+
+def _print_table(study) -> None:
+    names = study.problem.free
+    tests = {"design": study.prediction}
+    tests.update({fam: r.prediction for fam, r in study.references.items()})
+    print(f"{'predicted rel. stderr [%]':<26}" + "".join(f"{k:>12}" for k in tests))
+    for n in names:
+        print(f"{n:<26}" + "".join(f"{100 * p.rel_stderr[n]:>12.3g}" for p in tests.values()))
+    print(f"{'criterion ' + study.problem.criterion:<26}" + "".join(f"{p.criterion:>12.4g}" for p in tests.values()))

@@ -1,0 +1,182 @@
+"""What ``ieha design`` writes: design.csv, design.json, report.md and plots (issue 16).
+
+* ``design.csv``: the input columns of a transient trace (MODEL.md section 5:
+  ``time_s,x_mm,fc_N,speed_rpm``) at 10 kHz, run from rest;
+* ``design.json``: predicted standard errors (SI and relative) of the design and of each
+  reference excitation at its best setting, the criterion's history, the limits, the
+  noise levels, the robustness over draws from the prior's covariance;
+* ``report.md`` with the plots: the designed signals and their spectra, the predicted
+  error bars against the references, the criterion's history.
+"""
+
+from __future__ import annotations
+
+import datetime
+from pathlib import Path
+
+import numpy as np
+
+from ..objective import sigma_to_file_units
+from ..params_io import write_bytes_atomic, write_json_atomic, write_text_atomic
+from ..synthetic import write_csv
+from .common import Plot, fmt, json_safe, md_table, new_figure, png_bytes, style_axes
+
+FORMAT = "ieha-design/1"
+
+
+def design_columns(study) -> dict[str, np.ndarray]:
+    """The bench's input columns of the designed test (file units)."""
+    t = study.limits.times()
+    rpm = study.limits.omega * 60.0 / (2.0 * np.pi)
+    return {"time_s": t, "x_mm": np.asarray(study.design.x) * 1e3, "fc_N": np.asarray(study.design.fc),
+            "speed_rpm": np.full_like(t, rpm)}
+
+
+def design_document(study, *, command=None, with_files=(), sigma_source=None) -> dict:
+    """The design.json document."""
+    p, d = study.problem, study.design
+    refs = {fam: {"setting": r.reference.setting, "label": r.reference.label,
+                  "criterion": r.prediction.criterion, "predicted_stderr": r.prediction.stderr,
+                  "predicted_rel_stderr": r.prediction.rel_stderr,
+                  "sweep": [{"setting": s, "criterion": c} for s, c in r.sweep]}
+            for fam, r in study.references.items()}
+    doc = {
+        "format": FORMAT,
+        "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "command": list(command) if command is not None else None,
+        "criterion": p.criterion,
+        "criterion_definition": {"D": "log det C / n_targets", "A": "log trace C",
+                                 "E": "log lambda_max(C)"}[p.criterion]
+        + ", C the relative covariance of the targeted parameters (to be minimised)",
+        "free": list(p.free),
+        "target": list(p.target),
+        "channels": list(p.channels),
+        "sigma": sigma_to_file_units(p.sigma),
+        "sigma_source": sigma_source or {},
+        "with": [str(f) for f in with_files],
+        "limits": study.limits.as_dict(),
+        "prior": {n: float(getattr(p.prior, n)) for n in p.free},
+        "predicted_criterion": study.prediction.criterion,
+        "predicted_stderr": study.prediction.stderr,
+        "predicted_rel_stderr": study.prediction.rel_stderr,
+        "references": refs,
+        "criterion_history": {"best_start": d.best_start,
+                              "starts": [list(s.history) for s in d.starts]},
+        "timings": {"compile_s": d.compile_s, "optimise_s": d.optimise_s},
+    }
+    if study.robustness is not None:
+        rob = study.robustness
+        doc["robustness"] = {
+            "n_draws": rob.n_draws,
+            "description": "criterion and largest relative stderr at parameter sets drawn from the prior's "
+                           "covariance (the same draws for every test)",
+            "tests": {k: {"criterion": v, "worst_rel_stderr": rob.worst_rel_stderr[k],
+                          "criterion_mean": float(np.mean(v)), "criterion_max": float(np.max(v))}
+                      for k, v in rob.criterion.items()}}
+    return json_safe(doc)
+
+
+def _signals_plot(study) -> Plot:
+    t = study.limits.times()
+    fig = new_figure(9, 6)
+    axes = fig.subplots(2, 2)
+    rate = 1.0 / (t[1] - t[0])
+    for row, (name, v, lim, unit) in enumerate((
+            ("X", np.asarray(study.design.x) * 1e3, study.limits.x_max * 1e3, "mm"),
+            ("F_c", np.asarray(study.design.fc), study.limits.fc_max, "N"))):
+        ax = axes[row, 0]
+        ax.plot(t * 1e3, v, lw=0.8)
+        for s in (-1, 1):
+            ax.axhline(s * lim, color="k", ls=":", lw=0.8)
+        ax.set_xlabel("time [ms]")
+        ax.set_ylabel(f"{name} [{unit}]")
+        style_axes(ax)
+        ax = axes[row, 1]
+        f = np.fft.rfftfreq(len(v), 1.0 / rate)
+        a = np.abs(np.fft.rfft(v - np.mean(v))) / len(v)
+        ax.semilogy(f, np.maximum(a, 1e-12 * max(a.max(), 1e-30)), lw=0.8)
+        ax.axvline(study.limits.bandwidth, color="r", ls="--", lw=0.8)
+        ax.set_xlim(0, min(rate / 2, 4 * study.limits.bandwidth))
+        ax.set_xlabel("frequency [Hz]")
+        ax.set_ylabel(f"|{name}| spectrum [{unit}]")
+        style_axes(ax)
+    cap = ("The designed X(t) and F_c(t) with their limits (dotted), and their amplitude spectra with the "
+           "valve drive's bandwidth (dashed).")
+    return Plot("design_signals.png", "Designed signals and their spectra", cap, None, png_bytes(fig))
+
+
+def _error_bar_plot(study) -> Plot:
+    names = list(study.problem.free)
+    tests = {"design": study.prediction.rel_stderr}
+    tests.update({r.reference.label: r.prediction.rel_stderr for r in study.references.values()})
+    fig = new_figure(9, 4)
+    ax = fig.subplots()
+    width = 0.8 / len(tests)
+    for k, (label, rel) in enumerate(tests.items()):
+        ax.bar(np.arange(len(names)) + (k - (len(tests) - 1) / 2) * width, [100 * rel[n] for n in names],
+               width, label=label)
+    ax.set_yscale("log")
+    ax.set_xticks(np.arange(len(names)), names)
+    ax.set_ylabel("predicted rel. standard error [%]")
+    ax.legend(fontsize=7)
+    style_axes(ax)
+    cap = "Predicted relative standard errors (with the --with files) of the design and of each reference."
+    return Plot("design_error_bars.png", "Predicted error bars against the references", cap, None, png_bytes(fig))
+
+
+def _history_plot(study) -> Plot:
+    fig = new_figure(7, 3.5)
+    ax = fig.subplots()
+    for s in study.design.starts:
+        ax.plot(s.history, lw=1.2 if s.index == study.design.best_start else 0.7, label=f"start {s.index + 1}")
+    for r in study.references.values():
+        ax.axhline(r.prediction.criterion, ls=":", lw=0.8, color="gray")
+    ax.set_xlabel("iteration")
+    ax.set_ylabel(f"criterion {study.problem.criterion}")
+    ax.legend(fontsize=7)
+    style_axes(ax)
+    cap = ("The criterion during the descent (inner-loop step), each start; dotted: the references' best "
+           "settings.")
+    return Plot("design_history.png", "Criterion history", cap, None, png_bytes(fig))
+
+
+def report_markdown(doc: dict, plots) -> str:
+    names = doc["free"]
+    refs = doc["references"]
+    lines = ["# Experiment design (`ieha design`)", ""]
+    lim = doc["limits"]
+    lines.append(f"Test of {lim['duration_s']:g} s at {lim['speed_rpm']:g} rpm, |X| <= {lim['x_max_mm']:g} mm, "
+                 f"|F_c| <= {lim['fc_max_N']:g} N, bandwidth {lim['bandwidth_hz']:g} Hz; channels "
+                 f"{', '.join(doc['channels'])}; criterion {doc['criterion']} ({doc['criterion_definition']}); "
+                 f"targets {', '.join(doc['target'])}; with {', '.join(doc['with']) or 'no other files'}.")
+    lines += ["", "## Predicted relative standard errors [%]", ""]
+    header = ["parameter", "design"] + [refs[r]["label"] for r in refs]
+    rows = [[n, fmt(100 * doc["predicted_rel_stderr"][n], 3)]
+            + [fmt(100 * refs[r]["predicted_rel_stderr"][n], 3) for r in refs] for n in names]
+    rows.append(["criterion", fmt(doc["predicted_criterion"], 4)] + [fmt(refs[r]["criterion"], 4) for r in refs])
+    lines += [md_table(header, rows), ""]
+    if "robustness" in doc:
+        rob = doc["robustness"]
+        lines += [f"## Robustness ({rob['n_draws']} draws from the prior's covariance)", ""]
+        lines.append(md_table(["test", "criterion mean", "criterion max", "largest rel. stderr max [%]"], [
+            [k, fmt(v["criterion_mean"]), fmt(v["criterion_max"]), fmt(100 * max(v["worst_rel_stderr"]), 3)]
+            for k, v in rob["tests"].items()]))
+        lines.append("")
+    for p in plots:
+        lines += [f"## {p.title}", "", f"![{p.title}]({p.filename})", "", p.caption, ""]
+    return "\n".join(lines)
+
+
+def write_design(out: Path, study, *, command=None, with_files=(), sigma_source=None) -> list[str]:
+    """Write design.csv, design.json, report.md and the plots into ``out``; returns the file names."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_csv(out / "design.csv", design_columns(study), overwrite=True,
+              comment=f"designed by ieha design (criterion {study.problem.criterion}); run from rest")
+    doc = design_document(study, command=command, with_files=with_files, sigma_source=sigma_source)
+    write_json_atomic(out / "design.json", doc)
+    plots = [_signals_plot(study), _error_bar_plot(study), _history_plot(study)]
+    for p in plots:
+        write_bytes_atomic(out / p.filename, p.png)
+    write_text_atomic(out / "report.md", report_markdown(doc, plots))
+    return ["design.csv", "design.json", "report.md"] + [p.filename for p in plots]
