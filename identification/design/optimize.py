@@ -38,10 +38,11 @@ COMPILER_OPTIONS = {"xla_backend_optimization_level": 0}
 
 @dataclasses.dataclass(frozen=True)
 class DescentSettings:
-    """Adam's step size (in coefficient units; s(t) has unit scale), the iterations per
+    """Adam's step size (in coefficient units; s(t) has unit scale: the criterion curves
+    sharply on the scale of 1e-2 in them, and 0.1 made the descent oscillate), the iterations per
     start, the number of starts and their seed, and the scale of the random starts."""
 
-    learning_rate: float = 0.1
+    learning_rate: float = 0.03
     iterations: int = 100
     starts: int = 1
     seed: int = 0

@@ -1,0 +1,114 @@
+"""The design criterion, its gradient, the descent and the end-to-end check (issue 16, item 3).
+
+One short test (40 ms, 400 samples) and one prior (the synthetic truth of data/, with
+data/'s noise levels and the two steady curves as --with files) serve every test here,
+so the criterion's gradient is compiled once for the file (and cached across runs).
+"""
+
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ieha_jax import Params
+from identification import fit, load_datasets
+from identification.design import (DescentSettings, DesignProblem, DesignSignals, SignalLimits, default_free,
+                                   make_criterion_gradient, make_information_function, predict, run_design,
+                                   with_information)
+from identification.design.information import channel_sigma_si
+from identification.synthetic import NOISE, TRUE_VALUES, add_noise, trace_columns, write_csv
+
+ROOT = Path(__file__).resolve().parents[2]
+STEADY = [ROOT / "data" / "flow_vs_speed.csv", ROOT / "data" / "flow_vs_pressure.csv"]
+LIMITS = SignalLimits(duration=0.04)
+SETTINGS = DescentSettings(iterations=80, learning_rate=0.05)
+
+
+@pytest.fixture(scope="module")
+def problem():
+    prior = Params().replace(**TRUE_VALUES)
+    sigma = channel_sigma_si(NOISE)
+    free = default_free()
+    info, _ = with_information(load_datasets([str(p) for p in STEADY]), prior, free, sigma)
+    return DesignProblem(prior, free, free, ("y_mm", "p_bar", "e_mm"), {c: sigma[c] for c in ("y_mm", "p_bar", "e_mm")},
+                         LIMITS.times(), LIMITS.omega, info, "E")
+
+
+@pytest.fixture(scope="module")
+def compiled(problem):
+    signals = DesignSignals.build(LIMITS)
+    return signals, make_criterion_gradient(problem, signals, SETTINGS)
+
+
+@pytest.fixture(scope="module")
+def study(problem, compiled):
+    return run_design(problem, LIMITS, SETTINGS, value_and_grad=compiled[1])
+
+
+def test_criterion_gradient_matches_central_differences(problem, compiled):
+    signals, vg = compiled
+    args = (jnp.asarray(problem.prior_coords()), jnp.asarray(problem.sigma_vector()),
+            jnp.asarray(problem.prior_information))
+    rng = np.random.default_rng(4)
+    c = jnp.asarray(signals.random_coefficients(rng, 1.5))
+    _, g = vg(c, *args)
+    for _ in range(3):
+        d = rng.standard_normal(c.shape)
+        d /= np.linalg.norm(d)
+        # h = 1e-5: the criterion curves sharply in the coefficients (measured on a 20 ms test:
+        # central differences give -1.16, -4.05, -8.08, -8.149 at h = 1e-2 .. 1e-5 against the
+        # exact -8.1494), and its Newton-tolerance noise (~1e-10) over h stays near 1e-5.
+        h = 1e-5
+        fd = (float(vg(c + h * d, *args)[0]) - float(vg(c - h * d, *args)[0])) / (2 * h)
+        exact = float(jnp.dot(g, d))
+        assert abs(fd - exact) <= 2e-3 * max(abs(exact), 1e-3 * float(jnp.linalg.norm(g))), (fd, exact)
+
+
+def test_design_respects_limits(study):
+    assert np.max(np.abs(study.design.x)) <= LIMITS.x_max * (1 + 1e-12)
+    assert np.max(np.abs(study.design.fc)) <= LIMITS.fc_max * (1 + 1e-12)
+
+
+def test_design_beats_every_reference(study):
+    assert study.references, "no reference was scored"
+    for fam, r in study.references.items():
+        assert study.prediction.criterion < r.prediction.criterion, (fam, r.reference.label)
+    # and the descent improved on its start
+    hist = study.design.starts[0].history
+    assert min(hist) < hist[0] - 0.5
+
+
+def test_robustness_draws(problem):
+    """The robustness check evaluates the criterion at parameter sets around the prior."""
+    from identification.design.study import robustness
+    from identification.sampling import Covariance
+    from identification.design.signals import chirp
+
+    names = problem.free
+    cov = Covariance(names, tuple(problem.transforms[n] for n in names), problem.prior_coords(),
+                     np.diag(np.full(len(names), 0.05 ** 2)))
+    ref = chirp(LIMITS, 300.0, 25.0)
+    rob = robustness(problem, {"chirp": (ref.x, ref.fc)}, cov, 2, make_information_function(problem))
+    assert rob.n_draws == 2 and len(rob.criterion["chirp"]) == 2
+    assert np.all(np.isfinite(rob.criterion["chirp"]))
+
+
+@pytest.mark.slow
+def test_fit_of_synthetic_design_data_meets_predicted_stderr(study, problem, tmp_path):
+    """Synthetic data from the designed inputs (truth + data/'s noise, made at a finer step),
+    fitted with the two steady curves: standard errors within 10 % of the prediction, and
+    every estimate within 3 of its standard errors of the truth."""
+    truth = Params().replace(**TRUE_VALUES)
+    t = LIMITS.times()
+    cols = trace_columns(t, study.design.x * 1e3, study.design.fc, 3000.0, truth)
+    cols = add_noise(cols, {c: NOISE[c] for c in ("y_mm", "p_bar", "e_mm")}, np.random.default_rng(11))
+    path = write_csv(tmp_path / "designed.csv", cols)
+    result = fit(load_datasets([str(path)] + [str(p) for p in STEADY]))
+    unc = result.uncertainty
+    for i, n in enumerate(unc.names):
+        pred = study.prediction.stderr[n]
+        # 10 %: the issue's tolerance; the fit's own noise estimates (a few % from 1200
+        # samples a channel) and the estimate's distance from the prior shift it by less.
+        assert abs(unc.stderr[i] / pred - 1.0) < 0.10, (n, unc.stderr[i], pred)
+        assert abs(unc.values[i] - TRUE_VALUES[n]) < 3.0 * unc.stderr[i], (n, unc.values[i], unc.stderr[i])
