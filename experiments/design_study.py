@@ -54,8 +54,12 @@ def make_prior(out: Path) -> Path:
     return target / "params.json"
 
 
-def fit_synthetic(x, fc, limits, seed: int = 7):
-    """The designed test simulated on the truth plus noise, fitted with the steady curves."""
+def fit_synthetic(x, fc, limits, prior_path: Path, seed: int = 7):
+    """The designed test simulated on the truth plus noise, fitted with the steady curves,
+    from the prior (the design's linearisation point; from the defaults the fit of the
+    260 ms design went to another optimum)."""
+    from identification.params_io import read_params
+
     from identification import fit, load_datasets
     from identification.synthetic import NOISE, TRUE_VALUES, add_noise, trace_columns, write_csv
     from ieha_jax import Params
@@ -67,7 +71,7 @@ def fit_synthetic(x, fc, limits, seed: int = 7):
     with tempfile.TemporaryDirectory() as tmp:
         path = write_csv(Path(tmp) / "design_synthetic.csv", cols)
         datasets = load_datasets([str(path)] + [str(p) for p in STEADY])
-        return fit(datasets), TRUE_VALUES
+        return fit(datasets, base=read_params(str(prior_path))), TRUE_VALUES
 
 
 def main(argv=None) -> int:
@@ -91,7 +95,7 @@ def main(argv=None) -> int:
     if code != 0:
         return code
     print(f"design computed in {time.perf_counter() - t0:.0f} s")
-    return report(args.out / "design")
+    return report(args.out / "design", prior)
 
 
 def _registered() -> bool:
@@ -118,7 +122,7 @@ def _run_direct(args, prior) -> int:
     return design.run(ns)
 
 
-def report(design_dir: Path) -> int:
+def report(design_dir: Path, prior_path: Path) -> int:
     import json
 
     from identification.design import SignalLimits
@@ -145,7 +149,7 @@ def report(design_dir: Path) -> int:
                           x_max=lim["x_max_mm"] * 1e-3, fc_max=lim["fc_max_N"], bandwidth=lim["bandwidth_hz"])
     print("\nfit of synthetic data from the designed test (truth of data/, noise of data/) with the steady curves")
     t0 = time.perf_counter()
-    result, truth = fit_synthetic(x, fc, limits)
+    result, truth = fit_synthetic(x, fc, limits, prior_path)
     unc = result.uncertainty
     print(f"{'parameter':>10} {'truth':>12} {'estimate':>12} {'stderr':>10} {'predicted':>10} "
           f"{'se/pred':>8} {'error/se':>9}")

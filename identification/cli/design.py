@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 from pathlib import Path
 
@@ -63,7 +64,12 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--target", metavar="all|NAME,...", default="all", help="which parameters to pin down")
     p.add_argument("--criterion", choices=("D", "A", "E"), default="D",
                    help="D: log det of the targeted relative covariance; A: its trace; E: its largest eigenvalue")
-    p.add_argument("--starts", metavar="N", type=positive_int, default=1, help="multi-start (default 1)")
+    p.add_argument("--starts", metavar="N", type=positive_int, default=1,
+                   help="multi-start: from the N best references (then random starts); default 1")
+    p.add_argument("--workers", metavar="N", type=positive_int, default=1,
+                   help="local processes for the starts (default 1: in this process)")
+    p.add_argument("--scheduler", metavar="ADDR", default=None,
+                   help="run the starts on a Dask cluster at this scheduler address (or $IEHA_SCHEDULER)")
     p.add_argument("--iterations", metavar="N", type=positive_int, default=100,
                    help="gradient steps per start (default 100)")
     p.add_argument("--robust", metavar="N", type=whole_number, default=8,
@@ -179,6 +185,25 @@ def build_problem(args):
     return problem, limits, cov, sources
 
 
+def _executor(args):
+    """The executor of the starts (`identification.engine`, issue 14) when there are several:
+    serial here unless --workers or a scheduler asks for more; None for one start (the
+    descent then reports every iteration)."""
+    if args.starts <= 1:
+        return None
+    try:
+        from ..engine import SCHEDULER_ENV, SerialExecutor, make_executor
+    except ImportError:  # the engine of issue 14 is not in this tree: the starts run here
+        return None
+    if args.workers <= 1 and not (args.scheduler or os.environ.get(SCHEDULER_ENV)):
+        return SerialExecutor()
+    try:
+        from .worker import init_worker
+    except ImportError:
+        init_worker = None
+    return make_executor(args.scheduler, workers=min(args.workers, args.starts), initializer=init_worker)
+
+
 def command_line(args) -> list[str]:
     return ["ieha", "design"] + sys.argv[2:] if sys.argv[1:2] == ["design"] else ["ieha", "design", "--out", args.out]
 
@@ -206,11 +231,15 @@ def run(args: argparse.Namespace) -> int:
                          f"|grad| {rec.grad_norm:.3g}  ({rec.elapsed_s:.0f} s)")
 
     settings = DescentSettings(iterations=args.iterations, starts=args.starts, seed=args.seed)
+    executor = _executor(args)
     try:
         study = run_design(problem, limits, settings, covariance=cov, robustness_draws=args.robust if cov else 0,
-                           progress=lambda s: status(PROG, s), on_iteration=on_iteration)
+                           progress=lambda s: status(PROG, s), on_iteration=on_iteration, executor=executor)
     except FloatingPointError as exc:
         return fail(PROG, f"the design failed: {exc}", EXIT_FAILED)
+    finally:
+        if executor is not None:
+            executor.close()
     files = write_design(out, study, command=command_line(args), with_files=args.with_files, sigma_source=sources)
     status(PROG, f"wrote {', '.join(files)} in {out}")
     _print_table(study)

@@ -14,15 +14,30 @@ Everything that varies between calls (coefficients, prior coordinates, noise lev
 --with information) is an argument, so one compiled program serves every start, every
 iteration and, through JAX's persistent cache, every later run of the same shape.
 
-Descent: optax's Adam on the coefficients, from ``starts`` random band-limited starts;
-the best final criterion wins. Progress goes through a callback, never to the screen.
+Descent (`design_signals`): optax's Adam moments (``scale_by_adam``) with a step that is
+halved, and the point and moments reset to the best one seen, whenever the criterion rises
+above the best by more than ``backtrack`` (the criteria are not smooth where eigenvalues
+cross, and a constant step oscillated there: 260 ms, step 0.1, -11.2 then -8.6). The
+best point seen is kept, so a start never ends worse than it began. The starts are warm
+(zero coefficients on a reference's squashed-domain offset, `signals.DesignSignals.offset_of`:
+0.99 times the reference, perturbed by the band-limited series inside tanh; the best
+reference first), then random; with the best reference as a start, the design is as good
+as every reference by construction, up to that 1 % of amplitude.
+
+Multi-start runs through an executor (``map(fn, tasks)``: `identification.engine`'s
+`SerialExecutor`, `ProcessExecutor` or `DaskExecutor`): each task is one start, and each
+process compiles the gradient once (`_compiled_gradient`'s cache, keyed by the problem's
+fingerprint). Without an executor the starts run here, reporting every iteration.
+Progress goes through callbacks, never to the screen.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import pickle
 import time
-from typing import Callable
+from typing import Callable, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -38,15 +53,22 @@ COMPILER_OPTIONS = {"xla_backend_optimization_level": 0}
 
 @dataclasses.dataclass(frozen=True)
 class DescentSettings:
-    """Adam's step size (in coefficient units; s(t) has unit scale: the criterion curves
-    sharply on the scale of 1e-2 in them, and 0.1 made the descent oscillate), the iterations per
-    start, the number of starts and their seed, and the scale of the random starts."""
+    """The descent: Adam's initial step (coefficient units; s(t) has unit scale and the
+    criterion curves sharply on the scale of 1e-2 in them), the gradient evaluations per
+    start, the number of starts (warm ones first) and the seed of the random ones, their
+    scale; ``backtrack``: the rise of the criterion above the best that halves the step
+    (module docstring; the criterion is rough on the scale of one step, measured on 40 ms
+    tests: rises of 0.05-0.1 come and go, and a threshold of 0.05 halved the step down to
+    nothing within 20 steps); the descent stops when the step falls below ``min_step_ratio``
+    of the initial one."""
 
-    learning_rate: float = 0.03
+    learning_rate: float = 0.05
     iterations: int = 100
     starts: int = 1
     seed: int = 0
     start_scale: float = 1.5
+    backtrack: float = 0.5
+    min_step_ratio: float = 1e-3
     checkpoint: bool = False
     dt: float = INNER_DT
 
@@ -66,7 +88,11 @@ class StartResult:
     coefficients: np.ndarray
     criterion: float
     history: tuple[float, ...]
-    """The criterion at every iteration (before the step), then at the end."""
+    """The criterion at every gradient evaluation (overshoots included)."""
+    offset: np.ndarray
+    """The start's squashed-domain offset (the signals are ``signals(coefficients, offset)``)."""
+    origin: str = "random"
+    """Where the start came from: a reference's label, or "random"."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -81,72 +107,151 @@ class DesignResult:
     optimise_s: float
 
 
+@dataclasses.dataclass(frozen=True)
+class StartTask:
+    """One start for an executor (picklable: a process compiles the gradient from it once)."""
+
+    problem: DesignProblem
+    signals: DesignSignals
+    settings: DescentSettings
+    coefficients: np.ndarray
+    offset: np.ndarray
+    """(2, n_samples): the squashed-domain offset of X and F_c (`DesignSignals.offset_of`)."""
+    index: int
+    origin: str
+
+
+_COMPILED: dict = {}
+"""This process's compiled gradients, by problem fingerprint (a cache, not state: its
+values are pure functions of their keys)."""
+
+
+def _fingerprint(problem: DesignProblem, signals: DesignSignals, settings: DescentSettings) -> str:
+    """What the compiled gradient depends on (not the arguments: u, sigma, --with information)."""
+    key = (problem.prior, problem.free, problem.target, problem.channels, problem.criterion,
+           np.asarray(problem.times).tobytes(), problem.omega, signals.limits, settings.dt, settings.checkpoint)
+    return hashlib.sha256(pickle.dumps(key)).hexdigest()
+
+
 def make_criterion_gradient(problem: DesignProblem, signals: DesignSignals, settings: DescentSettings):
-    """The compiled ``(coefficients, u, sigma, prior_information) -> (criterion, gradient)``."""
-    def crit(c, u, sigma, prior_info):
-        x, fc = signals.signals(c)
+    """The compiled ``(coefficients, offset, u, sigma, prior_information) -> (criterion, gradient)``
+    (gradient over the coefficients; ``offset``: `signals.DesignSignals.signals`')
+    (kept in this process's cache, so a later start or task of the same problem reuses it)."""
+    key = _fingerprint(problem, signals, settings)
+    if key in _COMPILED:
+        return _COMPILED[key]
+
+    def crit(c, offset, u, sigma, prior_info):
+        x, fc = signals.signals(c, offset)
         return design_criterion(problem, u, x, fc, sigma, prior_info, dt=settings.dt,
                                 checkpoint=settings.checkpoint)
 
     fn = jax.jit(jax.value_and_grad(crit))
-    args = (jnp.zeros(signals.n_coefficients), jnp.asarray(problem.prior_coords()),
+    args = (jnp.zeros(signals.n_coefficients), jnp.zeros((2, len(problem.times))), jnp.asarray(problem.prior_coords()),
             jnp.asarray(problem.sigma_vector()), jnp.asarray(problem.prior_information))
-    return fn.lower(*args).compile(compiler_options=COMPILER_OPTIONS)
+    _COMPILED[key] = fn.lower(*args).compile(compiler_options=COMPILER_OPTIONS)
+    return _COMPILED[key]
+
+
+def _fixed_arguments(problem: DesignProblem):
+    return (jnp.asarray(problem.prior_coords()), jnp.asarray(problem.sigma_vector()),
+            jnp.asarray(problem.prior_information))
+
+
+def run_start(task: StartTask) -> StartResult:
+    """One start of the descent (an executor's task; module level, so processes can run it)."""
+    vg = make_criterion_gradient(task.problem, task.signals, task.settings)
+    return _descend(vg, _fixed_arguments(task.problem), task, None, time.perf_counter())
+
+
+def start_points(signals: DesignSignals, settings: DescentSettings,
+                 warm: Sequence[tuple[str, np.ndarray]] = ()) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    """``settings.starts`` (origin, coefficients, offset): the warm ones first (zero
+    coefficients on a reference's offset), then random coefficients on a zero offset."""
+    zero = np.zeros(signals.n_coefficients)
+    points = [(label, zero, np.asarray(offset, float)) for label, offset in list(warm)[:settings.starts]]
+    rng = np.random.default_rng(settings.seed)
+    while len(points) < settings.starts:
+        points.append(("random", signals.random_coefficients(rng, settings.start_scale),
+                       np.zeros((2, signals.basis.matrix.shape[0]))))
+    return points
 
 
 def design_signals(problem: DesignProblem, signals: DesignSignals, settings: DescentSettings = DescentSettings(),
-                   *, on_iteration: Callable[[IterationRecord], None] | None = None,
+                   *, warm: Sequence[tuple[str, np.ndarray]] = (), executor=None,
+                   on_iteration: Callable[[IterationRecord], None] | None = None,
                    progress: Callable[[str], None] | None = None, value_and_grad=None) -> DesignResult:
-    """Gradient descent on the criterion from ``settings.starts`` random starts.
+    """Gradient descent on the criterion from `start_points` (module docstring).
 
-    ``value_and_grad`` may be a function from `make_criterion_gradient` compiled earlier
-    for the same problem shape (tests reuse one)."""
+    ``warm``: (label, offset) starts, best first (`signals.DesignSignals.offset_of` the
+    references); ``executor``: runs the starts as tasks (`identification.engine`);
+    None: here, one after the other, with ``on_iteration`` at every evaluation (with an
+    executor it is called from the returned histories). ``value_and_grad`` may be a
+    function from `make_criterion_gradient` compiled earlier for the same problem."""
     say = progress or (lambda s: None)
     t0 = time.perf_counter()
     if value_and_grad is None:
         say("compiling the criterion's gradient (reverse over forward mode through the simulation) ...")
         value_and_grad = make_criterion_gradient(problem, signals, settings)
+    else:
+        _COMPILED[_fingerprint(problem, signals, settings)] = value_and_grad
     compile_s = time.perf_counter() - t0
     say(f"compiled in {compile_s:.1f} s")
-    fixed = (jnp.asarray(problem.prior_coords()), jnp.asarray(problem.sigma_vector()),
-             jnp.asarray(problem.prior_information))
-    rng = np.random.default_rng(settings.seed)
+    tasks = [StartTask(problem, signals, settings, np.asarray(c, float), offset, k, origin)
+             for k, (origin, c, offset) in enumerate(start_points(signals, settings, warm))]
     t1 = time.perf_counter()
-    results = []
-    for k in range(settings.starts):
-        c0 = signals.random_coefficients(rng, settings.start_scale)
-        results.append(_descend(value_and_grad, fixed, c0, k, settings, on_iteration, t1))
-        say(f"start {k + 1}/{settings.starts}: criterion {results[-1].criterion:.5g}")
+    if executor is None:
+        results = []
+        for task in tasks:
+            results.append(_descend(value_and_grad, _fixed_arguments(problem), task, on_iteration, t1))
+            say(f"start {task.index + 1}/{len(tasks)} (from {task.origin}): criterion {results[-1].criterion:.5g}")
+    else:
+        say(f"{len(tasks)} starts on {getattr(executor, 'name', 'an executor')} "
+            f"({getattr(executor, 'workers', 1)} worker(s)) ...")
+        results = list(executor.map(run_start, tasks))
+        for r in results:
+            for it, v in enumerate(r.history):
+                if on_iteration is not None:
+                    on_iteration(IterationRecord(r.index, it, v, float("nan"), time.perf_counter() - t1))
+            say(f"start {r.index + 1}/{len(tasks)} (from {r.origin}): criterion {r.criterion:.5g}")
     finite = [r for r in results if np.isfinite(r.criterion)]
     if not finite:
         raise FloatingPointError("every start's criterion became NaN/inf (the simulation failed)")
     best = min(finite, key=lambda r: r.criterion)
-    x, fc = (np.asarray(a) for a in signals.signals(jnp.asarray(best.coefficients)))
+    x, fc = (np.asarray(a) for a in signals.signals(jnp.asarray(best.coefficients), jnp.asarray(best.offset)))
     return DesignResult(best.coefficients, x, fc, best.criterion, best.index, tuple(results), compile_s,
                         time.perf_counter() - t1)
 
 
-def _descend(value_and_grad, fixed, c0, k, settings, on_iteration, t_start) -> StartResult:
-    """One start: Adam for ``settings.iterations`` steps, keeping the best point seen."""
-    # Cosine decay to a tenth: large early steps, then settling (a constant rate oscillated).
-    schedule = optax.cosine_decay_schedule(settings.learning_rate, max(settings.iterations, 1), alpha=0.1)
-    opt = optax.adam(schedule)
-    c = jnp.asarray(c0)
-    state = opt.init(c)
+def _descend(value_and_grad, fixed, task: StartTask, on_iteration, t_start) -> StartResult:
+    """One start: Adam's moments, a step halved with a reset to the best point whenever
+    the criterion overshoots (module docstring); keeps the best point seen."""
+    settings = task.settings
+    adam = optax.scale_by_adam()
+    c = jnp.asarray(task.coefficients)
+    fixed = (jnp.asarray(task.offset),) + tuple(fixed)
+    state = adam.init(c)
+    step = settings.learning_rate
     history = []
-    best_c, best_v = np.asarray(c), np.inf
-    for it in range(settings.iterations + 1):
+    best_c, best_v, best_g = np.asarray(c), np.inf, None
+    for it in range(settings.iterations):
         v, g = value_and_grad(c, *fixed)
         v = float(v)
         history.append(v)
+        finite = np.isfinite(v) and bool(jnp.all(jnp.isfinite(g)))
         if on_iteration is not None:
-            on_iteration(IterationRecord(k, it, v, float(jnp.linalg.norm(g)), time.perf_counter() - t_start))
-        if not np.isfinite(v) or not bool(jnp.all(jnp.isfinite(g))):
-            break
-        if v < best_v:
-            best_c, best_v = np.asarray(c), v
-        if it == settings.iterations:
-            break
-        updates, state = opt.update(g, state, c)
-        c = optax.apply_updates(c, updates)
-    return StartResult(k, best_c, best_v, tuple(history))
+            on_iteration(IterationRecord(task.index, it, v, float(jnp.linalg.norm(g)) if finite else float("nan"),
+                                         time.perf_counter() - t_start))
+        if finite and v < best_v:
+            best_c, best_v, best_g = np.asarray(c), v, g
+        elif best_g is None:
+            break  # the start itself is not finite: nothing to go back to
+        elif not finite or v > best_v + settings.backtrack:
+            step *= 0.5
+            if step < settings.min_step_ratio * settings.learning_rate:
+                break
+            c, g = jnp.asarray(best_c), best_g
+            state = adam.init(c)
+        updates, state = adam.update(g, state)
+        c = c - step * updates
+    return StartResult(task.index, best_c, best_v, tuple(history), task.offset, task.origin)

@@ -111,15 +111,25 @@ class DesignSignals:
     def n_coefficients(self) -> int:
         return 2 * self.basis.size
 
-    def signals(self, coefficients):
-        """(X, F_c) samples from the coefficients (traceable)."""
+    def signals(self, coefficients, offset=None):
+        """(X, F_c) samples from the coefficients (traceable); ``offset``: (2, n_samples)
+        added to s(t) of X and of F_c before the squashing map (`offset_of`; None: zero)."""
         n = self.basis.size
         B = jnp.asarray(self.basis.matrix)
         s_x = B @ coefficients[:n]
         s_f = B @ coefficients[n:]
+        if offset is not None:
+            s_x, s_f = s_x + offset[0], s_f + offset[1]
         x = smooth_band_limit(self.limits.x_max * jnp.tanh(s_x), self.kernel)
         fc = smooth_band_limit(self.limits.fc_max * jnp.tanh(s_f), self.kernel)
         return x, fc
+
+    def offset_of(self, reference: "Reference", level: float = 0.99) -> np.ndarray:
+        """The squashed-domain offset that makes zero coefficients reproduce ``level`` times
+        the reference (its unit signals before the low-pass, so the low-pass is applied
+        once): artanh(level * unit) for X, then for F_c. The descent's warm start: a
+        band-limited perturbation of the reference inside tanh."""
+        return np.stack([np.arctanh(level * np.clip(u, -1.0, 1.0)) for u in (reference.x_unit, reference.fc_unit)])
 
     def random_coefficients(self, rng: np.random.Generator, scale: float = 1.0) -> np.ndarray:
         """Coefficients whose s(t) is band-limited noise of standard deviation ``scale``:
@@ -140,6 +150,9 @@ class Reference:
     setting: dict
     x: np.ndarray
     fc: np.ndarray
+    x_unit: np.ndarray
+    """X / x_max before the low-pass (in [-1, 1])."""
+    fc_unit: np.ndarray
 
     @property
     def label(self) -> str:
@@ -152,9 +165,10 @@ REFERENCE_FAMILIES = ("step+sine", "chirp", "prbs", "multisine")
 def _finish(limits: SignalLimits, family: str, setting: dict, x_unit, fc_unit) -> Reference:
     """Scale unit signals (|.| <= 1) to the limits and pass them through the low-pass."""
     k = smoothing_kernel(limits.bandwidth)
-    x = np.asarray(smooth_band_limit(jnp.asarray(limits.x_max * np.clip(x_unit, -1, 1)), k))
-    fc = np.asarray(smooth_band_limit(jnp.asarray(limits.fc_max * np.clip(fc_unit, -1, 1)), k))
-    return Reference(family, setting, x, fc)
+    x_unit, fc_unit = np.clip(x_unit, -1, 1), np.clip(fc_unit, -1, 1)
+    x = np.asarray(smooth_band_limit(jnp.asarray(limits.x_max * x_unit), k))
+    fc = np.asarray(smooth_band_limit(jnp.asarray(limits.fc_max * fc_unit), k))
+    return Reference(family, setting, x, fc, x_unit, fc_unit)
 
 
 def step_sine(limits: SignalLimits, sine_hz: float, load_ratio: float = 0.5) -> Reference:

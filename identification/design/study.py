@@ -2,7 +2,7 @@
 
 `run_design` is what ``ieha design`` computes: the reference excitations' sweeps scored
 on the criterion (each family keeps its best setting), the designed signals by gradient
-descent, their predicted standard errors at the fit's step, and the robustness of the
+descent warm-started from the best references, their predicted standard errors at the fit's step, and the robustness of the
 design and of the best references: the criterion and the largest relative standard
 error re-evaluated at parameter sets drawn from the prior's covariance
 (`identification.sampling`). Returns data; nothing prints.
@@ -86,8 +86,11 @@ def run_design(problem: DesignProblem, limits: SignalLimits, settings: DescentSe
                covariance: Covariance | None = None, robustness_draws: int = 0,
                progress: Callable[[str], None] | None = None,
                on_iteration: Callable[[IterationRecord], None] | None = None,
-               value_and_grad=None) -> DesignStudy:
-    """References, design, prediction and robustness (module docstring)."""
+               value_and_grad=None, executor=None) -> DesignStudy:
+    """References, design, prediction and robustness (module docstring). The descent starts
+    from the best references (`optimize.design_signals`' ``warm``), so the design's criterion
+    is at most the best reference's, up to the projection's small mismatch; ``executor``
+    runs the starts (`identification.engine`; None: here)."""
     say = progress or (lambda s: None)
     info_fn = make_information_function(problem)
     say("scoring the reference excitations (step+sine, chirp, PRBS, multisine sweeps) ...")
@@ -96,8 +99,12 @@ def run_design(problem: DesignProblem, limits: SignalLimits, settings: DescentSe
         say(f"reference {r.reference.label}: criterion {r.prediction.criterion:.4g}, largest rel. stderr "
             f"{100 * r.prediction.worst_rel_stderr[1]:.3g} % ({r.prediction.worst_rel_stderr[0]})")
     signals = DesignSignals.build(limits)
-    design = design_signals(problem, signals, settings, on_iteration=on_iteration, progress=say,
-                            value_and_grad=value_and_grad)
+    ranked = sorted(refs.values(), key=lambda r: r.prediction.criterion)
+    say(f"warm starts: the best references "
+        f"({', '.join(r.reference.family for r in ranked[:settings.starts])}) ...")
+    warm = [(r.reference.label, signals.offset_of(r.reference)) for r in ranked[:settings.starts]]
+    design = design_signals(problem, signals, settings, warm=warm, executor=executor, on_iteration=on_iteration,
+                            progress=say, value_and_grad=value_and_grad)
     pred = predict(problem, design.x, design.fc, info_fn=info_fn)
     rob = None
     if covariance is not None and robustness_draws > 0:

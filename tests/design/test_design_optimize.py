@@ -1,10 +1,12 @@
 """The design criterion, its gradient, the descent and the end-to-end check (issue 16, item 3).
 
 One short test (40 ms, 400 samples) and one prior (the synthetic truth of data/, with
-data/'s noise levels and the two steady curves as --with files) serve every test here,
-so the criterion's gradient is compiled once for the file (and cached across runs).
+data/'s noise levels and the two steady curves as --with files) serve every test here
+and test_cli_design.py's tiny run, so the criterion's gradient is compiled once for the
+directory (`identification.design.optimize`'s cache of compiled gradients).
 """
 
+import dataclasses
 from pathlib import Path
 
 import jax.numpy as jnp
@@ -14,15 +16,16 @@ import pytest
 from ieha_jax import Params
 from identification import fit, load_datasets
 from identification.design import (DescentSettings, DesignProblem, DesignSignals, SignalLimits, default_free,
-                                   make_criterion_gradient, make_information_function, predict, run_design,
+                                   design_signals, make_criterion_gradient, make_information_function, predict, run_design,
                                    with_information)
 from identification.design.information import channel_sigma_si
+from identification.design.signals import chirp
 from identification.synthetic import NOISE, TRUE_VALUES, add_noise, trace_columns, write_csv
 
 ROOT = Path(__file__).resolve().parents[2]
 STEADY = [ROOT / "data" / "flow_vs_speed.csv", ROOT / "data" / "flow_vs_pressure.csv"]
 LIMITS = SignalLimits(duration=0.04)
-SETTINGS = DescentSettings(iterations=80, learning_rate=0.05)
+SETTINGS = DescentSettings(iterations=40)
 
 
 @pytest.fixture(scope="module")
@@ -48,8 +51,8 @@ def study(problem, compiled):
 
 def test_criterion_gradient_matches_central_differences(problem, compiled):
     signals, vg = compiled
-    args = (jnp.asarray(problem.prior_coords()), jnp.asarray(problem.sigma_vector()),
-            jnp.asarray(problem.prior_information))
+    args = (jnp.zeros((2, len(problem.times))), jnp.asarray(problem.prior_coords()),
+            jnp.asarray(problem.sigma_vector()), jnp.asarray(problem.prior_information))
     rng = np.random.default_rng(4)
     c = jnp.asarray(signals.random_coefficients(rng, 1.5))
     _, g = vg(c, *args)
@@ -74,16 +77,43 @@ def test_design_beats_every_reference(study):
     assert study.references, "no reference was scored"
     for fam, r in study.references.items():
         assert study.prediction.criterion < r.prediction.criterion, (fam, r.reference.label)
-    # and the descent improved on its start
+    # it started from the best reference (at 99 % of its amplitude) and improved on it
+    best = min(study.references.values(), key=lambda r: r.prediction.criterion)
+    assert study.design.starts[0].origin == best.reference.label
     hist = study.design.starts[0].history
-    assert min(hist) < hist[0] - 0.5
+    assert min(hist) < hist[0] and study.design.criterion == min(hist)
+
+
+def test_multi_start_through_a_serial_executor(problem, compiled):
+    """Several starts run as executor tasks (`identification.engine`'s SerialExecutor where it
+    exists): the best reference's offset first, then a random start; the best one wins."""
+    try:
+        from identification.engine import SerialExecutor
+    except ImportError:  # issue 14's engine not in this tree: the same interface
+        class SerialExecutor:
+            name, workers = "serial", 1
+
+            def map(self, fn, tasks):
+                return [fn(t) for t in tasks]
+
+    signals, vg = compiled
+    ref = chirp(LIMITS, 300.0, 25.0)
+    settings = dataclasses.replace(SETTINGS, iterations=2, starts=2)
+    seen = []
+    result = design_signals(problem, signals, settings, warm=[(ref.label, signals.offset_of(ref))],
+                            executor=SerialExecutor(), value_and_grad=vg, on_iteration=seen.append)
+    assert [s.origin for s in result.starts] == [ref.label, "random"]
+    assert all(len(s.history) == 2 for s in result.starts) and len(seen) == 4
+    assert result.criterion == min(s.criterion for s in result.starts)
+    # zero coefficients on the reference's offset: 99 % of the chirp, so nearly its criterion
+    chirp_crit = predict(problem, ref.x, ref.fc).criterion
+    assert abs(result.starts[0].history[0] - chirp_crit) < 0.1
 
 
 def test_robustness_draws(problem):
     """The robustness check evaluates the criterion at parameter sets around the prior."""
     from identification.design.study import robustness
     from identification.sampling import Covariance
-    from identification.design.signals import chirp
 
     names = problem.free
     cov = Covariance(names, tuple(problem.transforms[n] for n in names), problem.prior_coords(),
@@ -104,7 +134,7 @@ def test_fit_of_synthetic_design_data_meets_predicted_stderr(study, problem, tmp
     cols = trace_columns(t, study.design.x * 1e3, study.design.fc, 3000.0, truth)
     cols = add_noise(cols, {c: NOISE[c] for c in ("y_mm", "p_bar", "e_mm")}, np.random.default_rng(11))
     path = write_csv(tmp_path / "designed.csv", cols)
-    result = fit(load_datasets([str(path)] + [str(p) for p in STEADY]))
+    result = fit(load_datasets([str(path)] + [str(p) for p in STEADY]), base=problem.prior)
     unc = result.uncertainty
     for i, n in enumerate(unc.names):
         pred = study.prediction.stderr[n]

@@ -1,0 +1,101 @@
+"""``ieha design`` on the command line (issue 16, item 1): bad option values exit 2 naming the
+option, an existing non-empty --out is refused, and a tiny run writes design.csv (10 kHz,
+within the limits), design.json with the issue's keys and report.md.
+
+The tiny run is the 40 ms problem of test_design_optimize.py (prior = the synthetic truth,
+data/'s noise, the two steady curves as --with files, criterion E), so the criterion's
+gradient compiled here serves that file too (`identification.design.optimize`'s cache).
+"""
+
+import argparse
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from identification.cli import design as cli_design
+from identification.synthetic import TRUE_VALUES
+
+ROOT = Path(__file__).resolve().parents[2]
+STEADY = [str(ROOT / "data" / "flow_vs_speed.csv"), str(ROOT / "data" / "flow_vs_pressure.csv")]
+
+
+def parse(argv):
+    parser = argparse.ArgumentParser(prog="ieha")
+    cli_design.add_parser(parser.add_subparsers())
+    return parser.parse_args(["design", *argv])
+
+
+@pytest.fixture(scope="module")
+def prior_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("prior") / "params.json"
+    path.write_text(json.dumps({"parameters": TRUE_VALUES}))
+    return path
+
+
+@pytest.mark.parametrize("argv, option", [
+    (["--duration-s", "-1"], "--duration-s"),
+    (["--bandwidth-hz", "abc"], "--bandwidth-hz"),
+    (["--starts", "0"], "--starts"),
+    (["--criterion", "Z"], "--criterion"),
+])
+def test_bad_values_rejected_by_the_parser(argv, option, tmp_path, capsys):
+    with pytest.raises(SystemExit) as exc:
+        parse(["--out", str(tmp_path / "o"), *argv])
+    assert exc.value.code == 2
+    assert option in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv, option", [
+    (["--duration-s", "0.001"], "--duration-s"),
+    (["--bandwidth-hz", "5000"], "--bandwidth-hz"),
+    (["--channels", "y_mm,q_bar"], "--channels"),
+    (["--sigma", "p_bar=-1"], "--sigma"),
+    (["--sigma", "nonsense"], "--sigma"),
+    (["--target", "b_e,nope"], "--target"),
+    (["--params", "/nonexistent/params.json"], "--params"),
+    (["--with", "/nonexistent/steady.csv"], "--with"),
+])
+def test_bad_values_exit_2_naming_the_option(argv, option, tmp_path, capsys):
+    code = cli_design.run(parse(["--out", str(tmp_path / "o"), *argv]))
+    assert code == 2
+    assert option in capsys.readouterr().err
+
+
+def test_non_empty_out_is_refused(tmp_path, capsys):
+    (tmp_path / "keep.txt").write_text("mine")
+    assert cli_design.run(parse(["--out", str(tmp_path)])) == 2
+    err = capsys.readouterr().err
+    assert "--out" in err and "--overwrite" in err
+    assert (tmp_path / "keep.txt").read_text() == "mine"
+
+
+def test_tiny_run_writes_the_design(prior_file, tmp_path, capsys):
+    out = tmp_path / "design"
+    code = cli_design.run(parse(["--out", str(out), "--params", str(prior_file), "--duration-s", "0.04",
+                                 "--criterion", "E", "--iterations", "3", "--robust", "0", "--with", *STEADY]))
+    assert code == 0, capsys.readouterr().err
+    with open(out / "design.csv") as fh:
+        rows = list(csv.DictReader(line for line in fh if not line.startswith("#")))
+    assert list(rows[0]) == ["time_s", "x_mm", "fc_N", "speed_rpm"]
+    t = np.array([float(r["time_s"]) for r in rows])
+    assert np.allclose(np.diff(t), 1e-4) and t[0] == 0.0 and abs(t[-1] - 0.04) < 1e-9
+    assert np.max(np.abs([float(r["x_mm"]) for r in rows])) <= 0.45 * (1 + 1e-9)
+    assert np.max(np.abs([float(r["fc_N"]) for r in rows])) <= 150.0 * (1 + 1e-9)
+    assert np.allclose([float(r["speed_rpm"]) for r in rows], 3000.0)
+    doc = json.loads((out / "design.json").read_text())
+    for key in ("predicted_stderr", "predicted_rel_stderr", "references", "criterion_history", "limits"):
+        assert key in doc, key
+    assert set(doc["predicted_stderr"]) == set(TRUE_VALUES)
+    assert set(doc["references"]) == {"step+sine", "chirp", "prbs", "multisine"}
+    for ref in doc["references"].values():
+        assert set(ref["predicted_rel_stderr"]) == set(TRUE_VALUES) and len(ref["sweep"]) >= 2
+    assert len(doc["criterion_history"]["starts"][0]) == 3
+    assert doc["limits"]["x_max_mm"] == 0.45 and doc["limits"]["duration_s"] == 0.04
+    # the design starts from the best reference, so it is at least as good (up to the 1 % of amplitude)
+    best_ref = min(r["criterion"] for r in doc["references"].values())
+    assert doc["predicted_criterion"] <= best_ref + 0.05
+    assert (out / "report.md").read_text().startswith("# Experiment design")
+    assert "predicted rel. stderr" in capsys.readouterr().out
