@@ -24,8 +24,13 @@ from identification.synthetic import NOISE, TRUE_VALUES, add_noise, trace_column
 
 ROOT = Path(__file__).resolve().parents[2]
 STEADY = [ROOT / "data" / "flow_vs_speed.csv", ROOT / "data" / "flow_vs_pressure.csv"]
-LIMITS = SignalLimits(duration=0.04)
-SETTINGS = DescentSettings(iterations=40)
+# x_max as the CLI computes it (0.45 mm * 1e-3), so test_cli_design.py's tiny run has the same
+# fingerprint and compiles the gradient for both files.
+LIMITS = SignalLimits(duration=0.04, x_max=0.45 * 1e-3)
+# A small step with a tight backtrack: at 40 ms the chirp start sits close to a local optimum
+# (measured: the default step 0.05 found -6.670 from the start's -6.659, under the chirp's
+# -6.721; this one -6.726).
+SETTINGS = DescentSettings(iterations=30, learning_rate=0.01, backtrack=0.05)
 
 
 @pytest.fixture(scope="module")
