@@ -28,7 +28,6 @@ import functools
 import hashlib
 import math
 import time
-from pathlib import Path
 from typing import Callable, Sequence
 
 import jax.numpy as jnp
@@ -47,8 +46,8 @@ from .optimize import (IterationInfo, OptimResult, Tolerances, adam, bind_data, 
 from .residual_model import DOWN_WEIGHTED, ResidualModel, next_round
 from .robust import mad_sigma, rho, variance_factor as robust_variance_factor
 from .fit_result import FitError, FitResult, OffsetEstimate, StartReport
-from .initial_state import THETA_SCAN, initial_coords
-from .nuisance import full_covariance, initial_estimates, marginal_jacobian
+from .initial_state import initial_coords
+from .nuisance import full_covariance, initial_estimates, marginal_jacobian, scan_initial_angles
 from .uncertainty import Uncertainty, analyse
 
 METHODS = ("lm", "adam", "lbfgs")
@@ -291,37 +290,6 @@ def compile_residuals(setup: FitSetup, compile_cache: dict | None, say: Say) -> 
     say(f"compiled in {compile_s:.1f} s")
     return CompiledResiduals(compiled_res, compiled_jac, bind_data(res_jac_fn, data),
                              bind_data(problem.residuals, data), compile_s)
-
-
-def scan_initial_angles(setup: FitSetup, compiled: CompiledResiduals, say: Say) -> FitSetup:
-    """The first guess of each fitted trace's shaft angle: the best of `THETA_SCAN`
-    angles around the turn by that trace's own residuals (the cost is periodic in the
-    angle, and a step from the wrong half-turn would climb the wrong side)."""
-    problem = setup.problem
-    u0 = problem.start_coords()
-    theta_at = {}
-    k = problem.n_free
-    for b in problem.initial:
-        theta_at[b.experiment] = k + b.fields.index("theta")
-        k += b.size
-    costs = {i: [] for i in theta_at}
-    angles = 2.0 * np.pi * np.arange(THETA_SCAN) / THETA_SCAN
-    for a in angles:
-        u = u0.copy()
-        u[list(theta_at.values())] = a
-        r, _ = setup.model.apply(np.asarray(compiled.residuals(jnp.asarray(u),
-                                                              setup.sigma_vector(setup.sigma_start))))
-        for i in theta_at:
-            costs[i].append(sum(float(r[sl] @ r[sl]) for e, _, sl in problem.blocks() if e == i))
-    initial = []
-    for b in problem.initial:
-        start = b.start.copy()
-        start[b.fields.index("theta")] = angles[int(np.argmin(costs[b.experiment]))]
-        initial.append(dataclasses.replace(b, start=start))
-    say(f"initial shaft angles (first guess of {THETA_SCAN} tried): "
-        + ", ".join(f"{Path(problem.experiments[b.experiment].name).name} {b.start[b.fields.index('theta')]:.2f} rad"
-                    for b in initial))
-    return dataclasses.replace(setup, problem=problem.with_initial(initial))
 
 
 def _optimise(setup: FitSetup, compiled: CompiledResiduals, on_iteration, u_start, sigma: dict[str, float],

@@ -11,10 +11,13 @@ include the nuisance's correlation.
 
 from __future__ import annotations
 
+import dataclasses
+from pathlib import Path
+
 import numpy as np
 
 from .fit_result import InitialStateEstimate
-from .initial_state import COORD_SCALES, UNITS, quasi_static_phi
+from .initial_state import COORD_SCALES, THETA_SCAN, UNITS, quasi_static_phi
 
 RANK_RTOL = 1e-10
 """Columns of J_n below this fraction of the largest singular value span nothing."""
@@ -66,3 +69,37 @@ def initial_estimates(problem, u: np.ndarray, cov: np.ndarray) -> tuple[InitialS
                                         float(np.sqrt(max(g @ C @ g, 0.0))), UNITS["phi"]))
         k += b.size
     return tuple(out)
+
+
+def scan_initial_angles(setup, compiled, say):
+    """`fitting`'s stage after compiling, with fitted initial states: the first guess of
+    each fitted trace's shaft angle: the best of `THETA_SCAN`
+    angles around the turn by that trace's own residuals (the cost is periodic in the
+    angle, and a step from the wrong half-turn would climb the wrong side)."""
+    import jax.numpy as jax_numpy
+
+    problem = setup.problem
+    u0 = problem.start_coords()
+    theta_at = {}
+    k = problem.n_free
+    for b in problem.initial:
+        theta_at[b.experiment] = k + b.fields.index("theta")
+        k += b.size
+    costs = {i: [] for i in theta_at}
+    angles = 2.0 * np.pi * np.arange(THETA_SCAN) / THETA_SCAN
+    for a in angles:
+        u = u0.copy()
+        u[list(theta_at.values())] = a
+        r, _ = setup.model.apply(np.asarray(compiled.residuals(jax_numpy.asarray(u),
+                                                              setup.sigma_vector(setup.sigma_start))))
+        for i in theta_at:
+            costs[i].append(sum(float(r[sl] @ r[sl]) for e, _, sl in problem.blocks() if e == i))
+    initial = []
+    for b in problem.initial:
+        start = b.start.copy()
+        start[b.fields.index("theta")] = angles[int(np.argmin(costs[b.experiment]))]
+        initial.append(dataclasses.replace(b, start=start))
+    say(f"initial shaft angles (first guess of {THETA_SCAN} tried): "
+        + ", ".join(f"{Path(problem.experiments[b.experiment].name).name} {b.start[b.fields.index('theta')]:.2f} rad"
+                    for b in initial))
+    return dataclasses.replace(setup, problem=problem.with_initial(initial))

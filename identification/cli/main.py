@@ -1,7 +1,7 @@
-"""The ``ieha`` command: ``ieha simulate``, ``ieha fit``, ``ieha tune``.
+"""The ``ieha`` command: ``ieha simulate``, ``ieha fit``, ``ieha tune``, ``ieha design``.
 
 Each sub-command lives in its own module (``simulate``, ``fit``,
-``tune``) that defines ``add_parser(subparsers)`` and ``run(args) -> int``.
+``tune``, ``design``) that defines ``add_parser(subparsers)`` and ``run(args) -> int``.
 Exit codes: 0 success, 1 a computation that failed (diverged, NaN), 2 bad input.
 """
 
@@ -14,7 +14,7 @@ import sys
 
 from .common import status
 
-SUBCOMMANDS = ("simulate", "fit", "tune")
+SUBCOMMANDS = ("simulate", "fit", "tune", "design")
 
 
 def build_parser() -> argparse.ArgumentParser:

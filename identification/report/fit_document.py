@@ -241,7 +241,7 @@ def params_document(result, *, fixed: dict[str, float] | None = None,
         "correlation": {"names": free, "matrix": unc.correlation},
         "covariance": {
             "names": free, "transforms": transforms, "matrix": unc.cov_u,
-            "u_hat": np.asarray(result.u, dtype=float), "finite": cov_finite,
+            "u_hat": np.asarray(result.u, dtype=float)[:len(unc.names)], "finite": cov_finite,
             "description": "cov(u) of the fitted coordinates u of the free parameters "
                            "(identification.transforms); null = infinite (undetermined)",
         },
