@@ -23,7 +23,6 @@ import pytest
 from identification import synthetic
 from identification.cli import fit as cli_fit
 from identification.cli import main
-from identification.cli.common import CommandError
 from ieha_jax import Params
 
 DATA = Path(__file__).resolve().parents[2] / "data"
@@ -77,21 +76,10 @@ def test_help_states_the_loss_scale_defaults():
         assert flag in text
 
 
-def test_initial_state_is_passed_only_when_fitted_and_only_where_fit_takes_it():
-    def fit_without(datasets, *, offsets=(), loss="l2", loss_scale=None):
-        raise AssertionError("not called")
-
-    def fit_with(datasets, *, offsets=(), loss="l2", loss_scale=None, initial_state="rest"):
-        raise AssertionError("not called")
-
-    rest = argparse.Namespace(loss="huber", loss_scale=None, initial_state="rest")
-    fitted = argparse.Namespace(loss="l2", loss_scale=None, initial_state="fit")
-    assert cli_fit._nuisance_options(fit_without, rest, ("p_bar",)) == {
-        "offsets": ("p_bar",), "loss": "huber", "loss_scale": None}
-    assert cli_fit._nuisance_options(fit_with, fitted, ())["initial_state"] == "fit"
-    with pytest.raises(CommandError, match="--initial-state fit is not available") as error:
-        cli_fit._nuisance_options(fit_without, fitted, ())
-    assert error.value.code == 2
+def test_the_bench_options_reach_fit():
+    args = argparse.Namespace(loss="huber", loss_scale=2.0, initial_state="fit")
+    assert cli_fit._nuisance_options(None, args, ("p_bar",)) == {
+        "offsets": ("p_bar",), "loss": "huber", "loss_scale": 2.0, "initial_state": "fit"}
 
 
 def test_command_line_records_the_new_options_only_when_given():

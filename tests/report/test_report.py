@@ -188,7 +188,8 @@ def test_mixed_operating_points_plot(tmp_path):
 def test_report_sections_in_order(steady_result):
     md = report.markdown_report(steady_result, report.params_document(steady_result), [])
     sections = [line for line in md.splitlines() if line.startswith("## ")]
-    assert sections == ["## Fitted parameters", "## Noise levels", "## Fit quality", "## Convergence",
+    assert sections == ["## Fitted parameters", "## Noise levels", "## Fit quality", "## Residual diagnostics",
+                        "## Convergence",
                         "## Identifiability", "## Correlation of the free parameters",
                         "## Measured against fitted, per file", "## Files"]
     assert md.startswith("# Parameter identification report\n") and md.endswith("\n")
