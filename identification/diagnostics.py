@@ -396,14 +396,25 @@ def _bias_sentence(c: ChannelResiduals, e: dict[str, Any], unit: str) -> str:
             f"{_where_measured(e, 'after its start misfit')}: a sensor offset? try --offsets {c.channel}")
 
 
+GROSS_MISFIT_FACTOR = 5.0
+"""Correlated residuals whose error-bar factor reaches this mean the fit does not follow the
+trace at all, rather than a detail of the response it misses."""
+
+
 def _correlation_sentence(c: ChannelResiduals, e: dict[str, Any], unit: str) -> str:
     factor = e["error_bar_factor"]
     factor_text = f"{factor:.1f}" if factor is not None else "many"
-    return (f"{_where(c)}: the residuals are correlated (lag-1 autocorrelation {e['r1']:.2f}, Ljung-Box "
+    head = (f"{_where(c)}: the residuals are correlated (lag-1 autocorrelation {e['r1']:.2f}, Ljung-Box "
             f"{_format_p(e['corr_p'])})"
-            f"{_where_measured(e, 'where the tail of its start misfit may still reach')}: the model misses part "
-            f"of this response, and the error bars are optimistic by a factor of about {factor_text}; no flag "
-            f"fixes this: compare the fitted and measured curves in the report")
+            f"{_where_measured(e, 'where the tail of its start misfit may still reach')}: ")
+    if c.time is not None and (factor is None or factor >= GROSS_MISFIT_FACTOR) and not e.get("initial_state_fitted"):
+        # A misfit this gross swamps the start and bias checks (the noise estimate absorbs it):
+        # the causes that wreck a whole trace come first.
+        return head + (f"the fit does not follow this trace (error bars optimistic by about {factor_text}x): a "
+                       f"recording that starts after the test began wrecks the whole trace's fit: try "
+                       f"--initial-state fit; a sensor offset can too (--offsets {c.channel})")
+    return head + (f"the model misses part of this response, and the error bars are optimistic by a factor of "
+                   f"about {factor_text}; no flag fixes this: compare the fitted and measured curves in the report")
 
 
 def _outlier_sentence(c: ChannelResiduals, e: dict[str, Any], unit: str) -> str:
@@ -478,6 +489,7 @@ def diagnose_channel(c: ChannelResiduals, remedies: Remedies = Remedies()) -> tu
     remedied = [k for k in fired if _remedied(k, c, remedies)]
     warned = [k for k in fired if k not in remedied]
     entry.update({"fired": fired, "remedied": remedied, "warned": warned})
+    entry["initial_state_fitted"] = remedies.initial_state == "fit"
     sentences = [_SENTENCES[k](c, entry, entry["unit"]) for k in ("start", "bias", "correlation", "outliers")
                  if k in warned]
     return entry, sentences

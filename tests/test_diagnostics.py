@@ -350,3 +350,17 @@ def test_fit_diagnostics_carry_the_robust_weights_and_the_remedies(spiky_curves)
     d = fit_diagnostics(result)
     assert d.warnings == []
     assert d.entries[0]["n_downweighted"] >= 1 and "outliers" in d.entries[0]["remedied"]
+
+
+def test_a_gross_misfit_of_a_trace_points_at_the_start_state():
+    """A trace the fit does not follow at all (residuals a slow wave 20x the noise, as a
+    late start that wrecks a plain fit leaves them) suggests --initial-state fit, unless
+    it is in use."""
+    rng = np.random.default_rng(7)
+    t = np.arange(2000) / 1e4
+    r = 0.05 * (20 * np.sin(2 * np.pi * 7 * t) + rng.standard_normal(t.size))
+    ch = ChannelResiduals("late.csv", "p_bar", r, 0.05 * 20, time=t)
+    text = " ".join(diagnose([ch]).warnings)
+    assert "late.csv, p_bar" in text and "--initial-state fit" in text
+    text_fitted = " ".join(diagnose([ch], Remedies(initial_state="fit")).warnings)
+    assert "--initial-state fit" not in text_fitted and "no flag fixes this" in text_fitted
