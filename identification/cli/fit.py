@@ -121,17 +121,23 @@ def parse_free(text: str | None) -> tuple[str, ...] | None:
 
     if text is None:
         return None
+    return _name_list(text, PARAM_NAMES, "--free", "parameter", "--free C_d,K_leak")
+
+
+def _name_list(text: str, valid, option: str, what: str, example: str) -> tuple[str, ...]:
+    """A comma-separated list of distinct names out of ``valid``; `_InputError` otherwise."""
     names = [n.strip() for n in text.split(",")]
     if not any(names):
-        raise _InputError("--free is empty; give comma-separated parameter names, e.g. --free C_d,K_leak")
+        raise _InputError(f"{option} is empty; give comma-separated {what} names, e.g. {example}")
     if any(not n for n in names):
-        raise _InputError(f"--free {text!r}: an empty name (doubled or trailing comma?)")
-    bad = [n for n in names if n not in PARAM_NAMES]
+        raise _InputError(f"{option} {text!r}: an empty {'name' if what == 'parameter' else what} "
+                          "(doubled or trailing comma?)")
+    bad = [n for n in names if n not in valid]
     if bad:
-        raise _InputError(_unknown_names(bad, PARAM_NAMES, "--free", "parameter"))
+        raise _InputError(_unknown_names(bad, valid, option, what))
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
-        raise _InputError(f"--free: parameter(s) {', '.join(dup)} listed twice")
+        raise _InputError(f"{option}: {what}(s) {', '.join(dup)} listed twice")
     return tuple(names)
 
 
@@ -199,18 +205,7 @@ def parse_offsets(text: str | None) -> tuple[str, ...]:
     """``--offsets p_bar,e_mm`` as a tuple of channels (empty when not given)."""
     if text is None:
         return ()
-    names = [n.strip() for n in text.split(",")]
-    if not any(names):
-        raise _InputError("--offsets is empty; give comma-separated channels, e.g. --offsets p_bar,e_mm")
-    if any(not n for n in names):
-        raise _InputError(f"--offsets {text!r}: an empty channel (doubled or trailing comma?)")
-    bad = [n for n in names if n not in OFFSET_CHANNELS]
-    if bad:
-        raise _InputError(_unknown_names(bad, OFFSET_CHANNELS, "--offsets", "channel"))
-    dup = sorted({n for n in names if names.count(n) > 1})
-    if dup:
-        raise _InputError(f"--offsets: channel(s) {', '.join(dup)} listed twice")
-    return tuple(names)
+    return _name_list(text, OFFSET_CHANNELS, "--offsets", "channel", "--offsets p_bar,e_mm")
 
 
 def _check_out(out: Path, overwrite: bool, inputs) -> str | None:
