@@ -47,7 +47,7 @@ from .residual_model import DOWN_WEIGHTED, ResidualModel, next_round
 from .robust import mad_sigma, rho, variance_factor as robust_variance_factor
 from .fit_result import FitError, FitResult, OffsetEstimate, StartReport
 from .initial_state import initial_coords
-from .nuisance import full_covariance, initial_estimates, marginal_jacobian, scan_initial_angles
+from .nuisance import full_covariance, initial_estimates, marginal_jacobian, scan_initial_angles, staged_first_fit
 from .uncertainty import Uncertainty, analyse
 
 METHODS = ("lm", "adam", "lbfgs")
@@ -180,10 +180,10 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
     t_f = time.perf_counter()
     optimise = functools.partial(_optimise, setup, compiled, on_iteration)
     if setup.model.active or setup.problem.initial:
-        # The first fit is least squares with the initial states held at their guesses:
-        # from the defaults a robust loss sits in its linear arms (slow steps), and free
-        # initial states would absorb the parameters' misfit; both are freed after it.
-        first = first_fit(setup, functools.partial(_staged_first_fit, setup, optimise),
+        # The first fit is least squares (from the defaults a robust loss sits in its
+        # linear arms: slow steps), with fitted initial states by continuation over the
+        # traces (a late-started trace alone is no convex problem from the defaults).
+        first = first_fit(setup, functools.partial(_staged_first_fit, setup, compiled, optimise),
                           starts=starts, seed=seed, say=say)
         return _fit_with_model(setup, compiled, optimise, first, say, t_f)
     first = first_fit(setup, optimise, starts=starts, seed=seed, say=say)
@@ -294,15 +294,19 @@ def compile_residuals(setup: FitSetup, compile_cache: dict | None, say: Say) -> 
 
 def _optimise(setup: FitSetup, compiled: CompiledResiduals, on_iteration, u_start, sigma: dict[str, float],
               start_index: int, *, tol: Tolerances, initial: tuple | None = None,
-              model: ResidualModel | None = None, hold: Sequence[int] = ()) -> OptimResult:
+              model: ResidualModel | None = None, hold: Sequence[int] = (),
+              rows: np.ndarray | None = None) -> OptimResult:
     """One run of the chosen optimiser from u_start with the residuals weighted by sigma
     (and transformed by ``model``, by default the setup's: offsets, robust loss), the
-    coordinates ``hold`` kept at their start values."""
+    coordinates ``hold`` kept at their start values, the rows where ``rows`` is 0 left
+    out (the first fit's continuation over traces: `nuisance.staged_first_fit`)."""
     cb = (lambda info: on_iteration(start_index, info)) if on_iteration else None
     s = setup.sigma_vector(sigma)
     model = setup.model if model is None else model
     if setup.method == "lm":
         res_jac = model.wrap(compiled.residuals_and_jacobian) if model.active else compiled.residuals_and_jacobian
+        if rows is not None:
+            res_jac = _masked(res_jac, rows)
         if not hold:
             return levenberg_marquardt(None, res_jac, u_start, s, tol=tol, callback=cb, initial=initial)
         u_full = np.asarray(u_start, dtype=float)
@@ -443,23 +447,23 @@ def model_rounds(setup: FitSetup, optimise: Callable, first: FirstFit, say: Say)
     return NoiseRounds(fitted, sigma_of_fit, sigma, tuple(refits), model)
 
 
-def _staged_first_fit(setup: FitSetup, optimise: Callable, u_start, sigma, start_index: int, *,
-                      tol: Tolerances) -> OptimResult:
-    """The first fit with a `ResidualModel`, by least squares (`ResidualModel.first_fit_model`):
-    with fitted initial states, first those alone at the starting parameters (the guesses
-    from the first samples are rough, and the free parameters would absorb their misfit),
-    then everything."""
+def _staged_first_fit(setup: FitSetup, compiled: CompiledResiduals, optimise: Callable, u_start, sigma,
+                      start_index: int, *, tol: Tolerances) -> OptimResult:
+    """The first fit with a `ResidualModel`, by least squares (`ResidualModel.first_fit_model`);
+    with fitted initial states, by continuation over the traces (`nuisance.staged_first_fit`)."""
     model = setup.model.first_fit_model()
     if setup.problem.initial:
-        physical = tuple(range(setup.problem.n_free))
-        warm = optimise(u_start, sigma, start_index, tol=tol, model=model, hold=physical)
-        u_start = warm.u if math.isfinite(warm.cost) else u_start
+        return staged_first_fit(setup, compiled, functools.partial(optimise, model=model), u_start, sigma,
+                                start_index, tol=tol)
     return optimise(u_start, sigma, start_index, tol=tol, model=model)
 
 
-def _nuisance_indices(problem: FitProblem) -> tuple[int, ...]:
-    """Where the fitted initial states sit in u (after the free parameters)."""
-    return tuple(range(problem.n_free, len(problem.start_coords())))
+def _masked(res_jac: Callable, rows: np.ndarray) -> Callable:
+    """(r, J)(u, s) with the rows where ``rows`` is 0 zeroed (no pull on the fit)."""
+    def masked(u, s):
+        r, J = res_jac(u, s)
+        return np.asarray(r) * rows, np.asarray(J) * rows[:, None]
+    return masked
 
 
 def _estimator(setup: FitSetup) -> Callable:

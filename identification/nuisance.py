@@ -12,6 +12,7 @@ include the nuisance's correlation.
 from __future__ import annotations
 
 import dataclasses
+import math
 from pathlib import Path
 
 import numpy as np
@@ -103,3 +104,59 @@ def scan_initial_angles(setup, compiled, say):
         + ", ".join(f"{Path(problem.experiments[b.experiment].name).name} {b.start[b.fields.index('theta')]:.2f} rad"
                     for b in initial))
     return dataclasses.replace(setup, problem=problem.with_initial(initial))
+
+
+def trace_misfits(setup, compiled, u, sigma) -> dict[int, float]:
+    """Each fitted trace's mean squared least-squares residual at u (offsets removed)."""
+    import jax.numpy as jax_numpy
+
+    r = np.asarray(compiled.residuals(jax_numpy.asarray(u), setup.sigma_vector(sigma)))
+    z = setup.model.first_fit_model().projected(r)[0]
+    traces = {b.experiment for b in setup.problem.initial}
+    sums = {i: [0.0, 0] for i in traces}
+    for e, _, sl in setup.problem.blocks():
+        if e in traces:
+            sums[e][0] += float(z[sl] @ z[sl])
+            sums[e][1] += sl.stop - sl.start
+    return {i: s / max(n, 1) for i, (s, n) in sums.items()}
+
+
+def staged_first_fit(setup, compiled, optimise, u_start, sigma, start_index: int, *, tol):
+    """The least-squares first fit with fitted initial states, by continuation over the traces.
+
+    From the defaults a recording that starts in motion is no convex problem on its own:
+    its state errors grow along the trace (measured on data/realistic's sine_force: with
+    the true initial state held, least squares from the defaults ends at C_d 0.59,
+    omega_c 1.3, 90 noise levels of p_bar), while the steady curves and a trace that
+    starts near rest lead the parameters into the right basin. So the traces enter one
+    at a time, best-fitting at the start first (`trace_misfits`): the steady curves and
+    the first trace's state alone at the starting parameters, then with the parameters;
+    then for each further trace its state alone at the parameters so far (the guess from
+    its first samples is rough), then everything fitted so far. A trace not yet entered
+    has its rows left out and its state held. ``optimise(u, sigma, k, tol=, hold=, rows=)``
+    is one least-squares run (`fitting._optimise`). With one trace this is the state
+    alone, then everything.
+    """
+    problem = setup.problem
+    misfit = trace_misfits(setup, compiled, u_start, sigma)
+    order = sorted(problem.initial, key=lambda b: misfit[b.experiment])
+    where, k = {}, problem.n_free
+    for b in problem.initial:
+        where[b.experiment] = tuple(range(k, k + b.size))
+        k += b.size
+    n_rows = sum(sl.stop - sl.start for _, _, sl in problem.blocks())
+    u, out = np.asarray(u_start, dtype=float), None
+    for j, b in enumerate(order):
+        entered = {c.experiment for c in order[:j + 1]}
+        waiting = tuple(i for c in order[j + 1:] for i in where[c.experiment])
+        rows = np.ones(n_rows)
+        for e, _, sl in problem.blocks():
+            if e in where and e not in entered:
+                rows[sl] = 0.0
+        rows = rows if waiting else None
+        others = tuple(i for i in range(u.size) if i not in where[b.experiment])
+        warm = optimise(u, sigma, start_index, tol=tol, hold=others, rows=rows)
+        u = warm.u if math.isfinite(warm.cost) else u
+        out = optimise(u, sigma, start_index, tol=tol, hold=waiting, rows=rows)
+        u = out.u if math.isfinite(out.cost) else u
+    return out
