@@ -33,7 +33,8 @@ class StartReport:
 class InitialStateEstimate:
     """A trace's fitted state at its first sample (``--initial-state fit``), SI.
 
-    ``name`` is one of "initial_E", "initial_dE", "initial_phi", "initial_dY",
+    ``name`` is one of "initial_E", "initial_dE", "initial_phi" (set from the force balance,
+    not fitted: its stderr is NaN), "initial_dY",
     "initial_P_v", "initial_z" (closed loop), "initial_theta" (the shaft angle)."""
 
     experiment: int

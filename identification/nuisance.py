@@ -43,10 +43,11 @@ def full_covariance(J: np.ndarray) -> np.ndarray:
 
 
 def initial_estimates(problem, u: np.ndarray, cov: np.ndarray) -> tuple[InitialStateEstimate, ...]:
-    """Each fitted initial state's fields, SI, with standard errors from ``cov``; phi
-    follows from the force balance (`initial_state.quasi_static_phi`), its error by the
-    delta method."""
-    import jax
+    """Each fitted initial state's fields, SI, with standard errors from ``cov``; and the
+    phi the simulation started from, which is not an estimate: the valve chamber forgets
+    its initial phi within microseconds, so the data do not determine it, and the fit set
+    it from the barrel's force balance (`initial_state.quasi_static_phi`). Its standard
+    error is NaN (JSON null: undetermined), so that nobody reads it as measured."""
     import jax.numpy as jnp
 
     params = problem.params_of(jnp.asarray(u))
@@ -60,14 +61,8 @@ def initial_estimates(problem, u: np.ndarray, cov: np.ndarray) -> tuple[InitialS
             name = "initial_theta" if f == "theta" else f"initial_{f}"
             se = float(np.sqrt(max(C[j, j], 0.0))) * COORD_SCALES[f]
             out.append(InitialStateEstimate(b.experiment, name, float(vals[f]), se, UNITS[f]))
-
-        def phi_of(c):
-            v = b.values(c)
-            return quasi_static_phi(v["E"], v["dE"], v["P_v"], v["theta"], params)
-
-        g = np.asarray(jax.grad(phi_of)(jnp.asarray(block)))
-        out.append(InitialStateEstimate(b.experiment, "initial_phi", float(phi_of(jnp.asarray(block))),
-                                        float(np.sqrt(max(g @ C @ g, 0.0))), UNITS["phi"]))
+        phi = quasi_static_phi(vals["E"], vals["dE"], vals["P_v"], vals["theta"], params)
+        out.append(InitialStateEstimate(b.experiment, "initial_phi", float(phi), float("nan"), UNITS["phi"]))
         k += b.size
     return tuple(out)
 
