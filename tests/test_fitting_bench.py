@@ -158,3 +158,32 @@ def test_remedied_fit_of_a_realistic_set_recovers_the_truth_from_the_defaults(tm
         assert abs(est.value - getattr(late.state, field)) < 3 * est.stderr, (field, est, getattr(late.state, field))
     theta = got["initial_theta"]
     assert abs(math.remainder(theta.value - late.theta0, 2 * math.pi)) < 3 * theta.stderr, (theta, late.theta0)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("defect", ["offset", "spikes"])
+def test_error_bars_stay_calibrated_with_the_remedies(tmp_path, columns, defect):
+    """Over 20 noise seeds, the z-scores (estimate - truth) / stderr of the parameters (and
+    of the offset) spread like N(0, 1): with --offsets on offset data, and with Huber on
+    spiky data (1 % of the trace's pressure samples at 30-60 sigma)."""
+    zs = []
+    cache: dict = {}  # one compilation serves the 20 realisations
+    for seed in range(20):
+        folder = tmp_path / f"s{seed}"
+        folder.mkdir()
+        if defect == "offset":
+            ds = _datasets(folder, columns, 200 + seed, p_offset=0.15)
+            r = fit(ds, dt=DT, base=Params().replace(**TRUE), compile_cache=cache, offsets=["p_bar"])
+            (off,) = r.offsets
+            extra = [(off.value - 0.15) / off.stderr]
+        else:
+            ds = _datasets(folder, columns, 300 + seed, spikes=3)
+            r = fit(ds, dt=DT, base=Params().replace(**TRUE), compile_cache=cache, loss="huber")
+            extra = []
+        z = [v for v in _z(r).values() if np.isfinite(v)]
+        zs.extend(z + extra)
+    zs = np.asarray(zs)
+    # ~120-140 pooled z-scores: the sample sd of N(0, 1) has a standard error of ~0.065, so
+    # [0.75, 1.3] is a >3-sigma band around 1 (as tests/test_fitting.py's clean calibration).
+    assert 0.75 < float(np.std(zs)) < 1.3, (np.std(zs), zs)
+    assert abs(float(np.mean(zs))) < 0.35
