@@ -4,7 +4,8 @@ Imports run one way, ``cli -> report -> (fitting, tuning) -> ieha_jax``:
 
 * nothing outside ``identification/cli/`` imports ``identification.cli``;
 * ``identification/report/`` imports no CLI;
-* the fitting modules (``identification/*.py``) and ``identification/tuning/`` import none
+* the fitting modules (``identification/*.py``), ``identification/tuning/`` and
+  ``identification/design/`` import none
   of matplotlib, ``identification.report``, ``identification.cli``;
 * ``ieha_jax/`` imports nothing from ``identification``;
 
@@ -103,8 +104,10 @@ def test_report_imports_no_cli():
 def test_fitting_and_tuning_import_no_report_cli_or_matplotlib():
     fitting = sorted((ROOT / "identification").glob("*.py"))
     tuning = [p for p in _modules("identification") if _under(p, "identification/tuning")]
-    assert fitting and tuning
-    assert not _imports_of(fitting + tuning, ("matplotlib", "identification.report", "identification.cli"))
+    design = [p for p in _modules("identification") if _under(p, "identification/design")]
+    assert fitting and tuning and design
+    assert not _imports_of(fitting + tuning + design,
+                           ("matplotlib", "identification.report", "identification.cli"))
 
 
 def test_model_package_imports_nothing_from_identification():
