@@ -15,6 +15,13 @@ predicted values of the file's measured channels (SI), beside the measured value
 loop, the same number of sub-steps per sample, dt and method) run through one
 `ieha_jax.simulate_sequence`, so that a fit traces and compiles one simulation loop
 for all of them instead of one per file (measured on data/: see the README).
+
+The input signals are data, not constants of a compiled program (issue 15): every
+`Experiment` carries them as a pytree (``inputs``) beside a prediction from
+(params, inputs), and `predict_all` takes them as an argument. A fit's compiled
+residual function then depends on the files' shapes and static choices only, so files
+of the same kinds and lengths with other input signals reuse it (in-process and from
+JAX's persistent compilation cache).
 """
 
 from __future__ import annotations
@@ -45,7 +52,9 @@ STEADY_PARAMS = ("K_leak", "omega_c")
 class Experiment:
     """One measurement file as a prediction problem.
 
-    ``predict(params)`` returns {channel: SI array} for the channels in ``measured``.
+    ``predict(params)`` returns {channel: SI array} for the channels in ``measured``;
+    it is ``predict_from(params, inputs)``, the same prediction with the input signals
+    as an argument (traceable: `predict_all` passes them into a compiled program).
     ``informs`` lists the unknown parameters the experiment's model depends on.
     """
 
@@ -60,6 +69,11 @@ class Experiment:
     simulation: "TraceSimulation | None" = None
     """How a trace is simulated (None for a steady curve): lets `predict_all` run
     traces of one kind together."""
+    inputs: Any = None
+    """The input signals as a pytree of arrays: a trace's `PiecewiseLinearInputs`, a steady
+    curve's {"speed", "pressure", "eccentricity"} (SI)."""
+    predict_from: Callable[[Params, Any], dict[str, Any]] | None = None
+    """``predict`` with the input signals as an argument (a pytree like ``inputs``)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -75,7 +89,13 @@ class TraceSimulation:
     def group(self) -> tuple:
         """Traces with equal groups can share one `simulate_sequence`: same loop kind,
         same sub-steps per sample (so each steps exactly as it would alone), dt and method."""
-        return (bool(self.inputs.closed_loop), substeps_for(self.inputs.t, self.dt), self.dt, self.method)
+        return (bool(self.inputs.closed_loop), self.n_substeps, self.dt, self.method)
+
+    @property
+    def n_substeps(self) -> int:
+        """Sub-steps per sample, from the file's own (concrete) sample times: a compiled
+        program that takes the signals as arguments cannot derive it from traced ones."""
+        return substeps_for(self.inputs.t, self.dt)
 
     def predictions(self, traj) -> dict:
         return {c: getattr(traj.state, _STATE_OF_CHANNEL[c]) for c in self.channels}
@@ -83,16 +103,16 @@ class TraceSimulation:
 
 def steady_experiment(curve) -> Experiment:
     """A steady flow curve: predicted flow = delivered_flow(E, P, omega) per row."""
-    speed = jnp.asarray(curve.speed)
-    pressure = jnp.asarray(curve.pressure)
-    ecc = jnp.asarray(curve.eccentricity)
+    inputs = {"speed": jnp.asarray(curve.speed), "pressure": jnp.asarray(curve.pressure),
+              "eccentricity": jnp.asarray(curve.eccentricity)}
 
-    def predict(params: Params):
-        return {"flow_lpm": delivered_flow(ecc, pressure, speed, params)}
+    def predict_from(params: Params, signals):
+        return {"flow_lpm": delivered_flow(signals["eccentricity"], signals["pressure"], signals["speed"], params)}
 
     return Experiment(
         name=str(curve.path), kind="steady", measured={"flow_lpm": np.asarray(curve.flow)},
-        predict=predict, informs=STEADY_PARAMS, x=np.arange(len(curve.flow)), dataset=curve)
+        predict=lambda params: predict_from(params, inputs), informs=STEADY_PARAMS,
+        x=np.arange(len(curve.flow)), dataset=curve, inputs=inputs, predict_from=predict_from)
 
 
 _STATE_OF_CHANNEL = {"y_mm": "Y", "p_bar": "P_v", "e_mm": "E"}
@@ -107,15 +127,18 @@ def trace_experiment(trace, *, dt: float = FIT_DT, method: str = "sdirk2") -> Ex
 
     sim = TraceSimulation(inputs, dt, method, tuple(channels))
 
-    def predict(params: Params):
-        return sim.predictions(simulate(inputs, params, dt=dt, method=method))
+    n_substeps = sim.n_substeps
+
+    def predict_from(params: Params, signals):
+        return sim.predictions(simulate(signals, params, dt=dt, method=method, n_substeps=n_substeps))
 
     from ieha_jax import UNKNOWN_PARAMS
 
     return Experiment(
         name=str(trace.path), kind="closed_loop" if trace.closed_loop else "transient",
-        measured={c: np.asarray(trace.measured[c]) for c in channels}, predict=predict,
-        informs=tuple(UNKNOWN_PARAMS), x=np.asarray(trace.t), dataset=trace, simulation=sim)
+        measured={c: np.asarray(trace.measured[c]) for c in channels},
+        predict=lambda params: predict_from(params, inputs), informs=tuple(UNKNOWN_PARAMS),
+        x=np.asarray(trace.t), dataset=trace, simulation=sim, inputs=inputs, predict_from=predict_from)
 
 
 def make_experiment(dataset, *, dt: float = FIT_DT, method: str = "sdirk2") -> Experiment:
@@ -125,27 +148,36 @@ def make_experiment(dataset, *, dt: float = FIT_DT, method: str = "sdirk2") -> E
     return trace_experiment(dataset, dt=dt, method=method)
 
 
-def predict_all(experiments, params: Params, initial: dict | None = None) -> list[dict]:
+def experiment_inputs(experiments) -> tuple:
+    """The input signals of the experiments (a pytree: the ``inputs`` of `predict_all`)."""
+    return tuple(e.inputs for e in experiments)
+
+
+def predict_all(experiments, params: Params, initial: dict | None = None, inputs=None) -> list[dict]:
     """``[e.predict(params) for e in experiments]``, with the traces of each group
     (`TraceSimulation.group`) simulated together by one `simulate_sequence`: one traced
     and compiled loop for the group; the predictions are those of `simulate` alone.
 
     ``initial``: {experiment index: (State, theta0)} for traces that start from a given
-    state and shaft angle instead of rest (a fit's nuisance coordinates; traceable)."""
+    state and shaft angle instead of rest (a fit's nuisance coordinates; traceable).
+    ``inputs``: the experiments' input signals (`experiment_inputs`; by default their
+    own), traceable: under `jit` they are arguments of the program, not constants."""
     initial = initial or {}
+    inputs = experiment_inputs(experiments) if inputs is None else tuple(inputs)
     out: list[Any] = [None] * len(experiments)
     groups: dict[tuple, list[int]] = {}
     for i, e in enumerate(experiments):
         if e.simulation is None or not isinstance(e.simulation.inputs, PiecewiseLinearInputs):
-            out[i] = e.predict(params)
+            out[i] = e.predict(params) if e.predict_from is None else e.predict_from(params, inputs[i])
         else:
             groups.setdefault(e.simulation.group, []).append(i)
-    for (_, _, dt, method), members in groups.items():
+    for (_, n_substeps, dt, method), members in groups.items():
         sims = [experiments[i].simulation for i in members]
-        signals = [s.inputs if i not in initial else s.inputs.with_initial_angle(initial[i][1])
-                   for i, s in zip(members, sims)]
+        signals = [inputs[i] if i not in initial else inputs[i].with_initial_angle(initial[i][1])
+                   for i in members]
         states = [initial[i][0] if i in initial else None for i in members] if initial else None
-        trajs = simulate_sequence(signals, params, dt=dt, method=method, initial_states=states)
+        trajs = simulate_sequence(signals, params, dt=dt, method=method, initial_states=states,
+                                  n_substeps=n_substeps)
         for i, s, traj in zip(members, sims, trajs):
             out[i] = s.predictions(traj)
     return out

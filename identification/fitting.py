@@ -30,6 +30,7 @@ import math
 import time
 from typing import Callable, Sequence
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -559,18 +560,19 @@ def assemble_result(setup: FitSetup, first: FirstFit, rounds: NoiseRounds, unc: 
 
 
 def _fingerprint(problem: FitProblem, method: str, dt: float) -> str:
-    """What a compiled residual function depends on besides the measurements."""
+    """What a compiled residual function depends on besides its arguments: the static
+    choices and the shapes of the data. The measurements and the input signals are
+    arguments (`FitProblem.measured_data`), so other files of the same kinds and lengths
+    share the program; the sub-steps per sample (from each file's sample times) and the
+    fixed parameter values are compiled in."""
     h = hashlib.sha256()
     h.update(repr((method, dt, problem.free, problem.channels)).encode())
+    h.update(repr(tuple((b.experiment, tuple(b.fields)) for b in problem.initial)).encode())
     h.update(np.asarray([float(v) for v in problem.base.as_dict().values()]).tobytes())
     for e in problem.experiments:
-        d = e.dataset
-        h.update(repr((e.kind, sorted((c, len(v)) for c, v in e.measured.items()))).encode())
-        for name in ("speed", "pressure", "eccentricity", "t", "X", "Y_ref", "F_c", "omega"):
-            a = getattr(d, name, None)
-            if a is not None:
-                h.update(name.encode())
-                h.update(np.ascontiguousarray(a, dtype=float).tobytes())
+        h.update(repr((e.kind, sorted((c, len(v)) for c, v in e.measured.items()),
+                       None if e.simulation is None else e.simulation.group,
+                       [np.shape(a) for a in jax.tree_util.tree_leaves(e.inputs)])).encode())
     return h.hexdigest()
 
 

@@ -19,7 +19,7 @@ import numpy as np
 from ieha_jax import PARAM_NAMES, UNKNOWN_PARAMS, Params, param_info
 
 from .data import CHANNEL_UNIT_LABELS
-from .experiments import CHANNEL_SI, Experiment, predict_all
+from .experiments import CHANNEL_SI, Experiment, experiment_inputs, predict_all
 from .transforms import Transform
 
 CHANNELS = ("flow_lpm", "y_mm", "p_bar", "e_mm")
@@ -149,23 +149,30 @@ class FitProblem:
         p = self.params_of(u)
         return predict_all(self.experiments, p, initial=self.initial_of(u, p))
 
-    def measured_data(self) -> tuple[dict, ...]:
-        """The measurements as a pytree, the third argument of `residuals`."""
-        return tuple({c: jnp.asarray(v) for c, v in e.measured.items()} for e in self.experiments)
+    def measured_data(self) -> dict:
+        """What `residuals` takes as data, a pytree: {"measured": per experiment {channel:
+        SI array}, "inputs": per experiment its input signals (`experiments.experiment_inputs`)}.
+
+        Both are arguments of the compiled residual function, not constants (issue 15):
+        one program serves new noise realisations and other input signals of the same
+        shapes (`fitting._fingerprint` keys it by shapes and static choices only)."""
+        return {"measured": tuple({c: jnp.asarray(v) for c, v in e.measured.items()} for e in self.experiments),
+                "inputs": experiment_inputs(self.experiments)}
 
     def residuals(self, u, sigma_si, data=None) -> jax.Array:
         """Stacked (prediction - measurement) / sigma.
 
         ``sigma_si`` is a vector over `channels` in SI units; ``data`` the measurements
-        (`measured_data`; an argument, so that one compiled function serves new noise
-        realisations of the same experiments).
+        and input signals (`measured_data`; an argument, so that one compiled function
+        serves other files of the same kinds and lengths).
         """
         data = self.measured_data() if data is None else data
         p = self.params_of(u)
         sig = {c: sigma_si[k] for k, c in enumerate(self.channels)}
         parts = []
         # Traces of one kind are simulated together (one compiled loop, `predict_all`).
-        for pred, meas in zip(predict_all(self.experiments, p, initial=self.initial_of(u, p)), data):
+        predicted = predict_all(self.experiments, p, initial=self.initial_of(u, p), inputs=data["inputs"])
+        for pred, meas in zip(predicted, data["measured"]):
             for c in CHANNELS:
                 if c in meas:
                     parts.append((pred[c] - meas[c]) / sig[c])

@@ -184,7 +184,8 @@ def simulate(inputs, params: Params, *, dt: float = DEFAULT_DT, method: str = "s
 
 def simulate_sequence(signals, params: Params, *, dt: float = DEFAULT_DT, method: str = "sdirk2",
                       newton_tol: float | None = None, max_newton: int = MAX_NEWTON,
-                      anti_windup: bool = False, initial_states=None) -> list[Trajectory]:
+                      anti_windup: bool = False, initial_states=None,
+                      n_substeps: int | None = None) -> list[Trajectory]:
     """Simulate several sampled input signals, each from its own initial state, in one scan.
 
     The result is what `simulate` gives for each signal on its own (with the same
@@ -210,13 +211,18 @@ def simulate_sequence(signals, params: Params, *, dt: float = DEFAULT_DT, method
         nonzero Y is simulated as given (it enters the chamber volume V_v(Y)). The shaft
         angle at the first sample belongs to the inputs:
         `PiecewiseLinearInputs.with_initial_angle`.
+      n_substeps: sub-steps per segment (static); by default the largest that ``dt``
+        asks of any signal. Give it when the signals are traced (arguments of a jitted
+        function): their sample times are then not known when it is traced.
 
     Returns:
       One `Trajectory` per signal, at its sample times; ``converged`` and
       ``newton_iterations`` count that signal's steps only.
     """
     signals, closed_loop, initial_states = _checked_sequence(signals, initial_states)
-    n_substeps = max(substeps_for(s.t, dt) for s in signals)
+    if n_substeps is None:
+        n_substeps = max(substeps_for(s.t, dt) for s in signals)
+    n_substeps = int(n_substeps)
     step = get_stepper(method, closed_loop=closed_loop, tol=newton_tol, max_iter=max_newton)
     dtype = jnp.result_type(*[s.t for s in signals])
     scales = jnp.asarray(STATE_SCALES, dtype=dtype)
