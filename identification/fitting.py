@@ -41,6 +41,7 @@ from .experiments import CHANNEL_SI, FIT_DT, Experiment, make_experiment
 from .objective import (FitProblem, default_free, initial_sigma, noise_floor_warnings, search_bounds,
                         sigma_from_residuals, sigma_to_file_units)
 from .objective import noise_floor
+from . import program_store
 from .offsets import offset_estimates
 from .optimize import (IterationInfo, OptimResult, Tolerances, adam, bind_data, lbfgs,
                        levenberg_marquardt, make_residual_functions)
@@ -276,10 +277,14 @@ def compile_residuals(setup: FitSetup, compile_cache: dict | None, say: Say) -> 
         # compiled; the others need the residuals alone.
         # Measured on data/ (2-core machine): 17.0 s to trace and compile both (compiled
         # side by side), 15.2-16.9 s this one; and no second simulation per accepted step.
-        if setup.method == "lm":
-            raw_res, raw_jac = None, res_jac_fn.lower(*args).compile()
-        else:
-            raw_res, raw_jac = res_fn.lower(*args).compile(), None
+        # Loaded from the program store (issue 15) when a session compiled these kinds and
+        # lengths of files before: no tracing; else traced, lowered, compiled and kept.
+        stored_key = f"{key}:{setup.method == 'lm'}"
+        program = program_store.load(stored_key, args)
+        if program is None:
+            program = (res_jac_fn if setup.method == "lm" else res_fn).lower(*args).compile()
+            program_store.save(stored_key, program)
+        raw_res, raw_jac = (None, program) if setup.method == "lm" else (program, None)
         if compile_cache is not None:
             compile_cache[key] = (raw_res, raw_jac)
     compiled_jac = bind_data(raw_jac, data) if raw_jac is not None else None
