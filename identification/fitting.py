@@ -282,8 +282,9 @@ def compile_residuals(setup: FitSetup, compile_cache: dict | None, say: Say) -> 
         stored_key = f"{key}:{setup.method == 'lm'}"
         program = program_store.load(stored_key, args)
         if program is None:
-            program = (res_jac_fn if setup.method == "lm" else res_fn).lower(*args).compile()
-            program_store.save(stored_key, program)
+            options = program_store.COMPILE_OPTIONS if program_store.store_dir() else None
+            program = (res_jac_fn if setup.method == "lm" else res_fn).lower(*args).compile(options)
+            program_store.save(stored_key, program, args)
         raw_res, raw_jac = (None, program) if setup.method == "lm" else (program, None)
         if compile_cache is not None:
             compile_cache[key] = (raw_res, raw_jac)

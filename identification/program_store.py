@@ -10,9 +10,11 @@ executable can be kept under that fingerprint and loaded without tracing anythin
 The store lives beside JAX's compilation cache (``jax_compilation_cache_dir``, which the
 entry points set, e.g. ``ieha``'s ``IEHA_CACHE_DIR``): none is used when the caller set
 none. Its key adds everything the fingerprint leaves out that changes the executable: the
-source of ``ieha_jax`` and ``identification`` (any edit invalidates every program), the JAX
+source of ``ieha_jax`` and of the modules of ``identification`` the program is traced from
+(`PROGRAM_MODULES`; an edit there invalidates every program), the JAX
 and jaxlib versions, the XLA flags, float64 mode and the device. A program that cannot be
-read, written or loaded is not an error: the caller compiles as without a store.
+read, written or loaded is not an error: the caller compiles as without a store. A program
+is kept only after a copy loaded back reproduced its output (`save`).
 """
 
 from __future__ import annotations
@@ -24,9 +26,19 @@ import pickle
 from pathlib import Path
 
 import jax
+import numpy as np
 from jax.experimental import serialize_executable
 
 SUBDIRECTORY = "ieha-programs"
+
+PROGRAM_MODULES = ("experiments.py", "objective.py", "transforms.py", "optimize.py", "initial_state.py")
+"""The modules of ``identification`` that the residual program is traced from (with all of
+``ieha_jax``): an edit elsewhere (a report) keeps the stored programs."""
+
+COMPILE_OPTIONS = {"xla_embed_ir_in_executable": False}
+"""XLA's default, passed explicitly when compiling for the store: the compile options are part
+of JAX's persistent-cache key, so the program is compiled afresh rather than loaded from JAX's
+cache, whose CPU executables do not serialise whole (`save`)."""
 
 
 def store_dir() -> Path | None:
@@ -37,16 +49,15 @@ def store_dir() -> Path | None:
 
 @functools.lru_cache(maxsize=1)
 def _source_digest() -> str:
-    """sha256 of every module of ieha_jax and identification (read once a process)."""
+    """sha256 of the modules the program is traced from (read once a process)."""
     import identification
     import ieha_jax
 
     h = hashlib.sha256()
-    for package in (ieha_jax, identification):
-        root = Path(package.__file__).parent
-        for path in sorted(root.rglob("*.py")):
-            h.update(str(path.relative_to(root)).encode())
-            h.update(path.read_bytes())
+    sim_root, id_root = Path(ieha_jax.__file__).parent, Path(identification.__file__).parent
+    for path in sorted(sim_root.rglob("*.py")) + [id_root / name for name in PROGRAM_MODULES]:
+        h.update(path.name.encode())
+        h.update(path.read_bytes())
     return h.hexdigest()
 
 
@@ -81,16 +92,30 @@ def load(fingerprint: str, args):
         return None
 
 
-def save(fingerprint: str, compiled) -> None:
-    """Keep an executable (written atomically; failures are silent: it is a cache)."""
+def save(fingerprint: str, compiled, args) -> bool:
+    """Keep an executable if a copy loaded back computes what it computes on ``args``
+    (written atomically; returns whether it was kept: it is a cache, failures are silent).
+
+    The check is not idle: on CPU, an executable that JAX itself loaded from its persistent
+    cache serialises without some of its functions (jaxlib 0.10: "Function
+    compare_convert_fusion not found" when the copy runs), so only a freshly compiled one
+    is kept."""
     path = program_path(fingerprint)
     if path is None:
-        return
+        return False
     try:
         serialized, _, out_tree = serialize_executable.serialize(compiled)
+        in_tree = jax.tree_util.tree_structure((tuple(args), {}))
+        copy = serialize_executable.deserialize_and_load(serialized, in_tree, out_tree)
+        same = jax.tree_util.tree_map(lambda a, b: bool(np.array_equal(np.asarray(a), np.asarray(b),
+                                                                        equal_nan=True)),
+                                      compiled(*args), copy(*args))
+        if not all(jax.tree_util.tree_leaves(same)):
+            return False
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(f".{os.getpid()}.tmp")
         tmp.write_bytes(pickle.dumps((serialized, out_tree)))
         os.replace(tmp, path)
+        return True
     except Exception:  # noqa: BLE001
-        return
+        return False

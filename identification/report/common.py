@@ -78,14 +78,29 @@ class Plot:
     png: bytes
 
 
-def new_figure(width, height):
-    """A bare Figure (inches, `PLOT_DPI`, constrained layout) on its own Agg canvas: no pyplot
-    state."""
+def new_figure(width, height, layout: str | None = "constrained"):
+    """A bare Figure (inches, `PLOT_DPI`, constrained layout unless ``layout`` says otherwise) on
+    its own Agg canvas: no pyplot state."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(width, height), dpi=PLOT_DPI, layout="constrained")
+    fig = Figure(figsize=(width, height), dpi=PLOT_DPI, layout=layout)
     FigureCanvasAgg(fig)
+    return fig
+
+
+def fixed_figure(width, height, rows: int = 1, *, left=0.9, right=0.35, top=0.8, bottom=0.6, gap=0.75):
+    """A bare Figure like `new_figure` with margins fixed in inches instead of a layout engine.
+
+    Constrained layout measures every text and tick label and draws the figure's layout twice:
+    on data/'s nine fit plots it was a third of the drawing time (2-core machine, issue 15).
+    The margins leave room for the y labels (``left``; ``right`` for a twin axis' label),
+    the suptitle and a title (``top``), the x label (``bottom``) and, between ``rows`` axes
+    stacked with a shared x axis, a title of up to two lines (``gap``)."""
+    fig = new_figure(width, height, layout=None)
+    axes_height = (height - top - bottom - (rows - 1) * gap) / rows
+    fig.subplots_adjust(left=left / width, right=1.0 - right / width, top=1.0 - top / height,
+                        bottom=bottom / height, hspace=gap / max(axes_height, 1e-3))
     return fig
 
 

@@ -23,7 +23,7 @@ from ..data import CHANNEL_SYMBOLS, CHANNEL_UNIT_LABELS, CHANNEL_UNITS
 from ..objective import sigma_to_file_units
 from ..optimize import IterationInfo
 from ..residual_model import DOWN_WEIGHTED
-from .common import Plot, new_figure, png_bytes, style_axes, time_axis
+from .common import Plot, fixed_figure, png_bytes, style_axes, time_axis
 from .fit_document import CHANNEL_NAMES, DatasetFit, best_start_index, dataset_fits
 
 _STEADY_VARS = (  # (attribute, label, file-unit factor, axis label)
@@ -67,7 +67,7 @@ def steady_plot(result, f: DatasetFit) -> Plot:
     to_lpm = 60000.0
     meas = f.measured["flow_lpm"] * to_lpm
     fitted = f.fitted["flow_lpm"] * to_lpm
-    fig = new_figure(8.0, 5.2)
+    fig = fixed_figure(8.0, 5.2, top=0.95)  # a two-line suptitle
     ax = fig.subplots()
     have = curve is not None and all(hasattr(curve, a) for a, *_ in _STEADY_VARS)
     xname, only = steady_axis(curve) if have else ("row", False)
@@ -131,7 +131,7 @@ def trace_plot(result, f: DatasetFit) -> Plot:
     scale, tunit = time_axis(t) if tr is not None else (1.0, "sample")
     ts = t * scale
     chans = list(f.measured)
-    fig = new_figure(10.0, 2.3 + 2.3 * (len(chans) + 1))
+    fig = fixed_figure(10.0, 2.3 + 2.3 * (len(chans) + 1), len(chans) + 1, right=0.9)  # twin axis
     axes = np.atleast_1d(fig.subplots(len(chans) + 1, 1, sharex=True))
     ax = axes[0]
     if tr is not None:
@@ -180,7 +180,7 @@ def residual_plot(result, f: DatasetFit) -> Plot:
     """One file's residuals (fitted - measured) per channel, with the +-2 sigma band."""
     chans = list(f.residual)
     sig = sigma_to_file_units(result.sigma)
-    fig = new_figure(10.0, 1.0 + 2.4 * len(chans))
+    fig = fixed_figure(10.0, 1.0 + 2.4 * len(chans), len(chans), top=0.95)  # two-line titles
     axes = np.atleast_1d(fig.subplots(len(chans), 1, sharex=True, squeeze=False)[:, 0])
     if f.kind == "steady":
         curve = f.dataset
@@ -265,7 +265,7 @@ def cost_history_plot(result, iteration_log=None) -> Plot:
     noise re-estimate, the other starts (from ``iteration_log``) in grey."""
     best = best_start_index(result)
     runs = _segments(result.history)
-    fig = new_figure(9.0, 6.4)
+    fig = fixed_figure(9.0, 6.4, 2, gap=0.3)  # no titles between the axes
     ax, axg = fig.subplots(2, 1, sharex=True)
     # other starts (from the CLI's iteration log), each from iteration 1
     if iteration_log and len(result.starts) > 1:
