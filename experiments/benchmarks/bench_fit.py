@@ -1,8 +1,8 @@
 """Fit benchmark (issue 3, item 8): `ieha fit` of data/ against two comparators, one run;
 and (issue 14) the profile likelihood of all six parameters on three engines.
 
-    python experiments/benchmarks/bench_fit.py [--radau-iterations N] [--section all|fit|profile]
-        [--workers N]
+    python experiments/benchmarks/bench_fit.py [--radau-iterations N]
+        [--section all|fit|profile|latency] [--workers N] [--previous REV]
 
 All three minimise the same objective: the weighted residuals of data/*.csv with the
 noise levels that ieha-jax estimated (held fixed for the comparison), over the six
@@ -27,6 +27,14 @@ includes starting the workers and each worker's imports and compile (loaded from
 persistent compile cache where another process wrote it), "warm" is the same engine again
 with every worker holding its compiled program. The speed-up is against the serial run of
 the same kind, and the intervals must agree with the serial ones.
+
+Section "latency" (issue 15): the previous approach (the source at ``--previous``, by
+default the main branch before issue 15, extracted with ``git archive``) and this tree,
+side by side in one run, each in fresh processes with its own fresh compilation cache:
+``ieha fit`` start to finish on four synthetic files of the issue's kinds (a steady curve,
+open-loop traces at 5 kHz and 10 kHz, a closed-loop trace at 2 kHz), cold cache; then on
+four other files of the same kinds and lengths (other input signals, other noise) with
+that cache warm; and the time to write report.md with all plots of a fit of data/.
 """
 
 from __future__ import annotations
@@ -141,15 +149,137 @@ def profile_section(datasets, res, workers: int) -> None:
         print(f"| {label} | {run} | {wall:.1f} s | {fits} | {serial[run] / wall:.2f}x | {'yes' if same else 'NO'} |")
 
 
+PREVIOUS = "d01de82"
+"""main before issue 15 (inputs as constants of the program, constrained-layout plots)."""
+REPO = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
+
+
+def latency_files(folder, seed: int) -> list[str]:
+    """The issue's four kinds of file, made with identification.synthetic: a steady curve,
+    open-loop traces at 5 kHz and 10 kHz, a closed-loop trace at 2 kHz. Other seeds give
+    other input signals (step times, amplitudes, periods) and other noise, the same lengths."""
+    from identification.synthetic import (NOISE, TRUE_VALUES, add_noise, sample_times, steady_columns,
+                                          trace_columns, write_csv)
+    from ieha_jax import Params
+
+    params = Params().replace(**TRUE_VALUES)
+    rng = np.random.default_rng(seed)
+    shift = 0.1 * (seed % 5)
+    t5, t10, t2 = sample_times(0.05, 5_000.0), sample_times(0.1, 10_000.0), sample_times(0.1, 2_000.0)
+    cols = {
+        "steady.csv": steady_columns(np.linspace(300, 5000, 14) * (1 + shift), 10.0, 0.25, params),
+        "step_5khz.csv": trace_columns(t5, np.where(t5 >= 0.005 + 0.01 * shift, 0.3 - shift, 0.0), 100.0,
+                                       3000.0, params),
+        "sine_10khz.csv": trace_columns(t10, 0.5 * np.sin(2 * np.pi * t10 / (0.05 + 0.02 * shift)),
+                                        300.0 * np.sin(2 * np.pi * t10 / 0.1), 3000.0, params),
+        "closed_2khz.csv": trace_columns(t2, np.where(t2 >= 0.01 + 0.02 * shift, 1.0 + shift, 0.0), 50.0,
+                                         3000.0, params, closed_loop=True),
+    }
+    os.makedirs(folder, exist_ok=True)
+    return [str(write_csv(os.path.join(folder, n), add_noise(c, NOISE, rng), overwrite=True))
+            for n, c in cols.items()]
+
+
+def _run(root: str, args: list[str], cache: str) -> tuple[float, str]:
+    """(wall time, output) of ``python ARGS`` in a fresh process on the source at root."""
+    import subprocess
+
+    env = dict(os.environ, PYTHONPATH=root, IEHA_CACHE_DIR=cache)
+    t0 = time.perf_counter()
+    out = subprocess.run([sys.executable, *args], env=env, cwd=REPO, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if out.returncode != 0:
+        raise RuntimeError(f"{args} failed on {root}:\n{out.stdout[-2000:]}\n{out.stderr[-2000:]}")
+    return wall, out.stdout
+
+
+def _timed_fit(root: str, files: list[str], out: str, cache: str) -> dict:
+    """``ieha fit`` start to finish; its params.json's compile and fit times."""
+    import json
+
+    wall, _ = _run(root, ["-m", "identification.cli.main", "fit", *files, "--out", out, "--overwrite"], cache)
+    with open(os.path.join(out, "params.json")) as f:
+        timings = json.load(f)["timings"]
+    return {"wall": wall, "compile": timings["compile_s"], "fit": timings["fit_s"]}
+
+
+def report_child() -> None:
+    """In a fresh process (the caller's PYTHONPATH picks the source): fit data/, then time
+    report.md with all its plots (params.json apart); prints the seconds."""
+    import tempfile
+
+    from identification import report
+
+    files = sorted(glob.glob(os.path.join(REPO, "data", "*.csv")))
+    res = fit(load_datasets(files))
+    with tempfile.TemporaryDirectory() as out:
+        from pathlib import Path
+
+        out = Path(out)
+        _, doc = report.write_params(res, out, fixed={}, command=["bench"])
+        t0 = time.perf_counter()
+        report.write_report(res, out, doc)
+        print(f"REPORT_S {time.perf_counter() - t0:.3f}")
+
+
+def latency_section(previous: str) -> None:
+    """Issue 15: the previous approach and this tree, side by side (ratios from one run)."""
+    import subprocess
+    import tempfile
+
+    tmp = tempfile.mkdtemp(prefix="ieha-latency-")
+    prev_root = os.path.join(tmp, "previous")
+    os.makedirs(prev_root)
+    archive = subprocess.run(["git", "archive", previous, "identification", "ieha_jax"], cwd=REPO,
+                             capture_output=True, check=True).stdout
+    subprocess.run(["tar", "-x", "-C", prev_root], input=archive, check=True)
+    print(f"== latency (issue 15): previous = {previous} (in {prev_root}), new = this tree ==", flush=True)
+    set_a = latency_files(os.path.join(tmp, "files_a"), 1)
+    set_b = latency_files(os.path.join(tmp, "files_b"), 2)
+    rows = {}
+    for label, root in (("previous", prev_root), ("new", REPO)):
+        cache = os.path.join(tmp, f"cache_{label}")
+        cold = _timed_fit(root, set_a, os.path.join(tmp, f"out_{label}_a"), cache)
+        print(f"  {label}, cold cache: {cold}", flush=True)
+        warm = _timed_fit(root, set_b, os.path.join(tmp, f"out_{label}_b"), cache)
+        print(f"  {label}, warm cache, other files: {warm}", flush=True)
+        _, out = _run(root, [os.path.abspath(__file__), "--section", "report-child"], cache)
+        report_s = float(out.split("REPORT_S")[-1])
+        print(f"  {label}, report.md + plots of data/: {report_s:.2f} s", flush=True)
+        rows[label] = (cold, warm, report_s)
+    print()
+    print("| | previous | new | target |")
+    print("|---|---|---|---|")
+    for label, get, target in (
+            ("cold: `ieha fit` start to finish", lambda r: f"{r[0]['wall']:.1f} s", ""),
+            ("cold: fit compute (timings.fit_s)", lambda r: f"{r[0]['fit']:.1f} s", ""),
+            ("cold: compile", lambda r: f"{r[0]['compile']:.1f} s", ""),
+            ("cold: wall beyond the fit's compute / that compute",
+             lambda r: f"{(r[0]['wall'] - r[0]['fit']) / r[0]['fit']:.2f}x", "<= 1.0x"),
+            ("warm, other files: `ieha fit` start to finish", lambda r: f"{r[1]['wall']:.1f} s", ""),
+            ("warm, other files: compile / cold compile", lambda r: f"{r[1]['compile'] / r[0]['compile']:.2f}x "
+             f"({r[1]['compile']:.1f} s)", "<= 0.2x"),
+            ("report.md with all plots, data/", lambda r: f"{r[2]:.2f} s", "<= 2 s")):
+        print(f"| {label} | {get(rows['previous'])} | {get(rows['new'])} | {target} |")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--radau-iterations", type=int, default=1,
                     help="Jacobian evaluations that comparator (a) is allowed before extrapolating")
-    ap.add_argument("--section", choices=("all", "fit", "profile"), default="all",
-                    help="fit: the comparators; profile: the profile engines (issue 14); all: both")
+    ap.add_argument("--section", choices=("all", "fit", "profile", "latency", "report-child"), default="all",
+                    help="fit: the comparators; profile: the profile engines (issue 14); all: both; "
+                         "latency: issue 15's latencies, previous vs new (report-child: its helper)")
+    ap.add_argument("--previous", default=PREVIOUS, help="git revision of the previous approach (latency)")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1,
                     help="workers of the pool and the LocalCluster (default: one per core)")
     args = ap.parse_args(argv)
+    if args.section == "latency":
+        latency_section(args.previous)
+        return
+    if args.section == "report-child":
+        report_child()
+        return
     files = sorted(glob.glob(os.path.join(os.path.dirname(__file__), "..", "..", "data", "*.csv")))
     datasets = load_datasets(files)
     if args.section == "profile":

@@ -1,0 +1,103 @@
+"""Issue 15: one compiled residual program per kind and length of file.
+
+The input signals are arguments of the program (not constants), so a second problem of
+the same shapes (other input signals, other noise) reuses the first one's program and
+still computes its own residuals; the program store reloads a program without tracing.
+No timings here: the benchmark's latency section measures them."""
+
+from __future__ import annotations
+
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ieha_jax import RPM, Params, PiecewiseLinearInputs, simulate_sequence
+from identification import program_store
+from identification.data import load_datasets
+from identification.fitting import _fingerprint, build_setup, compile_residuals
+from identification.optimize import Tolerances
+from identification.synthetic import NOISE, add_noise, steady_columns, trace_columns, write_csv
+
+TRUE = {"C_d": 0.66, "K_leak": 8e-14, "omega_c": 45.0, "F_C": 12.0, "b_v": 650.0, "b_e": 0.8}
+DT = 2e-5
+
+
+def _files(folder, seed: int, *, step_at: float, amplitude: float, samples: int = 121):
+    """A steady curve and a step trace at 10 kHz: the same kinds and lengths for every
+    seed, other inputs (step time, amplitude, speeds) and other noise."""
+    params = Params().replace(**TRUE)
+    rng = np.random.default_rng(seed)
+    t = np.arange(samples) / 10_000.0
+    x = np.where(t >= step_at, amplitude, 0.0)
+    cols = {"speed.csv": steady_columns(np.linspace(300, 5000, 8) + 50 * seed, 10.0, 0.25, params),
+            "step.csv": trace_columns(t, x, 100.0, 3000.0, params, dt=DT)}
+    folder.mkdir()
+    paths = [write_csv(folder / name, add_noise(c, NOISE, rng)) for name, c in cols.items()]
+    return load_datasets(paths)
+
+
+def _setup(datasets):
+    return build_setup(datasets, free=("C_d", "K_leak", "b_v"), fixed=None, sigma=None, method="adam",
+                       dt=DT, base=None, tol=Tolerances())
+
+
+@pytest.fixture(scope="module")
+def two_setups(tmp_path_factory):
+    a = _files(tmp_path_factory.mktemp("a") / "files", 1, step_at=0.002, amplitude=0.3)
+    b = _files(tmp_path_factory.mktemp("b") / "files", 2, step_at=0.005, amplitude=0.2)
+    return _setup(a), _setup(b)
+
+
+def test_files_of_the_same_kinds_and_lengths_share_a_fingerprint(two_setups, tmp_path):
+    a, b = two_setups
+    assert _fingerprint(a.problem, "adam", DT) == _fingerprint(b.problem, "adam", DT)
+    longer = _setup(_files(tmp_path / "c", 3, step_at=0.002, amplitude=0.3, samples=141))
+    assert _fingerprint(longer.problem, "adam", DT) != _fingerprint(a.problem, "adam", DT)
+    # the signals are in the data argument, not only in the experiments
+    assert len(jax.tree_util.tree_leaves(a.problem.measured_data()["inputs"])) > 0
+
+
+def test_a_second_problem_of_the_same_shapes_reuses_the_program_with_its_own_signals(two_setups):
+    a, b = two_setups
+    cache: dict = {}
+    first = compile_residuals(a, cache, lambda s: None)
+    second = compile_residuals(b, cache, lambda s: None)
+    assert len(cache) == 1
+    u = jnp.asarray(b.problem.start_coords())
+    s = b.sigma_vector(b.sigma_start)
+    reused = np.asarray(second.residuals(u, s))
+    own = np.asarray(jax.jit(b.problem.residuals)(u, s, b.problem.measured_data()))
+    np.testing.assert_allclose(reused, own, rtol=1e-12, atol=1e-12)
+    # and not problem a's: its inputs and measurements differ
+    assert not np.allclose(np.asarray(first.residuals(u, s)), reused)
+
+
+def test_the_program_store_reloads_what_it_kept(two_setups, tmp_path):
+    if program_store.store_dir() is None:
+        pytest.skip("no JAX compilation cache folder configured (tests/conftest.py sets one)")
+    a, _ = two_setups
+    problem = a.problem
+    args = (jnp.asarray(problem.start_coords()), a.sigma_vector(a.sigma_start), problem.measured_data())
+    # A constant of its own makes this program new to JAX's persistent cache: an executable
+    # JAX loaded from there does not serialise whole, and `save` declines it (checked below).
+    nonce = float(time.time_ns() % 1_000_000_007)
+    fn = jax.jit(lambda *a: (problem.residuals(*a) + nonce) - nonce)
+    program = fn.lower(*args).compile(program_store.COMPILE_OPTIONS)
+    key = f"test-{tmp_path.name}"
+    assert program_store.save(key, program, args)
+    loaded = program_store.load(key, args)
+    assert loaded is not None
+    np.testing.assert_array_equal(np.asarray(loaded(*args)), np.asarray(program(*args)))
+    assert program_store.load(key + "-other", args) is None
+    program_store.program_path(key).unlink()
+
+
+def test_simulate_sequence_with_the_sub_steps_given_equals_the_default():
+    t = jnp.linspace(0.0, 0.004, 41)
+    u = PiecewiseLinearInputs.open_loop(t, X=jnp.where(t > 1e-3, 2e-4, 0.0), F_c=50.0, omega=3000 * RPM)
+    default = simulate_sequence([u], Params(), dt=DT)[0]
+    given = simulate_sequence([u], Params(), dt=DT, n_substeps=5)[0]
+    np.testing.assert_array_equal(np.asarray(default.state.Y), np.asarray(given.state.Y))
