@@ -30,6 +30,7 @@ import math
 import time
 from typing import Callable, Sequence
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -40,6 +41,7 @@ from .experiments import CHANNEL_SI, FIT_DT, Experiment, make_experiment
 from .objective import (FitProblem, default_free, initial_sigma, noise_floor_warnings, search_bounds,
                         sigma_from_residuals, sigma_to_file_units)
 from .objective import noise_floor
+from . import program_store
 from .offsets import offset_estimates
 from .optimize import (IterationInfo, OptimResult, Tolerances, adam, bind_data, lbfgs,
                        levenberg_marquardt, make_residual_functions)
@@ -275,10 +277,15 @@ def compile_residuals(setup: FitSetup, compile_cache: dict | None, say: Say) -> 
         # compiled; the others need the residuals alone.
         # Measured on data/ (2-core machine): 17.0 s to trace and compile both (compiled
         # side by side), 15.2-16.9 s this one; and no second simulation per accepted step.
-        if setup.method == "lm":
-            raw_res, raw_jac = None, res_jac_fn.lower(*args).compile()
-        else:
-            raw_res, raw_jac = res_fn.lower(*args).compile(), None
+        # Loaded from the program store (issue 15) when a session compiled these kinds and
+        # lengths of files before: no tracing; else traced, lowered, compiled and kept.
+        stored_key = f"{key}:{setup.method == 'lm'}"
+        program = program_store.load(stored_key, args)
+        if program is None:
+            options = program_store.COMPILE_OPTIONS if program_store.store_dir() else None
+            program = (res_jac_fn if setup.method == "lm" else res_fn).lower(*args).compile(options)
+            program_store.save(stored_key, program, args)
+        raw_res, raw_jac = (None, program) if setup.method == "lm" else (program, None)
         if compile_cache is not None:
             compile_cache[key] = (raw_res, raw_jac)
     compiled_jac = bind_data(raw_jac, data) if raw_jac is not None else None
@@ -563,18 +570,19 @@ def assemble_result(setup: FitSetup, first: FirstFit, rounds: NoiseRounds, unc: 
 
 
 def _fingerprint(problem: FitProblem, method: str, dt: float) -> str:
-    """What a compiled residual function depends on besides the measurements."""
+    """What a compiled residual function depends on besides its arguments: the static
+    choices and the shapes of the data. The measurements and the input signals are
+    arguments (`FitProblem.measured_data`), so other files of the same kinds and lengths
+    share the program; the sub-steps per sample (from each file's sample times) and the
+    fixed parameter values are compiled in."""
     h = hashlib.sha256()
     h.update(repr((method, dt, problem.free, problem.channels)).encode())
+    h.update(repr(tuple((b.experiment, tuple(b.fields)) for b in problem.initial)).encode())
     h.update(np.asarray([float(v) for v in problem.base.as_dict().values()]).tobytes())
     for e in problem.experiments:
-        d = e.dataset
-        h.update(repr((e.kind, sorted((c, len(v)) for c, v in e.measured.items()))).encode())
-        for name in ("speed", "pressure", "eccentricity", "t", "X", "Y_ref", "F_c", "omega"):
-            a = getattr(d, name, None)
-            if a is not None:
-                h.update(name.encode())
-                h.update(np.ascontiguousarray(a, dtype=float).tobytes())
+        h.update(repr((e.kind, sorted((c, len(v)) for c, v in e.measured.items()),
+                       None if e.simulation is None else e.simulation.group,
+                       [np.shape(a) for a in jax.tree_util.tree_leaves(e.inputs)])).encode())
     return h.hexdigest()
 
 

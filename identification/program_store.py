@@ -1,0 +1,121 @@
+"""Compiled residual programs kept on disk between sessions, keyed without tracing (issue 15).
+
+JAX's persistent compilation cache skips XLA's compilation of a program it has seen, but
+its key is the lowered program, so every session still traces and lowers the simulation
+and its Jacobian first (on data/, 2-core machine: 2.5-3 s of a 3 s warm "compile"). A fit's
+residual program depends only on its static choices and its data's shapes
+(`fitting._fingerprint`; the measurements and the input signals are arguments), so the
+executable can be kept under that fingerprint and loaded without tracing anything.
+
+The store lives beside JAX's compilation cache (``jax_compilation_cache_dir``, which the
+entry points set, e.g. ``ieha``'s ``IEHA_CACHE_DIR``): none is used when the caller set
+none. Its key adds everything the fingerprint leaves out that changes the executable: the
+source of ``ieha_jax`` and of the modules of ``identification`` the program is traced from
+(`PROGRAM_MODULES`; an edit there invalidates every program), the JAX
+and jaxlib versions, the XLA flags, float64 mode and the device. A program that cannot be
+read, written or loaded is not an error: the caller compiles as without a store. A program
+is kept only after a copy loaded back reproduced its output (`save`).
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import os
+import pickle
+from pathlib import Path
+
+import jax
+import numpy as np
+from jax.experimental import serialize_executable
+
+SUBDIRECTORY = "ieha-programs"
+
+PROGRAM_MODULES = ("experiments.py", "objective.py", "transforms.py", "optimize.py", "initial_state.py")
+"""The modules of ``identification`` that the residual program is traced from (with all of
+``ieha_jax``): an edit elsewhere (a report) keeps the stored programs."""
+
+COMPILE_OPTIONS = {"xla_embed_ir_in_executable": False}
+"""XLA's default, passed explicitly when compiling for the store: the compile options are part
+of JAX's persistent-cache key, so the program is compiled afresh rather than loaded from JAX's
+cache, whose CPU executables do not serialise whole (`save`)."""
+
+
+def store_dir() -> Path | None:
+    """The store's folder: ``ieha-programs`` in JAX's compilation cache folder, or None."""
+    base = jax.config.jax_compilation_cache_dir  # read only: the entry point chose it
+    return Path(base) / SUBDIRECTORY if base else None
+
+
+@functools.lru_cache(maxsize=1)
+def _source_digest() -> str:
+    """sha256 of the modules the program is traced from (read once a process)."""
+    import identification
+    import ieha_jax
+
+    h = hashlib.sha256()
+    sim_root, id_root = Path(ieha_jax.__file__).parent, Path(identification.__file__).parent
+    for path in sorted(sim_root.rglob("*.py")) + [id_root / name for name in PROGRAM_MODULES]:
+        h.update(path.name.encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+def _environment() -> str:
+    """What else changes an executable: versions, XLA flags, float64 mode, the device."""
+    import jaxlib
+
+    device = jax.devices()[0]
+    return repr((jax.__version__, jaxlib.__version__, os.environ.get("XLA_FLAGS", ""),
+                 bool(jax.config.jax_enable_x64), device.platform, getattr(device, "device_kind", "")))
+
+
+def program_path(fingerprint: str) -> Path | None:
+    """Where the program of a fingerprint is kept (None without a store)."""
+    folder = store_dir()
+    if folder is None:
+        return None
+    key = hashlib.sha256((fingerprint + _source_digest() + _environment()).encode()).hexdigest()
+    return folder / f"{key}.program"
+
+
+def load(fingerprint: str, args):
+    """The stored executable for these example arguments (their pytree structure), or None."""
+    path = program_path(fingerprint)
+    if path is None or not path.is_file():
+        return None
+    try:
+        serialized, out_tree = pickle.loads(path.read_bytes())
+        in_tree = jax.tree_util.tree_structure((tuple(args), {}))
+        return serialize_executable.deserialize_and_load(serialized, in_tree, out_tree)
+    except Exception:  # noqa: BLE001 - a stale or unreadable program: compile instead
+        return None
+
+
+def save(fingerprint: str, compiled, args) -> bool:
+    """Keep an executable if a copy loaded back computes what it computes on ``args``
+    (written atomically; returns whether it was kept: it is a cache, failures are silent).
+
+    The check is not idle: on CPU, an executable that JAX itself loaded from its persistent
+    cache serialises without some of its functions (jaxlib 0.10: "Function
+    compare_convert_fusion not found" when the copy runs), so only a freshly compiled one
+    is kept."""
+    path = program_path(fingerprint)
+    if path is None:
+        return False
+    try:
+        serialized, _, out_tree = serialize_executable.serialize(compiled)
+        in_tree = jax.tree_util.tree_structure((tuple(args), {}))
+        copy = serialize_executable.deserialize_and_load(serialized, in_tree, out_tree)
+        same = jax.tree_util.tree_map(lambda a, b: bool(np.array_equal(np.asarray(a), np.asarray(b),
+                                                                        equal_nan=True)),
+                                      compiled(*args), copy(*args))
+        if not all(jax.tree_util.tree_leaves(same)):
+            return False
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f".{os.getpid()}.tmp")
+        tmp.write_bytes(pickle.dumps((serialized, out_tree)))
+        os.replace(tmp, path)
+        return True
+    except Exception:  # noqa: BLE001
+        return False
