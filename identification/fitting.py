@@ -142,7 +142,7 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
         progress: Callable[[str], None] | None = None,
         on_iteration: Callable[[int, IterationInfo], None] | None = None,
         compile_cache: dict | None = None, offsets: Sequence[str] = (), loss: str = "l2",
-        loss_scale: float | None = None, initial_state: str = "rest") -> FitResult:
+        loss_scale: float | None = None, initial_state: str = "rest", executor=None) -> FitResult:
     """Fit the free parameters to the datasets by weighted least squares.
 
     Args:
@@ -166,6 +166,10 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
       initial_state: "rest" (MODEL.md section 5) or "fit": each trace's state at its
         first sample (E, dE, dY, P_v, z in closed loop, and the shaft angle) is fitted
         as nuisance (`initial_state`, `nuisance`).
+      executor: an `engine.Executor` for the starts (``starts`` > 1), each a task with
+        the serial run's result (`first_fit`); the rest runs here, and so do the starts
+        of the staged first fit (offsets, robust loss, fitted initial states: a
+        continuation over the traces, not one optimiser run).
     """
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
@@ -186,7 +190,8 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
         first = first_fit(setup, functools.partial(_staged_first_fit, setup, compiled, optimise),
                           starts=starts, seed=seed, say=say)
         return _fit_with_model(setup, compiled, optimise, first, say, t_f)
-    first = first_fit(setup, optimise, starts=starts, seed=seed, say=say)
+    first = first_fit(setup, optimise, starts=starts, seed=seed, say=say, executor=executor,
+                      on_iteration=on_iteration)
     rounds = noise_rounds(setup, compiled, optimise, first, say)
     r_final, J_final, n_jac_final = linearise_at_optimum(setup, compiled, rounds)
     unc = uncertainty_at_optimum(setup, rounds, J_final)
@@ -343,19 +348,32 @@ def start_points(problem: FitProblem, starts: int, seed: int) -> list[np.ndarray
     return points
 
 
-def first_fit(setup: FitSetup, optimise: Callable, *, starts: int, seed: int, say: Say) -> FirstFit:
+def first_fit(setup: FitSetup, optimise: Callable, *, starts: int, seed: int, say: Say, executor=None,
+              on_iteration: Callable[[int, IterationInfo], None] | None = None) -> FirstFit:
     """The optimiser from every start with the starting noise levels; `FitError` when
-    every start ends in NaN/inf."""
+    every start ends in NaN/inf.
+
+    With an ``executor`` and starts > 1, they are its tasks (`profiling.run_start`: the
+    `_optimise` run on the worker's compile of the problem) and ``on_iteration`` gets
+    each start's history afterwards, in start order."""
     problem = setup.problem
-    results: list[OptimResult] = []
-    reports: list[StartReport] = []
-    for k, us in enumerate(start_points(problem, starts, seed)):
-        if starts > 1:
-            say(f"start {k + 1}/{starts}")
-        r = optimise(us, setup.sigma_start, k, tol=setup.tol_first)
-        results.append(r)
-        reports.append(StartReport(k, _values(problem, us), r.cost, r.converged, r.iterations, r.status,
-                                   _values(problem, r.u)))
+    points = start_points(problem, starts, seed)
+    if executor is not None and starts > 1:
+        from . import profiling
+
+        say(f"{starts} starts on {executor.name} ({executor.workers} worker(s))")
+        results = list(executor.map(profiling.run_start, profiling.start_tasks(setup, points)))
+        for k, r in enumerate(results):
+            for info in r.history if on_iteration else ():
+                on_iteration(k, info)
+    else:
+        results = []
+        for k, us in enumerate(points):
+            if starts > 1:
+                say(f"start {k + 1}/{starts}")
+            results.append(optimise(us, setup.sigma_start, k, tol=setup.tol_first))
+    reports = [StartReport(k, _values(problem, us), r.cost, r.converged, r.iterations, r.status,
+                           _values(problem, r.u)) for k, (us, r) in enumerate(zip(points, results))]
     finite = [i for i, r in enumerate(results) if math.isfinite(r.cost) and r.status != "nan"]
     if not finite:
         raise FitError("every start ended in NaN/inf: " + "; ".join(r.message for r in results))

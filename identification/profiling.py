@@ -67,6 +67,45 @@ Progress = Callable[[str], None]
 
 
 @dataclasses.dataclass(frozen=True)
+class ProblemSpec:
+    """What a worker needs to rebuild a fit's problem (picklable): the datasets, the free
+    set, every other parameter's value, the step, the method and the further
+    `fitting.build_setup` keywords. The one builder of the problems of profiles, model
+    variants (through `FitSpec`) and multi-start (`StartTask`)."""
+
+    datasets: tuple
+    free: tuple[str, ...]
+    base: tuple[tuple[str, float], ...]
+    """Every parameter's value outside the free set (SI), as (name, value) pairs."""
+    dt: float
+    method: str = "lm"
+    options: tuple[tuple[str, Any], ...] = ()
+    """Further `fitting.build_setup` keywords of the fit (offsets, initial states)."""
+
+    @classmethod
+    def of(cls, problem, dt: float, *, method: str = "lm", options: Sequence[tuple[str, Any]] = (),
+           datasets: Sequence | None = None) -> "ProblemSpec":
+        """The spec of a `FitProblem` (its experiments' datasets unless given)."""
+        data = tuple(datasets) if datasets is not None else tuple(e.dataset for e in problem.experiments)
+        base = tuple((k, float(np.asarray(v))) for k, v in problem.base.as_dict().items())
+        return cls(data, tuple(problem.free), base, float(dt), method, tuple(options))
+
+    def build_setup(self):
+        """The `fitting.FitSetup` of the spec, noise levels to be estimated (the tasks
+        carry the noise levels and tolerances they run with)."""
+        from . import fitting
+
+        return fitting.build_setup(list(self.datasets), free=self.free, fixed=None, sigma=None,
+                                   method=self.method, dt=self.dt, base=Params().replace(**dict(self.base)),
+                                   tol=Tolerances(), **dict(self.options))
+
+    @property
+    def token(self) -> str:
+        """A digest of the spec: the key of the worker's prepared problem."""
+        return hashlib.sha256(pickle.dumps(self, protocol=4)).hexdigest()
+
+
+@dataclasses.dataclass(frozen=True)
 class FitSpec:
     """What a worker needs to rebuild a fit's problem and start from its optimum (picklable)."""
 
@@ -95,59 +134,99 @@ class FitSpec:
             raise ValueError("profiles and model comparison need the l2 loss (--loss l2): a robust loss's "
                              "cost is not -2 log L")
         problem = result.problem
-        data = tuple(datasets) if datasets is not None else tuple(e.dataset for e in problem.experiments)
         options: list[tuple[str, Any]] = []
         channels = tuple(sorted({o.channel for o in getattr(result, "offsets", ())}))
         if channels:
             options.append(("offsets", channels))
         if getattr(result, "initial_state", "rest") != "rest":
             options.append(("initial_state", result.initial_state))
-        base = tuple((k, float(np.asarray(v))) for k, v in problem.base.as_dict().items())
+        ps = ProblemSpec.of(problem, float(result.dt), options=options, datasets=datasets)
         cov = np.asarray(result.uncertainty.cov_u, dtype=float)
         se = np.full(len(result.u), np.inf)
         d = np.sqrt(np.abs(np.diag(cov))) if cov.size else np.zeros(0)
         se[:len(d)] = d
-        return cls(data, tuple(problem.free), base, tuple((c, float(v)) for c, v in result.sigma.items()),
-                   tuple(c for c in problem.channels if c not in result.sigma_given), float(result.dt),
+        return cls(ps.datasets, ps.free, ps.base, tuple((c, float(v)) for c, v in result.sigma.items()),
+                   tuple(c for c in problem.channels if c not in result.sigma_given), ps.dt,
                    tuple(float(x) for x in np.asarray(result.u)), float(result.cost), tuple(float(x) for x in se),
-                   tuple(options), tol)
+                   ps.options, tol)
+
+    @property
+    def problem_spec(self) -> ProblemSpec:
+        """The problem alone (Levenberg-Marquardt: the refits need the exact Jacobian)."""
+        return ProblemSpec(self.datasets, self.free, self.base, self.dt, "lm", self.options)
 
     @property
     def token(self) -> str:
-        """A digest of the spec: the key of the worker's prepared problem."""
-        return hashlib.sha256(pickle.dumps(self, protocol=4)).hexdigest()
+        """A digest of the problem: the key of the worker's prepared problem."""
+        return self.problem_spec.token
 
 
 @dataclasses.dataclass(frozen=True)
 class Prepared:
-    """A worker's rebuilt problem: the setup and the compiled (r, J)(u, sigma vector)."""
+    """A worker's rebuilt problem: the setup, its compiled residual functions and the
+    (r, J)(u, sigma vector) of the optimisers here (through the setup's residual model)."""
 
     setup: Any
-    residuals_and_jacobian: Callable
+    residuals_and_jacobian: Callable | None
+    compiled: Any = None
+    """The `fitting.CompiledResiduals` (what `fitting`'s optimiser runs take)."""
 
     def sigma_vector(self, sigma: dict[str, float]):
         return self.setup.sigma_vector(sigma)
 
 
-def prepared(spec: FitSpec) -> Prepared:
-    """The problem of ``spec``, compiled once per worker process (`engine.worker_cache`)."""
+def prepared(spec: FitSpec | ProblemSpec) -> Prepared:
+    """The problem of ``spec``, compiled once per worker process (`engine.worker_cache`):
+    a profile, the model variants and the starts of one problem share the program."""
     from . import fitting
 
+    problem = spec.problem_spec if isinstance(spec, FitSpec) else spec
     cache = worker_cache()
     kept = cache.setdefault("profiling", {})
-    key = spec.token
+    key = problem.token
     if key not in kept:
-        setup = fitting.build_setup(list(spec.datasets), free=spec.free, fixed=None, sigma=dict(spec.sigma),
-                                    method="lm", dt=spec.dt, base=Params().replace(**dict(spec.base)),
-                                    tol=spec.tol, **dict(spec.options))
+        setup = problem.build_setup()
         compiled = fitting.compile_residuals(setup, cache, lambda s: None)
         res_jac = compiled.residuals_and_jacobian
-        if setup.model.active:
+        if setup.model.active and res_jac is not None:
             res_jac = setup.model.wrap(res_jac)
         while len(kept) >= KEPT_PROBLEMS:  # a long-lived worker serves many fits: keep the latest
             kept.pop(next(iter(kept)))
-        kept[key] = Prepared(setup, res_jac)
+        kept[key] = Prepared(setup, res_jac, compiled)
     return kept[key]
+
+
+# --- multi-start -----------------------------------------------------------------------
+
+@dataclasses.dataclass(frozen=True)
+class StartTask:
+    """One start of a multi-start's first fit: the problem, the start point, the noise
+    levels and tolerances of the first fit (`fitting.first_fit`)."""
+
+    problem: ProblemSpec
+    index: int
+    start: tuple[float, ...]
+    sigma: tuple[tuple[str, float], ...]
+    tol: Tolerances
+
+
+def start_tasks(setup, points: Sequence, datasets: Sequence | None = None) -> list[StartTask]:
+    """The starts of ``setup``'s first fit from ``points`` as executor tasks."""
+    spec = ProblemSpec.of(setup.problem, setup.dt, method=setup.method, datasets=datasets)
+    sigma = tuple((c, float(v)) for c, v in setup.sigma_start.items())
+    return [StartTask(spec, k, tuple(float(x) for x in np.asarray(u)), sigma, setup.tol_first)
+            for k, u in enumerate(points)]
+
+
+def run_start(task: StartTask):
+    """An executor task: the first fit's optimiser from one start (the `fitting` run of
+    the serial multi-start, on the worker's compiled problem). Returns its `OptimResult`;
+    the iterations are in its history (a worker has no callback to the caller)."""
+    from . import fitting
+
+    p = prepared(task.problem)
+    return fitting._optimise(p.setup, p.compiled, None, np.asarray(task.start, dtype=float), dict(task.sigma),
+                             task.index, tol=task.tol)
 
 
 def refit_holding(res_jac: Callable, sigma_vec, u_start, held: dict[int, float], tol: Tolerances,
