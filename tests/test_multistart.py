@@ -105,3 +105,31 @@ def test_profiles_and_starts_share_one_problem_builder(datasets):
     task = profiling.start_tasks(setup, [setup.problem.start_coords()])[0]
     assert task.problem.token == profiling.FitSpec.of(res).token
     assert profiling.prepared(task.problem) is profiling.prepared(profiling.FitSpec.of(res))
+
+
+def test_cli_starts_on_two_workers_equal_the_serial_run(tmp_path):
+    """``ieha fit --starts 3 --workers 2``: the starts run on the pool that the command
+    builds for them (and closes), with the parameters and starts of ``--workers 1``."""
+    import contextlib
+    import io
+    import json
+    from pathlib import Path
+
+    from identification.cli import main
+
+    data = Path(__file__).resolve().parents[1] / "data"
+    steady = [str(data / "flow_vs_speed.csv"), str(data / "flow_vs_pressure.csv")]
+    docs, logs = [], []
+    for workers in ("1", "2"):
+        out, err = tmp_path / workers, io.StringIO()
+        with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(err):
+            code = main(["fit", *steady, "--out", str(out), "--starts", "3", "--workers", workers])
+        assert code == 0, err.getvalue()
+        docs.append(json.loads((out / "params.json").read_text()))
+        logs.append(err.getvalue())
+    assert "3 starts on local processes (2 worker(s))" in logs[1] and "starts on" not in logs[0]
+    serial, pool = docs
+    for n in serial["free"]:
+        assert pool["parameters"][n]["value"] == pytest.approx(serial["parameters"][n]["value"], rel=RTOL)
+    assert [s["cost"] for s in pool["starts"]] == pytest.approx([s["cost"] for s in serial["starts"]], rel=RTOL)
+    assert (tmp_path / "2" / "waterfall.png").exists()

@@ -271,10 +271,11 @@ def run(args: argparse.Namespace) -> int:
             status(PROG, "fixed: " + ", ".join(f"{n} = {v:g}" for n, v in fixed.items()) + " (SI)")
         status(PROG, f"free parameters: {', '.join(chosen)}; method {args.method}, {args.starts} start(s), "
                      f"dt = {args.dt:g} s")
-        result, iteration_log = _fit(experiments, args, free=free, fixed=fixed, sigma_file=sigma_file,
-                                     offsets=offsets)
-        _announce_result(result)
-        extras = fit_extras.run_extras(args, result, datasets)
+        with fit_extras.executor_for(args, chosen) as ex:  # the starts' and the extras' (issue 14)
+            result, iteration_log = _fit(experiments, args, free=free, fixed=fixed, sigma_file=sigma_file,
+                                         offsets=offsets, executor=fit_extras.fit_executor(ex))
+            _announce_result(result)
+            extras = fit_extras.run_extras(args, result, datasets, executor=ex)
         doc = fit_extras.write_outputs(result, out, extras, fixed=fixed, command=command_line(args),
                                        iteration_log=iteration_log, otherwise=_write_outputs)
     except CommandError as error:
@@ -373,7 +374,7 @@ def _nuisance_options(fit_function, args: argparse.Namespace, offsets: tuple[str
             "initial_state": args.initial_state}
 
 
-def _fit(experiments, args: argparse.Namespace, *, free, fixed, sigma_file, offsets=()):
+def _fit(experiments, args: argparse.Namespace, *, free, fixed, sigma_file, offsets=(), executor=None):
     """The fit (`identification.fitting.fit`), one status line per iteration; returns the
     result and the (start, iteration) log that the cost history plot draws."""
     import numpy as np
@@ -392,7 +393,7 @@ def _fit(experiments, args: argparse.Namespace, *, free, fixed, sigma_file, offs
                              sigma=sigma_from_file_units(sigma_file) or None, method=args.method,
                              starts=args.starts, dt=args.dt, seed=args.seed,
                              progress=lambda message: status(PROG, message), on_iteration=on_iteration,
-                             **_nuisance_options(fitting.fit, args, offsets))
+                             executor=executor, **_nuisance_options(fitting.fit, args, offsets))
     except fitting.FitError as exc:
         raise CommandError(f"the fit failed: {exc}. Nothing written. Check the data and the fixed values, or try "
                            "other starts (--starts) or fewer free parameters", EXIT_FAILED) from None

@@ -1,19 +1,23 @@
-"""``ieha fit`` after the fit: ``--profile NAMES|all``, ``--compare``, on ``--workers N``
-local processes or the Dask cluster at ``--scheduler ADDRESS`` (issue 14).
+"""``ieha fit``'s many fits: the starts of ``--starts N`` and, after the fit, ``--profile
+NAMES|all`` and ``--compare``, on ``--workers N`` local processes or the Dask cluster at
+``--scheduler ADDRESS`` (issue 14).
 
 Kept apart from `identification.cli.fit` so that the fit command changes by a few call
 sites only: `add_arguments` (the options), `validate` (exit 2 before the fit),
-`command_args` (the command recorded in params.json), `run_extras` (the profiles and
-the reduced models, as tasks of one executor) and `write_outputs` (params.json with
-the additions, the plots, report.md with their sections; also used for the multi-start
+`command_args` (the command recorded in params.json), `executor_for` (the one executor
+of the starts and the extras, closed after them), `run_extras` (the profiles and the
+reduced models, as tasks of that executor) and `write_outputs` (params.json with the
+additions, the plots, report.md with their sections; also used for the multi-start
 waterfall when ``--starts`` > 1).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import time
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
 from .common import EXIT_BAD_INPUT, EXIT_FAILED, CommandError, positive_int, status
@@ -34,11 +38,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="re-fit without each free loss mechanism (K_leak, omega_c, F_C, b_v, b_e) and compare "
                         "by likelihood ratio (boundary p-value), delta AIC and delta BIC")
     g.add_argument("--scheduler", metavar="ADDRESS", default=os.environ.get(SCHEDULER_ENV) or None,
-                   help=f"run the profile and comparison fits on the Dask cluster at this scheduler address "
+                   help=f"run the starts (--starts), profile and comparison fits on the Dask cluster at this "
+                        f"scheduler address "
                         f"(default ${SCHEDULER_ENV}; needs pip install -e \".[cluster]\")")
     g.add_argument("--workers", metavar="N", type=positive_int, default=None,
                    help="local worker processes for those fits when no scheduler is named (default: one per "
-                        "core; 1 runs them in this process)")
+                        "core, at most one per fit; 1 runs them in this process)")
 
 
 def _profile_names(args) -> tuple[str, ...] | None:
@@ -70,7 +75,7 @@ def validate(args, free: tuple[str, ...]) -> None:
     if active and getattr(args, "loss", "l2") != "l2":
         raise CommandError("--profile and --compare need the l2 loss: a robust loss's cost is not -2 log L",
                            EXIT_BAD_INPUT)
-    if active and args.scheduler:
+    if (active or _parallel_starts(args)) and args.scheduler:
         try:
             import distributed  # noqa: F401
         except ImportError:
@@ -107,10 +112,56 @@ def _executor(args, tasks: int):
         raise CommandError(f"--scheduler {args.scheduler}: cannot connect ({exc})", EXIT_BAD_INPUT) from None
 
 
-def run_extras(args, result, datasets=None, *, say=None) -> dict | None:
-    """The profiles and reduced models the options ask for, as one batch of executor
-    tasks; returns the params.json additions (`report.profile.document_additions`), or
-    None when nothing is asked (and no waterfall is due)."""
+def _parallel_starts(args) -> int:
+    """The starts that run as executor tasks: all of them for ``--starts`` > 1, except
+    with offsets, a robust loss or fitted initial states, whose staged first fit runs
+    its starts in this process (`fitting.fit`); else 0."""
+    plain = (not getattr(args, "offsets", None) and getattr(args, "loss", "l2") == "l2"
+             and getattr(args, "initial_state", "rest") == "rest")
+    return args.starts if args.starts > 1 and plain else 0
+
+
+def _extra_tasks(args, free: tuple[str, ...]) -> int:
+    """The profile chains and model variants the options ask for (``free``: the fit's)."""
+    from .. import profiling
+
+    names = _profile_names(args)
+    chains = 0 if names is None else 2 * len(free if names == ("all",) else [n for n in names if n in free])
+    variants = sum(n in free for n in profiling.LOSS_MECHANISMS) if args.compare else 0
+    return chains + variants
+
+
+@contextlib.contextmanager
+def executor_for(args, free: tuple[str, ...]):
+    """The one executor of the fit's starts and the extras (None when neither asks for
+    one), with at most one worker per task; closed on leaving. A dead worker process is
+    a failed command (exit 1)."""
+    tasks = max(_parallel_starts(args), _extra_tasks(args, free))
+    if tasks == 0:
+        yield None
+        return
+    ex = _executor(args, tasks)
+    try:
+        yield ex
+    except BrokenProcessPool as exc:
+        raise CommandError(f"a worker process of {ex.name} died ({exc}); nothing written", EXIT_FAILED) from None
+    finally:
+        ex.close()
+
+
+def fit_executor(ex):
+    """The executor for the fit's starts: None (a loop here, on the fit's own compile)
+    for a serial one or none."""
+    from ..engine import SerialExecutor
+
+    return None if ex is None or isinstance(ex, SerialExecutor) else ex
+
+
+def run_extras(args, result, datasets=None, *, say=None, executor=None) -> dict | None:
+    """The profiles and reduced models the options ask for, as one batch of tasks of
+    ``executor`` (`executor_for`'s; without one, an executor built and closed here);
+    returns the params.json additions (`report.profile.document_additions`), or None
+    when nothing is asked (and no waterfall is due)."""
     from .. import profiling
     from ..report.profile import document_additions
 
@@ -124,7 +175,7 @@ def run_extras(args, result, datasets=None, *, say=None) -> dict | None:
     n_chains = 0 if names is None else 2 * len(profiling.check_names(result, chosen))
     n_tasks = n_chains + (len(profiling.mechanisms_of(result)) if args.compare else 0)
     started = time.perf_counter()
-    ex = _executor(args, n_tasks)
+    ex = executor if executor is not None else _executor(args, n_tasks)
     try:
         profiles, comps = profiling.profile_and_compare(
             result, () if names is None else chosen, bool(args.compare),
@@ -135,7 +186,8 @@ def run_extras(args, result, datasets=None, *, say=None) -> dict | None:
         raise CommandError(f"the profile / comparison fits failed on {ex.name}: {exc}; nothing written",
                            EXIT_FAILED) from None
     finally:
-        ex.close()
+        if executor is None:
+            ex.close()
     wall = time.perf_counter() - started
     say(f"profiles and comparison: {wall:.1f} s on {ex.name} ({ex.workers} worker(s))")
     return document_additions(result, profiles, comps, timings={"profile_compare_s": wall},
