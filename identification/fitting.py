@@ -25,12 +25,10 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import hashlib
 import math
 import time
 from typing import Callable, Sequence
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -38,10 +36,9 @@ from ieha_jax import PARAM_NAMES, Params
 
 from .data import CHANNEL_UNIT_LABELS
 from .experiments import CHANNEL_SI, FIT_DT, Experiment, make_experiment
-from .objective import (FitProblem, default_free, initial_sigma, noise_floor_warnings, search_bounds,
-                        sigma_from_residuals, sigma_to_file_units)
-from .objective import noise_floor
 from . import program_store
+from .objective import (FitProblem, default_free, initial_sigma, noise_floor, noise_floor_warnings,
+                        program_fingerprint, search_bounds, sigma_from_residuals, sigma_to_file_units)
 from .offsets import offset_estimates
 from .optimize import (IterationInfo, OptimResult, Tolerances, adam, bind_data, lbfgs,
                        levenberg_marquardt, make_residual_functions)
@@ -272,7 +269,7 @@ def compile_residuals(setup: FitSetup, compile_cache: dict | None, say: Say) -> 
     say(f"compiling the simulation and its exact Jacobian ({len(problem.experiments)} experiments, "
         f"{len(problem.free)} free parameters) ...")
     data = problem.measured_data()
-    key = _fingerprint(problem, setup.method, setup.dt)
+    key = program_fingerprint(problem, setup.method, setup.dt)
     if compile_cache is not None and key in compile_cache:
         raw_res, raw_jac = compile_cache[key]
     else:
@@ -585,23 +582,6 @@ def assemble_result(setup: FitSetup, first: FirstFit, rounds: NoiseRounds, unc: 
                      starts=list(first.reports), method=setup.method, notes=list(setup.notes),
                      compile_s=compile_s, fit_s=fit_s, dt=setup.dt,
                      residuals_si=_raw_by_channel(problem, r_final, rounds.sigma))
-
-
-def _fingerprint(problem: FitProblem, method: str, dt: float) -> str:
-    """What a compiled residual function depends on besides its arguments: the static
-    choices and the shapes of the data. The measurements and the input signals are
-    arguments (`FitProblem.measured_data`), so other files of the same kinds and lengths
-    share the program; the sub-steps per sample (from each file's sample times) and the
-    fixed parameter values are compiled in."""
-    h = hashlib.sha256()
-    h.update(repr((method, dt, problem.free, problem.channels)).encode())
-    h.update(repr(tuple((b.experiment, tuple(b.fields)) for b in problem.initial)).encode())
-    h.update(np.asarray([float(v) for v in problem.base.as_dict().values()]).tobytes())
-    for e in problem.experiments:
-        h.update(repr((e.kind, sorted((c, len(v)) for c, v in e.measured.items()),
-                       None if e.simulation is None else e.simulation.group,
-                       [np.shape(a) for a in jax.tree_util.tree_leaves(e.inputs)])).encode())
-    return h.hexdigest()
 
 
 def _values(problem: FitProblem, u) -> dict[str, float]:

@@ -10,6 +10,7 @@ logit. The residual vector stacks, for every experiment and measured channel,
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 from typing import Sequence
 
 import jax
@@ -155,7 +156,7 @@ class FitProblem:
 
         Both are arguments of the compiled residual function, not constants (issue 15):
         one program serves new noise realisations and other input signals of the same
-        shapes (`fitting._fingerprint` keys it by shapes and static choices only)."""
+        shapes (`program_fingerprint` keys it by shapes and static choices only)."""
         return {"measured": tuple({c: jnp.asarray(v) for c, v in e.measured.items()} for e in self.experiments),
                 "inputs": experiment_inputs(self.experiments)}
 
@@ -300,3 +301,20 @@ def sigma_to_file_units(sigma_si: dict[str, float]) -> dict[str, float]:
 
 def sigma_from_file_units(sigma_file: dict[str, float]) -> dict[str, float]:
     return {c: v * CHANNEL_SI[c] for c, v in sigma_file.items()}
+
+
+def program_fingerprint(problem: FitProblem, method: str, dt: float) -> str:
+    """What a compiled residual function depends on besides its arguments: the static
+    choices and the shapes of the data. The measurements and the input signals are
+    arguments (`FitProblem.measured_data`), so other files of the same kinds and lengths
+    share the program; the sub-steps per sample (from each file's sample times) and the
+    fixed parameter values are compiled in."""
+    h = hashlib.sha256()
+    h.update(repr((method, dt, problem.free, problem.channels)).encode())
+    h.update(repr(tuple((b.experiment, tuple(b.fields)) for b in problem.initial)).encode())
+    h.update(np.asarray([float(v) for v in problem.base.as_dict().values()]).tobytes())
+    for e in problem.experiments:
+        h.update(repr((e.kind, sorted((c, len(v)) for c, v in e.measured.items()),
+                       None if e.simulation is None else e.simulation.group,
+                       [np.shape(a) for a in jax.tree_util.tree_leaves(e.inputs)])).encode())
+    return h.hexdigest()

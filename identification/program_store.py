@@ -4,7 +4,7 @@ JAX's persistent compilation cache skips XLA's compilation of a program it has s
 its key is the lowered program, so every session still traces and lowers the simulation
 and its Jacobian first (on data/, 2-core machine: 2.5-3 s of a 3 s warm "compile"). A fit's
 residual program depends only on its static choices and its data's shapes
-(`fitting._fingerprint`; the measurements and the input signals are arguments), so the
+(`objective.program_fingerprint`; the measurements and the input signals are arguments), so the
 executable can be kept under that fingerprint and loaded without tracing anything.
 
 The store lives beside JAX's compilation cache (``jax_compilation_cache_dir``, which the

@@ -17,7 +17,8 @@ import pytest
 from ieha_jax import RPM, Params, PiecewiseLinearInputs, simulate_sequence
 from identification import program_store
 from identification.data import load_datasets
-from identification.fitting import _fingerprint, build_setup, compile_residuals
+from identification.fitting import build_setup, compile_residuals
+from identification.objective import program_fingerprint as _fingerprint
 from identification.optimize import Tolerances
 from identification.synthetic import NOISE, add_noise, steady_columns, trace_columns, write_csv
 
