@@ -81,6 +81,10 @@ def main(argv=None) -> int:
     ap.add_argument("--criterion", default="E")
     ap.add_argument("--iterations", type=int, default=100)
     ap.add_argument("--starts", type=int, default=1)
+    ap.add_argument("--warm-starts", type=int, default=None)
+    ap.add_argument("--screen", type=int, default=0)
+    ap.add_argument("--learning-rate", type=float, default=0.05)
+    ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=ROOT / "results" / "design")
     args = ap.parse_args(argv)
     from identification.cli.main import main as ieha
@@ -90,12 +94,18 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     code = ieha(["design", "--out", str(args.out / "design"), "--overwrite", "--params", str(prior),
                  "--duration-s", str(args.duration_s), "--criterion", args.criterion,
-                 "--iterations", str(args.iterations), "--starts", str(args.starts),
+                 *_descent_options(args),
                  "--with", *map(str, STEADY)]) if _registered() else _run_direct(args, prior)
     if code != 0:
         return code
     print(f"design computed in {time.perf_counter() - t0:.0f} s")
     return report(args.out / "design", prior)
+
+
+def _descent_options(args) -> list[str]:
+    opts = ["--iterations", str(args.iterations), "--starts", str(args.starts), "--screen", str(args.screen),
+            "--learning-rate", str(args.learning_rate), "--seed", str(args.seed)]
+    return opts + ([] if args.warm_starts is None else ["--warm-starts", str(args.warm_starts)])
 
 
 def _registered() -> bool:
@@ -117,7 +127,7 @@ def _run_direct(args, prior) -> int:
     design.add_parser(sub)
     ns = parser.parse_args(["design", "--out", str(args.out / "design"), "--overwrite", "--params", str(prior),
                             "--duration-s", str(args.duration_s), "--criterion", args.criterion,
-                            "--iterations", str(args.iterations), "--starts", str(args.starts),
+                            *_descent_options(args),
                             "--with", *map(str, STEADY)])
     return design.run(ns)
 

@@ -72,6 +72,14 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="run the starts on a Dask cluster at this scheduler address (or $IEHA_SCHEDULER)")
     p.add_argument("--iterations", metavar="N", type=positive_int, default=100,
                    help="gradient steps per start (default 100)")
+    p.add_argument("--learning-rate", metavar="S", type=_positive_float, default=0.05,
+                   help="the descent's initial step in coefficient units (halved on overshoot; default 0.05)")
+    p.add_argument("--warm-starts", metavar="N", type=whole_number, default=None,
+                   help="how many of the starts begin on the best references (default: all of them, up to "
+                        "--starts; 0: none)")
+    p.add_argument("--screen", metavar="N", type=whole_number, default=0,
+                   help="random candidates scored by forward mode alone; the random starts are the best of "
+                        "them (default 0: plain random starts)")
     p.add_argument("--robust", metavar="N", type=whole_number, default=8,
                    help="parameter sets drawn from the prior's covariance for the robustness check (default 8; "
                         "0: none; needs a params.json with a covariance)")
@@ -230,7 +238,8 @@ def run(args: argparse.Namespace) -> int:
             status(PROG, f"start {rec.start + 1} iter {rec.iteration:4d}: criterion {rec.criterion:.5g}  "
                          f"|grad| {rec.grad_norm:.3g}  ({rec.elapsed_s:.0f} s)")
 
-    settings = DescentSettings(iterations=args.iterations, starts=args.starts, seed=args.seed)
+    settings = DescentSettings(iterations=args.iterations, starts=args.starts, seed=args.seed,
+                               learning_rate=args.learning_rate, warm_starts=args.warm_starts, screen=args.screen)
     executor = _executor(args)
     try:
         study = run_design(problem, limits, settings, covariance=cov, robustness_draws=args.robust if cov else 0,

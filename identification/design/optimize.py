@@ -71,6 +71,15 @@ class DescentSettings:
     min_step_ratio: float = 1e-3
     checkpoint: bool = False
     dt: float = INNER_DT
+    warm_starts: int | None = None
+    """How many of the starts are warm (the best references'); None: as many as there are
+    references, up to ``starts``; 0: none, every start is random (or screened)."""
+    screen: int = 0
+    """Random candidates scored on the criterion by forward mode alone (~0.15 s each at
+    260 ms against ~4 s for a gradient) before the descent; the random starts are the best
+    of them. 0: the random starts are the first draws. Measured at 260 ms (prior fitted on
+    data/, E criterion): 15 draws of scale 1.5 scored -6.8 .. -10.3, the best reference -10.0,
+    so the draw matters more than most of a descent does."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -165,11 +174,16 @@ def run_start(task: StartTask) -> StartResult:
 
 
 def start_points(signals: DesignSignals, settings: DescentSettings,
-                 warm: Sequence[tuple[str, np.ndarray]] = ()) -> list[tuple[str, np.ndarray, np.ndarray]]:
-    """``settings.starts`` (origin, coefficients, offset): the warm ones first (zero
-    coefficients on a reference's offset), then random coefficients on a zero offset."""
+                 warm: Sequence[tuple] = ()) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    """``settings.starts`` (origin, coefficients, offset): the warm ones first, then random
+    coefficients on a zero offset. A warm entry is (label, offset): zero coefficients on a
+    reference's offset, or (label, coefficients, offset): e.g. a screened random draw."""
     zero = np.zeros(signals.n_coefficients)
-    points = [(label, zero, np.asarray(offset, float)) for label, offset in list(warm)[:settings.starts]]
+    n_warm = settings.starts if settings.warm_starts is None else min(settings.warm_starts, settings.starts)
+    points = []
+    for entry in list(warm)[:n_warm]:
+        label, coefficients, offset = (entry[0], zero, entry[1]) if len(entry) == 2 else entry
+        points.append((label, np.asarray(coefficients, float), np.asarray(offset, float)))
     rng = np.random.default_rng(settings.seed)
     while len(points) < settings.starts:
         points.append(("random", signals.random_coefficients(rng, settings.start_scale),
@@ -178,13 +192,13 @@ def start_points(signals: DesignSignals, settings: DescentSettings,
 
 
 def design_signals(problem: DesignProblem, signals: DesignSignals, settings: DescentSettings = DescentSettings(),
-                   *, warm: Sequence[tuple[str, np.ndarray]] = (), executor=None,
+                   *, warm: Sequence[tuple] = (), executor=None,
                    on_iteration: Callable[[IterationRecord], None] | None = None,
                    progress: Callable[[str], None] | None = None, value_and_grad=None) -> DesignResult:
     """Gradient descent on the criterion from `start_points` (module docstring).
 
-    ``warm``: (label, offset) starts, best first (`signals.DesignSignals.offset_of` the
-    references); ``executor``: runs the starts as tasks (`identification.engine`);
+    ``warm``: (label, offset) or (label, coefficients, offset) starts, best first
+    (`signals.DesignSignals.offset_of` the references, screened draws); ``executor``: runs the starts as tasks (`identification.engine`);
     None: here, one after the other, with ``on_iteration`` at every evaluation (with an
     executor it is called from the returned histories). ``value_and_grad`` may be a
     function from `make_criterion_gradient` compiled earlier for the same problem."""

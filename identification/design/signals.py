@@ -139,6 +139,25 @@ class DesignSignals:
         c[0] = c[n] = 0.0
         return c
 
+    def tone_coefficients(self, rng: np.random.Generator, gain_range: tuple[float, float] = (2.0, 6.0)) -> np.ndarray:
+        """Coefficients of one squashed tone per signal: s(t) = g sin(2 pi f_k t + phase), a
+        random harmonic f_k of the basis up to half the bandwidth for X and another for F_c,
+        random phases, a gain g drawn from ``gain_range``: tanh makes a near-square wave of
+        it whose switching times the descent can still move (the series' other coefficients
+        start at zero). 300 draws of gains 1.5-4 and tones up to B: best -11.48, the best
+        ten all with g > 2.8 and X's tone at 80-170 Hz.
+        Measured at 260 ms (prior fitted on data/, E criterion): square-wave pairs near the
+        shaft's second harmonic scored -12.4 against the best reference's -10.0, the
+        criterion varying by 4 units with the phases (the barrel's cos(theta) forcing)."""
+        n = self.basis.size
+        n_harm = max(1, (n - 1) // 4)
+        c = np.zeros(2 * n)
+        for first in (0, n):
+            k = int(rng.integers(1, n_harm + 1))
+            g, phase = rng.uniform(*gain_range), rng.uniform(0.0, 2.0 * math.pi)
+            c[first + 2 * k - 1], c[first + 2 * k] = g * math.sin(phase), g * math.cos(phase)
+        return c
+
 
 # --- reference excitations ------------------------------------------------------------
 

@@ -64,6 +64,28 @@ def score_references(problem: DesignProblem, limits: SignalLimits, info_fn) -> d
     return out
 
 
+def screen_random_starts(problem: DesignProblem, signals: DesignSignals, settings: DescentSettings,
+                         info_fn) -> list[tuple[str, np.ndarray, np.ndarray, float]]:
+    """``settings.screen`` random draws, alternately band-limited noise
+    (`DesignSignals.random_coefficients`, scale ``settings.start_scale``) and squashed
+    tones (`DesignSignals.tone_coefficients`), seed ``settings.seed``, scored on the
+    criterion by forward mode alone, best first: (label, coefficients, zero offset,
+    criterion). The draws' criteria spread over several units at 260 ms
+    (`DescentSettings.screen`) and a gradient costs ~25 forward evaluations, so the
+    descent starts from the best draws."""
+    rng = np.random.default_rng(settings.seed)
+    zero = np.zeros((2, len(problem.times)))
+    scored = []
+    for k in range(settings.screen):
+        kind = "noise" if k % 2 == 0 else "tones"
+        c = signals.random_coefficients(rng, settings.start_scale) if kind == "noise" else signals.tone_coefficients(rng)
+        x, fc = (np.asarray(a) for a in signals.signals(c))
+        crit = predict(problem, x, fc, info_fn=info_fn).criterion
+        if np.isfinite(crit):
+            scored.append((f"screened draw {k} ({kind})", c, zero, float(crit)))
+    return sorted(scored, key=lambda e: e[3])
+
+
 def robustness(problem: DesignProblem, tests: dict[str, tuple[np.ndarray, np.ndarray]], cov: Covariance,
                n_draws: int, info_fn, *, seed: int = 0) -> Robustness:
     """Criterion and largest relative stderr of each test at ``n_draws`` parameter sets
@@ -100,9 +122,17 @@ def run_design(problem: DesignProblem, limits: SignalLimits, settings: DescentSe
             f"{100 * r.prediction.worst_rel_stderr[1]:.3g} % ({r.prediction.worst_rel_stderr[0]})")
     signals = DesignSignals.build(limits)
     ranked = sorted(refs.values(), key=lambda r: r.prediction.criterion)
-    say(f"warm starts: the best references "
-        f"({', '.join(r.reference.family for r in ranked[:settings.starts])}) ...")
-    warm = [(r.reference.label, signals.offset_of(r.reference)) for r in ranked[:settings.starts]]
+    n_warm = settings.starts if settings.warm_starts is None else min(settings.warm_starts, settings.starts)
+    warm = [(r.reference.label, signals.offset_of(r.reference)) for r in ranked[:n_warm]]
+    if warm:
+        say(f"warm starts: the best references ({', '.join(r.reference.family for r in ranked[:n_warm])}) ...")
+    if settings.screen > 0 and len(warm) < settings.starts:
+        say(f"screening {settings.screen} random starts on the criterion (forward mode only) ...")
+        screened = screen_random_starts(problem, signals, settings, info_fn)
+        for label, _, _, crit in screened[:settings.starts - len(warm)]:
+            say(f"start from {label}: criterion {crit:.4g}")
+        warm += [e[:3] for e in screened[:settings.starts - len(warm)]]
+        settings = dataclasses.replace(settings, warm_starts=len(warm))
     design = design_signals(problem, signals, settings, warm=warm, executor=executor, on_iteration=on_iteration,
                             progress=say, value_and_grad=value_and_grad)
     pred = predict(problem, design.x, design.fc, info_fn=info_fn)

@@ -147,3 +147,21 @@ def test_fit_of_synthetic_design_data_meets_predicted_stderr(study, problem, tmp
         # samples a channel) and the estimate's distance from the prior shift it by less.
         assert abs(unc.stderr[i] / pred - 1.0) < 0.10, (n, unc.stderr[i], pred)
         assert abs(unc.values[i] - TRUE_VALUES[n]) < 3.0 * unc.stderr[i], (n, unc.values[i], unc.stderr[i])
+
+
+def test_screened_starts_are_ranked_and_the_best_one_starts(problem, compiled):
+    """--screen: random draws scored by forward mode, best first; the descent starts from the
+    best draw (warm_starts 0: no reference start) and ends at or below its criterion."""
+    from identification.design.study import screen_random_starts
+
+    signals, vg = compiled
+    settings = dataclasses.replace(SETTINGS, iterations=2, starts=1, warm_starts=0, screen=4, seed=3)
+    info_fn = make_information_function(problem)
+    screened = screen_random_starts(problem, signals, settings, info_fn)
+    crits = [e[3] for e in screened]
+    assert len(screened) == 4 and crits == sorted(crits)
+    assert {e[0].split("(")[1] for e in screened} == {"noise)", "tones)"}
+    study = run_design(problem, LIMITS, settings, value_and_grad=vg)
+    start = study.design.starts[0]
+    assert start.origin == screened[0][0]
+    assert abs(start.history[0] - crits[0]) < 0.05 and study.design.criterion <= start.history[0]

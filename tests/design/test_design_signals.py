@@ -46,3 +46,19 @@ def test_references_respect_limits_and_bandwidth():
             assert np.max(np.abs(r.fc)) <= LIMITS.fc_max * (1 + 1e-12), r.label
             # A PRBS or a step is a square edge before the low-pass: allow 2 % there.
             assert high_band_fraction(r.x, 2 * LIMITS.bandwidth) < 0.02, r.label
+
+
+def test_squashed_tones_respect_limits_and_bandwidth():
+    """The screened tone starts (a near-square wave per signal at a basis harmonic, up to the
+    bandwidth: tanh's third harmonic of a tone near B lies at 3 B) keep the limits and the band."""
+    sig = DesignSignals.build(LIMITS)
+    rng = np.random.default_rng(2)
+    for _ in range(5):
+        c = sig.tone_coefficients(rng, gain_range=(4.0, 4.0))
+        n = sig.basis.size
+        assert np.count_nonzero(c[:n]) <= 2 and np.count_nonzero(c[n:]) <= 2
+        x, fc = (np.asarray(a) for a in sig.signals(c))
+        assert np.max(np.abs(x)) <= LIMITS.x_max * (1 + 1e-12)
+        assert np.max(np.abs(fc)) <= LIMITS.fc_max * (1 + 1e-12)
+        for v in (x, fc):
+            assert high_band_fraction(v, 2 * LIMITS.bandwidth) < 0.01
