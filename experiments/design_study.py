@@ -83,6 +83,7 @@ def main(argv=None) -> int:
     ap.add_argument("--starts", type=int, default=1)
     ap.add_argument("--warm-starts", type=int, default=None)
     ap.add_argument("--screen", type=int, default=0)
+    ap.add_argument("--screen-draws", type=int, default=0)
     ap.add_argument("--learning-rate", type=float, default=0.05)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=ROOT / "results" / "design")
@@ -104,6 +105,7 @@ def main(argv=None) -> int:
 
 def _descent_options(args) -> list[str]:
     opts = ["--iterations", str(args.iterations), "--starts", str(args.starts), "--screen", str(args.screen),
+            "--screen-draws", str(args.screen_draws),
             "--learning-rate", str(args.learning_rate), "--seed", str(args.seed)]
     return opts + ([] if args.warm_starts is None else ["--warm-starts", str(args.warm_starts)])
 

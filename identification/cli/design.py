@@ -80,6 +80,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--screen", metavar="N", type=whole_number, default=0,
                    help="random candidates scored by forward mode alone; the random starts are the best of "
                         "them (default 0: plain random starts)")
+    p.add_argument("--screen-draws", metavar="N", type=whole_number, default=0,
+                   help="rank the best screened candidates on their mean criterion over N parameter sets drawn "
+                        "from the prior's covariance as well (needs a params.json with a covariance; default 0)")
     p.add_argument("--robust", metavar="N", type=whole_number, default=8,
                    help="parameter sets drawn from the prior's covariance for the robustness check (default 8; "
                         "0: none; needs a params.json with a covariance)")
@@ -239,7 +242,8 @@ def run(args: argparse.Namespace) -> int:
                          f"|grad| {rec.grad_norm:.3g}  ({rec.elapsed_s:.0f} s)")
 
     settings = DescentSettings(iterations=args.iterations, starts=args.starts, seed=args.seed,
-                               learning_rate=args.learning_rate, warm_starts=args.warm_starts, screen=args.screen)
+                               learning_rate=args.learning_rate, warm_starts=args.warm_starts, screen=args.screen,
+                               screen_draws=args.screen_draws)
     executor = _executor(args)
     try:
         study = run_design(problem, limits, settings, covariance=cov, robustness_draws=args.robust if cov else 0,

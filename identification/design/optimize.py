@@ -80,6 +80,13 @@ class DescentSettings:
     of them. 0: the random starts are the first draws. Measured at 260 ms (prior fitted on
     data/, E criterion): 15 draws of scale 1.5 scored -6.8 .. -10.3, the best reference -10.0,
     so the draw matters more than most of a descent does."""
+    screen_draws: int = 0
+    """Parameter sets drawn from the prior's covariance at which the best ``screen_rescored``
+    draws are scored again; they are then ranked on the mean criterion over the prior and
+    these draws (a Bayesian criterion). 0: ranked at the prior alone. Measured at 260 ms:
+    the best of 300 draws at the prior (-12.76) ranged over -10.6 .. -12.3 at 8 draws, and
+    its fit on the truth had a largest rel. stderr 2.7x its prediction."""
+    screen_rescored: int = 16
 
 
 @dataclasses.dataclass(frozen=True)

@@ -86,6 +86,19 @@ def screen_random_starts(problem: DesignProblem, signals: DesignSignals, setting
     return sorted(scored, key=lambda e: e[3])
 
 
+def rerank_robustly(problem: DesignProblem, signals: DesignSignals, settings: DescentSettings, info_fn,
+                    screened: list, covariance: Covariance) -> list[tuple[str, np.ndarray, np.ndarray, float]]:
+    """The best ``settings.screen_rescored`` screened draws, ranked on their mean criterion
+    over the prior and ``settings.screen_draws`` parameter sets drawn from its covariance
+    (`DescentSettings.screen_draws`; other draws than the reported robustness's), best
+    first, the mean in place of the criterion."""
+    top = screened[:settings.screen_rescored]
+    tests = {label: tuple(np.asarray(a) for a in signals.signals(c, offset)) for label, c, offset, _ in top}
+    rob = robustness(problem, tests, covariance, settings.screen_draws, info_fn, seed=settings.seed + 1)
+    means = {label: float(np.mean([crit] + rob.criterion[label])) for label, _, _, crit in top}
+    return sorted(((label, c, offset, means[label]) for label, c, offset, _ in top), key=lambda e: e[3])
+
+
 def robustness(problem: DesignProblem, tests: dict[str, tuple[np.ndarray, np.ndarray]], cov: Covariance,
                n_draws: int, info_fn, *, seed: int = 0) -> Robustness:
     """Criterion and largest relative stderr of each test at ``n_draws`` parameter sets
@@ -129,6 +142,13 @@ def run_design(problem: DesignProblem, limits: SignalLimits, settings: DescentSe
     if settings.screen > 0 and len(warm) < settings.starts:
         say(f"screening {settings.screen} random starts on the criterion (forward mode only) ...")
         screened = screen_random_starts(problem, signals, settings, info_fn)
+        if covariance is not None and settings.screen_draws > 0:
+            say(f"re-scoring the best {settings.screen_rescored} at {settings.screen_draws} parameter sets drawn "
+                f"from the prior's covariance ...")
+            at_prior = {e[0]: e[3] for e in screened}
+            screened = rerank_robustly(problem, signals, settings, info_fn, screened, covariance)
+            for label, _, _, mean in screened[:4]:
+                say(f"  {label}: criterion {at_prior[label]:.4g} at the prior, mean {mean:.4g} with the draws")
         for label, _, _, crit in screened[:settings.starts - len(warm)]:
             say(f"start from {label}: criterion {crit:.4g}")
         warm += [e[:3] for e in screened[:settings.starts - len(warm)]]

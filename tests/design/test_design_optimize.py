@@ -165,3 +165,26 @@ def test_screened_starts_are_ranked_and_the_best_one_starts(problem, compiled):
     start = study.design.starts[0]
     assert start.origin == screened[0][0]
     assert abs(start.history[0] - crits[0]) < 0.05 and study.design.criterion <= start.history[0]
+
+
+def test_screened_starts_reranked_on_draws_from_the_prior(problem, compiled):
+    """--screen-draws: the best screened draws ranked again on their mean criterion over the
+    prior and parameter sets drawn from its covariance (the mean is what is returned)."""
+    from identification.design.study import rerank_robustly, robustness, screen_random_starts
+    from identification.sampling import Covariance
+
+    signals, _ = compiled
+    names = problem.free
+    cov = Covariance(names, tuple(problem.transforms[n] for n in names), problem.prior_coords(),
+                     np.diag(np.full(len(names), 0.05 ** 2)))
+    settings = dataclasses.replace(SETTINGS, screen=4, screen_draws=2, screen_rescored=3, seed=5)
+    info_fn = make_information_function(problem)
+    screened = screen_random_starts(problem, signals, settings, info_fn)
+    ranked = rerank_robustly(problem, signals, settings, info_fn, screened, cov)
+    assert len(ranked) == 3 and [e[3] for e in ranked] == sorted(e[3] for e in ranked)
+    assert {e[0] for e in ranked} == {e[0] for e in screened[:3]}
+    label, c, offset, mean = ranked[0]
+    x, fc = (np.asarray(a) for a in signals.signals(c, offset))
+    rob = robustness(problem, {label: (x, fc)}, cov, 2, info_fn, seed=settings.seed + 1)
+    at_prior = dict((e[0], e[3]) for e in screened)[label]
+    assert mean == pytest.approx(np.mean([at_prior] + rob.criterion[label]))
