@@ -2,6 +2,13 @@
 
     python experiments/design_study.py [--prior PARAMS_JSON] [--duration-s 0.26] [--criterion E]
                                        [--iterations 100] [--starts 1] [--out results/design]
+                                       [--warm-starts N] [--screen N] [--screen-draws N]
+                                       [--learning-rate S] [--fit-dt S] [--generation-dt S]
+
+The run of issue 16's "Done when" (about 12 min on 2 cores):
+
+    python experiments/design_study.py --criterion E --starts 1 --warm-starts 0 --screen 300 \
+        --screen-draws 8 --learning-rate 0.005 --iterations 40 --fit-dt 2.5e-6 --generation-dt 1.25e-6
 
 1. The prior: ``ieha fit`` of the seed-like experiments data/*.csv (run here unless
    ``--prior`` names a params.json written by it).
@@ -11,8 +18,8 @@
    targeted; the references (step + sine, chirp, PRBS, multisine) at their best setting.
 3. Prints the predicted relative standard error of every parameter for the design and
    each reference, then simulates the designed test on the synthetic truth
-   (`identification.synthetic`: TRUE_VALUES, NOISE, step GENERATION_DT), fits it with
-   the two steady curves (`identification.fit`) and prints the estimates, their errors in
+   (`identification.synthetic`: TRUE_VALUES, NOISE, at ``--generation-dt``), fits it with
+   the two steady curves (`identification.fit` at ``--fit-dt``) and prints the estimates, their errors in
    standard-error units, the fitted against the predicted standard errors, and the
    largest relative standard error against the best reference's.
 """
@@ -54,10 +61,17 @@ def make_prior(out: Path) -> Path:
     return target / "params.json"
 
 
-def fit_synthetic(x, fc, limits, prior_path: Path, seed: int = 7):
+def fit_synthetic(x, fc, limits, prior_path: Path, seed: int = 7, *, generation_dt: float, fit_dt: float):
     """The designed test simulated on the truth plus noise, fitted with the steady curves,
     from the prior (the design's linearisation point; from the defaults the fit of the
-    260 ms design went to another optimum)."""
+    260 ms design went to another optimum).
+
+    The steps: a design that pins b_e to ~0.15 % needs a fit whose integrator error is
+    smaller than that. Measured on the 260 ms design (noise-free data at 2.5e-6 or
+    1.25e-6 s, fitted at the fit's default 5e-6 s): b_e +2.0 %, K_leak +0.7-0.9 %, F_C
+    -0.3-0.5 %, 15-90 standard errors; the same data made at 5e-6 s are recovered exactly.
+    So the data are made at ``generation_dt`` (finer than the fit's, no inverse crime) and
+    fitted at ``fit_dt`` (``ieha fit --dt``)."""
     from identification.params_io import read_params
 
     from identification import fit, load_datasets
@@ -66,12 +80,13 @@ def fit_synthetic(x, fc, limits, prior_path: Path, seed: int = 7):
 
     truth = Params().replace(**TRUE_VALUES)
     t = limits.times()
-    cols = trace_columns(t, np.asarray(x) * 1e3, np.asarray(fc), limits.omega * 60 / (2 * np.pi), truth)
+    cols = trace_columns(t, np.asarray(x) * 1e3, np.asarray(fc), limits.omega * 60 / (2 * np.pi), truth,
+                         dt=generation_dt)
     cols = add_noise(cols, {c: NOISE[c] for c in ("y_mm", "p_bar", "e_mm")}, np.random.default_rng(seed))
     with tempfile.TemporaryDirectory() as tmp:
         path = write_csv(Path(tmp) / "design_synthetic.csv", cols)
         datasets = load_datasets([str(path)] + [str(p) for p in STEADY])
-        return fit(datasets, base=read_params(str(prior_path))), TRUE_VALUES
+        return fit(datasets, base=read_params(str(prior_path)), dt=fit_dt), TRUE_VALUES
 
 
 def main(argv=None) -> int:
@@ -86,6 +101,8 @@ def main(argv=None) -> int:
     ap.add_argument("--screen-draws", type=int, default=0)
     ap.add_argument("--learning-rate", type=float, default=0.05)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--fit-dt", type=float, default=2.5e-6, help="step of the verification fit [s]")
+    ap.add_argument("--generation-dt", type=float, default=1.25e-6, help="step the synthetic data are made at [s]")
     ap.add_argument("--out", type=Path, default=ROOT / "results" / "design")
     args = ap.parse_args(argv)
     from identification.cli.main import main as ieha
@@ -100,13 +117,14 @@ def main(argv=None) -> int:
     if code != 0:
         return code
     print(f"design computed in {time.perf_counter() - t0:.0f} s")
-    return report(args.out / "design", prior)
+    return report(args.out / "design", prior, args)
 
 
 def _descent_options(args) -> list[str]:
     opts = ["--iterations", str(args.iterations), "--starts", str(args.starts), "--screen", str(args.screen),
             "--screen-draws", str(args.screen_draws),
             "--learning-rate", str(args.learning_rate), "--seed", str(args.seed)]
+    opts += ["--fit-dt", f"{args.fit_dt:g}"]
     return opts + ([] if args.warm_starts is None else ["--warm-starts", str(args.warm_starts)])
 
 
@@ -134,7 +152,7 @@ def _run_direct(args, prior) -> int:
     return design.run(ns)
 
 
-def report(design_dir: Path, prior_path: Path) -> int:
+def report(design_dir: Path, prior_path: Path, args) -> int:
     import json
 
     from identification.design import SignalLimits
@@ -159,9 +177,10 @@ def report(design_dir: Path, prior_path: Path) -> int:
     lim = doc["limits"]
     limits = SignalLimits(duration=lim["duration_s"], omega=lim["speed_rpm"] * 2 * np.pi / 60,
                           x_max=lim["x_max_mm"] * 1e-3, fc_max=lim["fc_max_N"], bandwidth=lim["bandwidth_hz"])
-    print("\nfit of synthetic data from the designed test (truth of data/, noise of data/) with the steady curves")
+    print(f"\nfit of synthetic data from the designed test (truth of data/, noise of data/, made at dt = "
+          f"{args.generation_dt:g} s) with the steady curves, fitted at dt = {args.fit_dt:g} s")
     t0 = time.perf_counter()
-    result, truth = fit_synthetic(x, fc, limits, prior_path)
+    result, truth = fit_synthetic(x, fc, limits, prior_path, generation_dt=args.generation_dt, fit_dt=args.fit_dt)
     unc = result.uncertainty
     print(f"{'parameter':>10} {'truth':>12} {'estimate':>12} {'stderr':>10} {'predicted':>10} "
           f"{'se/pred':>8} {'error/se':>9}")

@@ -83,6 +83,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--screen-draws", metavar="N", type=whole_number, default=0,
                    help="rank the best screened candidates on their mean criterion over N parameter sets drawn "
                         "from the prior's covariance as well (needs a params.json with a covariance; default 0)")
+    p.add_argument("--fit-dt", metavar="S", type=_positive_float, default=None,
+                   help="the step of the fit that will analyse the test (ieha fit --dt): the information, the "
+                        "descent and the predictions are computed at it (default: the fit's default step)")
     p.add_argument("--robust", metavar="N", type=whole_number, default=8,
                    help="parameter sets drawn from the prior's covariance for the robustness check (default 8; "
                         "0: none; needs a params.json with a covariance)")
@@ -243,7 +246,7 @@ def run(args: argparse.Namespace) -> int:
 
     settings = DescentSettings(iterations=args.iterations, starts=args.starts, seed=args.seed,
                                learning_rate=args.learning_rate, warm_starts=args.warm_starts, screen=args.screen,
-                               screen_draws=args.screen_draws)
+                               screen_draws=args.screen_draws, **({} if args.fit_dt is None else {"dt": args.fit_dt}))
     executor = _executor(args)
     try:
         study = run_design(problem, limits, settings, covariance=cov, robustness_draws=args.robust if cov else 0,

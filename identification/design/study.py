@@ -17,7 +17,7 @@ import numpy as np
 
 from identification.sampling import Covariance, member, sample_params
 
-from .information import DesignProblem, Prediction, make_information_function, predict
+from .information import INNER_DT, DesignProblem, Prediction, make_information_function, predict
 from .optimize import DescentSettings, DesignResult, IterationRecord, design_signals
 from .signals import DesignSignals, Reference, SignalLimits, reference_signals
 
@@ -48,6 +48,10 @@ class DesignStudy:
     prediction: Prediction
     references: dict[str, ScoredReference]
     robustness: Robustness | None
+    dt: float = INNER_DT
+    """The simulation step of the information and predictions [s]: the fit of the test's
+    data should use it (``ieha fit --dt``), its integrator error being part of what was
+    predicted."""
 
 
 def score_references(problem: DesignProblem, limits: SignalLimits, info_fn) -> dict[str, ScoredReference]:
@@ -122,12 +126,14 @@ def run_design(problem: DesignProblem, limits: SignalLimits, settings: DescentSe
                progress: Callable[[str], None] | None = None,
                on_iteration: Callable[[IterationRecord], None] | None = None,
                value_and_grad=None, executor=None) -> DesignStudy:
-    """References, design, prediction and robustness (module docstring). The descent starts
+    """References, design, prediction and robustness (module docstring), all at the step
+    ``settings.dt`` (the information is not converged in dt: at 260 ms the best screened
+    draw at 5e-6 s, -12.76, was -11.53 at 2.5e-6 s and -11.34 at 1.25e-6 s). The descent starts
     from the best references (`optimize.design_signals`' ``warm``), so the design's criterion
     is at most the best reference's, up to the projection's small mismatch; ``executor``
     runs the starts (`identification.engine`; None: here)."""
     say = progress or (lambda s: None)
-    info_fn = make_information_function(problem)
+    info_fn = make_information_function(problem, dt=settings.dt)
     say("scoring the reference excitations (step+sine, chirp, PRBS, multisine sweeps) ...")
     refs = score_references(problem, limits, info_fn)
     for fam, r in refs.items():
@@ -162,6 +168,6 @@ def run_design(problem: DesignProblem, limits: SignalLimits, settings: DescentSe
         tests = {"design": (design.x, design.fc)}
         tests.update({r.reference.label: (r.reference.x, r.reference.fc) for r in refs.values()})
         rob = robustness(problem, tests, covariance, robustness_draws, info_fn, seed=settings.seed)
-    return DesignStudy(problem, limits, design, pred, refs, rob)
+    return DesignStudy(problem, limits, design, pred, refs, rob, settings.dt)
 
 

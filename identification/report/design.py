@@ -60,8 +60,10 @@ def design_document(study, *, command=None, with_files=(), sigma_source=None) ->
         "predicted_stderr": study.prediction.stderr,
         "predicted_rel_stderr": study.prediction.rel_stderr,
         "references": refs,
+        "fit_dt_s": getattr(study, "dt", None),
         "criterion_history": {"best_start": d.best_start,
-                              "starts": [list(s.history) for s in d.starts]},
+                              "starts": [list(s.history) for s in d.starts],
+                              "start_origins": [s.origin for s in d.starts]},
         "timings": {"compile_s": d.compile_s, "optimise_s": d.optimise_s},
     }
     if study.robustness is not None:
@@ -149,6 +151,9 @@ def report_markdown(doc: dict, plots) -> str:
                  f"|F_c| <= {lim['fc_max_N']:g} N, bandwidth {lim['bandwidth_hz']:g} Hz; channels "
                  f"{', '.join(doc['channels'])}; criterion {doc['criterion']} ({doc['criterion_definition']}); "
                  f"targets {', '.join(doc['target'])}; with {', '.join(doc['with']) or 'no other files'}.")
+    if doc.get("fit_dt_s"):
+        lines += ["", f"Predicted at the simulation step {doc['fit_dt_s']:g} s: fit this test's data at that step "
+                      f"or a finer one (`ieha fit --dt {doc['fit_dt_s']:g}`)."]
     lines += ["", "## Predicted relative standard errors [%]", ""]
     header = ["parameter", "design"] + [refs[r]["label"] for r in refs]
     rows = [[n, fmt(100 * doc["predicted_rel_stderr"][n], 3)]

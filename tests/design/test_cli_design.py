@@ -40,6 +40,9 @@ def prior_file(tmp_path_factory):
     (["--bandwidth-hz", "abc"], "--bandwidth-hz"),
     (["--starts", "0"], "--starts"),
     (["--criterion", "Z"], "--criterion"),
+    (["--fit-dt", "0"], "--fit-dt"),
+    (["--screen", "-1"], "--screen"),
+    (["--learning-rate", "-0.1"], "--learning-rate"),
 ])
 def test_bad_values_rejected_by_the_parser(argv, option, tmp_path, capsys):
     with pytest.raises(SystemExit) as exc:
@@ -93,6 +96,7 @@ def test_tiny_run_writes_the_design(prior_file, tmp_path, capsys):
     for ref in doc["references"].values():
         assert set(ref["predicted_rel_stderr"]) == set(TRUE_VALUES) and len(ref["sweep"]) >= 2
     assert len(doc["criterion_history"]["starts"][0]) == 3
+    assert doc["fit_dt_s"] == pytest.approx(5e-6)  # the fit's default step: fit the test's data at it
     assert doc["limits"]["x_max_mm"] == pytest.approx(0.45) and doc["limits"]["duration_s"] == pytest.approx(0.04)
     # the design starts from the best reference at 99 % of its amplitude (which costs up to ~0.06 at
     # 40 ms); 3 steps need not win that back
