@@ -5,10 +5,15 @@
                                        [--warm-starts N] [--screen N] [--screen-draws N]
                                        [--learning-rate S] [--fit-dt S] [--generation-dt S]
 
-The run of issue 16's "Done when" (about 12 min on 2 cores):
+The run of issue 16's "Done when" (about 8 min for the design, 1-2 min for the fit, on 2 cores):
 
     python experiments/design_study.py --criterion E --starts 1 --warm-starts 0 --screen 300 \
-        --screen-draws 8 --learning-rate 0.005 --iterations 40 --fit-dt 2.5e-6 --generation-dt 1.25e-6
+        --screen-draws 8 --learning-rate 0.005 --iterations 40 --design-dt 2.5e-6 \
+        --fit-dt 1.25e-6 --generation-dt 3.125e-7
+
+(the designed test drives the barrel into its end stops, stiff dynamics: a fit at 2.5e-6 s
+of data made at 1.25e-6 s left b_e 0.3-0.4 % off, ~3 stderrs, noise-free; at 1.25e-6 s on
+data made at 3.125e-7 s, under 0.05 %, a third of a stderr).
 
 1. The prior: ``ieha fit`` of the seed-like experiments data/*.csv (run here unless
    ``--prior`` names a params.json written by it).
@@ -103,6 +108,10 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--fit-dt", type=float, default=2.5e-6, help="step of the verification fit [s]")
     ap.add_argument("--generation-dt", type=float, default=1.25e-6, help="step the synthetic data are made at [s]")
+    ap.add_argument("--design-dt", type=float, default=None,
+                    help="step of the design's information (ieha design --fit-dt; default --fit-dt)")
+    ap.add_argument("--reuse-design", action="store_true",
+                    help="skip the design when OUT/design/design.json exists: fit and report it again")
     ap.add_argument("--out", type=Path, default=ROOT / "results" / "design")
     args = ap.parse_args(argv)
     from identification.cli.main import main as ieha
@@ -110,6 +119,8 @@ def main(argv=None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     prior = args.prior or make_prior(args.out)
     t0 = time.perf_counter()
+    if args.reuse_design and (args.out / "design" / "design.json").exists():
+        return report(args.out / "design", prior, args)
     code = ieha(["design", "--out", str(args.out / "design"), "--overwrite", "--params", str(prior),
                  "--duration-s", str(args.duration_s), "--criterion", args.criterion,
                  *_descent_options(args),
@@ -124,7 +135,7 @@ def _descent_options(args) -> list[str]:
     opts = ["--iterations", str(args.iterations), "--starts", str(args.starts), "--screen", str(args.screen),
             "--screen-draws", str(args.screen_draws),
             "--learning-rate", str(args.learning_rate), "--seed", str(args.seed)]
-    opts += ["--fit-dt", f"{args.fit_dt:g}"]
+    opts += ["--fit-dt", f"{args.fit_dt if args.design_dt is None else args.design_dt:g}"]
     return opts + ([] if args.warm_starts is None else ["--warm-starts", str(args.warm_starts)])
 
 
