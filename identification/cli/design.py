@@ -34,6 +34,13 @@ def _positive_float(text: str) -> float:
     return value
 
 
+def _non_negative_int(text: str) -> int:
+    value = whole_number(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected 0 or more, got {text!r}")
+    return value
+
+
 def add_parser(subparsers) -> argparse.ArgumentParser:
     """Register ``ieha design`` on the sub-command parsers of ``identification.cli``."""
     p = subparsers.add_parser(
@@ -74,13 +81,13 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="gradient steps per start (default 100)")
     p.add_argument("--learning-rate", metavar="S", type=_positive_float, default=0.05,
                    help="the descent's initial step in coefficient units (halved on overshoot; default 0.05)")
-    p.add_argument("--warm-starts", metavar="N", type=whole_number, default=None,
+    p.add_argument("--warm-starts", metavar="N", type=_non_negative_int, default=None,
                    help="how many of the starts begin on the best references (default: all of them, up to "
                         "--starts; 0: none)")
-    p.add_argument("--screen", metavar="N", type=whole_number, default=0,
+    p.add_argument("--screen", metavar="N", type=_non_negative_int, default=0,
                    help="random candidates scored by forward mode alone; the random starts are the best of "
                         "them (default 0: plain random starts)")
-    p.add_argument("--screen-draws", metavar="N", type=whole_number, default=0,
+    p.add_argument("--screen-draws", metavar="N", type=_non_negative_int, default=0,
                    help="rank the best screened candidates on their mean criterion over N parameter sets drawn "
                         "from the prior's covariance as well (needs a params.json with a covariance; default 0)")
     p.add_argument("--fit-dt", metavar="S", type=_positive_float, default=None,
