@@ -21,8 +21,12 @@ cross, and a constant step oscillated there: 260 ms, step 0.1, -11.2 then -8.6).
 best point seen is kept, so a start never ends worse than it began. The starts are warm
 (zero coefficients on a reference's squashed-domain offset, `signals.DesignSignals.offset_of`:
 0.99 times the reference, perturbed by the band-limited series inside tanh; the best
-reference first), then random; with the best reference as a start, the design is as good
-as every reference by construction, up to that 1 % of amplitude.
+reference first), then random or screened (``DescentSettings.screen``: the best of many
+random draws scored by forward mode, optionally on their mean over draws from the prior's
+covariance, `study.screen_random_starts`, `study.rerank_robustly`); with the best reference
+as a start, the design is as good as every reference by construction, up to that 1 % of
+amplitude. At 260 ms the screened squashed tones start far below the references (-11.8
+against -10.3 at 2.5e-6 s), and the descent took them to -12.9 in 40 steps.
 
 Multi-start runs through an executor (``map(fn, tasks)``: `identification.engine`'s
 `SerialExecutor`, `ProcessExecutor` or `DaskExecutor`): each task is one start, and each
