@@ -34,6 +34,13 @@ def _positive_float(text: str) -> float:
     return value
 
 
+def _non_negative_int(text: str) -> int:
+    value = whole_number(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected 0 or more, got {text!r}")
+    return value
+
+
 def add_parser(subparsers) -> argparse.ArgumentParser:
     """Register ``ieha design`` on the sub-command parsers of ``identification.cli``."""
     p = subparsers.add_parser(
@@ -72,6 +79,20 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="run the starts on a Dask cluster at this scheduler address (or $IEHA_SCHEDULER)")
     p.add_argument("--iterations", metavar="N", type=positive_int, default=100,
                    help="gradient steps per start (default 100)")
+    p.add_argument("--learning-rate", metavar="S", type=_positive_float, default=0.05,
+                   help="the descent's initial step in coefficient units (halved on overshoot; default 0.05)")
+    p.add_argument("--warm-starts", metavar="N", type=_non_negative_int, default=None,
+                   help="how many of the starts begin on the best references (default: all of them, up to "
+                        "--starts; 0: none)")
+    p.add_argument("--screen", metavar="N", type=_non_negative_int, default=0,
+                   help="random candidates scored by forward mode alone; the random starts are the best of "
+                        "them (default 0: plain random starts)")
+    p.add_argument("--screen-draws", metavar="N", type=_non_negative_int, default=0,
+                   help="rank the best screened candidates on their mean criterion over N parameter sets drawn "
+                        "from the prior's covariance as well (needs a params.json with a covariance; default 0)")
+    p.add_argument("--fit-dt", metavar="S", type=_positive_float, default=None,
+                   help="the step of the fit that will analyse the test (ieha fit --dt): the information, the "
+                        "descent and the predictions are computed at it (default: the fit's default step)")
     p.add_argument("--robust", metavar="N", type=whole_number, default=8,
                    help="parameter sets drawn from the prior's covariance for the robustness check (default 8; "
                         "0: none; needs a params.json with a covariance)")
@@ -230,7 +251,9 @@ def run(args: argparse.Namespace) -> int:
             status(PROG, f"start {rec.start + 1} iter {rec.iteration:4d}: criterion {rec.criterion:.5g}  "
                          f"|grad| {rec.grad_norm:.3g}  ({rec.elapsed_s:.0f} s)")
 
-    settings = DescentSettings(iterations=args.iterations, starts=args.starts, seed=args.seed)
+    settings = DescentSettings(iterations=args.iterations, starts=args.starts, seed=args.seed,
+                               learning_rate=args.learning_rate, warm_starts=args.warm_starts, screen=args.screen,
+                               screen_draws=args.screen_draws, **({} if args.fit_dt is None else {"dt": args.fit_dt}))
     executor = _executor(args)
     try:
         study = run_design(problem, limits, settings, covariance=cov, robustness_draws=args.robust if cov else 0,
