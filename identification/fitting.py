@@ -368,6 +368,7 @@ def first_fit(setup: FitSetup, optimise: Callable, *, starts: int, seed: int, sa
         say(f"{starts} starts on {executor.name} ({executor.workers} worker(s))")
         results = list(executor.map(profiling.run_start, profiling.start_tasks(setup, points)))
         for k, r in enumerate(results):
+            say(f"start {k + 1}/{starts} (on {executor.name}): cost {r.cost:.6g}, {r.status}")
             for info in r.history if on_iteration else ():
                 on_iteration(k, info)
     else:
