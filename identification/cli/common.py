@@ -17,15 +17,22 @@ EXIT_BAD_INPUT = 2
 """Bad input: a data file, an option value, an output path."""
 
 
-def positive_seconds(text: str) -> float:
-    """argparse type: a time step in seconds, finite and > 0."""
+def positive_number(text: str, *, what: str = "a number",
+                    must: str = "expected a positive number") -> float:
+    """argparse type: a finite number > 0 (``what`` and ``must`` word the refusals)."""
     try:
         value = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a time step in seconds, got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
     if not math.isfinite(value) or value <= 0:
-        raise argparse.ArgumentTypeError(f"the time step must be a positive number of seconds, got {text!r}")
+        raise argparse.ArgumentTypeError(f"{must}, got {text!r}")
     return value
+
+
+def positive_seconds(text: str) -> float:
+    """argparse type: a time step in seconds, finite and > 0."""
+    return positive_number(text, what="a time step in seconds",
+                           must="the time step must be a positive number of seconds")
 
 
 def positive_int(text: str) -> int:

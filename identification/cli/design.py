@@ -19,19 +19,10 @@ import os
 import sys
 from pathlib import Path
 
-from .common import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, fail, positive_int, status, whole_number
+from .common import (EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, fail, positive_int, positive_number, status,
+                     whole_number)
 
 PROG = "ieha design"
-
-
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not math.isfinite(value) or value <= 0:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
-    return value
 
 
 def _non_negative_int(text: str) -> int:
@@ -53,13 +44,13 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         epilog="Exit codes: 0 success; 1 the computation failed (NaN/inf); 2 bad input.")
     p.add_argument("--out", metavar="DIR", required=True, help="output directory; new or empty unless --overwrite")
     p.add_argument("--params", metavar="P.json", help="the prior: a fit's params.json (default: MODEL.md defaults)")
-    p.add_argument("--duration-s", metavar="T", type=_positive_float, default=0.26, help="test duration (default 0.26)")
-    p.add_argument("--speed-rpm", metavar="N", type=_positive_float, default=3000.0, help="shaft speed (default 3000)")
-    p.add_argument("--x-max-mm", metavar="A", type=_positive_float, default=0.45,
+    p.add_argument("--duration-s", metavar="T", type=positive_number, default=0.26, help="test duration (default 0.26)")
+    p.add_argument("--speed-rpm", metavar="N", type=positive_number, default=3000.0, help="shaft speed (default 3000)")
+    p.add_argument("--x-max-mm", metavar="A", type=positive_number, default=0.45,
                    help="limit on the spool command |X| (default 0.45)")
-    p.add_argument("--fc-max-N", metavar="F", dest="fc_max_N", type=_positive_float, default=150.0,
+    p.add_argument("--fc-max-N", metavar="F", dest="fc_max_N", type=positive_number, default=150.0,
                    help="limit on the load force |F_c| the bench can apply (default 150)")
-    p.add_argument("--bandwidth-hz", metavar="B", type=_positive_float, default=300.0,
+    p.add_argument("--bandwidth-hz", metavar="B", type=positive_number, default=300.0,
                    help="the valve drive's bandwidth: the signals carry no content much above it (default 300)")
     p.add_argument("--channels", metavar="y_mm,p_bar,e_mm", default="y_mm,p_bar,e_mm", help="the sensors available")
     p.add_argument("--sigma", metavar="ch=v", nargs="+", action="extend", default=[],
@@ -79,7 +70,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="run the starts on a Dask cluster at this scheduler address (or $IEHA_SCHEDULER)")
     p.add_argument("--iterations", metavar="N", type=positive_int, default=100,
                    help="gradient steps per start (default 100)")
-    p.add_argument("--learning-rate", metavar="S", type=_positive_float, default=0.05,
+    p.add_argument("--learning-rate", metavar="S", type=positive_number, default=0.05,
                    help="the descent's initial step in coefficient units (halved on overshoot; default 0.05)")
     p.add_argument("--warm-starts", metavar="N", type=_non_negative_int, default=None,
                    help="how many of the starts begin on the best references (default: all of them, up to "
@@ -90,7 +81,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--screen-draws", metavar="N", type=_non_negative_int, default=0,
                    help="rank the best screened candidates on their mean criterion over N parameter sets drawn "
                         "from the prior's covariance as well (needs a params.json with a covariance; default 0)")
-    p.add_argument("--fit-dt", metavar="S", type=_positive_float, default=None,
+    p.add_argument("--fit-dt", metavar="S", type=positive_number, default=None,
                    help="the step of the fit that will analyse the test (ieha fit --dt): the information, the "
                         "descent and the predictions are computed at it (default: the fit's default step)")
     p.add_argument("--robust", metavar="N", type=whole_number, default=8,
