@@ -1,10 +1,13 @@
 """Robust losses for bench files with spikes (issue 13, item 2).
 
 A robust fit minimises sum rho(z_i) over the standardised residuals z = r / sigma
-instead of 0.5 sum z^2. It is solved by iteratively reweighted least squares: with
-the weights w_i = psi(z_i) / z_i held fixed, a Levenberg-Marquardt fit of
-0.5 sum w_i z_i^2 (rows of the residuals and of the exact Jacobian scaled by
-sqrt(w_i)); then the weights are recomputed, until they settle.
+instead of 0.5 sum z^2. Levenberg-Marquardt minimises it directly on the rows
+sqrt(2 rho(z)) with the exact Jacobian scaled by their slope (`sqrt_rho`,
+`sqrt_rho_slope`; Triggs et al. 2000), so every run descends the robust cost itself.
+Iteratively reweighted least squares (the weights w = psi(z)/z held fixed between runs)
+was tried first and measured worse: from the defaults, where most residuals sit in the
+loss's linear arms, its runs crawled. The weights `weights` remain what the report
+counts and what an offset's M-estimate of location uses.
 
 * Huber: rho = z^2/2 inside |z| <= k, k|z| - k^2/2 outside; w = min(1, k/|z|).
 * Cauchy: rho = (k^2/2) log(1 + (z/k)^2); w = 1 / (1 + (z/k)^2).

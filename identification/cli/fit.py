@@ -92,9 +92,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         "(p_bar, e_mm, y_mm, flow_lpm), jointly with the parameters; the offsets are reported in "
                         "file units and the parameters' error bars include their correlation (default: none)")
     p.add_argument("--loss", choices=LOSSES, default="l2",
-                   help="l2 (default, least squares), or a robust loss that down-weights outliers (spikes) by "
-                        "iteratively reweighted least squares, the noise levels then estimated from the median "
-                        "absolute residual: huber or cauchy")
+                   help="l2 (default, least squares), or a robust loss that down-weights outliers (spikes): huber or "
+                        "cauchy; Levenberg-Marquardt then minimises the sum of the loss itself, with the noise "
+                        "levels estimated from the median absolute residual and sandwich error bars")
     p.add_argument("--loss-scale", metavar="K", type=positive_number, default=None,
                    help="the robust loss's tuning constant in noise levels (sigma), positive; residuals beyond "
                         f"about K sigma are down-weighted (default: Huber {DEFAULT_SCALE['huber']:g}, Cauchy "

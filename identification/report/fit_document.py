@@ -158,8 +158,10 @@ def nuisance_document(result, fits: list[DatasetFit]) -> dict[str, dict]:
             "value": o.value, "stderr": o.stderr, "ci95": _interval(o.value, o.stderr),
             "unit": CHANNEL_UNIT_LABELS[o.channel]}
     for s in getattr(result, "initial_states", ()):
-        out.setdefault(names[s.experiment], {})[s.name] = {
-            "value": s.value, "stderr": s.stderr, "ci95": _interval(s.value, s.stderr), "unit": s.unit}
+        entry = {"value": s.value, "stderr": s.stderr, "ci95": _interval(s.value, s.stderr), "unit": s.unit}
+        if s.name == "initial_phi":  # not an estimate (nuisance.initial_estimates)
+            entry["note"] = "not fitted: set from the barrel's force balance (forgotten within microseconds)"
+        out.setdefault(names[s.experiment], {})[s.name] = entry
     return out
 
 
@@ -296,8 +298,9 @@ def nuisance_table(doc: dict) -> str:
                      f"{'95 % interval':>27s}  unit")
         for f, q, e in rows:
             lo, hi = e["ci95"] if e.get("ci95") else (None, None)
-            ci = f"[{'-inf' if lo is None else format(lo, '.4g')}, {g(hi, '.4g')}]"
-            lines.append(f"{f:{width}s} {q:14s} {g(e['value'], '13.6g'):>13s} {g(e['stderr'], '11.3g'):>11s}  "
+            ci = "(set, not fitted)" if e.get("note") else f"[{'-inf' if lo is None else format(lo, '.4g')}, {g(hi, '.4g')}]"
+            se = "-" if e.get("note") else g(e["stderr"], "11.3g")
+            lines.append(f"{f:{width}s} {q:14s} {g(e['value'], '13.6g'):>13s} {se:>11s}  "
                          f"{ci:>27s}  {e['unit']}")
     loss = doc.get("loss", {})
     if loss.get("name", "l2") != "l2":

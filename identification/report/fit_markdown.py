@@ -106,7 +106,9 @@ def _nuisance(doc: dict) -> list[str]:
     """## Sensor offsets and initial states: the nuisance quantities fitted per file (issue 13)."""
     if not doc.get("nuisance"):
         return []
-    rows = [[f"`{f}`", f"`{q}`", fmt(e["value"], 6), fmt(e["stderr"], 3) if e["stderr"] is not None else "inf",
+    rows = [[f"`{f}`", f"`{q}`", fmt(e["value"], 6),
+             "-" if e.get("note") else fmt(e["stderr"], 3) if e["stderr"] is not None else "inf",
+             e["note"] if e.get("note") else
              f"[{fmt(e['ci95'][0], 4)}, {fmt(e['ci95'][1], 4)}]" if e["stderr"] is not None else "undetermined",
              e["unit"]]
             for f, quantities in doc["nuisance"].items() for q, e in quantities.items()]
@@ -129,8 +131,8 @@ def _loss(result, doc: dict) -> list[str]:
             for q in doc["fit_quality"]]
     return ["## Loss", "",
             f"A {result.loss} loss with tuning constant {result.loss_scale:.4g} noise levels, minimised by "
-            "iteratively reweighted Levenberg-Marquardt: a residual beyond about that many sigma weighs less "
-            "than in least squares, so that spikes do not pull the fit. The noise levels are estimated from "
+            "Levenberg-Marquardt on the rows sqrt(2 rho) (after a least-squares first fit): a residual beyond "
+            "about that many sigma weighs less than in least squares, so that spikes do not pull the fit. The noise levels are estimated from "
             "the median absolute residual (robust to spikes) and the error bars are the robust (sandwich) "
             f"ones. A sample counts as down-weighted below weight {below:g}; the residual plots mark them.",
             "", md_table(["file", "channel", "samples", "down-weighted", "share"], rows), ""]
