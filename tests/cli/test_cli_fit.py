@@ -7,8 +7,6 @@ Bad inputs are refused before anything is compiled.
 
 from __future__ import annotations
 
-import contextlib
-import io
 import json
 import re
 import shutil
@@ -18,19 +16,12 @@ import numpy as np
 import pytest
 
 from identification import synthetic
-from identification.cli import main
 from identification.synthetic import TRUE_VALUES
 from ieha_jax import PARAM_NAMES, Params
+from cli_support import run_cli
 
 DATA = Path(__file__).resolve().parents[2] / "data"
 STEADY = [str(DATA / "flow_vs_speed.csv"), str(DATA / "flow_vs_pressure.csv")]
-
-
-def run_cli(argv) -> tuple[int, str, str]:
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        code = main(argv)
-    return code, out.getvalue(), err.getvalue()
 
 
 def strict_json(path: Path):

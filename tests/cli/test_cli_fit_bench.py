@@ -24,6 +24,7 @@ from identification import synthetic
 from identification.cli import fit as cli_fit
 from identification.cli import main
 from ieha_jax import Params
+from cli_support import run_cli
 
 DATA = Path(__file__).resolve().parents[2] / "data"
 STEADY = [str(DATA / "flow_vs_speed.csv"), str(DATA / "flow_vs_pressure.csv")]
@@ -31,16 +32,6 @@ P_OFFSET = 0.15
 """The pressure transducer's zero offset of the valve step [bar] (issue 13's example)."""
 P_SPIKES = {60: 2.0, 140: -2.5}
 """Pressure spikes of the valve step: sample -> bar added (1.5-3 bar, as data/realistic)."""
-
-
-def run_cli(argv) -> tuple[int, str, str]:
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            code = main(argv)
-        except SystemExit as exit_:  # argparse's own errors (a choice, a type) exit with 2
-            code = exit_.code
-    return code, out.getvalue(), err.getvalue()
 
 
 @pytest.mark.parametrize("extra, message", [

@@ -5,25 +5,16 @@ multi-start, and exit 2 for bad options before anything is fitted."""
 
 from __future__ import annotations
 
-import contextlib
-import io
 import json
 from pathlib import Path
 
 import pytest
 
-from identification.cli import main
+from cli_support import run_cli
 
 DATA = Path(__file__).resolve().parents[2] / "data"
 STEADY = [str(DATA / "flow_vs_speed.csv"), str(DATA / "flow_vs_pressure.csv")]
 VERDICTS = {"identifiable", "practically non-identifiable", "structurally non-identifiable"}
-
-
-def run_cli(argv) -> tuple[int, str, str]:
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        code = main(argv)
-    return code, out.getvalue(), err.getvalue()
 
 
 def test_profile_all_and_compare_write_intervals_verdicts_table_and_plots(tmp_path):

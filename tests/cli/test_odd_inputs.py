@@ -9,13 +9,11 @@ flow curves, which fit in seconds.
 
 from __future__ import annotations
 
-import contextlib
-import io
 from pathlib import Path
 
 import pytest
 
-from identification.cli import main
+from cli_support import run_cli
 
 ODD = Path(__file__).resolve().parents[1] / "data" / "odd"
 TRACE = Path(__file__).resolve().parents[2] / "data" / "valve_step.csv"
@@ -57,18 +55,6 @@ BAD_PARAMS = {
     "params_huge_integer.json": "finite number",
     "params_binary.json": "UTF-8",
 }
-
-
-def run_cli(argv) -> tuple[int, str, str]:
-    """Exit code, stdout, stderr of ``ieha ARGV`` in-process; an exception out of ``main``
-    (what a user sees as a traceback) fails the test. argparse's refusals exit 2."""
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            code = main([str(a) for a in argv])
-        except SystemExit as exc:
-            code = exc.code
-    return code, out.getvalue(), err.getvalue()
 
 
 def check_refused(argv, named: str, words: str, out: Path) -> str:
