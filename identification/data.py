@@ -224,14 +224,14 @@ class Trace:
         Arrays become JAX arrays of the default float type (float64 when
         ``jax_enable_x64`` is on, as in the ``ieha`` command).
         """
-        import jax.numpy as jnp
-
-        t = jnp.asarray(self.t)
+        # numpy in, JAX arrays out: the constructors then run no JAX operation (each would
+        # compile a small program on first use; `ieha_jax.inputs._broadcast_samples`).
+        t = np.asarray(self.t)
         if self.closed_loop:
-            return PiecewiseLinearInputs.closed_loop(t, jnp.asarray(self.Y_ref), jnp.asarray(self.F_c),
-                                                     jnp.asarray(self.omega))
-        return PiecewiseLinearInputs.open_loop(t, jnp.asarray(self.X), jnp.asarray(self.F_c),
-                                               jnp.asarray(self.omega))
+            return PiecewiseLinearInputs.closed_loop(t, np.asarray(self.Y_ref), np.asarray(self.F_c),
+                                                     np.asarray(self.omega))
+        return PiecewiseLinearInputs.open_loop(t, np.asarray(self.X), np.asarray(self.F_c),
+                                               np.asarray(self.omega))
 
 
 Dataset = SteadyCurve | Trace

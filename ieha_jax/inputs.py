@@ -29,9 +29,20 @@ from .types import InputValues
 
 
 def _shaft_angle_samples(t, omega):
-    """theta at the samples: the trapezoid rule is exact for a piecewise linear speed."""
+    """theta at the samples: the trapezoid rule is exact for a piecewise linear speed.
+
+    In numpy when both are numpy arrays (concrete signals, `_broadcast_samples`), else in
+    jax.numpy (traced)."""
+    xp = np if isinstance(t, np.ndarray) and isinstance(omega, np.ndarray) else jnp
     inc = 0.5 * (omega[1:] + omega[:-1]) * (t[1:] - t[:-1])
-    return jnp.concatenate([jnp.zeros((1,), dtype=inc.dtype), jnp.cumsum(inc)])
+    return xp.concatenate([xp.zeros((1,), dtype=inc.dtype), xp.cumsum(inc)])
+
+
+def _build(cls, t, X, F_c, omega, Y_ref, closed_loop: bool):
+    """The dataclass from broadcast samples, theta integrated; numpy fields become JAX arrays."""
+    theta = _shaft_angle_samples(t, omega)
+    fields = [jnp.asarray(a) if isinstance(a, np.ndarray) else a for a in (t, X, F_c, omega, Y_ref, theta)]
+    return cls(*fields, closed_loop)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,13 +64,13 @@ class PiecewiseLinearInputs:
     def open_loop(cls, t, X, F_c, omega) -> "PiecewiseLinearInputs":
         """Open-loop inputs: spool position X(t) [m], force F_c(t) [N], speed omega(t) [rad/s]."""
         t, X, F_c, omega = _broadcast_samples(t, X=X, F_c=F_c, omega=omega)
-        return cls(t, X, F_c, omega, jnp.zeros_like(t), _shaft_angle_samples(t, omega), False)
+        return _build(cls, t, X, F_c, omega, _zeros_like(t), False)
 
     @classmethod
     def closed_loop(cls, t, Y_ref, F_c, omega) -> "PiecewiseLinearInputs":  # noqa: F811
         """Closed-loop inputs: reference Y_ref(t) [m], force F_c(t) [N], speed omega(t) [rad/s]."""
         t, Y_ref, F_c, omega = _broadcast_samples(t, Y_ref=Y_ref, F_c=F_c, omega=omega)
-        return cls(t, jnp.zeros_like(t), F_c, omega, Y_ref, _shaft_angle_samples(t, omega), True)
+        return _build(cls, t, _zeros_like(t), F_c, omega, Y_ref, True)
 
     def with_initial_angle(self, theta0) -> "PiecewiseLinearInputs":
         """The same inputs with the shaft angle at the first sample ``theta0`` [rad].
@@ -163,16 +174,32 @@ class FunctionInputs:
 jax.tree_util.register_dataclass(FunctionInputs, data_fields=["t"], meta_fields=["fn", "closed_loop"])
 
 
+def _zeros_like(t):
+    return np.zeros_like(t) if isinstance(t, np.ndarray) else jnp.zeros_like(t)
+
+
 def _broadcast_samples(t, **signals):
-    t = jnp.asarray(t)
-    if t.ndim != 1 or t.shape[0] < 2:
-        raise ValueError(f"the sample times must be a 1-D array of at least 2 samples, got shape {t.shape}")
-    if not isinstance(t, jax.core.Tracer):
-        tn = np.asarray(t)
-        if not np.all(np.diff(tn) > 0):
+    """The sample times and each signal broadcast to them, in JAX's default float type.
+
+    When nothing is traced the arrays are numpy (JAX arrays turned into numpy, a copy
+    from the host) and `_build` makes JAX arrays of them at the end: building the inputs
+    of a file then runs no JAX operation, each of which would compile a small program
+    on first use (issue 15: ~1.2 s for four files)."""
+    tj = jnp.asarray(t)
+    if tj.ndim != 1 or tj.shape[0] < 2:
+        raise ValueError(f"the sample times must be a 1-D array of at least 2 samples, got shape {tj.shape}")
+    traced = any(isinstance(v, jax.core.Tracer) for v in (t, *signals.values()))
+    if traced:
+        if not isinstance(tj, jax.core.Tracer) and not np.all(np.diff(np.asarray(tj)) > 0):
             raise ValueError("the sample times must be strictly increasing")
-    out = [t]
-    for name, value in signals.items():
-        arr = jnp.broadcast_to(jnp.asarray(value, dtype=t.dtype), t.shape)
-        out.append(arr)
+        out = [tj]
+        for value in signals.values():
+            out.append(jnp.broadcast_to(jnp.asarray(value, dtype=tj.dtype), tj.shape))
+        return out
+    tn = np.asarray(tj)
+    if not np.all(np.diff(tn) > 0):
+        raise ValueError("the sample times must be strictly increasing")
+    out = [tn]
+    for value in signals.values():
+        out.append(np.broadcast_to(np.asarray(value, dtype=tn.dtype), tn.shape).copy())
     return out
