@@ -11,10 +11,11 @@ predicted values of the file's measured channels (SI), beside the measured value
   `lax.scan` simulator from MODEL.md's rest state at the first sample, with a step no
   larger than ``dt`` (finer than the file's sampling).
 
-`predict_all` predicts many experiments at once: traces of one kind (open or closed
-loop, the same number of sub-steps per sample, dt and method) run through one
-`ieha_jax.simulate_sequence`, so that a fit traces and compiles one simulation loop
-for all of them instead of one per file (measured on data/: see the README).
+`predict_all` predicts many experiments at once: all traces of one dt and method, open
+and closed loop, whatever their sampling rates, run through one
+`ieha_jax.simulate_sequence` (each with its own sub-steps per sample), so that a fit
+traces and compiles one simulation loop for all of them instead of one per file or per
+kind (measured on data/: see the README).
 
 The input signals are data, not constants of a compiled program (issue 15): every
 `Experiment` carries them as a pytree (``inputs``) beside a prediction from
@@ -87,9 +88,10 @@ class TraceSimulation:
 
     @property
     def group(self) -> tuple:
-        """Traces with equal groups can share one `simulate_sequence`: same loop kind,
-        same sub-steps per sample (so each steps exactly as it would alone), dt and method."""
-        return (bool(self.inputs.closed_loop), self.n_substeps, self.dt, self.method)
+        """Traces with equal groups share one `simulate_sequence`: the same dt and method
+        (the loop kind and the sub-steps per sample may differ: each trace steps as it
+        would alone, `n_substeps`)."""
+        return (self.dt, self.method)
 
     @property
     def n_substeps(self) -> int:
@@ -155,8 +157,9 @@ def experiment_inputs(experiments) -> tuple:
 
 def predict_all(experiments, params: Params, initial: dict | None = None, inputs=None) -> list[dict]:
     """``[e.predict(params) for e in experiments]``, with the traces of each group
-    (`TraceSimulation.group`) simulated together by one `simulate_sequence`: one traced
-    and compiled loop for the group; the predictions are those of `simulate` alone.
+    (`TraceSimulation.group`: dt and method) simulated together by one
+    `simulate_sequence`, open and closed loop at their own sub-steps per sample: one
+    traced and compiled loop for the group; the predictions are those of `simulate` alone.
 
     ``initial``: {experiment index: (State, theta0)} for traces that start from a given
     state and shaft angle instead of rest (a fit's nuisance coordinates; traceable).
@@ -171,13 +174,13 @@ def predict_all(experiments, params: Params, initial: dict | None = None, inputs
             out[i] = e.predict(params) if e.predict_from is None else e.predict_from(params, inputs[i])
         else:
             groups.setdefault(e.simulation.group, []).append(i)
-    for (_, n_substeps, dt, method), members in groups.items():
+    for (dt, method), members in groups.items():
         sims = [experiments[i].simulation for i in members]
         signals = [inputs[i] if i not in initial else inputs[i].with_initial_angle(initial[i][1])
                    for i in members]
         states = [initial[i][0] if i in initial else None for i in members] if initial else None
         trajs = simulate_sequence(signals, params, dt=dt, method=method, initial_states=states,
-                                  n_substeps=n_substeps)
+                                  n_substeps=[s.n_substeps for s in sims])
         for i, s, traj in zip(members, sims, trajs):
             out[i] = s.predictions(traj)
     return out

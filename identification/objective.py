@@ -307,14 +307,16 @@ def program_fingerprint(problem: FitProblem, method: str, dt: float) -> str:
     """What a compiled residual function depends on besides its arguments: the static
     choices and the shapes of the data. The measurements and the input signals are
     arguments (`FitProblem.measured_data`), so other files of the same kinds and lengths
-    share the program; the sub-steps per sample (from each file's sample times) and the
-    fixed parameter values are compiled in."""
+    share the program; each trace's loop kind and sub-steps per sample (from its sample
+    times), the grouping of traces into simulation loops and the fixed parameter values
+    are compiled in."""
     h = hashlib.sha256()
     h.update(repr((method, dt, problem.free, problem.channels)).encode())
     h.update(repr(tuple((b.experiment, tuple(b.fields)) for b in problem.initial)).encode())
     h.update(np.asarray([float(v) for v in problem.base.as_dict().values()]).tobytes())
     for e in problem.experiments:
+        sim = e.simulation
         h.update(repr((e.kind, sorted((c, len(v)) for c, v in e.measured.items()),
-                       None if e.simulation is None else e.simulation.group,
+                       None if sim is None else (sim.group, bool(sim.inputs.closed_loop), sim.n_substeps),
                        [np.shape(a) for a in jax.tree_util.tree_leaves(e.inputs)])).encode())
     return h.hexdigest()

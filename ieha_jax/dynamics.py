@@ -1,8 +1,17 @@
-"""The IEHA vector field: the subsystems of MODEL.md section 3 composed."""
+"""The IEHA vector field: the subsystems of MODEL.md section 3 composed.
+
+The loop kind ``closed_loop`` is normally a static bool (plain Python branching: the
+open loop's field does not contain the PI law). It may also be a traced boolean
+(`ieha_jax.simulate_sequence` running open- and closed-loop signals in one scan):
+the PI command and the integrator rate are then selected with `jnp.where`, which gives
+the same values as the static path and, in open loop, a zero derivative with respect
+to z.
+"""
 
 from __future__ import annotations
 
 import jax.numpy as jnp
+import numpy as np
 
 from .actuator import chamber_pressure_rate, payload_acceleration
 from .barrel import barrel_acceleration, barrel_rest_phi
@@ -12,21 +21,36 @@ from .types import InputValues, Params, State
 from .valve import valve_chamber_rate, valve_flow, valve_opening
 
 
-def valve_command(state: State, u: InputValues, params: Params, *, closed_loop: bool = False):
-    """The spool position X [m]: the input X in open loop, the PI output in closed loop."""
+def is_static_loop(closed_loop) -> bool:
+    """Whether the loop kind is a static choice (a Python or numpy bool), not traced data."""
+    return isinstance(closed_loop, (bool, np.bool_))
+
+
+def valve_command(state: State, u: InputValues, params: Params, *, closed_loop=False):
+    """The spool position X [m]: the input X in open loop, the PI output in closed loop.
+
+    ``closed_loop``: a static bool, or a traced boolean that selects per value."""
+    if not is_static_loop(closed_loop):
+        return jnp.where(closed_loop, pi_command(u.Y_ref - state.Y, state.z, params), u.X)
     if closed_loop:
         return pi_command(u.Y_ref - state.Y, state.z, params)
     return u.X
 
 
-def state_rates(state: State, u: InputValues, params: Params, *, closed_loop: bool = False,
+def state_rates(state: State, u: InputValues, params: Params, *, closed_loop=False,
                 anti_windup: bool = False) -> State:
-    """d(state)/dt for the inputs ``u`` at the same instant (MODEL.md section 3)."""
+    """d(state)/dt for the inputs ``u`` at the same instant (MODEL.md section 3).
+
+    ``closed_loop``: a static bool, or a traced boolean (then z' is the integrator rate
+    where it is true and 0 where it is false)."""
     s, p = state, params
     X = valve_command(s, u, p, closed_loop=closed_loop)
     Q_e = valve_flow(valve_opening(X, s.E), s.phi, p)
     Q = delivered_flow(s.E, s.P_v, u.omega, p)
-    if closed_loop:
+    if not is_static_loop(closed_loop):
+        dz = jnp.where(closed_loop, integrator_rate(u.Y_ref - s.Y, s.z, p, anti_windup=anti_windup),
+                       jnp.zeros_like(s.z))
+    elif closed_loop:
         dz = integrator_rate(u.Y_ref - s.Y, s.z, p, anti_windup=anti_windup)
     else:
         dz = jnp.zeros_like(s.z)

@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .dynamics import rest_state, state_rates, valve_command
+from .dynamics import is_static_loop, rest_state, state_rates, valve_command
 from .inputs import PiecewiseLinearInputs
 from .integrate import MAX_NEWTON, STATE_SCALES, get_stepper, initial_carry
 from .pump import delivered_flow
@@ -185,22 +185,30 @@ def simulate(inputs, params: Params, *, dt: float = DEFAULT_DT, method: str = "s
 def simulate_sequence(signals, params: Params, *, dt: float = DEFAULT_DT, method: str = "sdirk2",
                       newton_tol: float | None = None, max_newton: int = MAX_NEWTON,
                       anti_windup: bool = False, initial_states=None,
-                      n_substeps: int | None = None) -> list[Trajectory]:
+                      n_substeps=None) -> list[Trajectory]:
     """Simulate several sampled input signals, each from its own initial state, in one scan.
 
     The result is what `simulate` gives for each signal on its own (with the same
-    ``initial_state``; by default MODEL.md's rest state at its first sample), but the
-    signals run one after the other through a single `lax.scan`: the step is traced,
-    differentiated and compiled once for all of them, not once per signal (a fit over
-    several transient files compiles one loop).
+    ``initial_state`` and sub-steps; by default MODEL.md's rest state at its first sample
+    and ``substeps_for(s.t, dt)``), to round-off, but the signals run one after the other
+    through a single `lax.scan`: the step is traced, differentiated and compiled once for
+    all of them, not once per signal or per kind (a fit over several transient and
+    closed-loop files sampled at different rates compiles one loop).
+
+    How: the loop kind is data when the signals mix kinds (a flag per segment; the vector
+    field selects the PI law with `jnp.where`, the Newton unknowns are the closed-loop set,
+    and in open loop z's row is the identity and its correction zero, so the stepping is
+    the open-loop one). The inner scan has L = gcd(n_i) sub-steps; a segment of signal i
+    (n_i sub-steps of its own h = segment / n_i) is n_i / L consecutive "virtual"
+    segments of L of those sub-steps, so that no sub-step is wasted, and the state is
+    recorded at the real segments' ends only.
 
     Args:
-      signals: `PiecewiseLinearInputs`, all open loop or all closed loop.
+      signals: `PiecewiseLinearInputs`, open or closed loop, in any mix and sampled at
+        any rates.
       params: the model parameters.
-      dt: maximal integration step [s] (static). Every signal takes the same number of
-        sub-steps per segment, the largest that any of them needs: signals sampled at
-        the same rate step exactly as in `simulate`; a more finely sampled one steps
-        more finely.
+      dt: maximal integration step [s] (static): each signal takes the sub-steps per
+        segment that `simulate` gives it.
       method, newton_tol, max_newton, anti_windup: as in `simulate`.
       initial_states: None (every signal from rest), or one entry per signal: a `State`
         at that signal's first sample, or None for MODEL.md section 5's rest state. The
@@ -211,46 +219,40 @@ def simulate_sequence(signals, params: Params, *, dt: float = DEFAULT_DT, method
         nonzero Y is simulated as given (it enters the chamber volume V_v(Y)). The shaft
         angle at the first sample belongs to the inputs:
         `PiecewiseLinearInputs.with_initial_angle`.
-      n_substeps: sub-steps per segment (static); by default the largest that ``dt``
-        asks of any signal. Give it when the signals are traced (arguments of a jitted
-        function): their sample times are then not known when it is traced.
+      n_substeps: sub-steps per segment (static): one int for every signal, or one per
+        signal; by default each signal's ``substeps_for(s.t, dt)``. Give it when the
+        signals are traced (arguments of a jitted function): their sample times are then
+        not known when it is traced.
 
     Returns:
       One `Trajectory` per signal, at its sample times; ``converged`` and
       ``newton_iterations`` count that signal's steps only.
     """
-    signals, closed_loop, initial_states = _checked_sequence(signals, initial_states)
-    if n_substeps is None:
-        n_substeps = max(substeps_for(s.t, dt) for s in signals)
-    n_substeps = int(n_substeps)
-    step = get_stepper(method, closed_loop=closed_loop, tol=newton_tol, max_iter=max_newton)
+    signals, kinds, initial_states = _checked_sequence(signals, initial_states)
+    n_sub = _substeps_per_signal(signals, dt, n_substeps)
+    # One kind: the static path of `simulate`; a mix: the kind is data (None here).
+    closed_loop = kinds[0] if len(set(kinds)) == 1 else None
+    step = get_stepper(method, closed_loop=closed_loop is not False, tol=newton_tol, max_iter=max_newton)
     dtype = jnp.result_type(*[s.t for s in signals])
     scales = jnp.asarray(STATE_SCALES, dtype=dtype)
     field = _scaled_field(PiecewiseLinearInputs.segment_at, params, scales, closed_loop, anti_windup)
-    sub_steps = _substeps_scan(step, field, n_substeps, dtype)
+    inner = math.gcd(*n_sub)
+    sub_steps = _substeps_scan(step, field, inner, dtype)
+    segs, firsts, ends = _virtual_segments(signals, kinds, n_sub, inner, dtype, mixed=closed_loop is None)
     n_sig = len(signals)
 
-    y0s, k0s, segs, u_all, du_all = [], [], [], [], []
+    y0s, k0s = [], []
     for i, s in enumerate(signals):
-        u_s = s.values_at_samples()
-        u0 = jax.tree_util.tree_map(lambda a: a[0], u_s)
         start = initial_states[i]
         if start is None:
-            start = rest_state(u0, params, closed_loop=closed_loop)
+            u0 = jax.tree_util.tree_map(lambda a: a[0], s.values_at_samples())
+            start = rest_state(u0, params, closed_loop=kinds[i])
         y0 = start.to_array().astype(dtype) / scales
-        seg = s.segments()
-        k0 = field(jax.tree_util.tree_map(lambda a: a[0], seg), jnp.zeros((), dtype))(y0)
+        seg0 = jax.tree_util.tree_map(lambda a, k=firsts[i]: a[k], segs)
+        k0 = field(seg0, jnp.zeros((), dtype))(y0)
         y0s.append(_with_tangent(y0, k0))
         k0s.append(k0)
-        n = s.t.shape[0] - 1
-        # Each signal's first segment restarts from its own initial state.
-        seg["restart"] = jnp.zeros((n,), dtype).at[0].set(1.0)
-        seg["signal"] = jnp.full((n,), i, dtype=jnp.int32)
-        segs.append(seg)
-        u_all.append(u_s)
-        du_all.append(s.rates_at_samples())
     y0s, k0s = jnp.stack(y0s), jnp.stack(k0s)
-    cat = lambda parts: jax.tree_util.tree_map(lambda *a: jnp.concatenate(a), *parts)  # noqa: E731
 
     def segment(carry, seg):
         y, (k, rate), iters, ok = carry
@@ -266,18 +268,26 @@ def simulate_sequence(signals, params: Params, *, dt: float = DEFAULT_DT, method
         return (y, carry_k, iters, ok), y
 
     init = (y0s[0], initial_carry(k0s[0]), jnp.zeros((n_sig,), dtype), jnp.ones((n_sig,), dtype))
-    (_, _, iters, ok), ys = jax.lax.scan(segment, init, cat(segs))
-
-    # Each signal's states: its initial state, then the states at the ends of its segments.
+    (_, _, iters, ok), ys = jax.lax.scan(segment, init, segs)
+    # The states at the real segments' ends (static indices), after each initial state.
+    ys = ys[np.concatenate(ends)]
     parts, start = [], 0
-    for i, s in enumerate(signals):
-        n = s.t.shape[0] - 1
-        parts.append(jnp.concatenate([y0s[i][None], ys[start:start + n]]))
-        start += n
+    for i, e in enumerate(ends):
+        parts.append(jnp.concatenate([y0s[i][None], ys[start:start + len(e)]]))
+        start += len(e)
     states = State.from_array(jnp.concatenate(parts) * scales)
-    u_cat, du_cat = cat(u_all), cat(du_all)
-    # The outputs of all samples in one vmap (one trace), then split by signal.
-    out = _sample_outputs(states, u_cat, du_cat, params, closed_loop=closed_loop, anti_windup=anti_windup)
+    return _split_trajectories(signals, kinds, states, params, closed_loop, anti_windup, iters, ok)
+
+
+def _split_trajectories(signals, kinds, states, params, closed_loop, anti_windup, iters, ok):
+    """The outputs of all samples of a sequence in one vmap (one trace), split by signal."""
+    cat = lambda parts: jax.tree_util.tree_map(lambda *a: jnp.concatenate(a), *parts)  # noqa: E731
+    u_cat = cat([s.values_at_samples() for s in signals])
+    du_cat = cat([s.rates_at_samples() for s in signals])
+    loop = closed_loop
+    if loop is None:
+        loop = np.concatenate([np.full(s.t.shape[0], k) for s, k in zip(signals, kinds)])
+    out = _sample_outputs(states, u_cat, du_cat, params, closed_loop=loop, anti_windup=anti_windup)
     trajs, start = [], 0
     for i, s in enumerate(signals):
         sl = lambda a, a0=start, n=s.t.shape[0]: a[a0:a0 + n]  # noqa: E731
@@ -288,19 +298,57 @@ def simulate_sequence(signals, params: Params, *, dt: float = DEFAULT_DT, method
     return trajs
 
 
-def _checked_sequence(signals, initial_states) -> tuple[list, bool, list]:
-    """The signals as a list, whether they are closed loop, and one initial `State` or
+def _substeps_per_signal(signals, dt, n_substeps) -> list[int]:
+    """One sub-step count per signal: ``n_substeps`` (an int, or one per signal), by
+    default each signal's own from ``dt``."""
+    if n_substeps is None:
+        return [substeps_for(s.t, dt) for s in signals]
+    if isinstance(n_substeps, (int, np.integer)):
+        n_substeps = [n_substeps] * len(signals)
+    n_sub = [int(n) for n in n_substeps]
+    if len(n_sub) != len(signals) or min(n_sub) < 1:
+        raise ValueError(f"n_substeps={n_substeps!r}: give one positive int, or one per signal "
+                         f"({len(signals)})")
+    return n_sub
+
+
+def _virtual_segments(signals, kinds, n_sub, inner, dtype, *, mixed):
+    """The outer scan's ``xs``: each segment of signal i as n_i / ``inner`` virtual
+    segments (its data, its sub-step count n_i, and the index of the sub-step each
+    starts at), with the flags that restart each signal at its first one and say which
+    signal (and, ``mixed``, which loop kind) it is. Also the static index of each
+    signal's first virtual segment and of its real segments' ends."""
+    parts, firsts, ends, offset = [], [], [], 0
+    for i, (s, n) in enumerate(zip(signals, n_sub)):
+        per = n // inner
+        m = s.t.shape[0] - 1
+        seg = jax.tree_util.tree_map(lambda a, per=per, m=m: jnp.repeat(a, per, axis=0, total_repeat_length=m * per),
+                                     s.segments())
+        seg["n"] = np.full((m * per,), n, dtype)
+        seg["first"] = np.tile(np.arange(per) * inner, m).astype(dtype)
+        seg["restart"] = (np.arange(m * per) == 0).astype(dtype)
+        seg["signal"] = np.full((m * per,), i, np.int32)
+        if mixed:
+            seg["closed"] = np.full((m * per,), kinds[i], bool)
+        parts.append(seg)
+        firsts.append(offset)
+        ends.append(offset + np.arange(1, m + 1) * per - 1)
+        offset += m * per
+    segs = jax.tree_util.tree_map(lambda *a: jnp.concatenate([jnp.asarray(x) for x in a]), *parts)
+    return segs, firsts, ends
+
+
+def _checked_sequence(signals, initial_states) -> tuple[list, list, list]:
+    """The signals as a list, whether each is closed loop, and one initial `State` or
     None per signal; trace-time mistakes raise with a sentence that says which."""
     signals = list(signals)
     if not signals:
         raise ValueError("simulate_sequence needs at least one input signal")
     if not all(isinstance(s, PiecewiseLinearInputs) for s in signals):
         raise TypeError("simulate_sequence takes PiecewiseLinearInputs only (use simulate for FunctionInputs)")
-    closed = {bool(s.closed_loop) for s in signals}
-    if len(closed) != 1:
-        raise ValueError("simulate_sequence needs signals of one kind: all open loop or all closed loop")
+    kinds = [bool(s.closed_loop) for s in signals]
     if initial_states is None:
-        return signals, closed.pop(), [None] * len(signals)
+        return signals, kinds, [None] * len(signals)
     initial_states = list(initial_states)
     if len(initial_states) != len(signals):
         raise ValueError(f"initial_states has {len(initial_states)} entries for {len(signals)} signals; "
@@ -309,7 +357,7 @@ def _checked_sequence(signals, initial_states) -> tuple[list, bool, list]:
         if start is not None and not isinstance(start, State):
             raise TypeError(f"initial_states[{i}] is a {type(start).__name__}; give an ieha_jax.State "
                             "or None (the rest state)")
-    return signals, closed.pop(), initial_states
+    return signals, kinds, initial_states
 
 
 @functools.partial(jax.jit, static_argnames=("closed_loop", "anti_windup"))
@@ -326,10 +374,21 @@ def _scaled_rates(y, u, params, scales, *, closed_loop, anti_windup):
     return rates.to_array() / scales
 
 
+@functools.partial(jax.jit, static_argnames=("anti_windup",))
+def _scaled_rates_either_loop(y, u, closed, params, scales, *, anti_windup):
+    """`_scaled_rates` with the loop kind as data: ``closed`` a traced boolean."""
+    rates = state_rates(State.from_array(y * scales), u, params, closed_loop=closed, anti_windup=anti_windup)
+    return rates.to_array() / scales
+
+
 def _scaled_field(segment_at, params, scales, closed_loop, anti_windup):
-    """``field(seg, tau)``: the scaled vector field y -> f(t, y) / scales at local time tau of a segment."""
+    """``field(seg, tau)``: the scaled vector field y -> f(t, y) / scales at local time tau
+    of a segment; ``closed_loop`` None: the segment's own flag ``seg["closed"]`` says."""
     def field(seg, tau):
         def f(y):
+            if closed_loop is None:
+                return _scaled_rates_either_loop(y, segment_at(seg, tau), seg["closed"], params, scales,
+                                                 anti_windup=anti_windup)
             return _scaled_rates(y, segment_at(seg, tau), params, scales, closed_loop=closed_loop,
                                  anti_windup=anti_windup)
         return f
@@ -338,13 +397,18 @@ def _scaled_field(segment_at, params, scales, closed_loop, anti_windup):
 
 def _substeps_scan(step, field, n_substeps, dtype):
     """``(y, carry, seg) -> (y, carry, iterations, converged)``: one segment in
-    ``n_substeps`` equal steps (the inner scan)."""
+    ``n_substeps`` equal steps (the inner scan).
+
+    A virtual segment of `simulate_sequence` (``seg`` has ``"n"`` and ``"first"``) is the
+    part of its parent segment from sub-step ``first`` on: ``n_substeps`` of the parent's
+    ``n`` sub-steps, at the same times (sub-step j of the parent at tau = j h)."""
     def sub_steps(y, carry, seg):
-        h = seg["h"] / n_substeps
+        virtual = "n" in seg
+        h = seg["h"] / (seg["n"] if virtual else n_substeps)
 
         def sub(c, j):
             y, k, iters, ok = c
-            tau = j * h
+            tau = (seg["first"] + j) * h if virtual else j * h
             y, k, n_it, conv = step(y, k, lambda dtau: field(seg, tau + dtau), h)
             return (y, k, iters + n_it, ok * conv), None
 
@@ -366,26 +430,34 @@ def _with_tangent(y0, k0):
 
 
 def _sample_outputs(states: State, u: InputValues, du: InputValues, params: Params, *,
-                    closed_loop: bool, anti_windup: bool) -> dict:
+                    closed_loop, anti_windup: bool) -> dict:
     """The derived outputs at every sample (vmapped): X, x_v, Q, Q_e, velocity,
-    acceleration, and the jerk by `jax.jvp` along the trajectory (MODEL.md section 3)."""
-    def at_sample(s, ui, dui):
-        rates_fn = lambda s_, u_: state_rates(s_, u_, params, closed_loop=closed_loop,  # noqa: E731
-                                              anti_windup=anti_windup)
-        rates, drates = jax.jvp(rates_fn, (s, ui), (rates_fn(s, ui), dui))
-        X = valve_command(s, ui, params, closed_loop=closed_loop)
-        x_v = valve_opening(X, s.E)
-        return dict(
-            X=X,
-            x_v=x_v,
-            Q=delivered_flow(s.E, s.P_v, ui.omega, params),
-            Q_e=valve_flow(x_v, s.phi, params),
-            velocity=s.dY,
-            acceleration=rates.dY,
-            jerk=drates.dY,
-        )
+    acceleration, and the jerk by `jax.jvp` along the trajectory (MODEL.md section 3).
 
-    return jax.vmap(at_sample)(states, u, du)
+    ``closed_loop``: a static bool, or one bool per sample (a mixed `simulate_sequence`)."""
+    if is_static_loop(closed_loop):
+        return jax.vmap(lambda s, ui, dui: _outputs_at(s, ui, dui, params, closed_loop, anti_windup))(
+            states, u, du)
+    return jax.vmap(lambda s, ui, dui, c: _outputs_at(s, ui, dui, params, c, anti_windup))(
+        states, u, du, jnp.asarray(closed_loop))
+
+
+def _outputs_at(s: State, ui: InputValues, dui: InputValues, params: Params, closed_loop, anti_windup) -> dict:
+    """`_sample_outputs` at one sample."""
+    rates_fn = lambda s_, u_: state_rates(s_, u_, params, closed_loop=closed_loop,  # noqa: E731
+                                          anti_windup=anti_windup)
+    rates, drates = jax.jvp(rates_fn, (s, ui), (rates_fn(s, ui), dui))
+    X = valve_command(s, ui, params, closed_loop=closed_loop)
+    x_v = valve_opening(X, s.E)
+    return dict(
+        X=X,
+        x_v=x_v,
+        Q=delivered_flow(s.E, s.P_v, ui.omega, params),
+        Q_e=valve_flow(x_v, s.phi, params),
+        velocity=s.dY,
+        acceleration=rates.dY,
+        jerk=drates.dY,
+    )
 
 
 def _trajectory(t, states: State, u: InputValues, out: dict, *, converged, newton_iterations) -> Trajectory:

@@ -17,6 +17,7 @@ import pytest
 from ieha_jax import RPM, Params, PiecewiseLinearInputs, simulate_sequence
 from identification import program_store
 from identification.data import load_datasets
+from identification.experiments import predict_all
 from identification.fitting import build_setup, compile_residuals
 from identification.objective import program_fingerprint as _fingerprint
 from identification.optimize import Tolerances
@@ -102,3 +103,33 @@ def test_simulate_sequence_with_the_sub_steps_given_equals_the_default():
     default = simulate_sequence([u], Params(), dt=DT)[0]
     given = simulate_sequence([u], Params(), dt=DT, n_substeps=5)[0]
     np.testing.assert_array_equal(np.asarray(default.state.Y), np.asarray(given.state.Y))
+
+
+def _mixed_files(folder, *, slow_rate: float):
+    """Open-loop traces at 10 kHz and at ``slow_rate``, a closed-loop trace at 2 kHz: one
+    simulation loop for the three (`predict_all`)."""
+    params = Params().replace(**TRUE)
+    t10, ts, t2 = np.arange(41) / 10_000.0, np.arange(21) / slow_rate, np.arange(11) / 2_000.0
+    cols = {"fast.csv": trace_columns(t10, np.where(t10 >= 1e-3, 0.3, 0.0), 100.0, 3000.0, params, dt=DT),
+            "slow.csv": trace_columns(ts, 0.2 * np.sin(2e3 * ts), 50.0, 2500.0, params, dt=DT),
+            "closed.csv": trace_columns(t2, np.where(t2 >= 1e-3, 1.0, 0.0), 0.0, 3000.0, params, dt=DT,
+                                        closed_loop=True)}
+    folder.mkdir()
+    return load_datasets([write_csv(folder / name, c) for name, c in cols.items()])
+
+
+def test_traces_of_both_kinds_and_rates_share_one_loop_and_predict_as_alone(tmp_path):
+    setup = _setup(_mixed_files(tmp_path / "a", slow_rate=5_000.0))
+    experiments = setup.problem.experiments
+    assert len({e.simulation.group for e in experiments}) == 1
+    assert [e.simulation.n_substeps for e in experiments] == [5, 10, 25]
+    p = Params().replace(**TRUE)
+    together = jax.jit(lambda p: predict_all(experiments, p))(p)
+    for e, got in zip(experiments, together):
+        want = jax.jit(e.predict)(p)
+        for c in want:
+            np.testing.assert_allclose(np.asarray(got[c]), np.asarray(want[c]), rtol=1e-10,
+                                       atol=1e-10 * float(np.max(np.abs(np.asarray(want[c])))))
+    # another sampling rate of a file of the same length is another program (its sub-steps)
+    other = _setup(_mixed_files(tmp_path / "b", slow_rate=4_000.0))
+    assert _fingerprint(other.problem, "adam", DT) != _fingerprint(setup.problem, "adam", DT)

@@ -262,12 +262,73 @@ def test_sequence_derivative_equals_separate_simulations():
     np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-10)
 
 
-def test_sequence_rejects_mixed_or_function_signals():
+def _mixed_signals():
+    """Open loop at 10 kHz, open loop at 5 kHz, closed loop at 2 kHz: at dt = 1e-5, 10,
+    20 and 50 sub-steps a sample (the inner scan: gcd 10)."""
+    t10 = jnp.arange(61) * 1e-4
+    fast = PiecewiseLinearInputs.open_loop(t10, jnp.where(t10 >= 2e-3, -2e-4, 0.0), 150.0, 2500 * RPM)
+    t5 = jnp.arange(26) * 2e-4
+    slow = PiecewiseLinearInputs.open_loop(t5, 3e-4 * jnp.sin(2e3 * t5), 100.0 + 50.0 * jnp.sin(1e3 * t5),
+                                           3000 * RPM)
+    t2 = jnp.arange(13) * 5e-4
+    closed = PiecewiseLinearInputs.closed_loop(t2, jnp.where(t2 >= 1e-3, 1e-3, 0.0), 50.0, 3000 * RPM)
+    return [fast, slow, closed]
+
+
+def test_sequence_of_mixed_kinds_and_rates_equals_separate_simulations():
+    """Open- and closed-loop signals at different sampling rates in one scan: each steps
+    as it would alone (its own sub-steps; z's Newton row trivial in open loop), so states,
+    derived outputs and Newton counts are `simulate`'s."""
+    signals = _mixed_signals()
+    seq = jax.jit(lambda p: simulate_sequence(signals, p, dt=1e-5))(Params())
+    for got, s in zip(seq, signals):
+        want = run(s, dt=1e-5)
+        _assert_same_trajectory(got, want)
+        for name in ("X", "x_v", "velocity"):
+            np.testing.assert_allclose(np.asarray(getattr(got, name)), np.asarray(getattr(want, name)),
+                                       rtol=1e-10, atol=1e-10 * float(jnp.max(jnp.abs(getattr(want, name)))))
+    assert abs(float(seq[2].state.z[-1])) > 0
+
+
+def test_sequence_of_mixed_kinds_and_rates_derivative_equals_separate_simulations():
+    """`jax.jacfwd` with respect to parameters through the mixed sequence equals each
+    signal's own (the PI gains matter for the closed-loop signal only)."""
+    signals = _mixed_signals()
+
+    def params(x):
+        return Params().replace(C_d=0.62 * jnp.exp(x[0]), b_v=600.0 * jnp.exp(x[1]), k_p=Params().k_p * jnp.exp(x[2]))
+
+    def pick(tr):
+        return jnp.concatenate([tr.state.Y / 0.1, tr.state.P_v / 1e6, tr.state.E / 5e-4])
+
+    def seq(x):
+        return jnp.concatenate([pick(tr) for tr in simulate_sequence(signals, params(x), dt=1e-5)])
+
+    def alone(x):
+        return jnp.concatenate([pick(simulate(s, params(x), dt=1e-5)) for s in signals])
+
+    x = jnp.asarray([0.05, -0.02, 0.1])
+    got, want = jax.jit(jax.jacfwd(seq))(x), jax.jit(jax.jacfwd(alone))(x)
+    assert np.all(np.max(np.abs(np.asarray(want)), axis=0) > 0)
+    np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-10,
+                               atol=1e-10 * float(np.max(np.abs(np.asarray(want)))))
+
+
+def test_sequence_sub_steps_per_signal():
+    """``n_substeps`` may be one count per signal (what a jitted fit passes: its signals
+    are traced); it is checked for length."""
+    signals = _mixed_signals()[:2]
+    given = jax.jit(lambda sig: simulate_sequence(sig, Params(), dt=1e-5, n_substeps=[10, 20]))(signals)
+    default = jax.jit(lambda: simulate_sequence(signals, Params(), dt=1e-5))()
+    for a, b in zip(given, default):
+        _assert_same_trajectory(a, b)
+    with pytest.raises(ValueError, match="one per signal"):
+        simulate_sequence(signals, Params(), n_substeps=[10])
+
+
+def test_sequence_rejects_function_signals():
     a = _short_step()
     t = jnp.arange(11) * 1e-4
-    closed = PiecewiseLinearInputs.closed_loop(t, 0.0, 0.0, 3000 * RPM)
-    with pytest.raises(ValueError, match="one kind"):
-        simulate_sequence([a, closed], Params())
     with pytest.raises(TypeError, match="PiecewiseLinearInputs"):
         simulate_sequence([FunctionInputs.from_functions(t, X=lambda tt: 0.0 * tt, omega=300.0)], Params())
     with pytest.raises(ValueError, match="at least one"):
