@@ -1,9 +1,12 @@
-"""What every report shares: JSON-safe numbers, number formats, markdown tables and the
-figure canvas (matplotlib's Agg canvas on a bare Figure, no pyplot state)."""
+"""What every report shares: JSON-safe numbers, number formats, markdown tables, the
+figure canvas (matplotlib's Agg canvas on a bare Figure, no pyplot state) and what keeps
+drawing it fast: the display envelope of dense lines, plain-text log tick labels and a
+fast PNG encoding (issue 15)."""
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import io
 import math
 import re
@@ -105,10 +108,106 @@ def fixed_figure(width, height, rows: int = 1, *, left=0.9, right=0.35, top=0.8,
 
 
 def png_bytes(fig) -> bytes:
-    """The figure as PNG bytes."""
+    """The figure as PNG bytes: the Agg canvas' pixels, RGB, at zlib's fastest level.
+
+    The reports' figures are opaque (a white face), so the alpha channel of savefig's PNG
+    carries nothing. Without it and at level 1 instead of 6 the files are no larger and
+    their encoding takes about 0.13 s less on data/'s nine fit plots (a third of what
+    savefig spent encoding them; 2-core machine, issue 15)."""
+    from PIL import Image
+
+    fig.canvas.draw()
+    rgba = np.asarray(fig.canvas.buffer_rgba())
     buf = io.BytesIO()
-    fig.savefig(buf, format="png")
+    Image.fromarray(np.ascontiguousarray(rgba[..., :3])).save(buf, format="png", compress_level=1)
     return buf.getvalue()
+
+
+def axes_pixel_columns(ax) -> int:
+    """How many pixel columns the axes' plotting area covers in the saved PNG (a Figure with
+    fixed margins, `fixed_figure`, knows its axes' position before drawing)."""
+    fig = ax.get_figure()
+    return max(1, int(math.ceil(ax.get_position().width * fig.bbox.width)))
+
+
+def display_envelope(x, y, columns: int) -> tuple[np.ndarray, np.ndarray]:
+    """The points of a line that a raster ``columns`` pixels wide can show (M4 aggregation).
+
+    The x range is cut into ``columns`` equal bins; of each bin the first, the lowest, the
+    highest and the last point are kept, in their original order. A line through them
+    covers, in every bin, the same vertical extent as the full line and joins the next bin
+    at the same point, so a single spike or the ringing of a trace stays visible while a
+    100 k-sample recording draws at most ``4 columns`` vertices (Jugel et al., "M4: a
+    visualization-oriented time series data aggregation", VLDB 2014).
+
+    Args:
+      x: increasing abscissae (time); y: the values, same length.
+      columns: bins; the pixel columns of the axes (`axes_pixel_columns`) or a multiple.
+
+    Returns:
+      (x, y) of the kept points; the inputs unchanged (as float arrays) when they have no
+      more than ``4 columns`` points, a non-finite value (a gap the envelope cannot keep) or
+      an x that decreases.
+    """
+    x = np.asarray(x, dtype=float)
+    y = np.asarray(y, dtype=float)
+    n = x.size
+    if n <= 4 * columns or not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
+        return x, y
+    span = float(x[-1] - x[0])
+    if not span > 0.0 or np.any(np.diff(x) < 0.0):
+        return x, y
+    column = np.minimum(((x - x[0]) * (columns / span)).astype(np.int64), columns - 1)
+    first = np.flatnonzero(np.r_[True, column[1:] != column[:-1]])
+    last = np.r_[first[1:], n] - 1
+    # Sorted by (bin, value): each bin keeps its index range, lowest value first (stable:
+    # the earliest of equal values), highest last.
+    by_value = np.lexsort((y, column))
+    keep = np.unique(np.concatenate([first, last, by_value[first], by_value[last]]))
+    return x[keep], y[keep]
+
+
+_SUPERSCRIPTS = str.maketrans("0123456789-", "\u2070\u00b9\u00b2\u00b3\u2074\u2075\u2076\u2077\u2078\u2079\u207b")
+
+
+def _plain_log_label(label: str) -> str:
+    """A log formatter's mathtext label (``$\\mathdefault{2\\times10^{-3}}$``) as plain text:
+    the exponent in Unicode superscript digits, the times sign and minus as characters
+    (what mathtext draws); any other label unchanged."""
+    m = re.fullmatch(r"\$\\mathdefault\{(.*)\}\$", label)
+    if m is None:
+        return label
+    body = m.group(1).replace("\\times", "\u00d7")
+    body = re.sub(r"\^\{([^}]*)\}", lambda e: e.group(1).translate(_SUPERSCRIPTS), body)
+    return body[:1].replace("-", "\u2212") + body[1:]
+
+
+@functools.lru_cache(maxsize=None)
+def _plain_log_formatter_class():
+    """matplotlib's default log tick formatter with `_plain_log_label` labels (built on first
+    use: matplotlib is imported only when a figure is drawn)."""
+    from matplotlib.ticker import LogFormatterSciNotation
+
+    class PlainLogFormatter(LogFormatterSciNotation):
+        def __call__(self, x, pos=None):
+            return _plain_log_label(super().__call__(x, pos))
+
+    return PlainLogFormatter
+
+
+def plain_log_labels(axis) -> None:
+    """Label a log-scaled axis (``ax.xaxis`` or ``ax.yaxis``; after its last ``set_*scale`` or
+    ``semilog*`` call, which resets it) as matplotlib does by default (10^-3, 2x10^-3 with a
+    raised exponent), in plain text with Unicode superscripts instead of mathtext.
+
+    matplotlib's labels are mathtext, and parsing them (pyparsing) cost 0.3 s of each cost
+    history plot, every time (issue 15); the same characters as plain text cost nothing."""
+    cls = _plain_log_formatter_class()
+    for get, put in ((axis.get_major_formatter, axis.set_major_formatter),
+                     (axis.get_minor_formatter, axis.set_minor_formatter)):
+        old = get()
+        if hasattr(old, "labelOnlyBase"):  # a log formatter (not a linear axis' one)
+            put(cls(base=10.0, labelOnlyBase=old.labelOnlyBase, minor_thresholds=old.minor_thresholds))
 
 
 def style_axes(ax):

@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 from typing import Sequence
 
+import jax
 import numpy as np
 
 from ieha_jax import UNKNOWN_PARAMS, Params, delivered_flow, param_info
@@ -23,7 +24,8 @@ from ..data import CHANNEL_SYMBOLS, CHANNEL_UNIT_LABELS, CHANNEL_UNITS
 from ..objective import sigma_to_file_units
 from ..optimize import IterationInfo
 from ..residual_model import DOWN_WEIGHTED
-from .common import Plot, fixed_figure, png_bytes, style_axes, time_axis
+from .common import (Plot, axes_pixel_columns, display_envelope, fixed_figure, plain_log_labels, png_bytes,
+                     style_axes, time_axis)
 from .fit_document import CHANNEL_NAMES, DatasetFit, best_start_index, dataset_fits
 
 _STEADY_VARS = (  # (attribute, label, file-unit factor, axis label)
@@ -51,6 +53,23 @@ def steady_axis(curve) -> tuple[str, bool]:
     # speed first, then pressure, on ties (the seed's Figs. 9 and 10)
     x = max(varying, key=lambda a: spreads[a])
     return x, len(varying) == 1
+
+
+_delivered_flow = jax.jit(delivered_flow)
+
+_BINS_PER_PIXEL = 2
+"""Display-envelope bins per pixel column of a trace's axes (`common.display_envelope`): the
+bins do not fall on the pixel boundaries, so two per pixel keep every column's extent."""
+
+
+def _model_flow(E, P_v, omega, params: Params) -> np.ndarray:
+    """`ieha_jax.delivered_flow` (MODEL.md section 3) of numpy inputs [m^3/s], as one compiled
+    call: run op by op, its few array operations on a mix of numpy and JAX values compiled
+    nine programs in a fresh process, 0.4 s of data/'s report (issue 15). Every parameter as
+    a float64 array, so that the fitted and the lossless parameters share one program."""
+    leaves = jax.tree_util.tree_map(lambda v: np.asarray(v, dtype=np.float64), params)
+    return np.asarray(_delivered_flow(np.asarray(E, dtype=np.float64), np.asarray(P_v, dtype=np.float64),
+                                      np.asarray(omega, dtype=np.float64), leaves))
 
 
 def _lossless(params: Params) -> Params:
@@ -89,15 +108,15 @@ def steady_plot(result, f: DatasetFit) -> Plot:
                 "speed": np.full_like(grid, w[0])}
         args[xname] = grid
         xg = grid * factor
-        qf = np.asarray(delivered_flow(args["eccentricity"], args["pressure"], args["speed"], result.params)) * to_lpm
+        qf = _model_flow(args["eccentricity"], args["pressure"], args["speed"], result.params) * to_lpm
         qf = qf + f.offsets.get("flow_lpm", 0.0)  # the fitted curve as the sensor reads it
-        qi = np.asarray(delivered_flow(args["eccentricity"], args["pressure"], args["speed"], ideal_params)) * to_lpm
+        qi = _model_flow(args["eccentricity"], args["pressure"], args["speed"], ideal_params) * to_lpm
         ax.plot(xg, qi, color="0.35", ls="--", lw=1.3, label="seed ideal model (eq. 1, lossless)")
         ax.plot(xg, qf, color="C0", lw=1.8, label=_fitted_label(f, "flow_lpm"))
     else:
         order = np.argsort(x, kind="stable")
         if have:
-            qi = np.asarray(delivered_flow(E, P, w, ideal_params)) * to_lpm
+            qi = _model_flow(E, P, w, ideal_params) * to_lpm
             ax.plot(x[order], qi[order], color="0.35", ls="--", marker="s", ms=4, mfc="none", lw=1.0,
                     label="seed ideal model (eq. 1, lossless)")
         ax.plot(x[order], fitted[order], color="C0", marker="D", ms=4, lw=1.2, label=_fitted_label(f, "flow_lpm"))
@@ -133,16 +152,21 @@ def trace_plot(result, f: DatasetFit) -> Plot:
     chans = list(f.measured)
     fig = fixed_figure(10.0, 2.3 + 2.3 * (len(chans) + 1), len(chans) + 1, right=0.9)  # twin axis
     axes = np.atleast_1d(fig.subplots(len(chans) + 1, 1, sharex=True))
+    bins = _BINS_PER_PIXEL * axes_pixel_columns(axes[0])
+
+    def dense(y):  # the series as drawn: its display envelope (a long recording, issue 15)
+        return display_envelope(ts, y, bins)
+
     ax = axes[0]
     if tr is not None:
         if getattr(tr, "closed_loop", False):
-            ax.plot(ts, np.asarray(tr.Y_ref) * 1e3, color="C0", lw=1.3, label="Y_ref (input) [mm]")
+            ax.plot(*dense(np.asarray(tr.Y_ref) * 1e3), color="C0", lw=1.3, label="Y_ref (input) [mm]")
             ax.set_ylabel("Y_ref [mm]")
         else:
-            ax.plot(ts, np.asarray(tr.X) * 1e3, color="C0", lw=1.3, label="X spool (input) [mm]")
+            ax.plot(*dense(np.asarray(tr.X) * 1e3), color="C0", lw=1.3, label="X spool (input) [mm]")
             ax.set_ylabel("spool X [mm]")
         ax2 = ax.twinx()
-        ax2.plot(ts, np.asarray(tr.F_c), color="C1", lw=1.2, ls="--", label="F_c load force (input) [N]")
+        ax2.plot(*dense(np.asarray(tr.F_c)), color="C1", lw=1.2, ls="--", label="F_c load force (input) [N]")
         ax2.set_ylabel("load force F_c [N]")
         fc = np.asarray(tr.F_c)
         if np.ptp(fc) <= 1e-12 * max(abs(float(fc[0])), 1.0):  # a constant load: show it from 0
@@ -159,8 +183,8 @@ def trace_plot(result, f: DatasetFit) -> Plot:
     colours = {"y_mm": "C2", "p_bar": "C3", "e_mm": "C4", "flow_lpm": "C0"}
     for ax, c in zip(axes[1:], chans):
         unit = CHANNEL_UNITS[c]
-        ax.plot(ts, f.measured[c] / unit, color="0.72", lw=2.2, label="measured")
-        ax.plot(ts, f.fitted[c] / unit, color=colours[c], lw=1.0, label=_fitted_label(f, c))
+        ax.plot(*dense(f.measured[c] / unit), color="0.72", lw=2.2, label="measured")
+        ax.plot(*dense(f.fitted[c] / unit), color=colours[c], lw=1.0, label=_fitted_label(f, c))
         ax.set_ylabel(f"{CHANNEL_SYMBOLS[c]} [{CHANNEL_UNIT_LABELS[c]}]")
         rms = float(np.sqrt(np.mean((f.residual[c] / unit) ** 2)))
         ax.set_title(f"{CHANNEL_NAMES[c]}: RMS residual {rms:.3g} {CHANNEL_UNIT_LABELS[c]} "
@@ -196,6 +220,9 @@ def residual_plot(result, f: DatasetFit) -> Plot:
         scale, tunit = time_axis(t)
         x, xlabel = t * scale, f"time [{tunit}]"
         style = dict(marker=".", ls="-", ms=2, lw=0.4)
+    # A trace's residuals as drawn: their display envelope (every spike stays; issue 15). The
+    # down-weighted samples are marked from the full series.
+    bins = _BINS_PER_PIXEL * axes_pixel_columns(axes[0]) if f.kind != "steady" else None
     for ax, c in zip(axes, chans):
         unit = CHANNEL_UNITS[c]
         r = f.residual[c] / unit
@@ -203,7 +230,8 @@ def residual_plot(result, f: DatasetFit) -> Plot:
         lo, hi = float(np.min(x)), float(np.max(x))
         ax.axhspan(-2 * s, 2 * s, color="C2", alpha=0.15, label=f"+-2 sigma ({2 * s:.3g} {CHANNEL_UNIT_LABELS[c]})")
         ax.axhline(0.0, color="k", lw=0.8)
-        ax.plot(x, r, color="C0", label="fitted - measured", **style)
+        ax.plot(*(display_envelope(x, r, bins) if bins else (x, r)), color="C0", label="fitted - measured",
+                **style)
         down = _mark_down_weighted(ax, f, c, x, r)
         outside = float(np.mean(np.abs(r) > 2 * s)) * 100 if r.size else 0.0
         rms = float(np.sqrt(np.mean(r ** 2))) if r.size else math.nan
@@ -305,6 +333,7 @@ def cost_history_plot(result, iteration_log=None) -> Plot:
     for a in (ax, axg):
         style_axes(a)
         a.xaxis.set_major_locator(MaxNLocator(integer=True))
+        plain_log_labels(a.yaxis)
     if ax.get_legend_handles_labels()[0]:
         ax.legend(loc="best", fontsize=8, framealpha=0.9)
     status = "converged" if result.converged else "NOT converged"
