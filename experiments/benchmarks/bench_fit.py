@@ -205,13 +205,17 @@ def _timed_fit(root: str, files: list[str], out: str, cache: str) -> dict:
 
 def report_child() -> None:
     """In a fresh process (the caller's PYTHONPATH picks the source): fit data/, then time
-    report.md with all its plots (params.json apart); prints the seconds."""
+    report.md with all its plots (params.json apart); prints the seconds.
+
+    The environment variable IEHA_REPORT_FILES (a glob) fits other files instead, e.g. a long
+    recording, and IEHA_REPORT_LOSS picks the loss (default l2; huber marks down-weighted
+    samples in the residual plots)."""
     import tempfile
 
     from identification import report
 
-    files = sorted(glob.glob(os.path.join(REPO, "data", "*.csv")))
-    res = fit(load_datasets(files))
+    files = sorted(glob.glob(os.environ.get("IEHA_REPORT_FILES") or os.path.join(REPO, "data", "*.csv")))
+    res = fit(load_datasets(files), loss=os.environ.get("IEHA_REPORT_LOSS", "l2"))
     with tempfile.TemporaryDirectory() as out:
         from pathlib import Path
 
