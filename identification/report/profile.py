@@ -19,7 +19,7 @@ from typing import Sequence
 import numpy as np
 
 from ..profile import CHI2_1_95
-from .common import Plot, fmt, json_safe, md_table, new_figure, png_bytes, style_axes
+from .common import Plot, fmt, json_safe, md_table, new_figure, plain_log_labels, png_bytes, style_axes
 
 
 def profile_entry(result, p, settings=None) -> dict:
@@ -104,6 +104,7 @@ def profile_plot(name: str, entry: dict) -> Plot:
             ax.axvline(end, color="C3", lw=0.8, ls=":")
     if log_axis:
         ax.set_xscale("log")
+        plain_log_labels(ax.xaxis)  # no mathtext to parse (common.plain_log_labels)
     top = max(float(np.max(delta)) if delta.size else 0.0, pr["threshold"]) * 1.15
     ax.set_ylim(-0.05 * top, top)
     ax.set_xlabel(name)
@@ -128,6 +129,7 @@ def waterfall_plot(costs: Sequence[float]) -> Plot:
         rel = c - c[0] + 1.0
         ax.plot(np.arange(1, c.size + 1), rel, "o-", ms=5)
         ax.set_yscale("log")
+        plain_log_labels(ax.yaxis)
     ax.set_xlabel("start (sorted by final cost)")
     ax.set_ylabel("final cost - best + 1")
     ax.set_title(f"multi-start waterfall ({c.size} finite starts)", fontsize=10)

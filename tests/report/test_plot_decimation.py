@@ -98,3 +98,12 @@ def test_axes_pixel_columns():
     fig = fixed_figure(10.0, 4.0, left=0.9, right=0.35)
     ax = fig.subplots()
     assert axes_pixel_columns(ax) == int(np.ceil((10.0 - 0.9 - 0.35) * 110))
+
+
+def test_waterfall_plot_log_axis_in_plain_text():
+    from identification.report.profile import waterfall_plot
+
+    from PIL import Image
+
+    plot = waterfall_plot([1.0, 1.5, 30.0, 2e3, float("nan")])
+    assert Image.open(io.BytesIO(plot.png)).size == (660, 418)  # 6.0 x 3.8 in at 110 dpi
