@@ -221,9 +221,12 @@ def report_child() -> None:
 
         out = Path(out)
         _, doc = report.write_params(res, out, fixed={}, command=["bench"])
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         report.write_report(res, out, doc)
-        print(f"REPORT_S {time.perf_counter() - t0:.3f}")
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+        # CPU seconds first (a shared machine's load inflates the wall time), REPORT_S last (parsed)
+        print(f"REPORT_CPU_S {cpu:.3f}")
+        print(f"REPORT_S {wall:.3f}")
 
 
 def latency_section(previous: str) -> None:
