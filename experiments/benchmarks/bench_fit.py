@@ -205,21 +205,28 @@ def _timed_fit(root: str, files: list[str], out: str, cache: str) -> dict:
 
 def report_child() -> None:
     """In a fresh process (the caller's PYTHONPATH picks the source): fit data/, then time
-    report.md with all its plots (params.json apart); prints the seconds."""
+    report.md with all its plots (params.json apart); prints the seconds.
+
+    The environment variable IEHA_REPORT_FILES (a glob) fits other files instead, e.g. a long
+    recording, and IEHA_REPORT_LOSS picks the loss (default l2; huber marks down-weighted
+    samples in the residual plots)."""
     import tempfile
 
     from identification import report
 
-    files = sorted(glob.glob(os.path.join(REPO, "data", "*.csv")))
-    res = fit(load_datasets(files))
+    files = sorted(glob.glob(os.environ.get("IEHA_REPORT_FILES") or os.path.join(REPO, "data", "*.csv")))
+    res = fit(load_datasets(files), loss=os.environ.get("IEHA_REPORT_LOSS", "l2"))
     with tempfile.TemporaryDirectory() as out:
         from pathlib import Path
 
         out = Path(out)
         _, doc = report.write_params(res, out, fixed={}, command=["bench"])
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         report.write_report(res, out, doc)
-        print(f"REPORT_S {time.perf_counter() - t0:.3f}")
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+        # CPU seconds first (a shared machine's load inflates the wall time), REPORT_S last (parsed)
+        print(f"REPORT_CPU_S {cpu:.3f}")
+        print(f"REPORT_S {wall:.3f}")
 
 
 def latency_section(previous: str) -> None:
