@@ -19,9 +19,11 @@ from __future__ import annotations
 
 import argparse
 import math
+import threading
 import time
 from pathlib import Path
 
+from ..report.common import warm_up_plotting
 from ..report.fit import parameter_table
 from ..report.fit_document import nuisance_table
 from . import fit_extras  # issue 14: --profile, --compare, --scheduler, --workers
@@ -271,11 +273,15 @@ def run(args: argparse.Namespace) -> int:
             status(PROG, "fixed: " + ", ".join(f"{n} = {v:g}" for n, v in fixed.items()) + " (SI)")
         status(PROG, f"free parameters: {', '.join(chosen)}; method {args.method}, {args.starts} start(s), "
                      f"dt = {args.dt:g} s")
+        # matplotlib's import and first figure (~0.5 s) happen while the fit computes (issue 15).
+        plotting = threading.Thread(target=_warm_up_plotting, name="ieha-warm-up-plotting", daemon=True)
+        plotting.start()
         with fit_extras.executor_for(args, chosen) as ex:  # the starts' and the extras' (issue 14)
             result, iteration_log = _fit(experiments, args, free=free, fixed=fixed, sigma_file=sigma_file,
                                          offsets=offsets, executor=fit_extras.fit_executor(ex))
             _announce_result(result)
             extras = fit_extras.run_extras(args, result, datasets, executor=ex)
+        plotting.join()  # matplotlib draws from one thread at a time
         doc = fit_extras.write_outputs(result, out, extras, fixed=fixed, command=command_line(args),
                                        iteration_log=iteration_log, otherwise=_write_outputs)
     except CommandError as error:
@@ -287,6 +293,15 @@ def run(args: argparse.Namespace) -> int:
         print(nuisance, flush=True)
     status(PROG, f"done in {time.perf_counter() - started:.1f} s")
     return EXIT_OK
+
+
+def _warm_up_plotting() -> None:
+    """`warm_up_plotting`, silent on failure: it only saves time, and the report itself
+    raises (with its message) if plotting cannot work."""
+    try:
+        warm_up_plotting()
+    except Exception:  # noqa: BLE001 - a warm-up; the report's own drawing reports errors
+        pass
 
 
 def _options(args: argparse.Namespace) -> tuple[tuple[str, ...] | None, dict[str, float], dict[str, float],

@@ -92,6 +92,22 @@ def new_figure(width, height, layout: str | None = "constrained"):
     return fig
 
 
+def warm_up_plotting() -> None:
+    """Import matplotlib's Agg canvas, figure and tickers and draw one tiny figure (its fonts
+    loaded): what the first plot of a report would otherwise spend ~0.5 s on in a fresh process.
+
+    `ieha fit` runs it in a background thread while the fit computes (the fit waits on XLA,
+    which does not hold the GIL) and joins the thread before it draws (issue 15)."""
+    from matplotlib.ticker import LogFormatterSciNotation, MaxNLocator  # noqa: F401
+
+    fig = new_figure(1.0, 1.0, layout=None)
+    ax = fig.add_subplot()
+    ax.plot([0.0, 1.0], [0.0, 1.0])
+    ax.set_title("warm-up")
+    ax.set_xlabel("t [s]")
+    fig.canvas.draw()
+
+
 def fixed_figure(width, height, rows: int = 1, *, left=0.9, right=0.35, top=0.8, bottom=0.6, gap=0.75):
     """A bare Figure like `new_figure` with margins fixed in inches instead of a layout engine.
 
