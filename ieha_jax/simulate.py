@@ -198,10 +198,10 @@ def simulate_sequence(signals, params: Params, *, dt: float = DEFAULT_DT, method
     How: the loop kind is data when the signals mix kinds (a flag per segment; the vector
     field selects the PI law with `jnp.where`, the Newton unknowns are the closed-loop set,
     and in open loop z's row is the identity and its correction zero, so the stepping is
-    the open-loop one). The inner scan has L = gcd(n_i) sub-steps; a segment of signal i
-    (n_i sub-steps of its own h = segment / n_i) is n_i / L consecutive "virtual"
-    segments of L of those sub-steps, so that no sub-step is wasted, and the state is
-    recorded at the real segments' ends only.
+    the open-loop one). The outer scan has one iteration per segment, the inner one
+    max(n_i) sub-steps, each a `lax.cond` on j < n_i (static counts, so a branch under
+    `jvp` and `vmap`): a segment of signal i takes its own n_i sub-steps of
+    h = segment / n_i and passes the state through the rest (`_guarded_substeps`).
 
     Args:
       signals: `PiecewiseLinearInputs`, open or closed loop, in any mix and sampled at
@@ -236,9 +236,8 @@ def simulate_sequence(signals, params: Params, *, dt: float = DEFAULT_DT, method
     dtype = jnp.result_type(*[s.t for s in signals])
     scales = jnp.asarray(STATE_SCALES, dtype=dtype)
     field = _scaled_field(PiecewiseLinearInputs.segment_at, params, scales, closed_loop, anti_windup)
-    inner = math.gcd(*n_sub)
-    sub_steps = _substeps_scan(step, field, inner, dtype)
-    segs, firsts, ends = _virtual_segments(signals, kinds, n_sub, inner, dtype, mixed=closed_loop is None)
+    segment_steps = _guarded_substeps(step, field, max(n_sub), dtype)
+    segs, firsts = _sequence_segments(signals, kinds, n_sub, dtype, mixed=closed_loop is None)
     n_sig = len(signals)
 
     y0s, k0s = [], []
@@ -261,7 +260,7 @@ def simulate_sequence(signals, params: Params, *, dt: float = DEFAULT_DT, method
         y = jnp.where(restart, y0s[i], y)
         k = jnp.where(restart, k0s[i], k)
         rate = jnp.where(restart, jnp.ones_like(rate), rate)
-        y, carry_k, n_it, conv = sub_steps(y, (k, rate), seg)
+        y, carry_k, n_it, conv = segment_steps(y, (k, rate), seg)
         this = jnp.arange(n_sig) == i
         iters = iters + jnp.where(this, n_it, 0.0)
         ok = ok * jnp.where(this, conv, 1.0)
@@ -269,12 +268,9 @@ def simulate_sequence(signals, params: Params, *, dt: float = DEFAULT_DT, method
 
     init = (y0s[0], initial_carry(k0s[0]), jnp.zeros((n_sig,), dtype), jnp.ones((n_sig,), dtype))
     (_, _, iters, ok), ys = jax.lax.scan(segment, init, segs)
-    # The states at the real segments' ends (static indices), after each initial state.
-    ys = ys[np.concatenate(ends)]
-    parts, start = [], 0
-    for i, e in enumerate(ends):
-        parts.append(jnp.concatenate([y0s[i][None], ys[start:start + len(e)]]))
-        start += len(e)
+    # Each signal's states: its initial state, then its segments' ends.
+    parts = [jnp.concatenate([y0s[i][None], ys[firsts[i]:firsts[i] + s.t.shape[0] - 1]])
+             for i, s in enumerate(signals)]
     states = State.from_array(jnp.concatenate(parts) * scales)
     return _split_trajectories(signals, kinds, states, params, closed_loop, anti_windup, iters, ok)
 
@@ -312,30 +308,29 @@ def _substeps_per_signal(signals, dt, n_substeps) -> list[int]:
     return n_sub
 
 
-def _virtual_segments(signals, kinds, n_sub, inner, dtype, *, mixed):
-    """The outer scan's ``xs``: each segment of signal i as n_i / ``inner`` virtual
-    segments (its data, its sub-step count n_i, and the index of the sub-step each
-    starts at), with the flags that restart each signal at its first one and say which
-    signal (and, ``mixed``, which loop kind) it is. Also the static index of each
-    signal's first virtual segment and of its real segments' ends."""
-    parts, firsts, ends, offset = [], [], [], 0
+def _sequence_segments(signals, kinds, n_sub, dtype, *, mixed):
+    """The outer scan's ``xs``: every signal's segments one after the other, each with
+    its sub-step count n_i and the flags that restart each signal at its first segment
+    and say which signal (and, ``mixed``, which loop kind) it is. Also the static index
+    of each signal's first segment.
+
+    The counts are numpy constants (of the signals' shapes and ``dt``, not of their
+    values or of the parameters), so the sub-step predicate built on them stays
+    unbatched under `vmap` and `jvp`, and its `lax.cond` a branch."""
+    parts, firsts, offset = [], [], 0
     for i, (s, n) in enumerate(zip(signals, n_sub)):
-        per = n // inner
         m = s.t.shape[0] - 1
-        seg = jax.tree_util.tree_map(lambda a, per=per, m=m: jnp.repeat(a, per, axis=0, total_repeat_length=m * per),
-                                     s.segments())
-        seg["n"] = np.full((m * per,), n, dtype)
-        seg["first"] = np.tile(np.arange(per) * inner, m).astype(dtype)
-        seg["restart"] = (np.arange(m * per) == 0).astype(dtype)
-        seg["signal"] = np.full((m * per,), i, np.int32)
+        seg = dict(s.segments())
+        seg["n"] = np.full((m,), n, dtype)
+        seg["restart"] = (np.arange(m) == 0).astype(dtype)
+        seg["signal"] = np.full((m,), i, np.int32)
         if mixed:
-            seg["closed"] = np.full((m * per,), kinds[i], bool)
+            seg["closed"] = np.full((m,), kinds[i], bool)
         parts.append(seg)
         firsts.append(offset)
-        ends.append(offset + np.arange(1, m + 1) * per - 1)
-        offset += m * per
+        offset += m
     segs = jax.tree_util.tree_map(lambda *a: jnp.concatenate([jnp.asarray(x) for x in a]), *parts)
-    return segs, firsts, ends
+    return segs, firsts
 
 
 def _checked_sequence(signals, initial_states) -> tuple[list, list, list]:
@@ -397,18 +392,13 @@ def _scaled_field(segment_at, params, scales, closed_loop, anti_windup):
 
 def _substeps_scan(step, field, n_substeps, dtype):
     """``(y, carry, seg) -> (y, carry, iterations, converged)``: one segment in
-    ``n_substeps`` equal steps (the inner scan).
-
-    A virtual segment of `simulate_sequence` (``seg`` has ``"n"`` and ``"first"``) is the
-    part of its parent segment from sub-step ``first`` on: ``n_substeps`` of the parent's
-    ``n`` sub-steps, at the same times (sub-step j of the parent at tau = j h)."""
+    ``n_substeps`` equal steps (the inner scan)."""
     def sub_steps(y, carry, seg):
-        virtual = "n" in seg
-        h = seg["h"] / (seg["n"] if virtual else n_substeps)
+        h = seg["h"] / n_substeps
 
         def sub(c, j):
             y, k, iters, ok = c
-            tau = (seg["first"] + j) * h if virtual else j * h
+            tau = j * h
             y, k, n_it, conv = step(y, k, lambda dtau: field(seg, tau + dtau), h)
             return (y, k, iters + n_it, ok * conv), None
 
@@ -417,6 +407,43 @@ def _substeps_scan(step, field, n_substeps, dtype):
                                                 jnp.arange(n_substeps, dtype=dtype))
         return y, carry, iters, ok
     return sub_steps
+
+
+def _guarded_substeps(step, field, max_substeps: int, dtype):
+    """``(y, carry, seg) -> (y, carry, iterations, converged)``: a segment of
+    `simulate_sequence` in its own ``seg["n"]`` equal sub-steps, h = segment / n, at
+    tau = j h as in `simulate`: a scan over ``max_substeps`` sub-steps, each a
+    `lax.cond` that steps while j < n and passes the state through after.
+
+    Measured (a Jacobian of 6 tangents through three traces of 40, 20 and 100
+    sub-steps a segment, CPU time on the 2-core machine): 88 ms a run and 4.4 s of XLA
+    compile, against 105-111 ms and 8.8 s for an inner scan of gcd(n_i) = 20 sub-steps
+    with each segment split into n_i / 20 outer iterations, and 107-111 ms and 5.8 s
+    for a middle scan over chunks of 20 sub-steps with the cond per chunk. A single
+    trace of 100 sub-steps a segment also runs faster with the cond (35 against 41 ms)
+    than `simulate`'s unguarded inner scan."""
+    one = jnp.ones((), dtype)
+
+    def segment_steps(y, carry, seg):
+        h = seg["h"] / seg["n"]
+
+        def sub(c, j):
+            y, k, iters, ok = c
+
+            def run(y, k):
+                tau = j * h
+                return step(y, k, lambda dtau: field(seg, tau + dtau), h)
+
+            def skip(y, k):
+                return y, k, 0.0 * one, one
+
+            y, k, n_it, conv = jax.lax.cond(j < seg["n"], run, skip, y, k)
+            return (y, k, iters + n_it, ok * conv), None
+
+        (y, carry, iters, ok), _ = jax.lax.scan(sub, (y, carry, 0.0 * one, one),
+                                                jnp.arange(max_substeps, dtype=dtype))
+        return y, carry, iters, ok
+    return segment_steps
 
 
 def _with_tangent(y0, k0):
