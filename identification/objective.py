@@ -125,8 +125,7 @@ class FitProblem:
 
     def value_derivative(self, u) -> np.ndarray:
         """dp/du of each free parameter at u (the Jacobian of the transform, diagonal)."""
-        return np.array([float(jax.grad(lambda x, t=self.transforms[n]: t.to_value(x))(jnp.asarray(u[i], float)))
-                         for i, n in enumerate(self.free)])
+        return np.array([float(self.transforms[n].derivative(u[i])) for i, n in enumerate(self.free)])
 
     # --- residuals -----------------------------------------------------------
     @property

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -34,13 +35,29 @@ class Transform:
     hi: float | None = None
 
     def to_value(self, u):
-        """Parameter value from the fitted coordinate (works on jax and numpy arrays)."""
+        """Parameter value from the fitted coordinate (works on jax and numpy arrays).
+
+        numpy in, numpy out: outside jit every jax.numpy operation on a new shape compiles
+        a small program first (issue 15: ~0.5 s of a fit's bookkeeping)."""
+        xp = jnp if isinstance(u, jax.Array) else np
         if self.kind == "log":
-            return jnp.exp(u)
+            return xp.exp(u)
         if self.kind == "identity":
             return u
         if self.kind == "logit":
-            return self.lo + (self.hi - self.lo) / (1.0 + jnp.exp(-u))
+            return self.lo + (self.hi - self.lo) / (1.0 + xp.exp(-u))
+        raise ValueError(f"unknown transform kind {self.kind!r}")
+
+    def derivative(self, u) -> np.ndarray:
+        """d(value)/d(coordinate) at u, in numpy (outside jit)."""
+        u = np.asarray(u, dtype=float)
+        if self.kind == "log":
+            return np.exp(u)
+        if self.kind == "identity":
+            return np.ones_like(u)
+        if self.kind == "logit":
+            s = 1.0 / (1.0 + np.exp(-u))
+            return (self.hi - self.lo) * s * (1.0 - s)
         raise ValueError(f"unknown transform kind {self.kind!r}")
 
     def to_coord(self, value):
