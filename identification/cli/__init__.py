@@ -4,4 +4,4 @@ Nothing in the package imports this subpackage. Importing it must not start JAX'
 backend (``main`` sets an XLA flag first).
 """
 
-from .main import build_parser, compilation_cache_dir, main
+from .main import build_parser, compilation_cache_dir, entry, main

@@ -66,7 +66,9 @@ def compilation_cache_dir() -> str | None:
 def _use_compilation_cache(jax) -> None:
     # JAX's persistent compilation cache: a second `ieha fit` of the same experiments
     # (same inputs, free set and dt; new measurements or sigma are arguments, not
-    # constants) skips XLA's compilation. Tracing still runs. A cache that cannot be
+    # constants) skips XLA's compilation. Tracing still runs. Every program is kept, the
+    # small ones too: a run's dozen small programs (bookkeeping outside jit) compile in
+    # 30-100 ms each and load in about a millisecond (issue 15). A cache that cannot be
     # used is not an error: the command compiles as without one.
     path = compilation_cache_dir()
     if path is None:
@@ -74,10 +76,28 @@ def _use_compilation_cache(jax) -> None:
     try:
         os.makedirs(path, exist_ok=True)
         jax.config.update("jax_compilation_cache_dir", path)
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     except Exception as exc:  # noqa: BLE001 - any failure means: no cache
         status("ieha", f"compilation cache at {path} not used ({exc})")
 
 
+def entry() -> None:
+    """The ``ieha`` console script: `main`, then the process ends without the interpreter's
+    teardown.
+
+    Tearing down JAX's and XLA's runtime and every imported module took 0.3-0.6 s after the
+    last line was printed (2-core machine, issue 15). By then everything is written: the
+    outputs are closed files, JAX's compilation cache and the program store are written
+    when a program is compiled, worker pools and Dask clients are closed by their ``with``
+    blocks. What is still buffered in stdout and stderr is flushed first."""
+    code = main()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except Exception:  # noqa: BLE001 - a closed pipe: nothing more can be said
+            pass
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()
