@@ -36,7 +36,7 @@ from ieha_jax import PARAM_NAMES, Params
 
 from .data import CHANNEL_UNIT_LABELS
 from .experiments import CHANNEL_SI, FIT_DT, Experiment, make_experiment
-from . import program_store
+from . import buckets, program_store
 from .objective import (FitProblem, default_free, initial_sigma, noise_floor, noise_floor_warnings,
                         program_fingerprint, search_bounds, sigma_from_residuals, sigma_to_file_units)
 from .offsets import offset_estimates
@@ -261,15 +261,19 @@ def _free_set(experiments, free, fixed: dict) -> tuple[Sequence[str], list[str]]
 # --- 2. the compiled residuals ------------------------------------------------------
 
 def compile_residuals(setup: FitSetup, compile_cache: dict | None, say: Say) -> CompiledResiduals:
-    """The residual functions of the problem, compiled once (or taken from the cache)."""
+    """The residual functions of the problem, compiled once (or taken from the cache), on its
+    padded twin (`buckets`: files of similar lengths share the program); the functions drop
+    the padded rows after each call, so they compute the problem's own (r, J)."""
     problem = setup.problem
-    res_fn, res_jac_fn = make_residual_functions(problem.residuals)
+    padding = buckets.padding_of(problem)
+    twin = padding.problem
+    res_fn, res_jac_fn = make_residual_functions(twin.residuals)
     u0 = problem.start_coords()
     t_c = time.perf_counter()
     say(f"compiling the simulation and its exact Jacobian ({len(problem.experiments)} experiments, "
         f"{len(problem.free)} free parameters) ...")
-    data = problem.measured_data()
-    key = program_fingerprint(problem, setup.method, setup.dt)
+    data = twin.measured_data()
+    key = program_fingerprint(twin, setup.method, setup.dt)
     if compile_cache is not None and key in compile_cache:
         raw_res, raw_jac = compile_cache[key]
     else:
@@ -290,15 +294,17 @@ def compile_residuals(setup: FitSetup, compile_cache: dict | None, say: Say) -> 
         raw_res, raw_jac = (None, program) if setup.method == "lm" else (program, None)
         if compile_cache is not None:
             compile_cache[key] = (raw_res, raw_jac)
-    compiled_jac = bind_data(raw_jac, data) if raw_jac is not None else None
+    real = functools.partial(buckets.real_rows_only, padding=padding)
+    compiled_jac = real(bind_data(raw_jac, data)) if raw_jac is not None else None
     if raw_res is not None:
-        compiled_res = bind_data(raw_res, data)
+        compiled_res = buckets.real_residuals_only(bind_data(raw_res, data), padding)
     else:
         compiled_res = lambda u, s: compiled_jac(u, s)[0]  # noqa: E731
     compile_s = time.perf_counter() - t_c
     say(f"compiled in {compile_s:.1f} s")
-    return CompiledResiduals(compiled_res, compiled_jac, bind_data(res_jac_fn, data),
-                             bind_data(problem.residuals, data), compile_s)
+    # Unpadded for reverse mode (the first-order methods): no cotangent through the padding.
+    return CompiledResiduals(compiled_res, compiled_jac, real(bind_data(res_jac_fn, data)),
+                             bind_data(problem.residuals, problem.measured_data()), compile_s)
 
 
 def _optimise(setup: FitSetup, compiled: CompiledResiduals, on_iteration, u_start, sigma: dict[str, float],

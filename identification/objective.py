@@ -19,6 +19,7 @@ import numpy as np
 
 from ieha_jax import PARAM_NAMES, UNKNOWN_PARAMS, Params, param_info
 
+from .buckets import padding_of
 from .data import CHANNEL_UNIT_LABELS
 from .experiments import CHANNEL_SI, Experiment, experiment_inputs, predict_all
 from .transforms import Transform
@@ -309,7 +310,13 @@ def program_fingerprint(problem: FitProblem, method: str, dt: float) -> str:
     arguments (`FitProblem.measured_data`), so other files of the same kinds and lengths
     share the program; each trace's loop kind and sub-steps per sample (from its sample
     times), the grouping of traces into simulation loops and the fixed parameter values
-    are compiled in."""
+    are compiled in.
+
+    The shapes are those of the program that `fitting.compile_residuals` compiles: the
+    problem's padded twin (`buckets.padding_of`, each file on its bucket's number of
+    samples), so files whose lengths fall in one bucket share a fingerprint; the twin
+    has its problem's fingerprint."""
+    problem = padding_of(problem).problem
     h = hashlib.sha256()
     h.update(repr((method, dt, problem.free, problem.channels)).encode())
     h.update(repr(tuple((b.experiment, tuple(b.fields)) for b in problem.initial)).encode())
