@@ -115,7 +115,8 @@ class Padding:
         """Padded rows as a fraction of the real ones."""
         if self.rows is None:
             return 0.0
-        return sum(s.stop - s.start for _, _, s in self.problem.blocks()) / len(self.rows) - 1.0
+        n_padded = sum(s.stop - s.start for _, _, s in self.problem.blocks())
+        return (n_padded - len(self.rows)) / len(self.rows)
 
     def real(self, residuals, jacobian=None):
         """The real rows of the padded program's residuals (and Jacobian), as numpy arrays."""

@@ -4,8 +4,10 @@ JAX's persistent compilation cache skips XLA's compilation of a program it has s
 its key is the lowered program, so every session still traces and lowers the simulation
 and its Jacobian first (on data/, 2-core machine: 2.5-3 s of a 3 s warm "compile"). A fit's
 residual program depends only on its static choices and its data's shapes
-(`objective.program_fingerprint`; the measurements and the input signals are arguments), so the
-executable can be kept under that fingerprint and loaded without tracing anything.
+(`objective.program_fingerprint`; the measurements and the input signals are arguments, and
+each file is padded to its bucket's number of samples, `buckets`), so the executable can be
+kept under that fingerprint and loaded without tracing anything, also for files of other
+lengths in the same buckets.
 
 The store lives beside JAX's compilation cache (``jax_compilation_cache_dir``, which the
 entry points set, e.g. ``ieha``'s ``IEHA_CACHE_DIR``): none is used when the caller set
@@ -31,9 +33,11 @@ from jax.experimental import serialize_executable
 
 SUBDIRECTORY = "ieha-programs"
 
-PROGRAM_MODULES = ("experiments.py", "objective.py", "transforms.py", "optimize.py", "initial_state.py")
+PROGRAM_MODULES = ("experiments.py", "objective.py", "transforms.py", "optimize.py", "initial_state.py",
+                   "buckets.py")
 """The modules of ``identification`` that the residual program is traced from (with all of
-``ieha_jax``): an edit elsewhere (a report) keeps the stored programs."""
+``ieha_jax``), and `buckets`, which pads the data it is called with: an edit elsewhere (a
+report) keeps the stored programs."""
 
 COMPILE_OPTIONS = {"xla_embed_ir_in_executable": False}
 """XLA's default, passed explicitly when compiling for the store: the compile options are part

@@ -15,12 +15,12 @@ import numpy as np
 import pytest
 
 from ieha_jax import RPM, Params, PiecewiseLinearInputs, simulate_sequence
-from identification import program_store
+from identification import buckets, program_store
 from identification.data import load_datasets
 from identification.experiments import predict_all
-from identification.fitting import build_setup, compile_residuals
+from identification.fitting import build_setup, compile_residuals, fit
 from identification.objective import program_fingerprint as _fingerprint
-from identification.optimize import Tolerances
+from identification.optimize import Tolerances, make_residual_functions
 from identification.synthetic import NOISE, add_noise, steady_columns, trace_columns, write_csv
 
 TRUE = {"C_d": 0.66, "K_leak": 8e-14, "omega_c": 45.0, "F_C": 12.0, "b_v": 650.0, "b_e": 0.8}
@@ -133,3 +133,58 @@ def test_traces_of_both_kinds_and_rates_share_one_loop_and_predict_as_alone(tmp_
     # another sampling rate of a file of the same length is another program (its sub-steps)
     other = _setup(_mixed_files(tmp_path / "b", slow_rate=4_000.0))
     assert _fingerprint(other.problem, "adam", DT) != _fingerprint(setup.problem, "adam", DT)
+
+
+# --- sample grids padded to shared lengths (buckets) ---------------------------------
+
+def _lm_setup(datasets, **options):
+    return build_setup(datasets, free=("C_d", "K_leak", "b_v"), fixed=None, sigma=None, method="lm",
+                       dt=DT, base=None, tol=Tolerances(), **options)
+
+
+def _unpadded_residuals_and_jacobian(setup, u, s):
+    _, res_jac = make_residual_functions(setup.problem.residuals)
+    return (np.asarray(a) for a in res_jac(u, s, setup.problem.measured_data()))
+
+
+def _assert_own_residuals(setup, compiled):
+    u = jnp.asarray(setup.problem.start_coords()) * 1.01
+    s = setup.sigma_vector(setup.sigma_start)
+    r, J = (np.asarray(a) for a in compiled.residuals_and_jacobian(u, s))
+    r0, J0 = _unpadded_residuals_and_jacobian(setup, u, s)
+    assert r.shape == r0.shape and J.shape == J0.shape
+    np.testing.assert_allclose(r, r0, rtol=1e-12, atol=1e-12 * np.max(np.abs(r0)))
+    np.testing.assert_allclose(J, J0, rtol=1e-12, atol=1e-12 * np.max(np.abs(J0)))
+    np.testing.assert_array_equal(np.asarray(compiled.residuals(u, s)), r)
+
+
+def test_files_of_lengths_in_one_bucket_share_one_program_and_get_their_own_residuals(tmp_path):
+    # 121 and 126 samples both pad to 128 (`buckets.bucket_length`); 141 pad to 144
+    a = _lm_setup(_files(tmp_path / "a", 1, step_at=0.002, amplitude=0.3, samples=121))
+    b = _lm_setup(_files(tmp_path / "b", 2, step_at=0.005, amplitude=0.2, samples=126))
+    assert _fingerprint(a.problem, "lm", DT) == _fingerprint(b.problem, "lm", DT)
+    cache: dict = {}
+    for setup in (a, b):
+        _assert_own_residuals(setup, compile_residuals(setup, cache, lambda s: None))
+    assert len(cache) == 1
+    other = _lm_setup(_files(tmp_path / "c", 3, step_at=0.002, amplitude=0.3, samples=141))
+    assert _fingerprint(other.problem, "lm", DT) != _fingerprint(a.problem, "lm", DT)
+
+
+def test_padded_programs_with_offsets_and_fitted_initial_states(tmp_path):
+    """Offsets and fitted initial states act on the compiled (r, J), which is unpadded, and
+    the initial states' coordinates enter the padded program as they enter the unpadded one."""
+    setup = _lm_setup(_files(tmp_path / "a", 4, step_at=0.002, amplitude=0.3, samples=123),
+                      offsets=("p_bar",), initial_state="fit")
+    assert setup.problem.initial and setup.model.offsets
+    assert buckets.padding_of(setup.problem).rows is not None
+    compiled = compile_residuals(setup, None, lambda s: None)
+    _assert_own_residuals(setup, compiled)
+    u = jnp.asarray(setup.problem.start_coords())
+    z, J = setup.model.wrap(compiled.residuals_and_jacobian)(u, setup.sigma_vector(setup.sigma_start))
+    assert z.shape[0] == sum(sl.stop - sl.start for _, _, sl in setup.problem.blocks()) == J.shape[0]
+    result = fit(_files(tmp_path / "b", 4, step_at=0.002, amplitude=0.3, samples=123),
+                 free=("C_d", "K_leak", "b_v"), dt=DT, offsets=("p_bar",), initial_state="fit",
+                 tol=Tolerances(max_iter=3))
+    assert all(len(v) == 123 for k, v in result.residuals_si.items() if k != "flow_lpm")
+    assert len(result.offsets) == 1 and np.isfinite(result.offsets[0].value)
