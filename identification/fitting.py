@@ -288,8 +288,11 @@ def compile_residuals(setup: FitSetup, compile_cache: dict | None, say: Say) -> 
         stored_key = f"{key}:{setup.method == 'lm'}"
         program = program_store.load(stored_key, args)
         if program is None:
-            options = program_store.COMPILE_OPTIONS if program_store.store_dir() else None
-            program = (res_jac_fn if setup.method == "lm" else res_fn).lower(*args).compile(options)
+            fn = res_jac_fn if setup.method == "lm" else res_fn
+            if program_store.store_dir():
+                program = program_store.for_store(fn, stored_key).lower(*args).compile(program_store.COMPILE_OPTIONS)
+            else:
+                program = fn.lower(*args).compile()
             program_store.save(stored_key, program, args)
         raw_res, raw_jac = (None, program) if setup.method == "lm" else (program, None)
         if compile_cache is not None:

@@ -45,6 +45,26 @@ of JAX's persistent-cache key, so the program is compiled afresh rather than loa
 cache, whose CPU executables do not serialise whole (`save`)."""
 
 
+def for_store(fn, fingerprint: str):
+    """``fn`` (jitted) inside a jitted program named after the program's store key.
+
+    The name is part of the lowered module, hence of JAX's persistent-cache key: after an
+    edit that changes the store key but not the lowered program (a docstring in
+    ``ieha_jax``), JAX's cache would otherwise hand back its own executable, which `save`
+    cannot keep, and every later session would trace again (2.5-3 s) instead of loading
+    (0.5 s). XLA inlines the inner call: the executable computes the same. (Compile options
+    cannot carry the key: JAX's cache key drops the dump options, and the others change
+    what XLA does.)"""
+    path = program_path(fingerprint)
+    tag = path.stem[:24] if path is not None else "unstored"
+
+    def program(*args):
+        return fn(*args)
+
+    program.__name__ = program.__qualname__ = f"ieha_program_{tag}"
+    return jax.jit(program)
+
+
 def store_dir() -> Path | None:
     """The store's folder: ``ieha-programs`` in JAX's compilation cache folder, or None."""
     base = jax.config.jax_compilation_cache_dir  # read only: the entry point chose it

@@ -97,6 +97,38 @@ def test_the_program_store_reloads_what_it_kept(two_setups, tmp_path):
     program_store.program_path(key).unlink()
 
 
+def test_a_new_store_key_compiles_afresh_although_jax_cached_the_same_program(monkeypatch):
+    """After an edit that changes the store key but not the lowered program, JAX's cache
+    holds the same program; `program_store.for_store` names the program after the key, so
+    it misses JAX's cache and is compiled afresh (an executable from JAX's cache cannot be
+    kept, `save`), and the program of the old key still hits it."""
+    if program_store.store_dir() is None:
+        pytest.skip("no JAX compilation cache folder configured (tests/conftest.py sets one)")
+    from jax import monitoring
+
+    events = []
+    monitoring.register_event_listener(lambda name, **kw: events.append(name))
+    nonce = float(time.time_ns() % 1_000_000_007)
+    fn = jax.jit(lambda x: jnp.sin(x) * nonce + jnp.cumsum(x))
+    args = (jnp.linspace(0.0, 1.0, 64),)
+    expected = np.asarray(fn(*args))
+    before = jax.config.jax_persistent_cache_min_compile_time_secs
+    # the persistent cache keeps programs over 0.5 s of compile only (tests/conftest.py)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    seen = {}
+    try:
+        for digest in ("source-before-the-edit", "source-after-the-edit", "source-before-the-edit"):
+            monkeypatch.setattr(program_store, "_source_digest", lambda d=digest: d)
+            events.clear()
+            program = program_store.for_store(fn, "rekey").lower(*args).compile(program_store.COMPILE_OPTIONS)
+            seen.setdefault(digest, []).append([e.rsplit("/", 1)[-1] for e in events if "cache_" in e])
+            np.testing.assert_array_equal(np.asarray(program(*args)), expected)
+    finally:
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", before)
+    assert seen["source-after-the-edit"] == [["cache_misses"]], seen
+    assert seen["source-before-the-edit"] == [["cache_misses"], ["cache_hits"]]
+
+
 def test_simulate_sequence_with_the_sub_steps_given_equals_the_default():
     t = jnp.linspace(0.0, 0.004, 41)
     u = PiecewiseLinearInputs.open_loop(t, X=jnp.where(t > 1e-3, 2e-4, 0.0), F_c=50.0, omega=3000 * RPM)
