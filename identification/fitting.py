@@ -46,7 +46,8 @@ from .residual_model import DOWN_WEIGHTED, ResidualModel, next_round
 from .robust import mad_sigma, rho, variance_factor as robust_variance_factor
 from .fit_result import FitError, FitResult, OffsetEstimate, StartReport
 from .initial_state import initial_coords
-from .nuisance import full_covariance, initial_estimates, marginal_jacobian, scan_initial_angles, staged_first_fit
+from .nuisance import (best_start_strategy, full_covariance, initial_estimates, marginal_jacobian,
+                       staged_first_fit)
 from .uncertainty import Uncertainty, analyse
 
 METHODS = ("lm", "adam", "lbfgs")
@@ -178,17 +179,26 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
     setup = build_setup(datasets, free=free, fixed=fixed, sigma=sigma, method=method, dt=dt, base=base, tol=tol,
                         offsets=offsets, loss=loss, loss_scale=loss_scale, initial_state=initial_state)
     compiled = compile_residuals(setup, compile_cache, say)
-    if setup.problem.initial:
-        setup = scan_initial_angles(setup, compiled, say)
     t_f = time.perf_counter()
-    optimise = functools.partial(_optimise, setup, compiled, on_iteration)
     if setup.model.active or setup.problem.initial:
         # The first fit is least squares (from the defaults a robust loss sits in its
         # linear arms: slow steps), with fitted initial states by continuation over the
-        # traces (a late-started trace alone is no convex problem from the defaults).
-        first = first_fit(setup, functools.partial(_staged_first_fit, setup, compiled, optimise),
-                          starts=starts, seed=seed, say=say)
-        return _fit_with_model(setup, compiled, optimise, first, say, t_f)
+        # traces (a late-started trace alone is no convex problem from the defaults),
+        # and from each initial-state strategy, the likelihood choosing (`nuisance`).
+        def first_of(s: FitSetup) -> FirstFit:
+            optimise = functools.partial(_optimise, s, compiled, on_iteration)
+            return first_fit(s, functools.partial(_staged_first_fit, s, compiled, optimise),
+                             starts=starts, seed=seed, say=say)
+
+        def rounds_of(s: FitSetup, first: FirstFit) -> NoiseRounds:
+            return model_rounds(s, functools.partial(_optimise, s, compiled, on_iteration), first, say)
+        if not setup.problem.initial:
+            first = first_of(setup)
+            return _fit_with_model(setup, compiled, first, rounds_of(setup, first), t_f)
+        compile_short = functools.partial(compile_residuals, compile_cache=compile_cache, say=lambda _: None)
+        chosen = best_start_strategy(setup, compiled, compile_short, first_of, rounds_of, say)
+        return _fit_with_model(chosen.setup, compiled, chosen.first, chosen.rounds, t_f)
+    optimise = functools.partial(_optimise, setup, compiled, on_iteration)
     first = first_fit(setup, optimise, starts=starts, seed=seed, say=say, executor=executor,
                       on_iteration=on_iteration)
     rounds = noise_rounds(setup, compiled, optimise, first, say)
@@ -509,12 +519,11 @@ def _model_round_line(round_no: int, sigma, estimated, model: ResidualModel, z, 
             + f" (max change {100 * SIGMA_RTOL * moved:.1f} %)")
 
 
-def _fit_with_model(setup: FitSetup, compiled: CompiledResiduals, optimise: Callable, first: FirstFit,
-                    say: Say, t_f: float) -> FitResult:
-    """Stages 4-6 with a `ResidualModel`: the rounds, then the error bars from the
-    projected Jacobian (the offsets' marginal covariance; the robust sandwich), the
-    offsets' values and errors, and the result."""
-    rounds = model_rounds(setup, optimise, first, say)
+def _fit_with_model(setup: FitSetup, compiled: CompiledResiduals, first: FirstFit, rounds: NoiseRounds,
+                    t_f: float) -> FitResult:
+    """Stages 5-6 with a `ResidualModel`, after its rounds (`model_rounds`): the error
+    bars from the projected Jacobian (the offsets' marginal covariance; the robust
+    sandwich), the offsets' values and errors, and the result."""
     model = rounds.model
     s = setup.sigma_vector(rounds.sigma)
     r_raw, J_raw = (np.asarray(a) for a in compiled.residuals_and_jacobian(jnp.asarray(rounds.fitted.u), s))

@@ -17,8 +17,23 @@ from pathlib import Path
 
 import numpy as np
 
+from .experiments import make_experiment
 from .fit_result import InitialStateEstimate
-from .initial_state import COORD_SCALES, THETA_SCAN, UNITS, quasi_static_phi
+from .initial_state import COORD_SCALES, THETA_SCAN, UNITS, quasi_static_phi, start_candidates
+from .objective import FitProblem
+from .optimize import Tolerances, levenberg_marquardt
+
+START_SPAN_S = 5e-3
+"""Span at a trace's start over which `refine_initial_states` fits its state [s]: long
+enough for the payload's speed to show in ``y_mm`` and the pressure (the payload's time
+constant m / b_v is ~15 ms, the pressure's response to a speed error ~1 ms), short enough
+that the error of the starting parameters has not yet built up along the trace."""
+START_MIN_SAMPLES = 12
+"""At least this many samples in that span (a slow recording: 12 samples at 2 kHz)."""
+START_SPANS = (0.3, 1.0)
+"""The fractions of that span fitted in turn (a continuation)."""
+START_TOL = Tolerances(xtol=1e-6, ftol=1e-4, gtol=1e-6, decrement=1e-2, max_iter=12)
+"""The refinement's tolerances: a first guess for the joint fit, not an estimate."""
 
 RANK_RTOL = 1e-10
 """Columns of J_n below this fraction of the largest singular value span nothing."""
@@ -101,6 +116,134 @@ def scan_initial_angles(setup, compiled, say):
     return dataclasses.replace(setup, problem=problem.with_initial(initial))
 
 
+def short_trace(trace, span_s: float = START_SPAN_S, min_samples: int = START_MIN_SAMPLES):
+    """The trace's first samples: those within ``span_s`` of the first, at least ``min_samples``."""
+    t = np.asarray(trace.t, dtype=float)
+    n = min(t.size, max(min_samples, int(np.searchsorted(t - t[0], span_s, side="right"))))
+    cut = (lambda a: None if a is None else np.asarray(a)[:n])  # noqa: E731
+    return dataclasses.replace(trace, t=t[:n], X=cut(trace.X), Y_ref=cut(trace.Y_ref), F_c=cut(trace.F_c),
+                               omega=cut(trace.omega), measured={c: cut(v) for c, v in trace.measured.items()},
+                               rows=cut(trace.rows))
+
+
+def refine_initial_states(setup, compile_short, say):
+    """`fitting`'s stage after compiling, with fitted initial states: a first guess of each
+    fitted trace's state that starts the joint fit in the right basin.
+
+    The guess from the first samples (`initial_state_guess`) can be bars off where the
+    pressure rings between samples, and the shaft angle is unknown; from a wrong start the
+    joint fit of a late-started sine trace ends in a wrong basin (measured on 2-20 kHz
+    sets: omega_c, b_e, C_d 7-30 error bars off), while from the true state it recovers
+    the truth. So each trace's start is chosen on its first `START_SPAN_S` alone, with the
+    parameters held at their starting values (the span is short enough that their error
+    has not built up): every `start_candidates` guess is scored there; at each of the
+    `THETA_SCAN` shaft angles the best-scoring one is fitted there (state only, by
+    continuation over `START_SPANS`, `START_TOL`; from a neighbouring angle that fit
+    can end in a local minimum), and the best fit is the start. ``compile_short(setup)``
+    compiles a setup's residuals (`fitting.compile_residuals`); the traces' first spans
+    form one problem (one compile), each trace its own block of it."""
+    import jax.numpy as jax_numpy
+
+    problem = setup.problem
+    traces = [problem.experiments[b.experiment].dataset for b in problem.initial]
+    blocks = [dataclasses.replace(b, experiment=j) for j, b in enumerate(problem.initial)]
+    # No free parameters: they are held at their starting values (the base), and the
+    # Jacobian has the states' columns only.
+    short_problem = FitProblem.build([make_experiment(short_trace(t), dt=setup.dt) for t in traces], (),
+                                     problem.params_of(jax_numpy.asarray(problem.start_coords()))).with_initial(blocks)
+    short = dataclasses.replace(setup, problem=short_problem)
+    compiled = compile_short(short)
+    s = short.sigma_vector(setup.sigma_start)
+    where = _block_slices(short_problem)
+    candidates = [start_candidates(t, b) for t, b in zip(traces, blocks)]
+
+    def per_trace_cost(u):
+        r = np.asarray(compiled.residuals(jax_numpy.asarray(u), s))
+        return _trace_costs(short_problem, r)
+
+    def with_starts(starts):
+        return np.concatenate(list(starts))
+
+    theta_at = [b.fields.index("theta") for b in blocks]
+    n_cand = max(len(c) for c in candidates)
+    scores = np.full((len(blocks), n_cand), np.inf)
+    for k in range(n_cand):
+        costs = per_trace_cost(with_starts(c[min(k, len(c) - 1)] for c in candidates))
+        scores[:, k] = [costs[j] for j in range(len(blocks))]
+    best = {j: (np.inf, blocks[j].start) for j in range(len(blocks))}
+    keep = np.arange(sum(b.size for b in blocks))
+    angles = 2.0 * np.pi * np.arange(THETA_SCAN) / THETA_SCAN
+    for a in angles:  # the best-scoring candidate at each angle, refined
+        starts = []
+        for j, c in enumerate(candidates):
+            at = [k for k in range(len(c)) if np.isclose(c[k][theta_at[j]], a)]
+            starts.append(c[min(at, key=lambda k: scores[j, k])])
+        u = _state_only_fit(compiled.residuals_and_jacobian, with_starts(starts), keep, s, short_problem)
+        costs = per_trace_cost(u)
+        for j in range(len(blocks)):
+            if math.isfinite(costs[j]) and costs[j] < best[j][0]:
+                best[j] = (costs[j], np.asarray(u[where[j]], dtype=float))
+    initial = [dataclasses.replace(b, start=best[j][1]) for j, b in enumerate(problem.initial)]
+    say("initial states (first guess fitted to each trace's first "
+        f"{START_SPAN_S * 1e3:g} ms): " + ", ".join(
+            f"{Path(problem.experiments[b.experiment].name).name} P_v {b.values(b.start)['P_v'] / 1e5:.2f} bar, "
+            f"dY {b.values(b.start)['dY'] * 1e3:.1f} mm/s, theta {b.values(b.start)['theta']:.2f} rad"
+            for b in initial))
+    return dataclasses.replace(setup, problem=problem.with_initial(initial))
+
+
+def _block_slices(problem) -> dict[int, slice]:
+    """{index in ``problem.initial``: slice of u} of the nuisance blocks."""
+    out, k = {}, problem.n_free
+    for j, b in enumerate(problem.initial):
+        out[j] = slice(k, k + b.size)
+        k += b.size
+    return out
+
+
+def _trace_costs(problem, r) -> dict[int, float]:
+    """{index in ``problem.initial``: sum of squared residuals of its trace}."""
+    index = {b.experiment: j for j, b in enumerate(problem.initial)}
+    costs = {j: 0.0 for j in index.values()}
+    for e, _, sl in problem.blocks():
+        if e in index:
+            costs[index[e]] += float(r[sl] @ r[sl])
+    return {j: (c if math.isfinite(c) else math.inf) for j, c in costs.items()}
+
+
+def _span_rows(problem, fraction: float) -> np.ndarray:
+    """Row weights: 1 on each channel's first ``fraction`` of samples (at least 3), else 0."""
+    rows = np.zeros(sum(sl.stop - sl.start for _, _, sl in problem.blocks()))
+    for _, _, sl in problem.blocks():
+        n = sl.stop - sl.start
+        rows[sl.start:sl.start + min(n, max(3, int(math.ceil(fraction * n))))] = 1.0
+    return rows
+
+
+def _state_only_fit(res_jac, u0, keep, s, problem) -> np.ndarray:
+    """u0 with the coordinates ``keep`` fitted by LM (`START_TOL`), the others held, by
+    continuation over the span (`START_SPANS`: the first samples alone determine the
+    state's values and slopes, and each longer span starts near its optimum); u0 when
+    the fit fails."""
+    import jax.numpy as jax_numpy
+
+    u = np.asarray(u0, dtype=float)
+    for fraction in START_SPANS:
+        rows = _span_rows(problem, fraction)
+        u_full = u.copy()
+
+        def sub(v, s_, u_full=u_full, rows=rows):
+            w = u_full.copy()
+            w[keep] = v
+            r, J = res_jac(jax_numpy.asarray(w), s_)
+            return np.asarray(r) * rows, np.asarray(J)[:, keep] * rows[:, None]
+
+        out = levenberg_marquardt(None, sub, u_full[keep], s, tol=START_TOL)
+        if math.isfinite(out.cost):
+            u[keep] = out.u
+    return u
+
+
 def trace_misfits(setup, compiled, u, sigma) -> dict[int, float]:
     """Each fitted trace's mean squared least-squares residual at u (offsets removed)."""
     import jax.numpy as jax_numpy
@@ -155,3 +298,132 @@ def staged_first_fit(setup, compiled, optimise, u_start, sigma, start_index: int
         out = optimise(u, sigma, start_index, tol=tol, hold=waiting, rows=rows)
         u = out.u if math.isfinite(out.cost) else u
     return out
+
+
+START_STRATEGIES = ("first samples", f"refined on the first {START_SPAN_S * 1e3:g} ms")
+"""The initial-state strategies a late-started fit runs from (`start_strategies`)."""
+PRUNE_PER_SAMPLE = 1.0
+"""A strategy whose first fit's -log L exceeds the best one's by more than this per
+residual row (its noise levels e times the best's on average) gets no noise rounds:
+measured on data/realistic (7533 rows), the rounds moved the right basin's -log L by
+0.29 per row, and the refined start's first fit (the wrong basin) was 4.3 per row behind."""
+
+
+@dataclasses.dataclass(frozen=True)
+class StrategyRun:
+    """A fit's first fit (and noise rounds) from one initial-state strategy, and its likelihood."""
+
+    name: str
+    setup: object
+    """The `fitting.FitSetup` whose initial blocks start where the strategy put them."""
+    first: object
+    first_neg_log_likelihood: float
+    """`first_fit_likelihood`."""
+    rounds: object = None
+    """None where the strategy was pruned after its first fit (`PRUNE_PER_SAMPLE`)."""
+    cost: float = math.inf
+    """The final (robust) cost, sum rho(z) at the run's own noise levels."""
+    neg_log_likelihood: float = math.inf
+    """cost + sum over channels of N_c log sigma_c (SI): comparable between runs whose
+    noise estimates differ, unlike the cost (each run's sigma absorbs its misfit)."""
+
+
+def start_strategies(setup, compiled, compile_short, say) -> tuple[tuple[str, object], ...]:
+    """The setups a fit with fitted initial states runs from, one per `START_STRATEGIES`:
+    the guess from the first samples with the best shaft angle of the whole trace
+    (`scan_initial_angles`), and that guess refined on each trace's first span
+    (`refine_initial_states`). Neither cost at the starting parameters tells which start
+    leads the joint fit into the right basin (measured: data/realistic's refined start
+    ends at omega_c -> 0, the first-samples start at the truth; on 2 kHz sets with a
+    pressure that rings between samples it is the other way round), so both are run and
+    the fit's own likelihood decides (`best_start_strategy`)."""
+    return ((START_STRATEGIES[0], scan_initial_angles(setup, compiled, say)),
+            (START_STRATEGIES[1], refine_initial_states(setup, compile_short, say)))
+
+
+def _neg_log_likelihood(setup, z, sigma, model) -> tuple[float, float]:
+    """(sum rho(z), sum rho(z) + sum_c N_c log sigma_c) for projected residuals z."""
+    from .robust import rho
+
+    cost = float(np.sum(rho(z, model.loss, model.scale)))
+    if not math.isfinite(cost):
+        return math.inf, math.inf
+    return cost, cost + sum((sl.stop - sl.start) * math.log(max(sigma[c], 1e-300))
+                            for _, c, sl in setup.problem.blocks())
+
+
+def first_fit_likelihood(setup, compiled, first) -> float:
+    """-log L (up to a constant) after the first fit, at the noise levels its residuals
+    give (median absolute residual for a robust loss, else root mean square: what the
+    first noise round estimates), the loss's own rho."""
+    import jax.numpy as jax_numpy
+
+    from .robust import mad_sigma
+
+    ls = setup.model.first_fit_model()
+    t = first.best.r
+    if t is None:
+        t = ls.apply(np.asarray(compiled.residuals(jax_numpy.asarray(first.best.u),
+                                                   setup.sigma_vector(setup.sigma_start))))[0]
+    z = ls.residuals_of(np.asarray(t, dtype=float))
+    raw = {c: np.concatenate([z[sl] for _, ch, sl in setup.problem.blocks() if ch == c]) * setup.sigma_start[c]
+           for c in setup.estimated}
+    if not all(np.all(np.isfinite(v)) for v in raw.values()):
+        return math.inf
+    sigma = {**setup.sigma_start, **{c: (mad_sigma(v) if setup.model.robust else float(np.sqrt(np.mean(v ** 2))))
+                                     for c, v in raw.items()}}
+    scale = setup.problem.residual_scale(setup.sigma_start) / setup.problem.residual_scale(sigma)
+    return _neg_log_likelihood(setup, setup.model.projected(z * scale)[0], sigma, setup.model)[1]
+
+
+def likelihood_of(setup, compiled, rounds) -> tuple[float, float]:
+    """(cost, -log L up to a constant) of the fit after its rounds: the projected
+    residuals z at the final noise levels, cost = sum rho(z) (the robust loss's; the
+    noise of MODEL.md is Gaussian), -log L = cost + sum_c N_c log sigma_c."""
+    import jax.numpy as jax_numpy
+
+    r = np.asarray(compiled.residuals(jax_numpy.asarray(rounds.fitted.u), setup.sigma_vector(rounds.sigma)))
+    return _neg_log_likelihood(setup, rounds.model.projected(r)[0], rounds.sigma, rounds.model)
+
+
+def best_start_strategy(setup, compiled, compile_short, first_of, rounds_of, say) -> StrategyRun:
+    """The first fit (``first_of(setup)``, `fitting.first_fit`: ``--starts`` within each
+    strategy, so a start's strategy is part of what a start is) from each of
+    `start_strategies`, then the noise rounds (``rounds_of(setup, first)``,
+    `fitting.model_rounds`) from those within `PRUNE_PER_SAMPLE` of the best first fit;
+    the run with the lowest final -log L is kept. A strategy whose first fit fails
+    (`FitError`) loses."""
+    from .fit_result import FitError
+
+    runs = []
+    for name, candidate in start_strategies(setup, compiled, compile_short, say):
+        say(f"initial state from {name}: first fit")
+        try:
+            first = first_of(candidate)
+        except FitError as err:
+            say(f"initial state from {name}: failed ({err})")
+            continue
+        runs.append(StrategyRun(name, candidate, first, first_fit_likelihood(candidate, compiled, first)))
+    if not runs:
+        raise FitError("the fit failed from every initial-state strategy")
+    best_first = min(x.first_neg_log_likelihood for x in runs)
+    margin = PRUNE_PER_SAMPLE * sum(sl.stop - sl.start for _, _, sl in setup.problem.blocks())
+    for k, x in enumerate(runs):
+        if x.first_neg_log_likelihood - best_first <= margin:
+            say(f"initial state from {x.name}: noise rounds")
+            try:
+                rounds = rounds_of(x.setup, x.first)
+            except FitError as err:
+                say(f"initial state from {x.name}: failed ({err})")
+                continue
+            runs[k] = dataclasses.replace(x, rounds=rounds, **dict(zip(("cost", "neg_log_likelihood"),
+                                                                       likelihood_of(x.setup, compiled, rounds))))
+    finished = [x for x in runs if x.rounds is not None]
+    if not finished:
+        raise FitError("the fit failed from every initial-state strategy")
+    best = min(finished, key=lambda x: x.neg_log_likelihood)
+    say("initial-state strategies (-log L up to a constant): " + "; ".join(
+        f"{x.name}: first fit -log L {x.first_neg_log_likelihood:.6g}, " + (
+            f"final cost {x.cost:.6g}, -log L {x.neg_log_likelihood:.6g}" if x.rounds is not None
+            else "no noise rounds (far behind)") for x in runs) + f"; kept: {best.name}")
+    return best

@@ -142,3 +142,78 @@ def test_closed_loop_integrator_state(closed_loop_late_start):
     assert abs(float(guess.z) - float(truth.z)) < 4e-5, (float(guess.z), float(truth.z))
     errors = _errors(guess, truth)
     assert all(errors[k] < TOLERANCE[k] for k in ("E", "dE", "P_v")), errors
+
+
+@functools.lru_cache(maxsize=None)
+def _ringing_late_start():
+    """The first 20 ms of data/'s sine-force test sampled at 2 kHz and recorded from 30 ms
+    in: the pressure rings between samples (-10 bar to +24 bar within 2 ms), so a
+    quadratic over the first samples cannot follow it."""
+    return late_start_columns(sine_force_signal, 0.02, 0.03, TRUE, rate=2_000.0, dt=1e-5)
+
+
+def test_refined_start_follows_a_pressure_that_rings_between_samples(tmp_path):
+    """`nuisance.refine_initial_states`, as a fit runs it (at the default parameters, the
+    fit's start): the guess from the first samples misses P_v by > 2 bar and dY by
+    > 20 mm/s (the old first guess, from which the joint fit ended in a wrong basin),
+    the refined start is within 0.6 bar, 8 mm/s and 0.3 rad of the truth (a fit of the
+    state to the first 6 ms at parameters that are not the truth's: measured 0.3 bar,
+    2 mm/s, 0.02 rad)."""
+    from identification import fitting
+    from identification.nuisance import refine_initial_states
+
+    cols, late = _ringing_late_start()
+    trace = _trace(tmp_path, cols)
+    guess = initial_state_guess(trace, Params())
+    assert abs(float(guess.P_v) - float(late.state.P_v)) > 2e5
+    assert abs(float(guess.dY) - float(late.state.dY)) > 0.02
+    setup = fitting.build_setup([trace], free=None, fixed=None, sigma=None, method="lm", dt=fitting.FIT_DT,
+                                base=None, tol=fitting.Tolerances(), initial_state="fit")
+    refined = refine_initial_states(setup, lambda s: fitting.compile_residuals(s, None, lambda _: None),
+                                    lambda _: None)
+    (block,) = refined.problem.initial
+    v = block.values(block.start)
+    assert abs(v["P_v"] - float(late.state.P_v)) < 0.6e5, (v, late)
+    assert abs(v["dY"] - float(late.state.dY)) < 8e-3, (v, late)
+    assert abs(np.remainder(v["theta"] - late.theta0 + np.pi, 2 * np.pi) - np.pi) < 0.3, (v, late)
+
+
+
+def test_the_strategy_with_the_higher_likelihood_is_kept(monkeypatch):
+    """`nuisance.best_start_strategy`: each initial-state strategy gets its first fit; those
+    within `PRUNE_PER_SAMPLE` of the best first fit get their noise rounds; the one with the
+    lowest final -log L is kept whatever its cost alone says (a run whose noise estimate
+    absorbed its misfit has a small cost at a large sigma); a failed one loses; the
+    progress line gives every strategy's -log L and costs, and the one kept."""
+    from identification import nuisance
+    from identification.fit_result import FitError
+
+    problem = type("Problem", (), {"blocks": lambda self: [(0, "p_bar", slice(0, 100))]})()
+    setup = type("Setup", (), {"problem": problem})()
+    ran = []
+    first_nll = {"a": 100.0, "b": 150.0, "d": 1000.0}  # d: 9 per row behind a, pruned
+    final = {"a": (900.0, 5000.0), "b": (1000.0, 1200.0)}  # a: the lower cost, a larger sigma
+    monkeypatch.setattr(nuisance, "start_strategies", lambda *a: tuple((n, n) for n in ("a", "b", "c", "d")))
+    monkeypatch.setattr(nuisance, "first_fit_likelihood", lambda s, c, first: first_nll[first])
+    monkeypatch.setattr(nuisance, "likelihood_of", lambda s, c, rounds: final[rounds])
+
+    def first_of(name):
+        if name == "c":
+            raise FitError("NaN")
+        return name
+
+    def rounds_of(name, first):
+        ran.append(name)
+        return name
+
+    lines = []
+    best = nuisance.best_start_strategy(setup, None, None, first_of, rounds_of, lines.append)
+    assert best.name == "b" and best.setup == "b" and best.neg_log_likelihood == 1200.0
+    assert ran == ["a", "b"]
+    (summary,) = [s for s in lines if s.startswith("initial-state strategies")]
+    assert "a: first fit -log L 100, final cost 900, -log L 5000" in summary
+    assert "b: first fit -log L 150, final cost 1000, -log L 1200" in summary
+    assert "d: first fit -log L 1000, no noise rounds" in summary and summary.endswith("kept: b")
+    monkeypatch.setattr(nuisance, "start_strategies", lambda *a: (("c", "c"),))
+    with pytest.raises(FitError, match="every initial-state strategy"):
+        nuisance.best_start_strategy(setup, None, None, first_of, rounds_of, lines.append)
