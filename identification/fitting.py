@@ -5,7 +5,8 @@
 1. `build_setup`: the experiments, the free parameters, the problem
    (`objective.FitProblem`) and the noise levels to start from;
 2. `compile_residuals`: the residual function with its exact Jacobian, compiled once;
-3. `first_fit`: the optimiser from every start (`start_points`); the best one is kept;
+3. `first_fit`: the optimiser from every start (`start_points`); the best one is kept
+   (with fitted initial states, 3-4 run per initial-state strategy: `nuisance.best_start_strategy`);
 4. `noise_rounds`: unless given, the noise levels, by alternating the fit with the
    maximum-likelihood update sigma_c^2 = RSS_c / N_c until they settle; each re-fit
    starts from the last residuals and Jacobian reweighted (`reweighted`): no simulation;

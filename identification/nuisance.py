@@ -18,10 +18,11 @@ from pathlib import Path
 import numpy as np
 
 from .experiments import make_experiment
-from .fit_result import InitialStateEstimate
+from .fit_result import FitError, InitialStateEstimate
 from .initial_state import COORD_SCALES, THETA_SCAN, UNITS, quasi_static_phi, start_candidates
-from .objective import FitProblem
+from .objective import FitProblem, noise_floor
 from .optimize import Tolerances, levenberg_marquardt
+from .robust import mad_sigma, rho
 
 START_SPAN_S = 5e-3
 """Span at a trace's start over which `refine_initial_states` fits its state [s]: long
@@ -304,9 +305,12 @@ START_STRATEGIES = ("first samples", f"refined on the first {START_SPAN_S * 1e3:
 """The initial-state strategies a late-started fit runs from (`start_strategies`)."""
 PRUNE_PER_SAMPLE = 1.0
 """A strategy whose first fit's -log L exceeds the best one's by more than this per
-residual row (its noise levels e times the best's on average) gets no noise rounds:
-measured on data/realistic (7533 rows), the rounds moved the right basin's -log L by
-0.29 per row, and the refined start's first fit (the wrong basin) was 4.3 per row behind."""
+residual row (its noise levels e times the best's on average) gets no noise rounds.
+The rounds go on optimising (each re-fit runs to its tolerance), so each run's -log L
+moves a lot (measured: 0.3 per row on data/realistic's right basin, 2.3 on a 2 kHz
+set's both starts), but the gap between two strategies moved by 0.5 per row at most
+(data/realistic: 4.3 -> 3.8 from the wrong basin's first fit to its 13th round; the
+2 kHz set: 0.55 -> 0.41), while wrong basins' first fits were 3.2 and 4.3 per row behind."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -343,8 +347,6 @@ def start_strategies(setup, compiled, compile_short, say) -> tuple[tuple[str, ob
 
 def _neg_log_likelihood(setup, z, sigma, model) -> tuple[float, float]:
     """(sum rho(z), sum rho(z) + sum_c N_c log sigma_c) for projected residuals z."""
-    from .robust import rho
-
     cost = float(np.sum(rho(z, model.loss, model.scale)))
     if not math.isfinite(cost):
         return math.inf, math.inf
@@ -355,10 +357,10 @@ def _neg_log_likelihood(setup, z, sigma, model) -> tuple[float, float]:
 def first_fit_likelihood(setup, compiled, first) -> float:
     """-log L (up to a constant) after the first fit, at the noise levels its residuals
     give (median absolute residual for a robust loss, else root mean square: what the
-    first noise round estimates), the loss's own rho."""
+    first noise round estimates, at least the channel's `objective.noise_floor`), the
+    loss's own rho."""
     import jax.numpy as jax_numpy
 
-    from .robust import mad_sigma
 
     ls = setup.model.first_fit_model()
     t = first.best.r
@@ -370,8 +372,9 @@ def first_fit_likelihood(setup, compiled, first) -> float:
            for c in setup.estimated}
     if not all(np.all(np.isfinite(v)) for v in raw.values()):
         return math.inf
-    sigma = {**setup.sigma_start, **{c: (mad_sigma(v) if setup.model.robust else float(np.sqrt(np.mean(v ** 2))))
-                                     for c, v in raw.items()}}
+    estimate = mad_sigma if setup.model.robust else (lambda v: float(np.sqrt(np.mean(v ** 2))))
+    sigma = {**setup.sigma_start,
+             **{c: max(estimate(v), noise_floor(setup.problem, c)) for c, v in raw.items()}}
     scale = setup.problem.residual_scale(setup.sigma_start) / setup.problem.residual_scale(sigma)
     return _neg_log_likelihood(setup, setup.model.projected(z * scale)[0], sigma, setup.model)[1]
 
@@ -393,8 +396,6 @@ def best_start_strategy(setup, compiled, compile_short, first_of, rounds_of, say
     `fitting.model_rounds`) from those within `PRUNE_PER_SAMPLE` of the best first fit;
     the run with the lowest final -log L is kept. A strategy whose first fit fails
     (`FitError`) loses."""
-    from .fit_result import FitError
-
     runs = []
     for name, candidate in start_strategies(setup, compiled, compile_short, say):
         say(f"initial state from {name}: first fit")
@@ -409,7 +410,7 @@ def best_start_strategy(setup, compiled, compile_short, first_of, rounds_of, say
     best_first = min(x.first_neg_log_likelihood for x in runs)
     margin = PRUNE_PER_SAMPLE * sum(sl.stop - sl.start for _, _, sl in setup.problem.blocks())
     for k, x in enumerate(runs):
-        if x.first_neg_log_likelihood - best_first <= margin:
+        if not math.isfinite(best_first) or x.first_neg_log_likelihood - best_first <= margin:
             say(f"initial state from {x.name}: noise rounds")
             try:
                 rounds = rounds_of(x.setup, x.first)
