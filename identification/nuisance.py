@@ -303,14 +303,15 @@ def staged_first_fit(setup, compiled, optimise, u_start, sigma, start_index: int
 
 START_STRATEGIES = ("first samples", f"refined on the first {START_SPAN_S * 1e3:g} ms")
 """The initial-state strategies a late-started fit runs from (`start_strategies`)."""
-PRUNE_PER_SAMPLE = 1.0
+PRUNE_PER_SAMPLE = 2.0
 """A strategy whose first fit's -log L exceeds the best one's by more than this per
-residual row (its noise levels e times the best's on average) gets no noise rounds.
+residual row (its noise levels e^2 times the best's on average) gets no noise rounds.
 The rounds go on optimising (each re-fit runs to its tolerance), so each run's -log L
-moves a lot (measured: 0.3 per row on data/realistic's right basin, 2.3 on a 2 kHz
-set's both starts), but the gap between two strategies moved by 0.5 per row at most
-(data/realistic: 4.3 -> 3.8 from the wrong basin's first fit to its 13th round; the
-2 kHz set: 0.55 -> 0.41), while wrong basins' first fits were 3.2 and 4.3 per row behind."""
+moves far (measured: 0.3 per row on data/realistic's right basin, 2.3 on a 2 kHz set),
+and so can the gap between two strategies: measured 0.14 and 0.5 per row (the 2 kHz set,
+data/realistic), 1.4 on a 20 kHz set, where the first fit's order flipped. Pruned by
+this margin: the wrong basins' first fits 3.2 per row (a 2 kHz set) and 4.3
+(data/realistic) behind; without it data/realistic's fit took 205 s instead of 105 s."""
 
 
 @dataclasses.dataclass(frozen=True)
