@@ -291,20 +291,11 @@ def compile_residuals(setup: FitSetup, compile_cache: dict | None, say: Say) -> 
         args = (jnp.asarray(u0), setup.sigma_vector(setup.sigma_start), data)
         # Levenberg-Marquardt evaluates residuals and Jacobian together at every trial
         # point (`levenberg_marquardt` with res_fn=None), so only that function is
-        # compiled; the others need the residuals alone.
-        # Measured on data/ (2-core machine): 17.0 s to trace and compile both (compiled
-        # side by side), 15.2-16.9 s this one; and no second simulation per accepted step.
+        # compiled (no second simulation per accepted step); the others need the residuals.
         # Loaded from the program store (issue 15) when a session compiled these kinds and
         # lengths of files before: no tracing; else traced, lowered, compiled and kept.
-        stored_key = f"{key}:{setup.method == 'lm'}"
-        program = program_store.load(stored_key, args)
-        if program is None:
-            fn = res_jac_fn if setup.method == "lm" else res_fn
-            if program_store.store_dir():
-                program = program_store.for_store(fn, stored_key).lower(*args).compile(program_store.COMPILE_OPTIONS)
-            else:
-                program = fn.lower(*args).compile()
-            program_store.save(stored_key, program, args)
+        fn = res_jac_fn if setup.method == "lm" else res_fn
+        program = program_store.load_or_compile(fn, f"{key}:{setup.method == 'lm'}", args)
         raw_res, raw_jac = (None, program) if setup.method == "lm" else (program, None)
         if compile_cache is not None:
             compile_cache[key] = (raw_res, raw_jac)

@@ -45,6 +45,19 @@ of JAX's persistent-cache key, so the program is compiled afresh rather than loa
 cache, whose CPU executables do not serialise whole (`save`)."""
 
 
+def load_or_compile(fn, fingerprint: str, args):
+    """The stored program of the fingerprint for these example arguments, or ``fn`` (jitted)
+    lowered and compiled for them, and kept when a store is in use (`for_store`, `save`)."""
+    program = load(fingerprint, args)
+    if program is not None:
+        return program
+    if store_dir() is None:
+        return fn.lower(*args).compile()
+    program = for_store(fn, fingerprint).lower(*args).compile(COMPILE_OPTIONS)
+    save(fingerprint, program, args)
+    return program
+
+
 def for_store(fn, fingerprint: str):
     """``fn`` (jitted) inside a jitted program named after the program's store key.
 
