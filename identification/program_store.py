@@ -25,6 +25,7 @@ import functools
 import hashlib
 import os
 import pickle
+import threading
 from pathlib import Path
 
 import jax
@@ -45,16 +46,25 @@ of JAX's persistent-cache key, so the program is compiled afresh rather than loa
 cache, whose CPU executables do not serialise whole (`save`)."""
 
 
+SAVE_THREAD_NAME = "ieha-program-store-save"
+"""The name of the threads that keep a freshly compiled program (`load_or_compile`)."""
+
+
 def load_or_compile(fn, fingerprint: str, args):
     """The stored program of the fingerprint for these example arguments, or ``fn`` (jitted)
-    lowered and compiled for them, and kept when a store is in use (`for_store`, `save`)."""
+    lowered and compiled for them, and kept when a store is in use (`for_store`, `save`).
+
+    The keeping runs in a thread of its own (not a daemon: the interpreter waits for it, and
+    so does the ``ieha`` command before it ends): `save`'s check runs the program twice and
+    serialises it, ~1 s of a cold fit that the fit's first iterations now overlap (they wait
+    on XLA, which leaves the GIL; issue 15)."""
     program = load(fingerprint, args)
     if program is not None:
         return program
     if store_dir() is None:
         return fn.lower(*args).compile()
     program = for_store(fn, fingerprint).lower(*args).compile(COMPILE_OPTIONS)
-    save(fingerprint, program, args)
+    threading.Thread(target=save, args=(fingerprint, program, args), name=SAVE_THREAD_NAME).start()
     return program
 
 

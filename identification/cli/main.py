@@ -11,6 +11,7 @@ import argparse
 import importlib
 import os
 import sys
+import threading
 
 from .common import status
 
@@ -89,8 +90,14 @@ def entry() -> None:
     last line was printed (2-core machine, issue 15). By then everything is written: the
     outputs are closed files, JAX's compilation cache and the program store are written
     when a program is compiled, worker pools and Dask clients are closed by their ``with``
-    blocks. What is still buffered in stdout and stderr is flushed first."""
+    blocks, and the threads that are not daemons (the program store's) are joined first. What
+    is still buffered in stdout and stderr is flushed then."""
     code = main()
+    # What the interpreter would wait for: threads that are not daemons (the program
+    # store's, `identification.program_store.load_or_compile`).
+    for thread in threading.enumerate():
+        if thread is not threading.main_thread() and not thread.daemon:
+            thread.join()
     for stream in (sys.stdout, sys.stderr):
         try:
             stream.flush()
