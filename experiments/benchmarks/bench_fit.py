@@ -34,7 +34,8 @@ side by side in one run, each in fresh processes with its own fresh compilation 
 ``ieha fit`` start to finish on four synthetic files of the issue's kinds (a steady curve,
 open-loop traces at 5 kHz and 10 kHz, a closed-loop trace at 2 kHz), cold cache; then on
 four other files of the same kinds and lengths (other input signals, other noise) with
-that cache warm; and the time to write report.md with all plots of a fit of data/.
+that cache warm; the time to write report.md with all plots of a fit of data/; and
+``ieha fit data/*.csv`` start to finish with a cold cache of its own.
 """
 
 from __future__ import annotations
@@ -186,7 +187,10 @@ def _run(root: str, args: list[str], cache: str) -> tuple[float, str]:
 
     env = dict(os.environ, PYTHONPATH=root, IEHA_CACHE_DIR=cache)
     t0 = time.perf_counter()
-    out = subprocess.run([sys.executable, *args], env=env, cwd=REPO, capture_output=True, text=True)
+    # cwd = root: ``python -m`` puts the working directory before PYTHONPATH on sys.path, so
+    # run from the repository it would import this tree's code for the previous one too
+    # (it did, until this was found: the earlier "previous" columns measured this tree).
+    out = subprocess.run([sys.executable, *args], env=env, cwd=root, capture_output=True, text=True)
     wall = time.perf_counter() - t0
     if out.returncode != 0:
         raise RuntimeError(f"{args} failed on {root}:\n{out.stdout[-2000:]}\n{out.stderr[-2000:]}")
@@ -245,15 +249,22 @@ def latency_section(previous: str) -> None:
     set_b = latency_files(os.path.join(tmp, "files_b"), 2)
     rows = {}
     for label, root in (("previous", prev_root), ("new", REPO)):
+        _, where = _run(root, ["-c", "import identification, ieha_jax; print(identification.__file__, "
+                                     "ieha_jax.__file__)"], os.path.join(tmp, "cache_check"))
+        if not all(os.path.abspath(w).startswith(os.path.abspath(root) + os.sep) for w in where.split()):
+            raise RuntimeError(f"the {label} run would import {where.strip()}, not the source in {root}")
         cache = os.path.join(tmp, f"cache_{label}")
         cold = _timed_fit(root, set_a, os.path.join(tmp, f"out_{label}_a"), cache)
         print(f"  {label}, cold cache: {cold}", flush=True)
         warm = _timed_fit(root, set_b, os.path.join(tmp, f"out_{label}_b"), cache)
         print(f"  {label}, warm cache, other files: {warm}", flush=True)
+        data_cold = _timed_fit(root, sorted(glob.glob(os.path.join(REPO, "data", "*.csv"))),
+                               os.path.join(tmp, f"out_{label}_data"), os.path.join(tmp, f"cache_{label}_data"))
+        print(f"  {label}, data/*.csv, cold cache: {data_cold}", flush=True)
         _, out = _run(root, [os.path.abspath(__file__), "--section", "report-child"], cache)
         report_s = float(out.split("REPORT_S")[-1])
         print(f"  {label}, report.md + plots of data/: {report_s:.2f} s", flush=True)
-        rows[label] = (cold, warm, report_s)
+        rows[label] = (cold, warm, report_s, data_cold)
     print()
     print("| | previous | new | target |")
     print("|---|---|---|---|")
@@ -266,7 +277,9 @@ def latency_section(previous: str) -> None:
             ("warm, other files: `ieha fit` start to finish", lambda r: f"{r[1]['wall']:.1f} s", ""),
             ("warm, other files: compile / cold compile", lambda r: f"{r[1]['compile'] / r[0]['compile']:.2f}x "
              f"({r[1]['compile']:.1f} s)", "<= 0.2x"),
-            ("report.md with all plots, data/", lambda r: f"{r[2]:.2f} s", "<= 2 s")):
+            ("report.md with all plots, data/", lambda r: f"{r[2]:.2f} s", "<= 2 s"),
+            ("`ieha fit data/*.csv`, cold cache, start to finish", lambda r: f"{r[3]['wall']:.1f} s "
+             f"(compile {r[3]['compile']:.1f} s, fit {r[3]['fit']:.1f} s)", "")):
         print(f"| {label} | {get(rows['previous'])} | {get(rows['new'])} | {target} |")
 
 
