@@ -69,7 +69,7 @@ class Experiment:
     dataset: Any = None
     simulation: "TraceSimulation | None" = None
     """How a trace is simulated (None for a steady curve): lets `predict_all` run
-    traces of one kind together."""
+    all traces of one dt and method together."""
     inputs: Any = None
     """The input signals as a pytree of arrays: a trace's `PiecewiseLinearInputs`, a steady
     curve's {"speed", "pressure", "eccentricity"} (SI)."""

@@ -171,7 +171,7 @@ class FitProblem:
         p = self.params_of(u)
         sig = {c: sigma_si[k] for k, c in enumerate(self.channels)}
         parts = []
-        # Traces of one kind are simulated together (one compiled loop, `predict_all`).
+        # All traces are simulated together (one compiled loop, `predict_all`).
         predicted = predict_all(self.experiments, p, initial=self.initial_of(u, p), inputs=data["inputs"])
         for pred, meas in zip(predicted, data["measured"]):
             for c in CHANNELS:
