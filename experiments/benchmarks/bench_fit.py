@@ -181,11 +181,11 @@ def latency_files(folder, seed: int) -> list[str]:
             for n, c in cols.items()]
 
 
-def _run(root: str, args: list[str], cache: str) -> tuple[float, str]:
+def _run(root: str, args: list[str], cache: str, extra_env: dict | None = None) -> tuple[float, str]:
     """(wall time, output) of ``python ARGS`` in a fresh process on the source at root."""
     import subprocess
 
-    env = dict(os.environ, PYTHONPATH=root, IEHA_CACHE_DIR=cache)
+    env = dict(os.environ, PYTHONPATH=root, IEHA_CACHE_DIR=cache, **(extra_env or {}))
     t0 = time.perf_counter()
     # cwd = root: ``python -m`` puts the working directory before PYTHONPATH on sys.path, so
     # run from the repository it would import this tree's code for the previous one too
@@ -213,7 +213,8 @@ def report_child() -> None:
 
     The environment variable IEHA_REPORT_FILES (a glob) fits other files instead, e.g. a long
     recording, and IEHA_REPORT_LOSS picks the loss (default l2; huber marks down-weighted
-    samples in the residual plots)."""
+    samples in the residual plots); IEHA_REPORT_WARM_UP=1 first imports matplotlib and draws
+    a tiny figure, as ``ieha fit`` does during the fit (`report.common.warm_up_plotting`)."""
     import tempfile
 
     from identification import report
@@ -225,6 +226,9 @@ def report_child() -> None:
 
         out = Path(out)
         _, doc = report.write_params(res, out, fixed={}, command=["bench"])
+        if os.environ.get("IEHA_REPORT_WARM_UP"):
+            # what `ieha fit` does in a background thread while the fit computes
+            report.common.warm_up_plotting()
         t0, c0 = time.perf_counter(), time.process_time()
         report.write_report(res, out, doc)
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
@@ -264,7 +268,14 @@ def latency_section(previous: str) -> None:
         _, out = _run(root, [os.path.abspath(__file__), "--section", "report-child"], cache)
         report_s = float(out.split("REPORT_S")[-1])
         print(f"  {label}, report.md + plots of data/: {report_s:.2f} s", flush=True)
-        rows[label] = (cold, warm, report_s, data_cold)
+        warmed_s = None
+        if os.path.isfile(os.path.join(root, "identification", "report", "common.py")) and "warm_up_plotting" in open(
+                os.path.join(root, "identification", "report", "common.py")).read():
+            _, out = _run(root, [os.path.abspath(__file__), "--section", "report-child"], cache,
+                          extra_env={"IEHA_REPORT_WARM_UP": "1"})
+            warmed_s = float(out.split("REPORT_S")[-1])
+            print(f"  {label}, report.md + plots of data/ after ieha fit's warm-up: {warmed_s:.2f} s", flush=True)
+        rows[label] = (cold, warm, report_s, data_cold, warmed_s)
     print()
     print("| | previous | new | target |")
     print("|---|---|---|---|")
@@ -277,7 +288,10 @@ def latency_section(previous: str) -> None:
             ("warm, other files: `ieha fit` start to finish", lambda r: f"{r[1]['wall']:.1f} s", ""),
             ("warm, other files: compile / cold compile", lambda r: f"{r[1]['compile'] / r[0]['compile']:.2f}x "
              f"({r[1]['compile']:.1f} s)", "<= 0.2x"),
-            ("report.md with all plots, data/", lambda r: f"{r[2]:.2f} s", "<= 2 s"),
+            ("report.md with all plots, data/ (fresh process, matplotlib's import included)",
+             lambda r: f"{r[2]:.2f} s", "<= 2 s"),
+            ("the same after the import and first figure that `ieha fit` does during the fit",
+             lambda r: "-" if r[4] is None else f"{r[4]:.2f} s", "<= 2 s"),
             ("`ieha fit data/*.csv`, cold cache, start to finish", lambda r: f"{r[3]['wall']:.1f} s "
              f"(compile {r[3]['compile']:.1f} s, fit {r[3]['fit']:.1f} s)", "")):
         print(f"| {label} | {get(rows['previous'])} | {get(rows['new'])} | {target} |")
