@@ -155,11 +155,42 @@ def experiment_inputs(experiments) -> tuple:
     return tuple(e.inputs for e in experiments)
 
 
+SKIPPED_SUBSTEPS_LIMIT = 1_000_000
+"""Skipped sub-step slots a shared loop may carry before its traces are split (`loop_groups`)."""
+
+
+def loop_groups(n_substeps, segments, members) -> list[list]:
+    """``members`` (traces of one dt and method) split into the loops they run in.
+
+    One loop steps every segment through max(n_i) sub-step slots, the ones beyond a
+    trace's own n_i skipped by a `lax.cond` (`ieha_jax.simulate_sequence`). A skipped slot
+    costs ~85 ns of a Jacobian pass (6 tangents, 2-core machine) against ~1-3 us for a real
+    sub-step, and every extra loop ~3-4 s of compile: 10 kHz and 100 Hz traces in one loop
+    ran 2.2x slower than apart, 5, 10 and 2 kHz ones faster together. So traces stay in one
+    loop unless it would skip more than 10 times its real sub-steps and more than
+    `SKIPPED_SUBSTEPS_LIMIT` slots; then the finest-stepped traces are peeled off into
+    loops of their own (greedily, largest n_i first). Within a loop the members keep
+    their order."""
+    order = sorted(range(len(members)), key=lambda k: (-n_substeps[k], k))
+    loops: list[list[int]] = []
+    for k in order:
+        if loops:
+            trial = loops[-1] + [k]
+            real = sum(segments[j] * n_substeps[j] for j in trial)
+            skipped = sum(segments[j] for j in trial) * n_substeps[trial[0]] - real
+            if skipped <= max(10 * real, SKIPPED_SUBSTEPS_LIMIT):
+                loops[-1] = trial
+                continue
+        loops.append([k])
+    return [[members[j] for j in sorted(loop)] for loop in loops]
+
+
 def predict_all(experiments, params: Params, initial: dict | None = None, inputs=None) -> list[dict]:
     """``[e.predict(params) for e in experiments]``, with the traces of each group
     (`TraceSimulation.group`: dt and method) simulated together by one
     `simulate_sequence`, open and closed loop at their own sub-steps per sample: one
-    traced and compiled loop for the group; the predictions are those of `simulate` alone.
+    traced and compiled loop for the group (unless their sampling rates differ so much that
+    one loop would mostly skip, `loop_groups`); the predictions are those of `simulate` alone.
 
     ``initial``: {experiment index: (State, theta0)} for traces that start from a given
     state and shaft angle instead of rest (a fit's nuisance coordinates; traceable).
@@ -174,7 +205,11 @@ def predict_all(experiments, params: Params, initial: dict | None = None, inputs
             out[i] = e.predict(params) if e.predict_from is None else e.predict_from(params, inputs[i])
         else:
             groups.setdefault(e.simulation.group, []).append(i)
-    for (dt, method), members in groups.items():
+    loops = [(key, loop) for key, members in groups.items()
+             for loop in loop_groups([experiments[i].simulation.n_substeps for i in members],
+                                     [experiments[i].simulation.inputs.t.shape[0] - 1 for i in members],
+                                     members)]
+    for (dt, method), members in loops:
         sims = [experiments[i].simulation for i in members]
         signals = [inputs[i] if i not in initial else inputs[i].with_initial_angle(initial[i][1])
                    for i in members]

@@ -362,7 +362,6 @@ def first_fit_likelihood(setup, compiled, first) -> float:
     loss's own rho."""
     import jax.numpy as jax_numpy
 
-
     ls = setup.model.first_fit_model()
     t = first.best.r
     if t is None:

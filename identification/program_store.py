@@ -160,7 +160,7 @@ def save(fingerprint: str, compiled, args) -> bool:
         if not all(jax.tree_util.tree_leaves(same)):
             return False
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(f".{os.getpid()}.tmp")
+        tmp = path.with_suffix(f".{os.getpid()}.{threading.get_ident()}.tmp")  # one per writer
         tmp.write_bytes(pickle.dumps((serialized, out_tree)))
         os.replace(tmp, path)
         return True

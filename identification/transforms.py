@@ -39,7 +39,12 @@ class Transform:
 
         numpy in, numpy out: outside jit every jax.numpy operation on a new shape compiles
         a small program first (issue 15: ~0.5 s of a fit's bookkeeping)."""
-        xp = jnp if isinstance(u, jax.Array) else np
+        if isinstance(u, jax.Array):
+            return self._value(jnp, u)
+        with np.errstate(over="ignore"):  # inf or the bound, silently, as jax.numpy gives
+            return self._value(np, u)
+
+    def _value(self, xp, u):
         if self.kind == "log":
             return xp.exp(u)
         if self.kind == "identity":
@@ -51,6 +56,10 @@ class Transform:
     def derivative(self, u) -> np.ndarray:
         """d(value)/d(coordinate) at u, in numpy (outside jit)."""
         u = np.asarray(u, dtype=float)
+        with np.errstate(over="ignore"):
+            return self._derivative(u)
+
+    def _derivative(self, u) -> np.ndarray:
         if self.kind == "log":
             return np.exp(u)
         if self.kind == "identity":

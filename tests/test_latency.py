@@ -220,3 +220,14 @@ def test_padded_programs_with_offsets_and_fitted_initial_states(tmp_path):
                  tol=Tolerances(max_iter=3))
     assert all(len(v) == 123 for k, v in result.residuals_si.items() if k != "flow_lpm")
     assert len(result.offsets) == 1 and np.isfinite(result.offsets[0].value)
+
+
+def test_traces_share_one_loop_unless_it_would_mostly_skip():
+    from identification.experiments import loop_groups
+
+    # the latency benchmark's 10 kHz, 5 kHz and 2 kHz traces at dt = 5e-6 (20, 40, 100 sub-steps)
+    assert loop_groups([20, 40, 100], [1000, 250, 200], ["a", "b", "c"]) == [["a", "b", "c"]]
+    # a 10 kHz trace and a 100 Hz one: one loop would skip ~2e6 slots for 2.5e4 real sub-steps
+    assert loop_groups([10, 1000], [2000, 5], ["fast", "slow"]) == [["slow"], ["fast"]]
+    # equal rates: one loop, members in their order
+    assert loop_groups([40, 40, 40], [10, 20, 30], [2, 0, 1]) == [[2, 0, 1]]

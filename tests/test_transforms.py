@@ -29,3 +29,12 @@ def test_derivative_equals_jax_grad(tr):
     for u in (-2.0, 0.0, 0.3, 1.9):
         expected = float(jax.grad(lambda x: tr.to_value(x))(jnp.asarray(u)))
         assert float(tr.derivative(u)) == pytest.approx(expected, rel=1e-13)
+
+
+@pytest.mark.parametrize("tr", KINDS, ids=lambda t: t.kind)
+def test_far_coordinates_give_the_limits_silently(tr, recwarn):
+    """A wide interval's end (exp overflows) reads inf or the bound, as jax.numpy gives, with no warning."""
+    for u in (-800.0, 800.0):
+        np.testing.assert_allclose(tr.to_value(np.asarray(u)), np.asarray(tr.to_value(jnp.asarray(u))))
+        tr.derivative(u)
+    assert not [w for w in recwarn if issubclass(w.category, RuntimeWarning)]

@@ -90,13 +90,16 @@ def entry() -> None:
     last line was printed (2-core machine, issue 15). By then everything is written: the
     outputs are closed files, JAX's compilation cache and the program store are written
     when a program is compiled, worker pools and Dask clients are closed by their ``with``
-    blocks, and the threads that are not daemons (the program store's) are joined first. What
+    blocks, and the program store's threads are joined first. What
     is still buffered in stdout and stderr is flushed then."""
     code = main()
-    # What the interpreter would wait for: threads that are not daemons (the program
-    # store's, `identification.program_store.load_or_compile`).
+    # The program store's threads (`identification.program_store.load_or_compile`), which
+    # the interpreter would wait for; not every non-daemon thread: an idle pool worker
+    # waits for work until the interpreter's own shutdown stops it.
+    from identification.program_store import SAVE_THREAD_NAME
+
     for thread in threading.enumerate():
-        if thread is not threading.main_thread() and not thread.daemon:
+        if thread.name == SAVE_THREAD_NAME:
             thread.join()
     for stream in (sys.stdout, sys.stderr):
         try:
