@@ -154,6 +154,11 @@ THETA_SCAN = 8
 Gauss-Newton step from the wrong half-turn climbs the wrong side)."""
 
 
+def scan_angles() -> np.ndarray:
+    """The `THETA_SCAN` shaft angles tried, evenly around the turn [rad]."""
+    return 2.0 * np.pi * np.arange(THETA_SCAN) / THETA_SCAN
+
+
 @dataclasses.dataclass(frozen=True)
 class InitialStateCoords:
     """One trace's block of nuisance coordinates: which fields, and their first guess."""
@@ -203,7 +208,7 @@ def start_candidates(trace: Trace, block: InitialStateCoords) -> list[np.ndarray
     pressures = [start["P_v"]] + ([float(measured["p_bar"][0]) / COORD_SCALES["P_v"]] if "p_bar" in measured else [])
     speeds = [start["dY"], 0.0] + ([_robust_quadratic(t, measured["y_mm"], Y_WINDOW_S)[1] / COORD_SCALES["dY"]]
                                    if "y_mm" in measured else [])
-    angles = 2.0 * np.pi * np.arange(THETA_SCAN) / THETA_SCAN
+    angles = scan_angles()
     out = []
     for P_v in pressures:
         for dY in speeds:

@@ -19,7 +19,7 @@ import numpy as np
 
 from .experiments import make_experiment
 from .fit_result import FitError, InitialStateEstimate
-from .initial_state import COORD_SCALES, THETA_SCAN, UNITS, quasi_static_phi, start_candidates
+from .initial_state import COORD_SCALES, THETA_SCAN, UNITS, quasi_static_phi, scan_angles, start_candidates
 from .objective import FitProblem, noise_floor
 from .optimize import Tolerances, levenberg_marquardt
 from .robust import mad_sigma, rho
@@ -92,24 +92,19 @@ def scan_initial_angles(setup, compiled, say):
 
     problem = setup.problem
     u0 = problem.start_coords()
-    theta_at = {}
-    k = problem.n_free
-    for b in problem.initial:
-        theta_at[b.experiment] = k + b.fields.index("theta")
-        k += b.size
-    costs = {i: [] for i in theta_at}
-    angles = 2.0 * np.pi * np.arange(THETA_SCAN) / THETA_SCAN
+    theta_at = [sl.start + b.fields.index("theta") for b, sl in zip(problem.initial, _block_slices(problem).values())]
+    angles = scan_angles()
+    costs = []  # per angle: {index in problem.initial: the trace's cost}
     for a in angles:
         u = u0.copy()
-        u[list(theta_at.values())] = a
+        u[theta_at] = a
         r, _ = setup.model.apply(np.asarray(compiled.residuals(jax_numpy.asarray(u),
                                                               setup.sigma_vector(setup.sigma_start))))
-        for i in theta_at:
-            costs[i].append(sum(float(r[sl] @ r[sl]) for e, _, sl in problem.blocks() if e == i))
+        costs.append(_trace_costs(problem, r))
     initial = []
-    for b in problem.initial:
+    for j, b in enumerate(problem.initial):
         start = b.start.copy()
-        start[b.fields.index("theta")] = angles[int(np.argmin(costs[b.experiment]))]
+        start[b.fields.index("theta")] = angles[int(np.argmin([c[j] for c in costs]))]
         initial.append(dataclasses.replace(b, start=start))
     say(f"initial shaft angles (first guess of {THETA_SCAN} tried): "
         + ", ".join(f"{Path(problem.experiments[b.experiment].name).name} {b.start[b.fields.index('theta')]:.2f} rad"
@@ -173,8 +168,7 @@ def refine_initial_states(setup, compile_short, say):
         scores[:, k] = [costs[j] for j in range(len(blocks))]
     best = {j: (np.inf, blocks[j].start) for j in range(len(blocks))}
     keep = np.arange(sum(b.size for b in blocks))
-    angles = 2.0 * np.pi * np.arange(THETA_SCAN) / THETA_SCAN
-    for a in angles:  # the best-scoring candidate at each angle, refined
+    for a in scan_angles():  # the best-scoring candidate at each angle, refined
         starts = []
         for j, c in enumerate(candidates):
             at = [k for k in range(len(c)) if np.isclose(c[k][theta_at[j]], a)]
