@@ -254,6 +254,55 @@ def trace_misfits(setup, compiled, u, sigma) -> dict[int, float]:
     return {i: s / max(n, 1) for i, (s, n) in sums.items()}
 
 
+HORIZON_GROWTH = 3.0
+"""Each horizon of `_enter_by_horizon` is this many times the last (from `START_SPAN_S`):
+a trace of 200 ms takes 5, 15, 45, 135 ms, then all of it."""
+
+
+def _horizon_rows(problem, experiment: int, horizon_s: float, rows: np.ndarray | None = None) -> np.ndarray:
+    """Row weights: ``rows`` (default all 1) with the rows of ``experiment`` sampled
+    later than ``horizon_s`` after its first sample set to 0."""
+    n_rows = sum(sl.stop - sl.start for _, _, sl in problem.blocks())
+    out = np.ones(n_rows) if rows is None else np.array(rows, dtype=float)
+    t = np.asarray(problem.experiments[experiment].x, dtype=float)
+    for e, _, sl in problem.blocks():
+        if e == experiment:
+            n = sl.stop - sl.start
+            # (a sample at the horizon is in it despite the rounding of t - t[0])
+            m = int(np.searchsorted(t - t[0], horizon_s * (1 + 1e-9), side="right")) if t.size == n else n
+            out[sl.start + max(3, min(m, n)):sl.stop] = 0.0
+    return out
+
+
+def _enter_by_horizon(problem, optimise, u, sigma, start_index: int, experiment: int, others, waiting, rows,
+                      tol, *, with_parameters: bool = True):
+    """One trace's entry into the first fit (`staged_first_fit`), by continuation over its
+    horizon: on its first `START_SPAN_S`, then `HORIZON_GROWTH` times longer each stage,
+    its state alone (``others`` held), then with the parameters (``waiting`` held; the
+    traces entered before weigh in whole, ``rows``), `START_TOL`; then everything
+    entered over the whole trace (``tol``). Returns the last `optimise` result.
+
+    Why: a late-started trace's shaft angle has a narrow basin over the whole trace. It
+    sets the phase of the pistons' force S_p P_v cos(theta) (MODEL.md section 3) all
+    along the trace: measured on a 5 kHz and a 20 kHz set (200 ms traces) at the true
+    parameters, the cost trebles 0.01 rad from the true angle, and a state-only fit of
+    the whole trace from 0.016-0.046 rad off stalls at 7-3000x the truth's cost. The
+    first milliseconds pin the state (5 kHz set: 15 ms fitted to the noise, theta
+    within 0.002 rad), but what the traces entered before leave undetermined (b_e
+    there: 7.6x its true value) misleads the state on a longer span; so each horizon
+    fits the parameters too, and each longer one starts inside its basin."""
+    t = np.asarray(problem.experiments[experiment].x, dtype=float)
+    duration = float(t[-1] - t[0]) if t.size else 0.0
+    horizon = START_SPAN_S
+    while horizon < duration:
+        within = _horizon_rows(problem, experiment, horizon, rows)
+        for hold in (others, waiting) if with_parameters else (others,):
+            out = optimise(u, sigma, start_index, tol=START_TOL, hold=hold, rows=within)
+            u = out.u if math.isfinite(out.cost) else u
+        horizon *= HORIZON_GROWTH
+    return optimise(u, sigma, start_index, tol=tol, hold=waiting, rows=rows)
+
+
 def staged_first_fit(setup, compiled, optimise, u_start, sigma, start_index: int, *, tol):
     """The least-squares first fit with fitted initial states, by continuation over the traces.
 
@@ -262,13 +311,13 @@ def staged_first_fit(setup, compiled, optimise, u_start, sigma, start_index: int
     the true initial state held, least squares from the defaults ends at C_d 0.59,
     omega_c 1.3, 90 noise levels of p_bar), while the steady curves and a trace that
     starts near rest lead the parameters into the right basin. So the traces enter one
-    at a time, best-fitting at the start first (`trace_misfits`): the steady curves and
-    the first trace's state alone at the starting parameters, then with the parameters;
-    then for each further trace its state alone at the parameters so far (the guess from
-    its first samples is rough), then everything fitted so far. A trace not yet entered
-    has its rows left out and its state held. ``optimise(u, sigma, k, tol=, hold=, rows=)``
-    is one least-squares run (`fitting._optimise`). With one trace this is the state
-    alone, then everything.
+    at a time, best-fitting at the start first (`trace_misfits`), each by continuation
+    over its horizon (`_enter_by_horizon`): on its first milliseconds, then longer
+    spans, its state alone at the parameters so far (the guess from its first samples
+    is rough), then with the parameters (and the steady curves and the traces entered
+    before); then everything fitted so far over the whole trace. A trace not yet
+    entered has its rows left out and its state held. ``optimise(u, sigma, k, tol=,
+    hold=, rows=)`` is one least-squares run (`fitting._optimise`).
     """
     problem = setup.problem
     misfit = trace_misfits(setup, compiled, u_start, sigma)
@@ -288,9 +337,8 @@ def staged_first_fit(setup, compiled, optimise, u_start, sigma, start_index: int
                 rows[sl] = 0.0
         rows = rows if waiting else None
         others = tuple(i for i in range(u.size) if i not in where[b.experiment])
-        warm = optimise(u, sigma, start_index, tol=tol, hold=others, rows=rows)
-        u = warm.u if math.isfinite(warm.cost) else u
-        out = optimise(u, sigma, start_index, tol=tol, hold=waiting, rows=rows)
+        out = _enter_by_horizon(problem, optimise, u, sigma, start_index, b.experiment, others, waiting, rows, tol,
+                                with_parameters=j > 0)
         u = out.u if math.isfinite(out.cost) else u
     return out
 
