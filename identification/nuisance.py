@@ -278,9 +278,13 @@ def _enter_by_horizon(problem, optimise, u, sigma, start_index: int, experiment:
                       tol, *, with_parameters: bool = True):
     """One trace's entry into the first fit (`staged_first_fit`), by continuation over its
     horizon: on its first `START_SPAN_S`, then `HORIZON_GROWTH` times longer each stage,
-    its state alone (``others`` held), then with the parameters (``waiting`` held; the
-    traces entered before weigh in whole, ``rows``), `START_TOL`; then everything
-    entered over the whole trace (``tol``). Returns the last `optimise` result.
+    its state alone (``others`` held), then (``with_parameters``) with the parameters
+    (``waiting`` held; the traces entered before weigh in whole, ``rows``), `START_TOL`;
+    then everything entered over the whole trace (``tol``). Returns the last
+    `optimise` result. The first trace to enter fits its state alone on each horizon:
+    the parameters are the defaults then, and fitted with the steady curves on its
+    first milliseconds they went astray (measured: the 5 kHz set below ended at C_d
+    0.22 for 0.62).
 
     Why: a late-started trace's shaft angle has a narrow basin over the whole trace. It
     sets the phase of the pistons' force S_p P_v cos(theta) (MODEL.md section 3) all
@@ -290,7 +294,9 @@ def _enter_by_horizon(problem, optimise, u, sigma, start_index: int, experiment:
     first milliseconds pin the state (5 kHz set: 15 ms fitted to the noise, theta
     within 0.002 rad), but what the traces entered before leave undetermined (b_e
     there: 7.6x its true value) misleads the state on a longer span; so each horizon
-    fits the parameters too, and each longer one starts inside its basin."""
+    fits the parameters too, and each longer one starts inside its basin (that set:
+    theta within 0.001 rad and the parameters within 7 % after the first fit, from
+    0.016 rad and 4x b_e before)."""
     t = np.asarray(problem.experiments[experiment].x, dtype=float)
     duration = float(t[-1] - t[0]) if t.size else 0.0
     horizon = START_SPAN_S

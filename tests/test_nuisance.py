@@ -63,3 +63,19 @@ def test_enter_by_horizon_alternates_state_and_parameters_over_growing_horizons(
     assert [c[1] for c in calls] == [state_held, waiting] * len(expected) + [waiting]
     assert all(c[0] is START_TOL for c in calls[:-1]) and calls[-1][0] == "final tol"
     np.testing.assert_array_equal(out.u, np.full(3, len(calls) - 1.0))
+
+
+def test_the_first_trace_to_enter_fits_its_state_alone_on_each_horizon():
+    holds = []
+
+    @dataclasses.dataclass(frozen=True)
+    class _Out:
+        u: np.ndarray
+        cost: float
+
+    def optimise(u, sigma, k, *, tol, hold, rows):
+        holds.append(hold)
+        return _Out(u, 1.0)
+
+    _enter_by_horizon(PROBLEM, optimise, np.zeros(3), {}, 0, 0, (0,), (), None, "tol", with_parameters=False)
+    assert holds == [(0,)] * (len(holds) - 1) + [()]
