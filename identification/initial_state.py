@@ -167,6 +167,9 @@ class InitialStateCoords:
     fields: tuple[str, ...]
     start: np.ndarray
     """The guess, in coordinates (field / `COORD_SCALES`)."""
+    by_horizon: bool = False
+    """Whether the first fit enters this trace by continuation over its horizon
+    (`nuisance.staged_first_fit`; one of `nuisance.START_STRATEGIES`)."""
 
     @property
     def size(self) -> int:

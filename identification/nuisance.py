@@ -317,12 +317,11 @@ def staged_first_fit(setup, compiled, optimise, u_start, sigma, start_index: int
     the true initial state held, least squares from the defaults ends at C_d 0.59,
     omega_c 1.3, 90 noise levels of p_bar), while the steady curves and a trace that
     starts near rest lead the parameters into the right basin. So the traces enter one
-    at a time, best-fitting at the start first (`trace_misfits`), each by continuation
-    over its horizon (`_enter_by_horizon`): on its first milliseconds, then longer
-    spans, its state alone at the parameters so far (the guess from its first samples
-    is rough), then with the parameters (and the steady curves and the traces entered
-    before); then everything fitted so far over the whole trace. A trace not yet
-    entered has its rows left out and its state held. ``optimise(u, sigma, k, tol=,
+    at a time, best-fitting at the start first (`trace_misfits`): its state alone at the
+    parameters so far (the guess from its first samples is rough), then everything
+    fitted so far; or, where its block says ``by_horizon``, by continuation over its
+    horizon (`_enter_by_horizon`). A trace not yet entered has its rows left out and its
+    state held. ``optimise(u, sigma, k, tol=,
     hold=, rows=)`` is one least-squares run (`fitting._optimise`).
     """
     problem = setup.problem
@@ -343,13 +342,19 @@ def staged_first_fit(setup, compiled, optimise, u_start, sigma, start_index: int
                 rows[sl] = 0.0
         rows = rows if waiting else None
         others = tuple(i for i in range(u.size) if i not in where[b.experiment])
-        out = _enter_by_horizon(problem, optimise, u, sigma, start_index, b.experiment, others, waiting, rows, tol,
-                                with_parameters=j > 0)
+        if b.by_horizon:
+            out = _enter_by_horizon(problem, optimise, u, sigma, start_index, b.experiment, others, waiting, rows,
+                                    tol, with_parameters=j > 0)
+        else:
+            warm = optimise(u, sigma, start_index, tol=tol, hold=others, rows=rows)
+            u = warm.u if math.isfinite(warm.cost) else u
+            out = optimise(u, sigma, start_index, tol=tol, hold=waiting, rows=rows)
         u = out.u if math.isfinite(out.cost) else u
     return out
 
 
-START_STRATEGIES = ("first samples", f"refined on the first {START_SPAN_S * 1e3:g} ms")
+START_STRATEGIES = ("first samples", f"refined on the first {START_SPAN_S * 1e3:g} ms",
+                    f"refined on the first {START_SPAN_S * 1e3:g} ms, entered by horizon")
 """The initial-state strategies a late-started fit runs from (`start_strategies`)."""
 PRUNE_PER_SAMPLE = 2.0
 """A strategy whose first fit's -log L exceeds the best one's by more than this per
@@ -385,13 +390,20 @@ def start_strategies(setup, compiled, compile_short, say) -> tuple[tuple[str, ob
     """The setups a fit with fitted initial states runs from, one per `START_STRATEGIES`:
     the guess from the first samples with the best shaft angle of the whole trace
     (`scan_initial_angles`), and that guess refined on each trace's first span
-    (`refine_initial_states`). Neither cost at the starting parameters tells which start
+    (`refine_initial_states`), and that refined guess with each later trace entering the
+    first fit by continuation over its horizon (`_enter_by_horizon`: measured on a
+    5 kHz set, where the other two end 7-28 error bars off, it recovers the truth
+    within 3.1, while on a 5 kHz set started later it ends 16 off). Neither cost at the
+    starting parameters tells which start
     leads the joint fit into the right basin (measured: data/realistic's refined start
     ends at omega_c -> 0, the first-samples start at the truth; on 2 kHz sets with a
     pressure that rings between samples it is the other way round), so both are run and
     the fit's own likelihood decides (`best_start_strategy`)."""
+    refined = refine_initial_states(setup, compile_short, say)
+    by_horizon = [dataclasses.replace(b, by_horizon=True) for b in refined.problem.initial]
     return ((START_STRATEGIES[0], scan_initial_angles(setup, compiled, say)),
-            (START_STRATEGIES[1], refine_initial_states(setup, compile_short, say)))
+            (START_STRATEGIES[1], refined),
+            (START_STRATEGIES[2], dataclasses.replace(refined, problem=refined.problem.with_initial(by_horizon))))
 
 
 def _neg_log_likelihood(setup, z, sigma, model) -> tuple[float, float]:
