@@ -397,7 +397,7 @@ def start_strategies(setup, compiled, compile_short, say) -> tuple[tuple[str, ob
     starting parameters tells which start
     leads the joint fit into the right basin (measured: data/realistic's refined start
     ends at omega_c -> 0, the first-samples start at the truth; on 2 kHz sets with a
-    pressure that rings between samples it is the other way round), so both are run and
+    pressure that rings between samples it is the other way round), so all are run and
     the fit's own likelihood decides (`best_start_strategy`)."""
     refined = refine_initial_states(setup, compile_short, say)
     by_horizon = [dataclasses.replace(b, by_horizon=True) for b in refined.problem.initial]
