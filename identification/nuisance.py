@@ -254,6 +254,61 @@ def trace_misfits(setup, compiled, u, sigma) -> dict[int, float]:
     return {i: s / max(n, 1) for i, (s, n) in sums.items()}
 
 
+HORIZON_GROWTH = 3.0
+"""Each horizon of `_enter_by_horizon` is this many times the last (from `START_SPAN_S`):
+a trace of 200 ms takes 5, 15, 45, 135 ms, then all of it."""
+
+
+def _horizon_rows(problem, experiment: int, horizon_s: float, rows: np.ndarray | None = None) -> np.ndarray:
+    """Row weights: ``rows`` (default all 1) with the rows of ``experiment`` sampled
+    later than ``horizon_s`` after its first sample set to 0."""
+    n_rows = sum(sl.stop - sl.start for _, _, sl in problem.blocks())
+    out = np.ones(n_rows) if rows is None else np.array(rows, dtype=float)
+    t = np.asarray(problem.experiments[experiment].x, dtype=float)
+    for e, _, sl in problem.blocks():
+        if e == experiment:
+            n = sl.stop - sl.start
+            # (a sample at the horizon is in it despite the rounding of t - t[0])
+            m = int(np.searchsorted(t - t[0], horizon_s * (1 + 1e-9), side="right")) if t.size == n else n
+            out[sl.start + max(3, min(m, n)):sl.stop] = 0.0
+    return out
+
+
+def _enter_by_horizon(problem, optimise, u, sigma, start_index: int, experiment: int, others, waiting, rows,
+                      tol, *, with_parameters: bool = True):
+    """One trace's entry into the first fit (`staged_first_fit`), by continuation over its
+    horizon: on its first `START_SPAN_S`, then `HORIZON_GROWTH` times longer each stage,
+    its state alone (``others`` held), then (``with_parameters``) with the parameters
+    (``waiting`` held; the traces entered before weigh in whole, ``rows``), `START_TOL`;
+    then everything entered over the whole trace (``tol``). Returns the last
+    `optimise` result. The first trace to enter fits its state alone on each horizon:
+    the parameters are the defaults then, and fitted with the steady curves on its
+    first milliseconds they went astray (measured: the 5 kHz set below ended at C_d
+    0.22 for 0.62).
+
+    Why: a late-started trace's shaft angle has a narrow basin over the whole trace. It
+    sets the phase of the pistons' force S_p P_v cos(theta) (MODEL.md section 3) all
+    along the trace: measured on a 5 kHz and a 20 kHz set (200 ms traces) at the true
+    parameters, the cost trebles 0.01 rad from the true angle, and a state-only fit of
+    the whole trace from 0.016-0.046 rad off stalls at 7-3000x the truth's cost. The
+    first milliseconds pin the state (5 kHz set: 15 ms fitted to the noise, theta
+    within 0.002 rad), but what the traces entered before leave undetermined (b_e
+    there: 7.6x its true value) misleads the state on a longer span; so each horizon
+    fits the parameters too, and each longer one starts inside its basin (that set:
+    theta within 0.001 rad and the parameters within 7 % after the first fit, from
+    0.016 rad and 4x b_e before)."""
+    t = np.asarray(problem.experiments[experiment].x, dtype=float)
+    duration = float(t[-1] - t[0]) if t.size else 0.0
+    horizon = START_SPAN_S
+    while horizon < duration:
+        within = _horizon_rows(problem, experiment, horizon, rows)
+        for hold in (others, waiting) if with_parameters else (others,):
+            out = optimise(u, sigma, start_index, tol=START_TOL, hold=hold, rows=within)
+            u = out.u if math.isfinite(out.cost) else u
+        horizon *= HORIZON_GROWTH
+    return optimise(u, sigma, start_index, tol=tol, hold=waiting, rows=rows)
+
+
 def staged_first_fit(setup, compiled, optimise, u_start, sigma, start_index: int, *, tol):
     """The least-squares first fit with fitted initial states, by continuation over the traces.
 
@@ -262,13 +317,12 @@ def staged_first_fit(setup, compiled, optimise, u_start, sigma, start_index: int
     the true initial state held, least squares from the defaults ends at C_d 0.59,
     omega_c 1.3, 90 noise levels of p_bar), while the steady curves and a trace that
     starts near rest lead the parameters into the right basin. So the traces enter one
-    at a time, best-fitting at the start first (`trace_misfits`): the steady curves and
-    the first trace's state alone at the starting parameters, then with the parameters;
-    then for each further trace its state alone at the parameters so far (the guess from
-    its first samples is rough), then everything fitted so far. A trace not yet entered
-    has its rows left out and its state held. ``optimise(u, sigma, k, tol=, hold=, rows=)``
-    is one least-squares run (`fitting._optimise`). With one trace this is the state
-    alone, then everything.
+    at a time, best-fitting at the start first (`trace_misfits`): its state alone at the
+    parameters so far (the guess from its first samples is rough), then everything
+    fitted so far; or, where its block says ``by_horizon``, by continuation over its
+    horizon (`_enter_by_horizon`). A trace not yet entered has its rows left out and its
+    state held. ``optimise(u, sigma, k, tol=,
+    hold=, rows=)`` is one least-squares run (`fitting._optimise`).
     """
     problem = setup.problem
     misfit = trace_misfits(setup, compiled, u_start, sigma)
@@ -288,14 +342,19 @@ def staged_first_fit(setup, compiled, optimise, u_start, sigma, start_index: int
                 rows[sl] = 0.0
         rows = rows if waiting else None
         others = tuple(i for i in range(u.size) if i not in where[b.experiment])
-        warm = optimise(u, sigma, start_index, tol=tol, hold=others, rows=rows)
-        u = warm.u if math.isfinite(warm.cost) else u
-        out = optimise(u, sigma, start_index, tol=tol, hold=waiting, rows=rows)
+        if b.by_horizon:
+            out = _enter_by_horizon(problem, optimise, u, sigma, start_index, b.experiment, others, waiting, rows,
+                                    tol, with_parameters=j > 0)
+        else:
+            warm = optimise(u, sigma, start_index, tol=tol, hold=others, rows=rows)
+            u = warm.u if math.isfinite(warm.cost) else u
+            out = optimise(u, sigma, start_index, tol=tol, hold=waiting, rows=rows)
         u = out.u if math.isfinite(out.cost) else u
     return out
 
 
-START_STRATEGIES = ("first samples", f"refined on the first {START_SPAN_S * 1e3:g} ms")
+START_STRATEGIES = ("first samples", f"refined on the first {START_SPAN_S * 1e3:g} ms",
+                    f"refined on the first {START_SPAN_S * 1e3:g} ms, entered by horizon")
 """The initial-state strategies a late-started fit runs from (`start_strategies`)."""
 PRUNE_PER_SAMPLE = 2.0
 """A strategy whose first fit's -log L exceeds the best one's by more than this per
@@ -331,13 +390,20 @@ def start_strategies(setup, compiled, compile_short, say) -> tuple[tuple[str, ob
     """The setups a fit with fitted initial states runs from, one per `START_STRATEGIES`:
     the guess from the first samples with the best shaft angle of the whole trace
     (`scan_initial_angles`), and that guess refined on each trace's first span
-    (`refine_initial_states`). Neither cost at the starting parameters tells which start
+    (`refine_initial_states`), and that refined guess with each later trace entering the
+    first fit by continuation over its horizon (`_enter_by_horizon`: measured on a
+    5 kHz set, where the other two end 7-28 error bars off, it recovers the truth
+    within 3.1, while on a 5 kHz set started later it ends 16 off). Neither cost at the
+    starting parameters tells which start
     leads the joint fit into the right basin (measured: data/realistic's refined start
     ends at omega_c -> 0, the first-samples start at the truth; on 2 kHz sets with a
-    pressure that rings between samples it is the other way round), so both are run and
+    pressure that rings between samples it is the other way round), so all are run and
     the fit's own likelihood decides (`best_start_strategy`)."""
+    refined = refine_initial_states(setup, compile_short, say)
+    by_horizon = [dataclasses.replace(b, by_horizon=True) for b in refined.problem.initial]
     return ((START_STRATEGIES[0], scan_initial_angles(setup, compiled, say)),
-            (START_STRATEGIES[1], refine_initial_states(setup, compile_short, say)))
+            (START_STRATEGIES[1], refined),
+            (START_STRATEGIES[2], dataclasses.replace(refined, problem=refined.problem.with_initial(by_horizon))))
 
 
 def _neg_log_likelihood(setup, z, sigma, model) -> tuple[float, float]:
