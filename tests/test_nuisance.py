@@ -43,13 +43,16 @@ def test_horizon_rows_leave_out_the_trace_s_later_samples_only():
     np.testing.assert_array_equal(_horizon_rows(PROBLEM, 0, 15e-3, entered), rows * entered)
 
 
+@dataclasses.dataclass(frozen=True)
+class _Out:
+    """What `_enter_by_horizon` reads of an optimiser run."""
+
+    u: np.ndarray
+    cost: float
+
+
 def test_enter_by_horizon_alternates_state_and_parameters_over_growing_horizons():
     calls = []
-
-    @dataclasses.dataclass(frozen=True)
-    class _Out:
-        u: np.ndarray
-        cost: float
 
     def optimise(u, sigma, k, *, tol, hold, rows):
         calls.append((tol, hold, None if rows is None else int(rows[:1001].sum())))
@@ -67,11 +70,6 @@ def test_enter_by_horizon_alternates_state_and_parameters_over_growing_horizons(
 
 def test_the_first_trace_to_enter_fits_its_state_alone_on_each_horizon():
     holds = []
-
-    @dataclasses.dataclass(frozen=True)
-    class _Out:
-        u: np.ndarray
-        cost: float
 
     def optimise(u, sigma, k, *, tol, hold, rows):
         holds.append(hold)
