@@ -23,7 +23,7 @@ data made at 3.125e-7 s, under 0.05 %, a third of a stderr).
    targeted; the references (step + sine, chirp, PRBS, multisine) at their best setting.
 3. Prints the predicted relative standard error of every parameter for the design and
    each reference, then simulates the designed test on the synthetic truth
-   (`identification.synthetic`: TRUE_VALUES, NOISE, at ``--generation-dt``), fits it with
+   (`identification.data.synthetic`: TRUE_VALUES, NOISE, at ``--generation-dt``), fits it with
    the two steady curves (`identification.fit` at ``--fit-dt``) and prints the estimates, their errors in
    standard-error units, the fitted against the predicted standard errors, and the
    largest relative standard error against the best reference's.
@@ -77,10 +77,11 @@ def fit_synthetic(x, fc, limits, prior_path: Path, seed: int = 7, *, generation_
     -0.3-0.5 %, 15-90 standard errors; the same data made at 5e-6 s are recovered exactly.
     So the data are made at ``generation_dt`` (finer than the fit's, no inverse crime) and
     fitted at ``fit_dt`` (``ieha fit --dt``)."""
-    from identification.params_io import read_params
+    from identification.data.params_io import read_params
 
-    from identification import fit, load_datasets
-    from identification.synthetic import NOISE, TRUE_VALUES, add_noise, trace_columns, write_csv
+    from identification import load_datasets
+    from identification.fit import fit
+    from identification.data.synthetic import NOISE, TRUE_VALUES, add_noise, trace_columns, write_csv
     from ieha_jax import Params
 
     truth = Params().replace(**TRUE_VALUES)

@@ -3,13 +3,13 @@
     python experiments/make_synthetic_data.py [--out data] [--seed 2026] [--overwrite]
     python experiments/make_synthetic_data.py --realistic [--out data/realistic] [--seed 2026] [--overwrite]
 
-The files are simulated with identification.synthetic.TRUE_VALUES (all other
+The files are simulated with identification.data.synthetic.TRUE_VALUES (all other
 parameters at MODEL.md's values) at a step of 2.5e-6 s, sampled at 10 kHz
-(transients), with white Gaussian noise of identification.synthetic.NOISE.
+(transients), with white Gaussian noise of identification.data.synthetic.NOISE.
 data/README.md states the same values.
 
 With --realistic: the same files with the same noise, plus a real bench's defects
-(issue 13; identification.synthetic.realistic_datasets): per-file sensor offsets,
+(issue 13; identification.data.synthetic.realistic_datasets): per-file sensor offsets,
 isolated pressure spikes, and a trace recorded from 25 ms into its test. The
 README.md written beside them states every defect (values, files, samples, seed).
 """
@@ -31,9 +31,9 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np  # noqa: E402
 
 from ieha_jax import Params  # noqa: E402
-from identification.params_io import write_text_atomic  # noqa: E402
-from identification.synthetic import (NOISE, SCENARIOS, TRUE_VALUES, add_noise, realistic_datasets,  # noqa: E402
-                                      realistic_readme, write_csv)
+from identification.data.params_io import write_text_atomic
+from identification.data.synthetic import (NOISE, SCENARIOS, TRUE_VALUES, add_noise, realistic_datasets,
+                                           realistic_readme, write_csv)
 
 
 def clean_files(seed: int) -> dict[str, dict]:

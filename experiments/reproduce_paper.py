@@ -326,7 +326,7 @@ def ideal_prediction(params, speed, ecc):
 
 def fitted_params(base, fit_file: Path):
     """(params, source sentence, {name: (value, stderr or None)})."""
-    from identification.params_io import read_params
+    from identification.data.params_io import read_params
 
     if fit_file.exists():
         doc = json.loads(fit_file.read_text())
@@ -335,8 +335,8 @@ def fitted_params(base, fit_file: Path):
                     e.get("stderr") if isinstance(e, dict) else None)
                 for n, e in doc["parameters"].items()}
         return p, f"`{fit_file}` (an `ieha fit` result)", vals, None
-    from identification.data import load_datasets
-    from identification.fitting import fit
+    from identification.data.csv_files import load_datasets
+    from identification.fit.stages import fit
 
     ds = load_datasets([ROOT / "data" / "flow_vs_speed.csv", ROOT / "data" / "flow_vs_pressure.csv"])
     t0 = time.perf_counter()
@@ -813,8 +813,8 @@ def main(argv=None) -> int:
         lin[key] = d
 
     _say("Figs. 9, 10: steady flow curves")
-    from identification.data import load_datasets
-    from identification.synthetic import TRUE_VALUES
+    from identification.data.csv_files import load_datasets
+    from identification.data.synthetic import TRUE_VALUES
 
     p_fit, fit_source, fit_values, _ = fitted_params(params, Path(args.fit))
     speed_curve, pressure_curve = load_datasets([ROOT / "data" / "flow_vs_speed.csv",

@@ -34,8 +34,8 @@ sys.path.insert(0, str(ROOT))
 def _study(name, out, cli_args, *, nelder_mead=True):
     from identification import tuning as T
     from identification.cli import main
-    from identification.params_io import read_fit_document, read_params
-    from identification.sampling import read_covariance, sample_params
+    from identification.data.params_io import read_fit_document, read_params
+    from identification.uncertainty.sampling import read_covariance, sample_params
 
     folder = out / name
     print(f"\n=== {name}: ieha tune {' '.join(cli_args)}", flush=True)
@@ -183,7 +183,7 @@ def main(argv=None) -> int:
     params = Path(args.params)
     if params.exists():
         _study("fit", out, ["--params", str(params), *quick])
-        from identification.params_io import read_fit_document
+        from identification.data.params_io import read_fit_document
 
         if "covariance" in read_fit_document(params) and args.robust:
             _study("fit_robust", out, ["--params", str(params), "--robust", str(args.robust), *quick])

@@ -1,25 +1,26 @@
 """Identification of the IEHA's loss parameters from bench files, and PI gain tuning.
 
-The public face of the package, re-exported from the modules that hold them.
+A house of capabilities, one subpackage each (imports run one way,
+``cli -> report -> (design, tuning) -> uncertainty -> fit -> data -> ieha_jax``):
 
-Layout (imports run one way: ``cli -> report -> (fitting, tuning) -> ieha_jax``):
-
-* fitting, at this level: `data` (load and validate CSV files), `experiments` (file to
-  prediction), `objective`, `transforms`, `optimize`, `uncertainty`, `fitting` (the whole fit: `fit`), `params_io`,
-  `sampling` (parameter sets from a fit's covariance), `synthetic`;
+* `data/`: read and validate bench CSV files, experiments, parameter files, synthetic files;
+* `fit/`: the fit itself (`fit.fit`): problem, optimisers, offsets, robust losses,
+  initial states, covariance;
+* `uncertainty/`: profile likelihoods, model comparison, sampling, residual diagnostics;
+* `design/`: the bench test that pins the parameters down;
 * `tuning/`: PI gains by gradient descent on the closed-loop simulation;
 * `report/`: what a person reads (params.json, report.md, plots);
-* `cli/`: the ``ieha`` command.
+* `cli/`: the ``ieha`` command;
+* `engine`: many independent fits at once (serial, local processes, Dask).
+
+The public face is re-exported here; the whole fit is ``identification.fit.fit``.
 """
 
-from .data import DataError, SteadyCurve, Trace, load_dataset, load_datasets, load_trace
-from .experiments import Experiment, make_experiment
-from .fitting import FitError, FitResult, fit
-from .optimize import Tolerances
-from .params_io import ParamsFileError, read_fit_document, read_params
-from .sampling import Covariance, read_covariance, sample_params
-from .transforms import Transform
-from .uncertainty import Uncertainty
+from . import fit
+from .data import DataError, Experiment, ParamsFileError, SteadyCurve, Trace, load_dataset, load_datasets, \
+    load_trace, make_experiment, read_fit_document, read_params
+from .fit import FitError, FitResult, Tolerances, Transform, Uncertainty
+from .uncertainty import Covariance, read_covariance, sample_params
 
 __all__ = [
     "Covariance", "DataError", "Experiment", "FitError", "FitResult", "ParamsFileError", "SteadyCurve",

@@ -33,7 +33,7 @@ _WORKER_CACHE: dict = {}
 
 
 def worker_cache() -> dict:
-    """This process's cache of compiled programs (a dict for `fitting.fit`'s
+    """This process's cache of compiled programs (a dict for `stages.fit`'s
     ``compile_cache``), kept for the life of the worker process.
 
     A cache, not state: what it holds is a pure function of its keys (a problem's

@@ -11,7 +11,7 @@ instead. The simulation's loops are larger than that default, so they run as
 thunks. Raising the threshold (`SMALL_WHILE_LOOP_BYTES`) compiles them natively.
 
 Measured on the seed's Fig. 5 (0.2 s at dt = 1e-5, sdirk2, the 2-core machine,
-same process conditions; README): forward run 242 -> 48 ms, `grad` 1096 -> 124 ms,
+same process conditions; docs/benchmarks.md): forward run 242 -> 48 ms, `grad` 1096 -> 124 ms,
 the fit Jacobian of data/ 1.38 -> 0.47 s; results equal to ~1e-13 relative
 (different instruction order).
 
@@ -30,7 +30,7 @@ import warnings
 SMALL_WHILE_LOOP_BYTES = 10**8
 """The byte threshold below which XLA's CPU compiler compiles a while loop natively.
 
-Measured on the seed's Fig. 5 and data/'s fit Jacobian (README, "Compiled loops"):
+Measured on the seed's Fig. 5 and data/'s fit Jacobian (docs/benchmarks.md, "Compiled loops"):
 3e4 leaves the derivative loops as thunks (`grad` 1349 ms against 124 ms); 1e5, 1e6
 and 1e8 give the same forward and Jacobian times within noise. 1e8 covers the loops
 of long traces and many parameters too."""

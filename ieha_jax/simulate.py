@@ -363,7 +363,7 @@ def _scaled_rates(y, u, params, scales, *, closed_loop, anti_windup):
     at every use: a stage evaluates it in its residual, its Newton matrix, its chord
     iterations and its implicit derivative, and JAX caches the jit's trace and that
     trace's derivatives and batched versions. XLA inlines it, so the compiled code is
-    unchanged; measured on data/ (see the README), this cut the fit's tracing time."""
+    unchanged; measured on data/ (docs/benchmarks.md), this cut the fit's tracing time."""
     rates = state_rates(State.from_array(y * scales), u, params, closed_loop=closed_loop,
                         anti_windup=anti_windup)
     return rates.to_array() / scales

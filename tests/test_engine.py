@@ -7,8 +7,7 @@ import numpy as np
 import pytest
 
 from identification.cli.worker import init_worker
-from identification.engine import (DaskExecutor, ProcessExecutor, SerialExecutor, make_executor,
-                                   worker_cache)
+from identification.engine import DaskExecutor, ProcessExecutor, SerialExecutor, make_executor, worker_cache
 
 
 def steady_flow_task(task):

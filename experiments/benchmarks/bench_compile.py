@@ -34,10 +34,10 @@ def child(folder: str) -> None:
     jax.config.update("jax_enable_x64", True)
     import jax.numpy as jnp
 
-    from identification.data import load_datasets
-    from identification.experiments import make_experiment
-    from identification.objective import FitProblem
-    from identification.optimize import make_residual_functions
+    from identification.data.csv_files import load_datasets
+    from identification.data.experiments import make_experiment
+    from identification.fit.objective import FitProblem
+    from identification.fit.optimize import make_residual_functions
 
     experiments = [make_experiment(d) for d in load_datasets(sorted(glob.glob(os.path.join(folder, "*.csv"))))]
     problem = FitProblem.build(experiments, ("C_d", "K_leak", "omega_c", "F_C", "b_v", "b_e"))

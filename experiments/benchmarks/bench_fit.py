@@ -20,7 +20,7 @@ unknowns in the same fitted coordinates, from the nominal start.
   isolate what exact Jacobians buy; it is compared with ieha-jax's LM on the same
   objective (noise levels fixed, so no noise-estimation rounds), compile times apart.
 
-Section "profile" (issue 14): `profiling.profile_fit` of all six parameters of the fit of
+Section "profile" (issue 14): `uncertainty.profile.profile_fit` of all six parameters of the fit of
 data/ (12 chains, each a task), serial in this process vs a local pool of spawned
 processes vs a Dask LocalCluster (loopback), N workers each, twice on each engine: "cold"
 includes starting the workers and each worker's imports and compile (loaded from the
@@ -61,10 +61,10 @@ from scipy.optimize import least_squares  # noqa: E402
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "..", "tests"))
 from reference_numpy import NumpyIEHA  # noqa: E402
 
-from identification.data import load_datasets  # noqa: E402
-from identification.experiments import FIT_DT  # noqa: E402
-from identification.fitting import fit  # noqa: E402
-from identification.optimize import bind_data, make_residual_functions  # noqa: E402
+from identification.data.csv_files import load_datasets
+from identification.data.experiments import FIT_DT
+from identification.fit.stages import fit
+from identification.fit.optimize import bind_data, make_residual_functions
 
 
 def numpy_residuals(problem, datasets, sigma, rtol):
@@ -104,7 +104,7 @@ def profile_section(datasets, res, workers: int) -> None:
     """Issue 14: the profiles of every free parameter, serial vs pool vs LocalCluster."""
     from identification.cli.worker import init_worker
     from identification.engine import DaskExecutor, ProcessExecutor, SerialExecutor
-    from identification.profiling import profile_fit
+    from identification.uncertainty.profile import profile_fit
 
     def dask_executor():
         """The executor and what closes it: the bench owns the cluster and its client."""
@@ -156,11 +156,11 @@ REPO = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
 
 
 def latency_files(folder, seed: int) -> list[str]:
-    """The issue's four kinds of file, made with identification.synthetic: a steady curve,
+    """The issue's four kinds of file, made with identification.data.synthetic: a steady curve,
     open-loop traces at 5 kHz and 10 kHz, a closed-loop trace at 2 kHz. Other seeds give
     other input signals (step times, amplitudes, periods) and other noise, the same lengths."""
-    from identification.synthetic import (NOISE, TRUE_VALUES, add_noise, sample_times, steady_columns,
-                                          trace_columns, write_csv)
+    from identification.data.synthetic import (NOISE, TRUE_VALUES, add_noise, sample_times, steady_columns,
+                                               trace_columns, write_csv)
     from ieha_jax import Params
 
     params = Params().replace(**TRUE_VALUES)

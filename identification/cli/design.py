@@ -107,7 +107,7 @@ def _parse_channels(text: str) -> tuple[str, ...]:
 
 
 def _parse_sigma(items) -> dict[str, float]:
-    from ..experiments import CHANNEL_SI
+    from ..data.experiments import CHANNEL_SI
 
     out = {}
     for item in items:
@@ -145,9 +145,9 @@ def _check_out(out: Path, overwrite: bool) -> str | None:
 
 def _prior(args):
     """(prior Params, its document or None, its noise levels in SI)."""
-    from ..experiments import CHANNEL_SI
-    from ..params_io import read_fit_document, read_params
-    from ..synthetic import NOISE
+    from ..data.experiments import CHANNEL_SI
+    from ..data.params_io import read_fit_document, read_params
+    from ..data.synthetic import NOISE
 
     if args.params is None:
         return read_params(None), None, {c: v * CHANNEL_SI[c] for c, v in NOISE.items()}, "synthetic bench (NOISE)"
@@ -160,10 +160,10 @@ def _prior(args):
 
 def build_problem(args):
     """The validated inputs of the design: (problem, limits, covariance or None, sigma sources)."""
-    from ..data import DataError, load_datasets
+    from ..data.csv_files import DataError, load_datasets
     from ..design import DesignProblem, SignalLimits, default_free, with_information
-    from ..params_io import ParamsFileError
-    from ..sampling import read_covariance
+    from ..data.params_io import ParamsFileError
+    from ..uncertainty.sampling import read_covariance
 
     limits = SignalLimits(duration=args.duration_s, omega=args.speed_rpm * 2 * math.pi / 60,
                           x_max=args.x_max_mm * 1e-3, fc_max=args.fc_max_N, bandwidth=args.bandwidth_hz)

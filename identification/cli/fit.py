@@ -26,14 +26,14 @@ from pathlib import Path
 from ..report.common import warm_up_plotting
 from ..report.fit import parameter_table
 from ..report.fit_document import nuisance_table
-from . import fit_extras  # issue 14: --profile, --compare, --scheduler, --workers
+from . import fit_extras
 from .common import (EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, CommandError, fail, positive_int, positive_seconds,
                      status, whole_number)
 
 PROG = "ieha fit"
 LOSSES = ("l2", "huber", "cauchy")
 OFFSET_CHANNELS = ("p_bar", "e_mm", "y_mm", "flow_lpm")
-"""The channels ``--offsets`` accepts (`identification.offsets.OFFSET_CHANNELS`)."""
+"""The channels ``--offsets`` accepts (`identification.fit.offsets.OFFSET_CHANNELS`)."""
 
 
 def positive_number(text: str) -> float:
@@ -51,8 +51,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     """Register ``ieha fit`` on the sub-command parsers of ``identification.cli``."""
     from ieha_jax import UNKNOWN_PARAMS
 
-    from ..experiments import FIT_DT
-    from ..robust import DEFAULT_SCALE
+    from ..data.experiments import FIT_DT
+    from ..fit.robust import DEFAULT_SCALE
 
     p = subparsers.add_parser(
         "fit",
@@ -189,7 +189,7 @@ def parse_fix(items) -> dict[str, float]:
 
 def parse_sigma(items) -> dict[str, float]:
     """``--sigma channel=value`` options as {channel: value in the channel's file unit}."""
-    from ..data import CHANNEL_UNIT_LABELS, CHANNELS
+    from ..data.csv_files import CHANNEL_UNIT_LABELS, CHANNELS
 
     sig = _parse_pairs(items, "--sigma", "channel")
     bad = [c for c in sig if c not in CHANNELS]
@@ -333,7 +333,7 @@ def _options(args: argparse.Namespace) -> tuple[tuple[str, ...] | None, dict[str
 def _load_datasets(files, sigma_file: dict[str, float], offsets: tuple[str, ...] = ()) -> list:
     """The measurement files (MODEL.md section 5), each announced; a ``--sigma`` or an
     ``--offsets`` channel must be one that some file measures."""
-    from ..data import DataError, load_datasets
+    from ..data.csv_files import DataError, load_datasets
 
     try:
         datasets = load_datasets(files)
@@ -357,8 +357,8 @@ def _load_datasets(files, sigma_file: dict[str, float], offsets: tuple[str, ...]
 
 
 def _experiments(datasets, dt: float) -> list:
-    """Each file as an experiment (file to prediction, `identification.experiments`)."""
-    from ..experiments import make_experiment
+    """Each file as an experiment (file to prediction, `identification.data.experiments`)."""
+    from ..data.experiments import make_experiment
 
     try:
         return [make_experiment(d, dt=dt) for d in datasets]
@@ -369,7 +369,7 @@ def _experiments(datasets, dt: float) -> list:
 def _free_parameters(experiments, free: tuple[str, ...] | None, fixed: dict[str, float]) -> tuple[str, ...]:
     """The parameters to fit: ``--free``, or MODEL.md's unknowns that the files inform less the
     fixed ones (with a note for each one left out)."""
-    from ..objective import default_free
+    from ..fit.objective import default_free
 
     if free is not None:
         return free
@@ -390,12 +390,12 @@ def _nuisance_options(fit_function, args: argparse.Namespace, offsets: tuple[str
 
 
 def _fit(experiments, args: argparse.Namespace, *, free, fixed, sigma_file, offsets=(), executor=None):
-    """The fit (`identification.fitting.fit`), one status line per iteration; returns the
+    """The fit (`identification.fit.stages.fit`), one status line per iteration; returns the
     result and the (start, iteration) log that the cost history plot draws."""
     import numpy as np
 
-    from .. import fitting
-    from ..objective import sigma_from_file_units
+    from .. import fit as fitting  # the subpackage: fitting.fit is the whole fit
+    from ..fit.objective import sigma_from_file_units
 
     iteration_log = []
 

@@ -115,7 +115,7 @@ def _executor(args, tasks: int):
 def _parallel_starts(args) -> int:
     """The starts that run as executor tasks: all of them for ``--starts`` > 1, except
     with offsets, a robust loss or fitted initial states, whose staged first fit runs
-    its starts in this process (`fitting.fit`); else 0."""
+    its starts in this process (`stages.fit`); else 0."""
     plain = (not getattr(args, "offsets", None) and getattr(args, "loss", "l2") == "l2"
              and getattr(args, "initial_state", "rest") == "rest")
     return args.starts if args.starts > 1 and plain else 0
@@ -123,11 +123,11 @@ def _parallel_starts(args) -> int:
 
 def _extra_tasks(args, free: tuple[str, ...]) -> int:
     """The profile chains and model variants the options ask for (``free``: the fit's)."""
-    from .. import profiling
+    from ..uncertainty.comparison import LOSS_MECHANISMS
 
     names = _profile_names(args)
     chains = 0 if names is None else 2 * len(free if names == ("all",) else [n for n in names if n in free])
-    variants = sum(n in free for n in profiling.LOSS_MECHANISMS) if args.compare else 0
+    variants = sum(n in free for n in LOSS_MECHANISMS) if args.compare else 0
     return chains + variants
 
 
@@ -162,8 +162,8 @@ def run_extras(args, result, datasets=None, *, say=None, executor=None) -> dict 
     ``executor`` (`executor_for`'s; without one, an executor built and closed here);
     returns the params.json additions (`report.profile.document_additions`), or None
     when nothing is asked (and no waterfall is due)."""
-    from .. import profiling
     from ..report.profile import document_additions
+    from ..uncertainty import check_names, mechanisms_of, profile_and_compare
 
     if not wanted(args):
         return None
@@ -172,12 +172,12 @@ def run_extras(args, result, datasets=None, *, say=None, executor=None) -> dict 
     if names is None and not args.compare:
         return {}
     chosen = None if names in (None, ("all",)) else names
-    n_chains = 0 if names is None else 2 * len(profiling.check_names(result, chosen))
-    n_tasks = n_chains + (len(profiling.mechanisms_of(result)) if args.compare else 0)
+    n_chains = 0 if names is None else 2 * len(check_names(result, chosen))
+    n_tasks = n_chains + (len(mechanisms_of(result)) if args.compare else 0)
     started = time.perf_counter()
     ex = executor if executor is not None else _executor(args, n_tasks)
     try:
-        profiles, comps = profiling.profile_and_compare(
+        profiles, comps = profile_and_compare(
             result, () if names is None else chosen, bool(args.compare),
             datasets=datasets, executor=ex, progress=say)
     except ValueError as exc:
@@ -201,7 +201,7 @@ def write_outputs(result, out: Path, additions: dict | None, *, fixed, command, 
     document). Returns the document."""
     if additions is None:
         return otherwise(result, out, fixed=fixed, command=command, iteration_log=iteration_log)
-    from ..params_io import write_bytes_atomic, write_json_atomic, write_text_atomic
+    from ..data.params_io import write_bytes_atomic, write_json_atomic, write_text_atomic
     from ..report import make_plots, markdown_report, params_document
     from ..report.profile import extra_plots, merge_document
 

@@ -93,10 +93,10 @@ def entry() -> None:
     blocks, and the program store's threads are joined first. What
     is still buffered in stdout and stderr is flushed then."""
     code = main()
-    # The program store's threads (`identification.program_store.load_or_compile`), which
+    # The program store's threads (`identification.fit.program_store.load_or_compile`), which
     # the interpreter would wait for; not every non-daemon thread: an idle pool worker
     # waits for work until the interpreter's own shutdown stops it.
-    from identification.program_store import SAVE_THREAD_NAME
+    from ..fit.program_store import SAVE_THREAD_NAME
 
     for thread in threading.enumerate():
         if thread.name == SAVE_THREAD_NAME:

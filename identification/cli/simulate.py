@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..data import DataError, load_trace
-from ..params_io import ParamsFileError, read_params, write_bytes_atomic, write_text_atomic
+from ..data.csv_files import DataError, load_trace
+from ..data.params_io import ParamsFileError, read_params, write_bytes_atomic, write_text_atomic
 from ..report.simulate import OUTPUT_COLUMNS, csv_text, figure_png, output_columns
 from .common import (EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, CommandError, check_output_file, fail,
                      positive_seconds, status)

@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from ..params_io import ParamsFileError, read_fit_document, read_params
+from ..data.params_io import ParamsFileError, read_fit_document, read_params
 from .common import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, fail, status
 
 PROG = "ieha tune"
@@ -140,7 +140,7 @@ class _Inputs:
 def _read_inputs(args) -> _Inputs:
     """Options and files to the scenario, weights and models; raises on bad input."""
     from .. import tuning as T
-    from ..sampling import read_covariance, sample_params
+    from ..uncertainty.sampling import read_covariance, sample_params
 
     _validate(args)
     weights = T.CostWeights.parse(args.weights)

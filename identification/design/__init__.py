@@ -11,9 +11,9 @@
 Numerics only: nothing here prints; progress goes through callbacks.
 """
 
-from .information import (CRITERIA, INNER_DT, TRACE_CHANNELS, DesignProblem, Prediction, default_free, design_criterion,
-                          make_information_function, predict, prediction_of, trace_information,
-                          with_information)
+from .information import (CRITERIA, INNER_DT, TRACE_CHANNELS, DesignProblem, Prediction, default_free,
+                          design_criterion, make_information_function, predict, prediction_of,
+                          trace_information, with_information)
 from .optimize import DescentSettings, DesignResult, IterationRecord, design_signals, make_criterion_gradient
 from .study import DesignStudy, Robustness, ScoredReference, run_design, score_references
 from .signals import (REFERENCE_FAMILIES, SAMPLE_RATE, DesignSignals, Reference, SignalLimits,

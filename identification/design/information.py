@@ -3,15 +3,15 @@
 For a test with inputs (X(t), F_c(t)) and the measured channels c (y_mm, p_bar, e_mm,
 sampled at 10 kHz), white Gaussian noise of level sigma_c per channel, the information
 about the fit's coordinates u (log / logit of the parameters,
-`identification.objective.default_transform`) at the prior parameters is
+`identification.fit.objective.default_transform`) at the prior parameters is
 
     I(u) = sum_c J_c^T J_c / sigma_c^2 + I_with,      J_c = d(simulated channel c) / du,
 
 J_c the exact Jacobian of the simulation (`jax.jacfwd` through `ieha_jax.simulate`, which
 differentiates its implicit stages by the implicit function theorem), and I_with the
 information of the experiments already measured (``--with`` files: the Gauss-Newton
-J^T J of their weighted residuals, `identification.objective.FitProblem`). This is the
-Hessian that `identification.uncertainty` inverts after a fit, so cov(u) = I^-1 is the
+J^T J of their weighted residuals, `identification.fit.objective.FitProblem`). This is the
+Hessian that `identification.fit.covariance` inverts after a fit, so cov(u) = I^-1 is the
 covariance the fit will report (Cramer-Rao).
 
 The criteria are functions of the targeted parameters' *relative* covariance
@@ -35,9 +35,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from ieha_jax import UNKNOWN_PARAMS, Params, PiecewiseLinearInputs, simulate, substeps_for
-from identification.experiments import CHANNEL_SI, FIT_DT, make_experiment
-from identification.objective import FitProblem, default_transform, initial_sigma
-from identification.transforms import Transform
+from ..data.experiments import CHANNEL_SI, FIT_DT, make_experiment
+from ..fit.objective import FitProblem, default_transform, initial_sigma
+from ..fit.transforms import Transform
 
 CRITERIA = ("D", "A", "E")
 TRACE_CHANNELS = ("y_mm", "p_bar", "e_mm")
@@ -171,7 +171,7 @@ class Prediction:
     criterion: float
     stderr: dict[str, float]
     """Predicted standard error of every free parameter [SI], delta method as in
-    `identification.uncertainty`."""
+    `identification.fit.covariance`."""
     rel_stderr: dict[str, float]
 
     @property
@@ -220,7 +220,7 @@ def with_information(datasets: Sequence, prior: Params, free: Sequence[str],
 
     Each channel's noise level is ``sigma[c]`` when given (the prior's estimate or
     ``--sigma``), otherwise the model-free estimate from the files
-    (`identification.objective.initial_sigma`). Only the model's sensitivity enters, not
+    (`identification.fit.objective.initial_sigma`). Only the model's sensitivity enters, not
     the measured values: the information of a least-squares fit does not depend on them."""
     free = tuple(free)
     if not datasets:

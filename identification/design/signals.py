@@ -14,7 +14,7 @@ steps, each chosen so that the bench's limits hold by construction, not by a pen
 
 The references (`reference_signals`) are the classic excitations of the same duration
 and limits, each with a small sweep of its settings: the seed's valve step followed by
-a sine with a periodic load (MODEL.md section 5, `identification.synthetic`), a chirp,
+a sine with a periodic load (MODEL.md section 5, `identification.data.synthetic`), a chirp,
 a band-limited PRBS and a Schroeder multisine; they pass through the same low-pass.
 
 Signals are sampled on the bench's 10 kHz grid (`SAMPLE_RATE`), SI units.

@@ -5,7 +5,7 @@ on the criterion (each family keeps its best setting), the designed signals by g
 descent warm-started from the best references, their predicted standard errors at the fit's step, and the robustness of the
 design and of the best references: the criterion and the largest relative standard
 error re-evaluated at parameter sets drawn from the prior's covariance
-(`identification.sampling`). Returns data; nothing prints.
+(`identification.uncertainty.sampling`). Returns data; nothing prints.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from typing import Callable
 
 import numpy as np
 
-from identification.sampling import Covariance, member, sample_params
+from ..uncertainty.sampling import Covariance, member, sample_params
 
 from .information import INNER_DT, DesignProblem, Prediction, make_information_function, predict
 from .optimize import DescentSettings, DesignResult, IterationRecord, design_signals

@@ -16,9 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..objective import sigma_to_file_units
-from ..params_io import write_bytes_atomic, write_json_atomic, write_text_atomic
-from ..synthetic import write_csv
+from ..fit.objective import sigma_to_file_units
+from ..data.params_io import write_bytes_atomic, write_json_atomic, write_text_atomic
+from ..data.synthetic import write_csv
 from .common import Plot, fmt, json_safe, md_table, new_figure, png_bytes, style_axes
 
 FORMAT = "ieha-design/1"

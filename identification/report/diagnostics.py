@@ -1,9 +1,9 @@
-"""The residual diagnostics (`identification.diagnostics`) as a report.md section: a table of
+"""The residual diagnostics (`identification.uncertainty.diagnostics`) as a report.md section: a table of
 the statistics per file and channel, then the sentences of the checks that fired."""
 
 from __future__ import annotations
 
-from ..diagnostics import ALPHA, OUTLIER_SIGMAS, Diagnostics
+from ..uncertainty.diagnostics import ALPHA, OUTLIER_SIGMAS, Diagnostics
 from .common import fmt, md_table
 
 _HEADER = ("File", "Channel", "n", "mean", "z", "r1", "Ljung-Box p", "error-bar factor",

@@ -21,8 +21,8 @@ from typing import Sequence
 
 from ieha_jax import UNKNOWN_PARAMS
 
-from ..optimize import IterationInfo
-from ..params_io import write_bytes_atomic, write_json_atomic, write_text_atomic
+from ..fit.optimize import IterationInfo
+from ..data.params_io import write_bytes_atomic, write_json_atomic, write_text_atomic
 from .common import Plot
 from .fit_document import CHANNEL_NAMES, FORMAT, DatasetFit, dataset_fits, params_document
 from .fit_markdown import METHOD_NAMES, markdown_report

@@ -1,10 +1,10 @@
 """A fit's ``params.json`` document (issue 3, item 5), and the per-file view of a fit
 (measured, fitted, residual) that the plots and the markdown report read.
 
-`params_document` builds the document from a `identification.fitting.FitResult`: every
+`params_document` builds the document from a `identification.fit.FitResult`: every
 parameter of `ieha_jax.PARAM_NAMES` (value SI, standard error, 95 % interval, unit, free
 or fixed), the correlation and covariance of the free ones (the covariance in the format
-of `identification.transforms`, read by ``ieha tune --robust``), the noise levels in file
+of `identification.fit.transforms`, read by ``ieha tune --robust``), the noise levels in file
 units (MODEL.md section 5), the cost, convergence, datasets, identifiability and timings.
 Non-finite numbers (an undetermined parameter's infinite error) are written as null.
 """
@@ -21,10 +21,10 @@ import numpy as np
 
 from ieha_jax import PARAM_NAMES, param_info
 
-from ..data import CHANNEL_UNIT_LABELS, CHANNEL_UNITS, CHANNELS
-from ..diagnostics import Diagnostics, fit_diagnostics
-from ..objective import sigma_to_file_units
-from ..residual_model import DOWN_WEIGHTED
+from ..data.csv_files import CHANNEL_UNIT_LABELS, CHANNEL_UNITS, CHANNELS
+from ..uncertainty.diagnostics import Diagnostics, fit_diagnostics
+from ..fit.objective import sigma_to_file_units
+from ..fit.residual_model import DOWN_WEIGHTED
 from .common import json_number, json_safe, slug
 
 FORMAT = "ieha-fit/1"
@@ -195,7 +195,7 @@ def params_document(result, *, fixed: dict[str, float] | None = None,
     """The ``params.json`` document of a fit (JSON-safe: no NaN/inf, null instead).
 
     Args:
-      result: a `identification.fitting.FitResult`.
+      result: a `identification.fit.FitResult`.
       fixed: the values the user fixed (``--fix``), to tell them apart from defaults.
       command: the command line, recorded as is.
     """
@@ -245,7 +245,7 @@ def params_document(result, *, fixed: dict[str, float] | None = None,
             "names": free, "transforms": transforms, "matrix": unc.cov_u,
             "u_hat": np.asarray(result.u, dtype=float)[:len(unc.names)], "finite": cov_finite,
             "description": "cov(u) of the fitted coordinates u of the free parameters "
-                           "(identification.transforms); null = infinite (undetermined)",
+                           "(identification.fit.transforms); null = infinite (undetermined)",
         },
         "sigma": {c: sig_file[c] for c in result.problem.channels},
         "sigma_units": {c: CHANNEL_UNIT_LABELS[c] for c in result.problem.channels},

@@ -12,12 +12,12 @@ import numpy as np
 
 from ieha_jax import PARAM_NAMES, UNKNOWN_PARAMS, param_info
 
-from ..uncertainty import SINGULAR_RATIO, WEAK_RELATIVE_SE
-from ..diagnostics import Diagnostics
+from ..fit.covariance import SINGULAR_RATIO, WEAK_RELATIVE_SE
+from ..uncertainty.diagnostics import Diagnostics
 from .common import Plot, fmt, json_number, md_table
 from .diagnostics import diagnostics_markdown
 from .fit_document import CHANNEL_NAMES, best_start_index
-from .profile import markdown_sections as _profile_sections  # issue 14: profiles, comparison, waterfall
+from .profile import markdown_sections as _profile_sections
 
 METHOD_NAMES = {
     "lm": "Levenberg-Marquardt with the exact Jacobian (forward-mode differentiation through the simulation)",

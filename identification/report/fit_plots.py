@@ -20,10 +20,10 @@ import numpy as np
 
 from ieha_jax import UNKNOWN_PARAMS, Params, delivered_flow, param_info
 
-from ..data import CHANNEL_SYMBOLS, CHANNEL_UNIT_LABELS, CHANNEL_UNITS
-from ..objective import sigma_to_file_units
-from ..optimize import IterationInfo
-from ..residual_model import DOWN_WEIGHTED
+from ..data.csv_files import CHANNEL_SYMBOLS, CHANNEL_UNIT_LABELS, CHANNEL_UNITS
+from ..fit.objective import sigma_to_file_units
+from ..fit.optimize import IterationInfo
+from ..fit.residual_model import DOWN_WEIGHTED
 from .common import (Plot, axes_pixel_columns, display_envelope, fixed_figure, plain_log_labels, png_bytes,
                      style_axes, time_axis)
 from .fit_document import CHANNEL_NAMES, DatasetFit, best_start_index, dataset_fits
@@ -348,7 +348,7 @@ def make_plots(result, *, iteration_log: Sequence[tuple[int, IterationInfo]] | N
     """Every figure of the report as PNG bytes.
 
     Args:
-      result: a `identification.fitting.FitResult`.
+      result: a `identification.fit.FitResult`.
       iteration_log: the (start index, info) pairs of ``fit``'s ``on_iteration`` callback, to
         draw the other starts of a multi-start in the cost history (optional).
     """

@@ -18,7 +18,7 @@ from typing import Sequence
 
 import numpy as np
 
-from ..profile import CHI2_1_95
+from ..uncertainty.profile import CHI2_1_95
 from .common import Plot, fmt, json_safe, md_table, new_figure, plain_log_labels, png_bytes, style_axes
 
 
@@ -93,7 +93,7 @@ def profile_plot(name: str, entry: dict) -> Plot:
     if pr.get("se_u") and math.isfinite(pr["se_u"] or math.nan):
         lo, hi = float(np.min(pr["u"])), float(np.max(pr["u"]))
         u = np.linspace(lo, hi, 200)
-        from ..transforms import Transform
+        from ..fit.transforms import Transform
 
         t = Transform(pr["coordinate"]) if pr["coordinate"] != "logit" else None
         x = [float(t.to_value(v)) for v in u] if t is not None else np.interp(u, pr["u"], values)

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..data import Trace
+from ..data.csv_files import Trace
 from .common import new_figure, png_bytes, style_axes, time_axis
 
 OUTPUT_COLUMNS: tuple[str, ...] = ("time_s", "x_mm", "e_mm", "y_mm", "p_bar", "flow_lpm", "v_mm_s",

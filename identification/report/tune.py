@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ..params_io import write_json_atomic, write_text_atomic
+from ..data.params_io import write_json_atomic, write_text_atomic
 from ..tuning import METRIC_UNITS, SEED_GAINS
 from .common import json_number
 from .tune_plots import plot_cost_history, plot_disturbance, plot_landscape, plot_robust, plot_step_responses

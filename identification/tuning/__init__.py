@@ -12,7 +12,7 @@ one way, down this list):
 * `search`: gradient tuning, L-BFGS or Adam with a stopping test (`tune_gains`);
 * `baselines`: the grid search and Nelder-Mead on the same objective.
 
-Parameter sets drawn from a fit's covariance come from `identification.sampling`.
+Parameter sets drawn from a fit's covariance come from `identification.uncertainty.sampling`.
 """
 
 from .baselines import BaselineResult, grid_search, nelder_mead

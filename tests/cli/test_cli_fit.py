@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from identification import synthetic
-from identification.synthetic import TRUE_VALUES
+from identification.data import synthetic
+from identification.data.synthetic import TRUE_VALUES
 from ieha_jax import PARAM_NAMES, Params
 from cli_support import run_cli
 
@@ -160,7 +160,7 @@ def test_failed_fit_writes_nothing(tmp_path):
 
 
 def test_fit_error_writes_nothing(tmp_path, monkeypatch):
-    import identification.fitting as fit_module
+    import identification.fit as fit_module
 
     def failing(*args, **kwargs):
         raise fit_module.FitError("the residuals or the Jacobian are NaN/inf at the optimum")
@@ -174,8 +174,8 @@ def test_fit_error_writes_nothing(tmp_path, monkeypatch):
 
 
 def test_not_converged_is_written_and_flagged(tmp_path, monkeypatch):
-    import identification.fitting as fit_module
-    from identification.optimize import Tolerances
+    import identification.fit as fit_module
+    from identification.fit.optimize import Tolerances
 
     real = fit_module.fit
     # No stopping on the predicted decrement: two iterations cannot meet the other criteria.

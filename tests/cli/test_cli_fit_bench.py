@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from identification import synthetic
+from identification.data import synthetic
 from identification.cli import fit as cli_fit
 from identification.cli import main
 from ieha_jax import Params

@@ -19,7 +19,7 @@ import pytest
 
 from identification.cli import main
 from identification.cli.simulate import OUTPUT_COLUMNS
-from identification.data import load_trace
+from identification.data.csv_files import load_trace
 from ieha_jax import Params, simulate
 
 N = 201  # 20 ms at 10 kHz

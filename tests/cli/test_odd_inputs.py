@@ -134,7 +134,7 @@ def test_fit_reads_a_valid_but_odd_file(tmp_path, name):
 @pytest.mark.slow
 def test_fit_of_a_noise_free_closed_loop_trace_ends_cleanly(tmp_path):
     """A constant measured channel: the noise level estimated from the residuals may be 0
-    (fitting.py must not divide by it). Exit 0 or a clear refusal, never a traceback."""
+    (the fit must not divide by it). Exit 0 or a clear refusal, never a traceback."""
     out = tmp_path / "out"
     code, _, err = run_cli(["fit", ODD / "closed_loop_noise_free.csv", "--out", out, "--free", "C_d"])
     assert code in (0, 2) and "Traceback" not in err, err

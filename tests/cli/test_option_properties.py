@@ -15,8 +15,8 @@ hypothesis = pytest.importorskip("hypothesis")
 from hypothesis import given  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
-from identification.cli.fit import _InputError, parse_fix, parse_free, parse_sigma  # noqa: E402
-from identification.data import CHANNELS  # noqa: E402
+from identification.cli.fit import _InputError, parse_fix, parse_free, parse_sigma
+from identification.data.csv_files import CHANNELS
 from ieha_jax import PARAM_NAMES  # noqa: E402
 
 SPACE = st.sampled_from(("", " ", "  ", "\t"))

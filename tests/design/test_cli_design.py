@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from identification.cli import design as cli_design
-from identification.synthetic import TRUE_VALUES
+from identification.data.synthetic import TRUE_VALUES
 
 ROOT = Path(__file__).resolve().parents[2]
 STEADY = [str(ROOT / "data" / "flow_vs_speed.csv"), str(ROOT / "data" / "flow_vs_pressure.csv")]

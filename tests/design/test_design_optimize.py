@@ -14,13 +14,14 @@ import numpy as np
 import pytest
 
 from ieha_jax import Params
-from identification import fit, load_datasets
+from identification import load_datasets
+from identification.fit import fit
 from identification.design import (DescentSettings, DesignProblem, DesignSignals, SignalLimits, default_free,
-                                   design_signals, make_criterion_gradient, make_information_function, predict, run_design,
-                                   with_information)
+                                   design_signals, make_criterion_gradient, make_information_function,
+                                   predict, run_design, with_information)
 from identification.design.information import channel_sigma_si
 from identification.design.signals import chirp
-from identification.synthetic import NOISE, TRUE_VALUES, add_noise, trace_columns, write_csv
+from identification.data.synthetic import NOISE, TRUE_VALUES, add_noise, trace_columns, write_csv
 
 ROOT = Path(__file__).resolve().parents[2]
 STEADY = [ROOT / "data" / "flow_vs_speed.csv", ROOT / "data" / "flow_vs_pressure.csv"]
@@ -118,7 +119,7 @@ def test_multi_start_through_a_serial_executor(problem, compiled):
 def test_robustness_draws(problem):
     """The robustness check evaluates the criterion at parameter sets around the prior."""
     from identification.design.study import robustness
-    from identification.sampling import Covariance
+    from identification.uncertainty.sampling import Covariance
 
     names = problem.free
     cov = Covariance(names, tuple(problem.transforms[n] for n in names), problem.prior_coords(),
@@ -171,7 +172,7 @@ def test_screened_starts_reranked_on_draws_from_the_prior(problem, compiled):
     """--screen-draws: the best screened draws ranked again on their mean criterion over the
     prior and parameter sets drawn from its covariance (the mean is what is returned)."""
     from identification.design.study import rerank_robustly, robustness, screen_random_starts
-    from identification.sampling import Covariance
+    from identification.uncertainty.sampling import Covariance
 
     signals, _ = compiled
     names = problem.free

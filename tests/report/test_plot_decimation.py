@@ -11,8 +11,8 @@ import io
 import numpy as np
 import pytest
 
-from identification.report.common import (_plain_log_label, axes_pixel_columns, display_envelope, fixed_figure,
-                                          plain_log_labels, png_bytes)
+from identification.report.common import (_plain_log_label, axes_pixel_columns, display_envelope,
+                                          fixed_figure, plain_log_labels, png_bytes)
 
 
 def _noisy_trace(n, seed=0):

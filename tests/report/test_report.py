@@ -18,9 +18,9 @@ import pytest
 
 from identification.report import fit as report
 from identification.report import fit_plots
-from identification.data import CHANNEL_UNITS, load_dataset, load_datasets
-from identification.fitting import fit
-from identification.transforms import Transform
+from identification.data.csv_files import CHANNEL_UNITS, load_dataset, load_datasets
+from identification.fit.stages import fit
+from identification.fit.transforms import Transform
 from ieha_jax import PARAM_NAMES, UNKNOWN_PARAMS, Params, delivered_flow, param_info
 
 DATA = Path(__file__).resolve().parents[2] / "data"

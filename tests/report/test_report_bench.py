@@ -16,9 +16,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from identification.data import CHANNEL_UNITS, load_datasets
-from identification.fit_result import InitialStateEstimate
-from identification.fitting import fit
+from identification.data.csv_files import CHANNEL_UNITS, load_datasets
+from identification.fit.result import InitialStateEstimate
+from identification.fit.stages import fit
 from identification.report import fit as report
 from identification.report import fit_document, fit_plots
 from ieha_jax import delivered_flow
@@ -167,7 +167,7 @@ def test_down_weighted_note_only_for_a_robust_fit(bench_result, plain_result):
 def test_an_undetermined_offset_is_written_as_null_and_read_as_undetermined(bench_result):
     import math
 
-    from identification.fit_result import OffsetEstimate
+    from identification.fit.result import OffsetEstimate
 
     result = dataclasses.replace(bench_result, offsets=(OffsetEstimate(0, "flow_lpm", 0.01, math.inf),))
     doc = _strict(report.params_document(result))

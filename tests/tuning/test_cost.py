@@ -1,6 +1,6 @@
 """The cost of the gains (`identification.tuning.cost`): gradients, terms, weights, and the
 robust (batched) objective over parameter sets drawn from a fit's covariance
-(`identification.sampling`).
+(`identification.uncertainty.sampling`).
 
 The scenarios are short (a 2 mm step, 0.2 s at dt = 1e-4 s, 2,000 implicit steps) so
 that the file runs in under a minute on a 2-core machine.
@@ -18,7 +18,7 @@ import pytest
 
 from ieha_jax import Params
 from identification import tuning as T
-from identification.sampling import member, read_covariance, sample_params
+from identification.uncertainty.sampling import member, read_covariance, sample_params
 
 SHORT = T.StepScenario(y_step=2e-3, duration=0.2)
 """2 mm in 0.2 s: the top-speed travel takes 33 ms, so the step completes."""
@@ -101,7 +101,7 @@ def _write_fit(path, *, with_cov=True):
 
 
 def test_robust_objective_vmaps_over_parameter_sets_from_a_covariance(tmp_path):
-    from identification.params_io import read_fit_document, read_params
+    from identification.data.params_io import read_fit_document, read_params
 
     f = tmp_path / "params.json"
     vals, sd, C = _write_fit(f)
@@ -141,7 +141,7 @@ def test_robust_objective_vmaps_over_parameter_sets_from_a_covariance(tmp_path):
 
 
 def test_covariance_errors(tmp_path):
-    from identification.params_io import read_fit_document, read_params
+    from identification.data.params_io import read_fit_document, read_params
 
     f = tmp_path / "params.json"
     _write_fit(f, with_cov=False)

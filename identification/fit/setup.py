@@ -1,0 +1,230 @@
+"""The fit's problem, built and compiled: stages 1 and 2 of `stages.fit`.
+
+* `build_setup`: the experiments, the free parameters, the problem
+  (`objective.FitProblem`), the residual model (offsets, robust loss) and the noise
+  levels to start from, as a `FitSetup`;
+* `compile_residuals`: the residual function with its exact Jacobian, compiled once
+  (or loaded from `program_store`) on the problem's padded twin (`buckets`);
+* `run_optimiser`: one run of the chosen optimiser on them.
+
+They are a module of their own because both the fit's stages (`stages`) and the
+executor tasks that rebuild a fit in a worker process (`tasks`) need them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import time
+from typing import Callable, Sequence
+
+import jax.numpy as jnp
+import numpy as np
+
+from ieha_jax import PARAM_NAMES, Params
+
+from ..data.experiments import Experiment, make_experiment
+from . import buckets, program_store
+from .initial_state import initial_coords
+from .objective import FitProblem, default_free, initial_sigma, program_fingerprint
+from .optimize import (OptimResult, Tolerances, adam, bind_data, lbfgs, levenberg_marquardt,
+                       make_residual_functions)
+from .residual_model import ResidualModel
+
+METHODS = ("lm", "adam", "lbfgs")
+FIRST_ROUND_DECREMENT = 5e-3
+"""`Tolerances.decrement` of the fit before the first noise estimate: within
+sqrt(2 * 5e-3) = 0.1 standard error of that fit's optimum, the residuals give the noise
+levels to ~1e-4 relative; the re-fit with the new weights then meets the full
+tolerance. Measured on data/ (docs/benchmarks.md, "Fit")."""
+
+Say = Callable[[str], None]
+
+
+@dataclasses.dataclass(frozen=True)
+class FitSetup:
+    """What the stages share: the problem, where its noise levels come from, the options."""
+
+    problem: FitProblem
+    notes: tuple[str, ...]
+    sigma_given: tuple[str, ...]
+    """Channels whose noise level the caller gave; the others are estimated."""
+    sigma_start: dict[str, float]
+    """Noise levels (SI) of the first fit: the given ones, else `initial_sigma`."""
+    method: str
+    tol: Tolerances
+    tol_first: Tolerances
+    """The first fit's tolerances: looser (`FIRST_ROUND_DECREMENT`) while noise levels are
+    still to be estimated, since its weights are replaced afterwards and the re-fit
+    converges to the full tolerance; ``tol`` itself otherwise."""
+    dt: float
+    model: ResidualModel = ResidualModel()
+    """Offsets and robust loss between the compiled residuals and the optimiser."""
+
+    @property
+    def estimated(self) -> tuple[str, ...]:
+        return tuple(c for c in self.problem.channels if c not in self.sigma_given)
+
+    def sigma_vector(self, sigma: dict[str, float]) -> jnp.ndarray:
+        """Noise levels as the residual functions take them (over `FitProblem.channels`)."""
+        return jnp.asarray([sigma[c] for c in self.problem.channels])
+
+
+@dataclasses.dataclass(frozen=True)
+class CompiledResiduals:
+    """The residual functions of (u, sigma vector), bound to the measurements."""
+
+    residuals: Callable
+    residuals_and_jacobian: Callable | None
+    """Compiled for Levenberg-Marquardt only (None for the first-order methods)."""
+    jitted_residuals_and_jacobian: Callable
+    """Compiled on first use: the first-order methods' Jacobian at their optimum."""
+    plain_residuals: Callable
+    """Not compiled: the first-order methods differentiate it in reverse mode."""
+    compile_s: float
+
+
+# --- 1. the problem -----------------------------------------------------------------
+
+def build_setup(datasets: Sequence, *, free, fixed, sigma, method: str, dt: float, base: Params | None,
+                tol: Tolerances, offsets: Sequence[str] = (), loss: str = "l2",
+                loss_scale: float | None = None, initial_state: str = "rest") -> FitSetup:
+    """The experiments, the free set, the `FitProblem` and the starting noise levels;
+    a `ValueError` that names what is wrong with the arguments."""
+    base = (Params() if base is None else base).replace(**(fixed or {}))
+    experiments = [d if isinstance(d, Experiment) else make_experiment(d, dt=dt) for d in datasets]
+    if not experiments:
+        raise ValueError("no datasets to fit")
+    free, notes = _free_set(experiments, free, fixed or {})
+    problem = FitProblem.build(experiments, free, base)
+    if initial_state not in ("rest", "fit"):
+        raise ValueError(f"unknown initial state {initial_state!r}; choose rest or fit")
+    if initial_state == "fit":
+        traces = [i for i, e in enumerate(experiments) if e.simulation is not None]
+        if not traces:
+            raise ValueError("--initial-state fit needs a transient or closed-loop trace; the files are "
+                             "steady flow curves only")
+        problem = problem.with_initial(initial_coords(i, experiments[i].dataset, base) for i in traces)
+    sigma_given = tuple(c for c in (sigma or {}) if c in problem.channels)
+    unknown_ch = [c for c in (sigma or {}) if c not in problem.channels]
+    if unknown_ch:
+        raise ValueError(f"--sigma for channel(s) {unknown_ch} that no file measures; channels: "
+                         f"{', '.join(problem.channels)}")
+    missing = [c for c in offsets if c not in problem.channels]
+    if missing:
+        raise ValueError(f"--offsets for channel(s) {missing} that no file measures; channels: "
+                         f"{', '.join(problem.channels)}")
+    model = ResidualModel.build(problem.blocks(), offsets, loss, loss_scale)
+    if (model.active or problem.initial) and method != "lm":
+        raise ValueError("sensor offsets, robust losses and fitted initial states need --method lm (they "
+                         "act on the residuals and the exact Jacobian)")
+    sigma_start = {**initial_sigma(problem), **(sigma or {})}
+    estimated = [c for c in problem.channels if c not in sigma_given]
+    tol_first = tol
+    if estimated and method == "lm" and tol.decrement < FIRST_ROUND_DECREMENT:
+        tol_first = dataclasses.replace(tol, decrement=FIRST_ROUND_DECREMENT)
+    return FitSetup(problem, tuple(notes), sigma_given, sigma_start, method, tol, tol_first, dt, model)
+
+
+def _free_set(experiments, free, fixed: dict) -> tuple[Sequence[str], list[str]]:
+    """The free parameters (given, or MODEL.md's unknowns that the data inform, less the
+    fixed ones) and the notes on those left out."""
+    notes: list[str] = []
+    if free is None:
+        free, notes = default_free(experiments)
+        free = tuple(n for n in free if n not in fixed)
+    bad = [n for n in free if n not in PARAM_NAMES]
+    if bad:
+        raise ValueError(f"unknown parameter(s) {bad}; the parameters are {', '.join(PARAM_NAMES)}")
+    clash = sorted(set(free) & set(fixed))
+    if clash:
+        raise ValueError(f"parameter(s) {clash} are both free and fixed")
+    if not free:
+        raise ValueError("no free parameters to fit")
+    return free, notes
+
+
+# --- 2. the compiled residuals ------------------------------------------------------
+
+def compile_residuals(setup: FitSetup, compile_cache: dict | None, say: Say) -> CompiledResiduals:
+    """The residual functions of the problem, compiled once (or taken from the cache), on its
+    padded twin (`buckets`: files of similar lengths share the program); the functions drop
+    the padded rows after each call, so they compute the problem's own (r, J)."""
+    problem = setup.problem
+    padding = buckets.padding_of(problem)
+    twin = padding.problem
+    res_fn, res_jac_fn = make_residual_functions(twin.residuals)
+    u0 = problem.start_coords()
+    t_c = time.perf_counter()
+    say(f"compiling the simulation and its exact Jacobian ({len(problem.experiments)} experiments, "
+        f"{len(problem.free)} free parameters) ...")
+    data = twin.measured_data()
+    key = program_fingerprint(twin, setup.method, setup.dt)
+    if compile_cache is not None and key in compile_cache:
+        raw_res, raw_jac = compile_cache[key]
+    else:
+        args = (jnp.asarray(u0), setup.sigma_vector(setup.sigma_start), data)
+        # Levenberg-Marquardt evaluates residuals and Jacobian together at every trial
+        # point (`levenberg_marquardt` with res_fn=None), so only that function is
+        # compiled (no second simulation per accepted step); the others need the residuals.
+        # Loaded from the program store (issue 15) when a session compiled these kinds and
+        # lengths of files before: no tracing; else traced, lowered, compiled and kept.
+        fn = res_jac_fn if setup.method == "lm" else res_fn
+        program = program_store.load_or_compile(fn, f"{key}:{setup.method == 'lm'}", args)
+        raw_res, raw_jac = (None, program) if setup.method == "lm" else (program, None)
+        if compile_cache is not None:
+            compile_cache[key] = (raw_res, raw_jac)
+    real = functools.partial(buckets.real_rows_only, padding=padding)
+    compiled_jac = real(bind_data(raw_jac, data)) if raw_jac is not None else None
+    if raw_res is not None:
+        compiled_res = buckets.real_residuals_only(bind_data(raw_res, data), padding)
+    else:
+        compiled_res = lambda u, s: compiled_jac(u, s)[0]  # noqa: E731
+    compile_s = time.perf_counter() - t_c
+    say(f"compiled in {compile_s:.1f} s")
+    # Unpadded for reverse mode (the first-order methods): no cotangent through the padding.
+    return CompiledResiduals(compiled_res, compiled_jac, real(bind_data(res_jac_fn, data)),
+                             bind_data(problem.residuals, problem.measured_data()), compile_s)
+
+
+def run_optimiser(setup: FitSetup, compiled: CompiledResiduals, on_iteration, u_start, sigma: dict[str, float],
+              start_index: int, *, tol: Tolerances, initial: tuple | None = None,
+              model: ResidualModel | None = None, hold: Sequence[int] = (),
+              rows: np.ndarray | None = None) -> OptimResult:
+    """One run of the chosen optimiser from u_start with the residuals weighted by sigma
+    (and transformed by ``model``, by default the setup's: offsets, robust loss), the
+    coordinates ``hold`` kept at their start values, the rows where ``rows`` is 0 left
+    out (the first fit's continuation over traces: `nuisance.staged_first_fit`)."""
+    cb = (lambda info: on_iteration(start_index, info)) if on_iteration else None
+    s = setup.sigma_vector(sigma)
+    model = setup.model if model is None else model
+    if setup.method == "lm":
+        res_jac = model.wrap(compiled.residuals_and_jacobian) if model.active else compiled.residuals_and_jacobian
+        if rows is not None:
+            res_jac = _masked(res_jac, rows)
+        if not hold:
+            return levenberg_marquardt(None, res_jac, u_start, s, tol=tol, callback=cb, initial=initial)
+        u_full = np.asarray(u_start, dtype=float)
+        keep = np.array([i for i in range(u_full.size) if i not in set(hold)])
+
+        def sub(v, s_):
+            u = u_full.copy()
+            u[keep] = v
+            r, J = res_jac(jnp.asarray(u), s_)
+            return np.asarray(r), np.asarray(J)[:, keep]
+
+        out = levenberg_marquardt(None, sub, u_full[keep], s, tol=tol, callback=cb)
+        u_out = u_full.copy()
+        u_out[keep] = out.u
+        return dataclasses.replace(out, u=u_out, J=None)
+    if setup.method == "adam":
+        return adam(compiled.plain_residuals, u_start, s, tol=tol, callback=cb)
+    return lbfgs(compiled.plain_residuals, u_start, s, tol=tol, callback=cb)
+
+
+def _masked(res_jac: Callable, rows: np.ndarray) -> Callable:
+    """(r, J)(u, s) with the rows where ``rows`` is 0 zeroed (no pull on the fit)."""
+    def masked(u, s):
+        r, J = res_jac(u, s)
+        return np.asarray(r) * rows, np.asarray(J) * rows[:, None]
+    return masked

@@ -1,0 +1,399 @@
+"""The whole identification: datasets in, parameters with error bars out (issue 3).
+
+`fit` runs these stages in this order:
+
+1. `setup.build_setup`: the experiments, the free parameters, the problem
+   (`objective.FitProblem`) and the noise levels to start from;
+2. `setup.compile_residuals`: the residual function with its exact Jacobian, compiled once;
+3. `first_fit`: the optimiser from every start (`start_points`); the best one is kept
+   (with fitted initial states, 3-4 run per initial-state strategy: `nuisance.best_start_strategy`);
+4. `noise_rounds`: unless given, the noise levels, by alternating the fit with the
+   maximum-likelihood update sigma_c^2 = RSS_c / N_c until they settle; each re-fit
+   starts from the last residuals and Jacobian reweighted (`reweighted`): no simulation;
+5. `linearise_at_optimum`, `uncertainty_at_optimum`: the error bars at the optimum;
+6. `assemble_result`: the `FitResult`.
+
+Sensor offsets and fitted initial states are further coordinates of the problem
+(`setup.build_setup`, `FitProblem`); per-sample robust weights are further factors of the
+residuals' divisor (`FitProblem.residual_scale`, which `reweighted` rescales by) with
+their update rounds beside `noise_rounds` (`model_rounds`).
+
+It returns data; progress goes out through the ``progress`` and ``on_iteration``
+callbacks, and printing is the caller's.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import time
+from typing import Callable, Sequence
+
+import jax.numpy as jnp
+import numpy as np
+
+from ieha_jax import Params
+
+from ..data.csv_files import CHANNEL_UNIT_LABELS
+from ..data.experiments import CHANNEL_SI, FIT_DT
+from . import tasks
+from .covariance import Uncertainty, analyse
+from .nuisance import (best_start_strategy, full_covariance, initial_estimates, marginal_jacobian,
+                       staged_first_fit)
+from .objective import (FitProblem, noise_floor, noise_floor_warnings, search_bounds, sigma_from_residuals,
+                        sigma_to_file_units)
+from .offsets import offset_estimates
+from .optimize import IterationInfo, OptimResult, Tolerances
+from .residual_model import DOWN_WEIGHTED, ResidualModel, next_round
+from .result import FitError, FitResult, OffsetEstimate, StartReport
+from .robust import mad_sigma, rho, variance_factor as robust_variance_factor
+from .setup import METHODS, CompiledResiduals, FitSetup, Say, build_setup, compile_residuals, run_optimiser
+
+SIGMA_RTOL = 0.01
+"""The noise estimate has settled when no channel's sigma moves by more than 1 %."""
+MAX_SIGMA_ROUNDS = 6
+MAX_ROBUST_ROUNDS = 15
+"""Rounds of noise levels and weights with a robust loss (IRLS converges linearly)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class FirstFit:
+    """The optimiser's results from every start, and which is best."""
+
+    results: tuple[OptimResult, ...]
+    reports: tuple[StartReport, ...]
+    best_index: int
+
+    @property
+    def best(self) -> OptimResult:
+        return self.results[self.best_index]
+
+
+@dataclasses.dataclass(frozen=True)
+class NoiseRounds:
+    """The fit after the noise rounds."""
+
+    fitted: OptimResult
+    """The last fit (the first fit's best where no re-fit ran)."""
+    sigma_of_fit: dict[str, float]
+    """The noise levels that weight its residuals and Jacobian."""
+    sigma: dict[str, float]
+    """The final noise levels: the last estimate, newer than ``sigma_of_fit`` when it settled."""
+    refits: tuple[OptimResult, ...]
+    model: ResidualModel = ResidualModel()
+    """The residual model of the last fit (its robust weights)."""
+
+
+def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[str, float] | None = None,
+        sigma: dict[str, float] | None = None, method: str = "lm", starts: int = 1, dt: float = FIT_DT,
+        seed: int = 0, base: Params | None = None, tol: Tolerances = Tolerances(),
+        progress: Callable[[str], None] | None = None,
+        on_iteration: Callable[[int, IterationInfo], None] | None = None,
+        compile_cache: dict | None = None, offsets: Sequence[str] = (), loss: str = "l2",
+        loss_scale: float | None = None, initial_state: str = "rest", executor=None) -> FitResult:
+    """Fit the free parameters to the datasets by weighted least squares.
+
+    Args:
+      datasets: loaded files (`identification.data`) or ready `Experiment` objects.
+      free: names to fit (default: MODEL.md's unknowns that the data inform).
+      fixed: {name: SI value} held fixed (removed from the default free set).
+      sigma: {channel: SI noise level} to use instead of estimating it.
+      method: "lm" (default), "adam" or "lbfgs".
+      starts: number of starts: the first at the base values, the others drawn
+        log-uniformly inside `objective.SEARCH_BOUNDS` (seeded by ``seed``).
+      dt: maximal simulation step of the transients [s].
+      progress: receives status lines; on_iteration receives (start index, info).
+      compile_cache: a dict kept by the caller across fits; a fit of the same
+        experiments (same inputs, free set, fixed values, dt, method) with new
+        measurements then reuses the compiled functions (noise studies, bootstraps).
+      offsets: channels whose every file gets its own constant offset (nuisance,
+        eliminated analytically: `offsets`).
+      loss, loss_scale: "l2" (default), "huber" or "cauchy", and the tuning constant in
+        noise levels (`robust.DEFAULT_SCALE`); a robust loss estimates the noise levels
+        from the median absolute residual.
+      initial_state: "rest" (MODEL.md section 5) or "fit": each trace's state at its
+        first sample (E, dE, dY, P_v, z in closed loop, and the shaft angle) is fitted
+        as nuisance (`initial_state`, `nuisance`).
+      executor: an `engine.Executor` for the starts (``starts`` > 1), each a task with
+        the serial run's result (`first_fit`); the rest runs here, and so do the starts
+        of the staged first fit (offsets, robust loss, fitted initial states: a
+        continuation over the traces, not one optimiser run).
+    """
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+    if starts < 1:
+        raise ValueError("starts must be at least 1")
+    say = progress or (lambda s: None)
+    setup = build_setup(datasets, free=free, fixed=fixed, sigma=sigma, method=method, dt=dt, base=base, tol=tol,
+                        offsets=offsets, loss=loss, loss_scale=loss_scale, initial_state=initial_state)
+    compiled = compile_residuals(setup, compile_cache, say)
+    t_f = time.perf_counter()
+    if setup.model.active or setup.problem.initial:
+        # The first fit is least squares (from the defaults a robust loss sits in its
+        # linear arms: slow steps), with fitted initial states by continuation over the
+        # traces (a late-started trace alone is no convex problem from the defaults),
+        # and from each initial-state strategy, the likelihood choosing (`nuisance`).
+        def first_of(s: FitSetup) -> FirstFit:
+            optimise = functools.partial(run_optimiser, s, compiled, on_iteration)
+            return first_fit(s, functools.partial(_staged_first_fit, s, compiled, optimise),
+                             starts=starts, seed=seed, say=say)
+
+        def rounds_of(s: FitSetup, first: FirstFit) -> NoiseRounds:
+            return model_rounds(s, functools.partial(run_optimiser, s, compiled, on_iteration), first, say)
+        if not setup.problem.initial:
+            first = first_of(setup)
+            return _fit_with_model(setup, compiled, first, rounds_of(setup, first), t_f)
+        compile_short = functools.partial(compile_residuals, compile_cache=compile_cache, say=lambda _: None)
+        chosen = best_start_strategy(setup, compiled, compile_short, first_of, rounds_of, say)
+        return _fit_with_model(chosen.setup, compiled, chosen.first, chosen.rounds, t_f)
+    optimise = functools.partial(run_optimiser, setup, compiled, on_iteration)
+    first = first_fit(setup, optimise, starts=starts, seed=seed, say=say, executor=executor,
+                      on_iteration=on_iteration)
+    rounds = noise_rounds(setup, compiled, optimise, first, say)
+    r_final, J_final, n_jac_final = linearise_at_optimum(setup, compiled, rounds)
+    unc = uncertainty_at_optimum(setup, rounds, J_final)
+    return assemble_result(setup, first, rounds, unc, r_final, n_jacobians_final=n_jac_final,
+                           compile_s=compiled.compile_s, fit_s=time.perf_counter() - t_f)
+
+
+# --- 3. the first fit ---------------------------------------------------------------
+
+def start_points(problem: FitProblem, starts: int, seed: int) -> list[np.ndarray]:
+    """The base values, then ``starts - 1`` points drawn inside `search_bounds`
+    (log-uniformly for a positive range)."""
+    rng = np.random.default_rng(seed)
+    points = [problem.start_coords()]
+    for _ in range(starts - 1):
+        vals = {}
+        for n in problem.free:
+            lo, hi = search_bounds(n)
+            vals[n] = float(np.exp(rng.uniform(np.log(lo), np.log(hi)))) if lo > 0 else float(rng.uniform(lo, hi))
+        points.append(problem.start_coords(vals))
+    return points
+
+
+def first_fit(setup: FitSetup, optimise: Callable, *, starts: int, seed: int, say: Say, executor=None,
+              on_iteration: Callable[[int, IterationInfo], None] | None = None) -> FirstFit:
+    """The optimiser from every start with the starting noise levels; `FitError` when
+    every start ends in NaN/inf.
+
+    With an ``executor`` and starts > 1, they are its tasks (`tasks.run_start`: the
+    `run_optimiser` run on the worker's compile of the problem) and ``on_iteration`` gets
+    each start's history afterwards, in start order."""
+    problem = setup.problem
+    points = start_points(problem, starts, seed)
+    if executor is not None and starts > 1:
+        say(f"{starts} starts on {executor.name} ({executor.workers} worker(s))")
+        results = list(executor.map(tasks.run_start, tasks.start_tasks(setup, points)))
+        for k, r in enumerate(results):
+            say(f"start {k + 1}/{starts} (on {executor.name}): cost {r.cost:.6g}, {r.status}")
+            for info in r.history if on_iteration else ():
+                on_iteration(k, info)
+    else:
+        results = []
+        for k, us in enumerate(points):
+            if starts > 1:
+                say(f"start {k + 1}/{starts}")
+            results.append(optimise(us, setup.sigma_start, k, tol=setup.tol_first))
+    reports = [StartReport(k, _values(problem, us), r.cost, r.converged, r.iterations, r.status,
+                           _values(problem, r.u)) for k, (us, r) in enumerate(zip(points, results))]
+    finite = [i for i, r in enumerate(results) if math.isfinite(r.cost) and r.status != "nan"]
+    if not finite:
+        raise FitError("every start ended in NaN/inf: " + "; ".join(r.message for r in results))
+    return FirstFit(tuple(results), tuple(reports), min(finite, key=lambda i: results[i].cost))
+
+
+# --- 4. the noise rounds ------------------------------------------------------------
+
+def noise_rounds(setup: FitSetup, compiled: CompiledResiduals, optimise: Callable, first: FirstFit,
+                 say: Say) -> NoiseRounds:
+    """Alternate the noise estimate sigma_c^2 = RSS_c / N_c (of the estimated channels)
+    with a re-fit, until no sigma moves by more than `SIGMA_RTOL` (at most
+    `MAX_SIGMA_ROUNDS`); a loose first fit is re-fitted at least once."""
+    fitted, sigma = first.best, setup.sigma_start
+    sigma_of_fit = sigma
+    refits: list[OptimResult] = []
+    loose = setup.tol_first is not setup.tol
+    for round_no in range(1, MAX_SIGMA_ROUNDS + 1) if setup.estimated else ():
+        r = fitted.r if fitted.r is not None else np.asarray(
+            compiled.residuals(jnp.asarray(fitted.u), setup.sigma_vector(sigma)))
+        new = sigma_from_residuals(setup.problem, _raw_by_channel(setup.problem, r, sigma), len(setup.problem.free))
+        change = max(abs(new[c] / sigma[c] - 1.0) for c in setup.estimated)
+        sigma = {**sigma, **{c: new[c] for c in setup.estimated}}
+        say(_noise_round_line(round_no, sigma, setup.estimated, change))
+        if change < SIGMA_RTOL and not loose:
+            break
+        fitted = optimise(fitted.u, sigma, first.best_index, tol=setup.tol,
+                          initial=reweighted(setup.problem, fitted, sigma_of_fit, sigma))
+        loose = False
+        sigma_of_fit = sigma
+        refits.append(fitted)
+        if fitted.status == "nan":
+            raise FitError(f"the fit became NaN/inf while re-estimating the noise: {fitted.message}")
+    return NoiseRounds(fitted, sigma_of_fit, sigma, tuple(refits))
+
+
+def reweighted(problem: FitProblem, fitted: OptimResult, sigma_from: dict[str, float],
+               sigma_to: dict[str, float]) -> tuple[np.ndarray, np.ndarray] | None:
+    """The fit's residuals and Jacobian, weighted by sigma_from, as sigma_to weights them:
+    r = (prediction - measurement) / sigma is linear in 1 / sigma, so no simulation.
+    None where the optimiser returned no Jacobian."""
+    if fitted.J is None:
+        return None
+    w = problem.residual_scale(sigma_from) / problem.residual_scale(sigma_to)
+    return fitted.r * w, fitted.J * w[:, None]
+
+
+def _raw_by_channel(problem: FitProblem, r: np.ndarray, sigma: dict[str, float]) -> dict[str, np.ndarray]:
+    """Unweighted residuals per channel (SI): r * sigma."""
+    acc: dict[str, list] = {c: [] for c in problem.channels}
+    for _, c, sl in problem.blocks():
+        acc[c].append(r[sl] * sigma[c])
+    return {c: np.concatenate(v) for c, v in acc.items()}
+
+
+def _noise_round_line(round_no: int, sigma: dict[str, float], estimated, change: float) -> str:
+    shown = sigma_to_file_units({c: sigma[c] for c in estimated})
+    return (f"noise estimate round {round_no}: "
+            + ", ".join(f"{c}={shown[c]:.4g} {CHANNEL_UNIT_LABELS[c]}" for c in estimated)
+            + f" (max change {100 * change:.1f} %)")
+
+
+# --- 4'. with sensor offsets or a robust loss ------------------------------------------
+
+def model_rounds(setup: FitSetup, optimise: Callable, first: FirstFit, say: Say) -> NoiseRounds:
+    """`noise_rounds` with a `ResidualModel`: each round re-estimates the noise levels
+    (root mean square, or median absolute residual for a robust loss) from the last
+    fit's residuals and re-fits (from its residuals and Jacobian rescaled where the
+    model is linear), until they settle."""
+    model, sigma = setup.model, setup.sigma_start
+    fitted, sigma_of_fit, refits = first.best, sigma, []
+    fitted_by = setup.model.first_fit_model()  # what produced fitted.r (`fit`'s first stage)
+    estimate = _estimator(setup)
+    blocks = setup.problem.blocks()
+    for round_no in range(1, (MAX_ROBUST_ROUNDS if model.robust else MAX_SIGMA_ROUNDS) + 1):
+        z = fitted_by.residuals_of(fitted.r)
+        sigma, moved = next_round(model, z, sigma_of_fit, blocks, setup.estimated, estimate, SIGMA_RTOL)
+        if setup.estimated:
+            say(_model_round_line(round_no, sigma, setup.estimated, model, z, moved))
+        if moved <= 1.0 and refits:
+            break
+        ratio = setup.problem.residual_scale(sigma_of_fit) / setup.problem.residual_scale(sigma)
+        fitted = optimise(fitted.u, sigma, first.best_index, tol=setup.tol,
+                          initial=model.carry(fitted.r, fitted.J, ratio) if refits else None)
+        sigma_of_fit, fitted_by = sigma, model
+        refits.append(fitted)
+        if fitted.status == "nan":
+            raise FitError(f"the fit became NaN/inf while re-estimating the noise: {fitted.message}")
+    return NoiseRounds(fitted, sigma_of_fit, sigma, tuple(refits), model)
+
+
+def _staged_first_fit(setup: FitSetup, compiled: CompiledResiduals, optimise: Callable, u_start, sigma,
+                      start_index: int, *, tol: Tolerances) -> OptimResult:
+    """The first fit with a `ResidualModel`, by least squares (`ResidualModel.first_fit_model`);
+    with fitted initial states, by continuation over the traces (`nuisance.staged_first_fit`)."""
+    model = setup.model.first_fit_model()
+    if setup.problem.initial:
+        return staged_first_fit(setup, compiled, functools.partial(optimise, model=model), u_start, sigma,
+                                start_index, tol=tol)
+    return optimise(u_start, sigma, start_index, tol=tol, model=model)
+
+
+def _estimator(setup: FitSetup) -> Callable:
+    """The noise levels (SI) from unweighted residuals per channel: maximum likelihood
+    (each offset costs its channel a degree of freedom), or the median absolute residual
+    for a robust loss; never below the channel's `noise_floor`."""
+    problem, model = setup.problem, setup.model
+    if model.robust:
+        return lambda raw: {c: max(mad_sigma(r), noise_floor(problem, c)) for c, r in raw.items()}
+    return lambda raw: sigma_from_residuals(problem, raw, len(problem.start_coords()) + len(model.offsets))
+
+
+def _model_round_line(round_no: int, sigma, estimated, model: ResidualModel, z, moved: float) -> str:
+    shown = sigma_to_file_units({c: sigma[c] for c in estimated})
+    parts = [f"{c}={shown[c]:.4g} {CHANNEL_UNIT_LABELS[c]}" for c in estimated]
+    if model.robust:
+        w = model.projected(z)[2]
+        parts.append(f"{int(np.sum(w < DOWN_WEIGHTED))} samples down-weighted")
+    return (f"noise estimate round {round_no}: " + ", ".join(parts)
+            + f" (max change {100 * SIGMA_RTOL * moved:.1f} %)")
+
+
+def _fit_with_model(setup: FitSetup, compiled: CompiledResiduals, first: FirstFit, rounds: NoiseRounds,
+                    t_f: float) -> FitResult:
+    """Stages 5-6 with a `ResidualModel`, after its rounds (`model_rounds`): the error
+    bars from the projected Jacobian (the offsets' marginal covariance; the robust
+    sandwich), the offsets' values and errors, and the result."""
+    model = rounds.model
+    s = setup.sigma_vector(rounds.sigma)
+    r_raw, J_raw = (np.asarray(a) for a in compiled.residuals_and_jacobian(jnp.asarray(rounds.fitted.u), s))
+    if not (np.all(np.isfinite(r_raw)) and np.all(np.isfinite(J_raw))):
+        raise FitError("the residuals or the Jacobian are NaN/inf at the optimum")
+    z, J_proj, w = model.projected(r_raw, J_raw)
+    problem = setup.problem
+    n_fitted = J_raw.shape[1] + len(model.offsets)
+    J_eff = model.covariance_rows(z, J_proj, n_fitted)
+    unc = uncertainty_at_optimum(setup, rounds, marginal_jacobian(J_eff, problem.n_free))
+    cov_all = full_covariance(J_eff) if problem.initial else unc.cov_u
+    unit = lambda c: rounds.sigma[c] / CHANNEL_SI[c]  # noqa: E731 - offsets in file units
+    found = offset_estimates(r_raw, J_raw, model.offsets, unit, cov_all, w,
+                             robust_variance_factor(z, model.loss, model.scale, n_fitted))
+    offsets = tuple(OffsetEstimate(b.experiment, b.channel, v, se) for b, (v, se) in zip(model.offsets, found))
+    result = assemble_result(setup, first, rounds, unc, z, n_jacobians_final=1, compile_s=compiled.compile_s,
+                             fit_s=time.perf_counter() - t_f)
+    initial = initial_estimates(problem, rounds.fitted.u, cov_all)
+    return dataclasses.replace(result, cost=float(np.sum(rho(z, model.loss, model.scale))), loss=model.loss,
+                               initial_state="fit" if problem.initial else "rest", initial_states=initial,
+                               loss_scale=model.scale, offsets=offsets,
+                               sample_weights=w if model.robust else None)
+
+
+# --- 5. the uncertainty -------------------------------------------------------------
+
+def linearise_at_optimum(setup: FitSetup, compiled: CompiledResiduals,
+                         rounds: NoiseRounds) -> tuple[np.ndarray, np.ndarray, int]:
+    """Residuals and Jacobian at the optimum weighted by the final noise levels, and the
+    Jacobians evaluated for them (0 where the optimiser returned one); `FitError` where
+    they are not finite."""
+    fitted = rounds.fitted
+    n_jacobians = 0
+    if fitted.J is not None:
+        r, J = reweighted(setup.problem, fitted, rounds.sigma_of_fit, rounds.sigma)
+    else:
+        jac = compiled.residuals_and_jacobian or compiled.jitted_residuals_and_jacobian
+        r, J = (np.asarray(a) for a in jac(jnp.asarray(fitted.u), setup.sigma_vector(rounds.sigma)))
+        n_jacobians = 1
+    if not (np.all(np.isfinite(r)) and np.all(np.isfinite(J))):
+        raise FitError("the residuals or the Jacobian are NaN/inf at the optimum")
+    return r, J, n_jacobians
+
+
+def uncertainty_at_optimum(setup: FitSetup, rounds: NoiseRounds, J: np.ndarray) -> Uncertainty:
+    """`uncertainty.analyse` at the optimum, its warnings led by the estimated channels
+    whose noise level is at its floor (`objective.noise_floor`): the error bars rest on it."""
+    unc = analyse(setup.problem, rounds.fitted.u, J)
+    floors = noise_floor_warnings(setup.problem, rounds.sigma, setup.estimated)
+    return dataclasses.replace(unc, warnings=[*floors, *unc.warnings]) if floors else unc
+
+
+# --- 6. the result ------------------------------------------------------------------
+
+def assemble_result(setup: FitSetup, first: FirstFit, rounds: NoiseRounds, unc: Uncertainty,
+                    r_final: np.ndarray, *, n_jacobians_final: int, compile_s: float, fit_s: float) -> FitResult:
+    problem, fitted = setup.problem, rounds.fitted
+    runs = (*first.results, *rounds.refits)
+    history = [*first.best.history, *(info for r in rounds.refits for info in r.history)]
+    return FitResult(problem=problem, u=np.asarray(fitted.u), params=problem.params_of(jnp.asarray(fitted.u)),
+                     uncertainty=unc, sigma=rounds.sigma, sigma_given=setup.sigma_given,
+                     cost=0.5 * float(r_final @ r_final), converged=fitted.converged, status=fitted.status,
+                     message=fitted.message, iterations=sum(r.iterations for r in first.results),
+                     n_simulations=sum(r.n_evaluations for r in runs),
+                     n_jacobians=sum(r.n_jacobians for r in runs) + n_jacobians_final, history=history,
+                     starts=list(first.reports), method=setup.method, notes=list(setup.notes),
+                     compile_s=compile_s, fit_s=fit_s, dt=setup.dt,
+                     residuals_si=_raw_by_channel(problem, r_final, rounds.sigma))
+
+
+def _values(problem: FitProblem, u) -> dict[str, float]:
+    return {n: float(problem.transforms[n].to_value(u[i])) for i, n in enumerate(problem.free)}

@@ -1,0 +1,43 @@
+"""Profiles and model comparison of one fit as one batch of executor tasks (issue 14):
+better balanced over the workers than two batches (`ieha fit --profile ... --compare`)."""
+
+from __future__ import annotations
+
+from typing import Callable, Sequence
+
+from ..engine import Executor, SerialExecutor
+from ..fit.tasks import FitSpec
+from .comparison import VariantTask, comparison_line, comparisons, fit_variant, mechanisms_of
+from .profile import (ChainTask, ProfileSettings, assemble_profiles, chain_tasks, check_names, profile_line,
+                      walk_chain)
+
+Progress = Callable[[str], None]
+
+
+def profile_and_compare(result, names: Sequence[str] | None, compare_too: bool, *,
+                        datasets: Sequence | None = None, executor: Executor | None = None,
+                        settings: ProfileSettings = ProfileSettings(),
+                        progress: Progress | None = None):
+    """Profiles of ``names`` (none for an empty tuple) and, with ``compare_too``, the
+    comparison, as one batch of executor tasks (better balanced than two). Returns
+    (profiles, comparisons)."""
+    names = check_names(result, names) if names != () else ()
+    spec = FitSpec.of(result, datasets)
+    chains = chain_tasks(spec, names, settings)
+    variants = [VariantTask(spec, n) for n in (mechanisms_of(result) if compare_too else ())]
+    ex = executor or SerialExecutor()
+    say = progress or (lambda s: None)
+    say(f"{len(chains)} profile chains and {len(variants)} model variants on {ex.name} ({ex.workers} worker(s))")
+    done = ex.map(run_task, [*chains, *variants])
+    profiles = assemble_profiles(spec, chains, done[:len(chains)], settings)
+    comps = comparisons(done[len(chains):])
+    for p in profiles.values():
+        say(profile_line(result, p))
+    for c in comps.values():
+        say(comparison_line(c))
+    return profiles, comps
+
+
+def run_task(task):
+    """An executor task of either kind."""
+    return walk_chain(task) if isinstance(task, ChainTask) else fit_variant(task)

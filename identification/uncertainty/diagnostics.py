@@ -1,0 +1,573 @@
+"""Residual diagnostics: the checks that say when the model does not fit (issue 13, item 4).
+
+A correct model leaves white Gaussian residuals (measured - predicted; the simulation error is
+~1e-3 sigma). `diagnose` runs four checks on every file and channel, always, and turns each
+that fires into a plain sentence naming the file, the channel and the flag to try:
+
+* **bias** -- the mean residual against its standard error (a sensor offset: ``--offsets CH``).
+  The mean leaves out the outliers (below), so that spikes do not move it; the standard error
+  uses the file's own spread (the fit's sigma may have absorbed the offset) and the effective
+  sample size under lag-1 autocorrelation, n_eff = n (1 - r1) / (1 + r1) for r1 > 0 (AR(1));
+  the p-value is Student's t with n_eff - 1 degrees of freedom (steady curves have 10-40 rows).
+* **correlation** -- the lag-1 autocorrelation r1 of the residuals with a Ljung-Box test on
+  h = min(10, n // 5) lags. The residuals are de-meaned first (an offset is not a correlation)
+  and the outliers are set to the mean (spikes do not correlate or de-correlate them).
+  Correlated residuals mean a misfit no flag fixes, and error bars optimistic by about
+  sqrt((1 + r1) / (1 - r1)), the AR(1) inflation of the standard error of a mean.
+* **outliers** -- the residuals beyond 5 sigma from the median (spikes: ``--loss huber``),
+  sigma being the residuals' robust scale (1.4826 x median absolute deviation), not the fit's
+  noise level: a maximum-likelihood sigma absorbs spikes (one 40-sigma spike in a 12-row curve
+  inflates that curve's sigma 11 times), the robust scale does not. Short files, whose robust
+  scale is itself uncertain, get a higher threshold: 5 + 60 / n sigma (`outlier_sigmas`), and
+  none below 10 rows.
+* **start** (traces only) -- a misfit concentrated at the start of a trace, as when the
+  recording began after the test did and the simulation from rest misfits a transient
+  (``--initial-state fit``). The first m samples, m = 8, 16, 32, ... <= n / 4, are compared
+  with the rest of the trace (after the longest window): with z = (r - mean) / sd of the rest
+  (its outliers left out), mean(min(z^2, 3^2)) over the window is tested as F(nu, nu_rest)
+  (F, not chi-square: the rest's spread is estimated too), the degrees of freedom reduced for
+  the rest's lag-1 autocorrelation rho (Satterthwaite: nu = m (1 - rho^2) / (1 + rho^2)),
+  and the smallest p-value is Bonferroni-corrected over the windows. The clip at 3 keeps one
+  spike in the head (it adds at most 9 to a chi-square of mean m) from passing for a
+  transient; a transient of a few ms at kHz rates fills many samples beyond 3.
+
+Thresholds and false alarms: each check fires when its p-value is below `ALPHA` = 1e-3 (the
+outlier check: at least one residual beyond its threshold, which on clean files has about that
+probability too: n x 5.7e-7 <= 1.7e-3 for traces up to 3000 samples, <= 1e-3 by construction
+for short curves). A clean file-channel thus draws a false sentence with probability about
+4 x 1e-3, and a fit of ~8 file-channels (4 checks each, 32 in all) about 3 % -- well inside
+the 1 in 20 file-channels issue 13 allows. Measured on 1500 simulated fits of 2 steady curves
+(10-40 rows) and 2 traces (500-3000 samples, 3 channels), 12 000 file-channels: 0.4 % drew a
+sentence (Ljung-Box on long traces runs ~1.5 times its nominal rate; the others at or below
+it). The realistic defects score far beyond the thresholds: an offset of 0.1 bar against
+0.05 bar noise over 500 samples has z ~ 45, a spike of 30 sigma lies at six times the threshold.
+
+Priority: a late start also biases and correlates the residuals (and puts many residuals
+beyond 5 sigma). When the start check fires, the bias, correlation and outlier checks look
+only at the second half of the trace (the ``from_sample`` entry; a start misfit of tens of ms reaches
+past the start check's windows, and its tail would still correlate the residuals): they then
+report only defects that persist there, their sentences say so, and the start sentence says
+that the early misfit biases and correlates the residuals of the whole trace.
+
+Remedies (`Remedies`): a check whose remedy is in force (``--offsets CH`` for the bias of CH,
+a robust loss -- or robust-loss weights passed in -- for the outliers, ``--initial-state
+fit`` for the start) still reports its statistic, and is listed under ``remedied``, but
+issues no sentence.
+
+Pure numpy (the p-values come from the regularized incomplete gamma and beta functions
+below); nothing prints.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Sequence
+
+import numpy as np
+
+ALPHA = 1e-3
+"""p-value below which a check fires (see the module docstring for the false-alarm rate)."""
+OUTLIER_SIGMAS = 5.0
+"""A residual this many sigma from the median is an outlier."""
+START_CLIP = 3.0
+"""The start check clips |z| here, so that one spike cannot pass for a transient."""
+START_FIRST_WINDOW = 8
+"""Samples in the start check's first (shortest) window; windows double up to n / 4."""
+LJUNG_BOX_MAX_LAGS = 10
+PERMUTATION_BELOW = 100
+"""Series shorter than this get a permutation Ljung-Box test (see `ljung_box_p`)."""
+PERMUTATIONS = 20000
+MIN_SAMPLES = 5
+"""Fewer finite residuals than this: no statistics (None), no sentences."""
+MIN_OUTLIER_SAMPLES = 10
+"""Fewer residuals than this: no outlier check (see `outlier_sigmas`)."""
+
+CHECKS = ("bias", "correlation", "outliers", "start")
+FLAGS = {"bias": "--offsets {channel}", "outliers": "--loss huber", "start": "--initial-state fit"}
+"""The flag each check suggests (the correlation has none)."""
+
+UNIT_LABELS = {"flow_lpm": "L/min", "y_mm": "mm", "p_bar": "bar", "e_mm": "mm"}
+"""File units of the channels, as `identification.data.csv_files.CHANNEL_UNIT_LABELS` (repeated here so
+this module needs numpy only; a test checks that the two agree)."""
+
+_MAD_TO_SIGMA = 1.482602218505602
+"""1 / Phi^-1(3/4): the median absolute deviation of a Gaussian times this is its sigma."""
+
+
+@dataclasses.dataclass(frozen=True)
+class ChannelResiduals:
+    """The residuals of one channel of one file.
+
+    ``file``: file name without folder; ``channel``: "flow_lpm" | "y_mm" | "p_bar" | "e_mm";
+    ``residuals``: measured - predicted [file units]; ``sigma``: the fit's noise level of the
+    channel [file units] (reported, with the mean in its units; the checks use the file's own
+    spread, which misfits cannot have inflated as they inflate an estimated sigma); ``time``:
+    sample times [s] of a trace, None for a steady curve (rows in file order); ``weights``:
+    robust-loss weights in [0, 1] per sample, if a robust loss ran.
+    """
+
+    file: str
+    channel: str
+    residuals: np.ndarray
+    sigma: float
+    time: np.ndarray | None = None
+    weights: np.ndarray | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class Remedies:
+    """What the fit already does about each defect (its warning is then not issued)."""
+
+    offsets: frozenset[str] = frozenset()
+    """Channels given ``--offsets`` (their bias per file is fitted)."""
+    loss: str = "l2"
+    """"l2" | "huber" | "cauchy"."""
+    initial_state: str = "rest"
+    """"rest" | "fit"."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Diagnostics:
+    """Per file-channel statistics (``entries``, JSON-ready dicts in input order) and the
+    sentences of the checks that fired without their remedy (``warnings``)."""
+
+    entries: list[dict[str, Any]]
+    warnings: list[str]
+
+    def to_json(self) -> dict[str, Any]:
+        return {"entries": self.entries, "warnings": list(self.warnings)}
+
+
+# --------------------------------------------------------------------------------------
+# Distributions (numpy-only: scipy is a development dependency)
+# --------------------------------------------------------------------------------------
+def _gamma_q(a: float, x: float) -> float:
+    """Regularized upper incomplete gamma Q(a, x): series below a + 1, Lentz's continued
+    fraction above (Numerical Recipes, section 6.2)."""
+    if not x > 0.0:
+        return 1.0
+    log_prefactor = -x + a * math.log(x) - math.lgamma(a)
+    if x < a + 1.0:
+        term = total = 1.0 / a
+        ap = a
+        for _ in range(10000):
+            ap += 1.0
+            term *= x / ap
+            total += term
+            if abs(term) < abs(total) * 1e-16:
+                break
+        return min(1.0, max(0.0, 1.0 - total * math.exp(log_prefactor)))
+    tiny = 1e-300
+    b = x + 1.0 - a
+    c, d = 1.0 / tiny, 1.0 / b
+    h = d
+    for i in range(1, 10000):
+        an = -i * (i - a)
+        b += 2.0
+        d = an * d + b
+        d = d if abs(d) > tiny else tiny
+        c = b + an / c
+        c = c if abs(c) > tiny else tiny
+        d = 1.0 / d
+        h *= d * c
+        if abs(d * c - 1.0) < 1e-16:
+            break
+    return min(1.0, max(0.0, math.exp(log_prefactor) * h))
+
+
+def _beta_continued_fraction(a: float, b: float, x: float) -> float:
+    tiny = 1e-300
+    c, d = 1.0, 1.0 - (a + b) * x / (a + 1.0)
+    d = 1.0 / (d if abs(d) > tiny else tiny)
+    h = d
+    for m in range(1, 10000):
+        for num in (m * (b - m) * x / ((a + 2 * m - 1) * (a + 2 * m)),
+                    -(a + m) * (a + b + m) * x / ((a + 2 * m) * (a + 2 * m + 1))):
+            d = 1.0 + num * d
+            d = 1.0 / (d if abs(d) > tiny else tiny)
+            c = 1.0 + num / c
+            c = c if abs(c) > tiny else tiny
+            h *= d * c
+        if abs(d * c - 1.0) < 1e-16:
+            break
+    return h
+
+
+def _beta_inc(a: float, b: float, x: float) -> float:
+    """Regularized incomplete beta I_x(a, b) (Numerical Recipes, section 6.4)."""
+    if x <= 0.0:
+        return 0.0
+    if x >= 1.0:
+        return 1.0
+    log_front = (math.lgamma(a + b) - math.lgamma(a) - math.lgamma(b)
+                 + a * math.log(x) + b * math.log1p(-x))
+    if x < (a + 1.0) / (a + b + 2.0):
+        return math.exp(log_front) * _beta_continued_fraction(a, b, x) / a
+    return 1.0 - math.exp(log_front) * _beta_continued_fraction(b, a, 1.0 - x) / b
+
+
+def chi2_sf(x: float, dof: float) -> float:
+    """P(chi-square with ``dof`` degrees of freedom > x)."""
+    return _gamma_q(0.5 * dof, 0.5 * x)
+
+
+def f_sf(x: float, dof1: float, dof2: float) -> float:
+    """P(F with (dof1, dof2) degrees of freedom > x)."""
+    if not x > 0.0:
+        return 1.0
+    return _beta_inc(0.5 * dof2, 0.5 * dof1, dof2 / (dof2 + dof1 * x))
+
+
+def t_two_sided_p(t: float, dof: float) -> float:
+    """P(|Student t with ``dof`` degrees of freedom| > |t|)."""
+    if not math.isfinite(t):
+        return 0.0
+    return _beta_inc(0.5 * dof, 0.5, dof / (dof + t * t))
+
+
+# --------------------------------------------------------------------------------------
+# Robust building blocks
+# --------------------------------------------------------------------------------------
+def robust_scale(x: np.ndarray) -> float:
+    """1.4826 x the median absolute deviation from the median: sigma of a Gaussian, unmoved
+    by a few spikes."""
+    if x.size == 0:
+        return float("nan")
+    return float(_MAD_TO_SIGMA * np.median(np.abs(x - np.median(x))))
+
+
+def autocorrelations(x: np.ndarray, lags: int) -> np.ndarray:
+    """Sample autocorrelations r_1..r_lags of an already de-meaned series (Box-Jenkins)."""
+    denom = float(np.dot(x, x))
+    if denom <= 0.0:
+        return np.zeros(lags)
+    return np.array([float(np.dot(x[:-k], x[k:])) / denom for k in range(1, lags + 1)])
+
+
+def _ljung_box_q(acf: np.ndarray, n: int) -> np.ndarray:
+    """Ljung-Box Q = n (n + 2) sum_k r_k^2 / (n - k), over the last axis of ``acf``."""
+    k = np.arange(1, acf.shape[-1] + 1)
+    return n * (n + 2) * np.sum(acf ** 2 / (n - k), axis=-1)
+
+
+def ljung_box_p(x: np.ndarray, lags: int) -> float:
+    """p-value of the Ljung-Box test of a de-meaned series on ``lags`` lags.
+
+    Chi-square with ``lags`` degrees of freedom from `PERMUTATION_BELOW` samples on; below,
+    where that approximation is liberal (a steady curve of 10-40 rows: false alarms ~5 times
+    the nominal rate), the share of `PERMUTATIONS` fixed-seed shuffles of the series with a Q
+    as large (an exact test of exchangeable residuals, and reproducible).
+    """
+    n = x.size
+    q = float(_ljung_box_q(autocorrelations(x, lags), n))
+    if n >= PERMUTATION_BELOW:
+        return chi2_sf(q, lags)
+    rng = np.random.default_rng(0)
+    shuffled = rng.permuted(np.broadcast_to(x, (PERMUTATIONS, n)), axis=1)
+    denom = float(np.dot(x, x))
+    if denom <= 0.0:
+        return 1.0
+    acf = np.stack([np.sum(shuffled[:, :-k] * shuffled[:, k:], axis=1) for k in range(1, lags + 1)], axis=1)
+    q_shuffled = _ljung_box_q(acf / denom, n)
+    return float((1 + np.sum(q_shuffled >= q * (1 - 1e-12))) / (PERMUTATIONS + 1))
+
+
+def _float(x) -> float | None:
+    """A finite Python float, or None (JSON null)."""
+    if x is None:
+        return None
+    v = float(x)
+    return v if math.isfinite(v) else None
+
+
+def _format_p(p: float) -> str:
+    return "p < 1e-300" if p < 1e-300 else f"p = {p:.1g}"
+
+
+def _format_z(z: float | None) -> str:
+    if z is None:  # an infinite z (residuals without spread) is stored as null
+        return "inf"
+    return f"{z:.0f}" if abs(z) >= 10 else f"{z:.1f}"
+
+
+# --------------------------------------------------------------------------------------
+# The checks
+# --------------------------------------------------------------------------------------
+def _start_statistic(z2: np.ndarray, rho: float, rest_dof: float) -> float:
+    """p-value of a block of squared standard scores (in units of the rest's spread): the
+    clipped sum over the block is tested as F(nu, rest_dof), nu = m (1 - rho^2) / (1 + rho^2)
+    (Satterthwaite, lag-1 autocorrelation ``rho``); F, not chi-square, because the rest's
+    spread is itself estimated."""
+    m = z2.size
+    total = float(np.sum(np.minimum(z2, START_CLIP ** 2)))
+    dof = m * (1.0 - rho ** 2) / (1.0 + rho ** 2)
+    return f_sf(total / m, dof, rest_dof)
+
+
+def start_misfit(residuals: np.ndarray, time: np.ndarray) -> dict[str, Any] | None:
+    """The start check (module docstring) on a trace: the best window, its RMS ratio to the
+    rest and the Bonferroni p-value."""
+    n = residuals.size
+    windows = []
+    m = START_FIRST_WINDOW
+    while m <= n // 4:
+        windows.append(m)
+        m *= 2
+    if not windows:
+        return None
+    rest = residuals[windows[-1]:]
+    inlier = np.abs(rest - np.median(rest)) <= OUTLIER_SIGMAS * robust_scale(rest)
+    rest_kept = rest[inlier]
+    if rest_kept.size < MIN_SAMPLES:
+        return None
+    loc, scale = float(np.mean(rest_kept)), float(np.std(rest_kept, ddof=1))
+    if not scale > 0.0:
+        return None
+    rest_z = np.where(inlier, rest - loc, 0.0)
+    rho = float(np.clip(autocorrelations(rest_z, 1)[0], 0.0, 0.95))
+    rest_dof = (rest_kept.size - 1) * (1.0 - rho ** 2) / (1.0 + rho ** 2)
+    z2 = ((residuals - loc) / scale) ** 2
+    p_windows = [_start_statistic(z2[:w], rho, rest_dof) for w in windows]
+    best = int(np.argmin(p_windows))
+    return {"window": windows[best], "window_s": float(time[windows[best]] - time[0]),
+            "rms_ratio": float(np.sqrt(np.mean(z2[:windows[best]]))),
+            "p": min(1.0, p_windows[best] * len(windows)), "rho_rest": rho}
+
+
+def outlier_sigmas(n: int) -> float:
+    """The outlier threshold in robust sigmas for n residuals: 5 + 60 / n.
+
+    The robust scale of a short file is itself uncertain (its relative SE is ~1.2 / sqrt(n)),
+    so a fixed 5 would fire on ~3 % of clean 12-row curves; 5 + 60 / n holds the false alarms
+    of clean files at or below 1e-3 from 10 rows on (the 99.9 % quantile of the largest
+    |r - median| / robust scale of n Gaussian residuals is 11.5, 10.0, 9.0, 7.3, 6.2, 5.7 and
+    5.0 for n = 10, 12, 15, 20, 30, 40 and 100, in 400 000 simulated files each)."""
+    return OUTLIER_SIGMAS + 60.0 / n
+
+
+def _segment_statistics(r: np.ndarray) -> dict[str, Any]:
+    """Bias, correlation and outlier statistics of one stretch of residuals."""
+    n = r.size
+    med, scale_robust = float(np.median(r)), robust_scale(r)
+    # Half the residuals equal (quantized data): the robust scale is 0; their spread is not.
+    scale = scale_robust if scale_robust > 0 else float(np.std(r))
+    threshold = outlier_sigmas(n)
+    outlier = (np.abs(r - med) > threshold * scale if scale > 0 and n >= MIN_OUTLIER_SAMPLES
+               else np.zeros(n, dtype=bool))
+    kept = r[~outlier]
+    mean = float(np.mean(kept))
+    centred = np.where(outlier, 0.0, r - mean)
+    lags = min(LJUNG_BOX_MAX_LAGS, n // 5)
+    r1 = float(autocorrelations(centred, 1)[0])
+    corr_p = ljung_box_p(centred, lags) if lags >= 1 else float("nan")
+    inflation = math.sqrt((1 + r1) / (1 - r1)) if 0.0 < r1 < 1.0 else (1.0 if r1 <= 0 else math.inf)
+    n_eff = kept.size / inflation ** 2
+    spread = float(np.std(kept, ddof=1)) if kept.size > 1 else float("nan")
+    se = spread / math.sqrt(n_eff) if n_eff > 0 else math.inf
+    if se > 0:
+        z = mean / se
+    else:
+        z = 0.0 if mean == 0 else math.copysign(math.inf, mean)
+    bias_p = t_two_sided_p(z, max(n_eff - 1.0, 1.0)) if math.isfinite(se) else 1.0
+    deviations = np.abs(r - med) / scale if scale > 0 else np.zeros(n)
+    return {"mean": mean, "mean_se": se, "mean_z": z, "mean_p": bias_p, "r1": r1, "lags": lags,
+            "corr_p": corr_p, "error_bar_factor": inflation, "n_eff": n_eff, "scale": scale,
+            "outlier_sigmas": threshold, "n_outliers": int(np.sum(outlier)),
+            "max_deviation_sigma": float(np.max(deviations)) if n else float("nan")}
+
+
+# --------------------------------------------------------------------------------------
+# Sentences
+# --------------------------------------------------------------------------------------
+def _where(c: ChannelResiduals) -> str:
+    return f"{c.file}, {c.channel}"
+
+
+def _where_measured(e: dict[str, Any], why: str) -> str:
+    """The note of a bias or correlation sentence when the start check moved the others on."""
+    if not e.get("from_sample"):
+        return ""
+    return f" (on the trace from {1e3 * e['from_s']:.3g} ms on, {why})"
+
+
+def _bias_sentence(c: ChannelResiduals, e: dict[str, Any], unit: str) -> str:
+    return (f"{_where(c)}: the residuals have a mean of {e['mean']:.3g} {unit} (z = {_format_z(e['mean_z'])})"
+            f"{_where_measured(e, 'after its start misfit')}: a sensor offset? try --offsets {c.channel}")
+
+
+GROSS_MISFIT_FACTOR = 5.0
+"""Correlated residuals whose error-bar factor reaches this mean the fit does not follow the
+trace at all, rather than a detail of the response it misses."""
+
+
+def _correlation_sentence(c: ChannelResiduals, e: dict[str, Any], unit: str) -> str:
+    factor = e["error_bar_factor"]
+    factor_text = f"{factor:.1f}" if factor is not None else "many"
+    head = (f"{_where(c)}: the residuals are correlated (lag-1 autocorrelation {e['r1']:.2f}, Ljung-Box "
+            f"{_format_p(e['corr_p'])})"
+            f"{_where_measured(e, 'where the tail of its start misfit may still reach')}: ")
+    if c.time is not None and (factor is None or factor >= GROSS_MISFIT_FACTOR) and not e.get("initial_state_fitted"):
+        # A misfit this gross swamps the start and bias checks (the noise estimate absorbs it):
+        # the causes that wreck a whole trace come first.
+        return head + (f"the fit does not follow this trace (error bars optimistic by about {factor_text}x): a "
+                       f"recording that starts after the test began wrecks the whole trace's fit: try "
+                       f"--initial-state fit; a sensor offset can too (--offsets {c.channel})")
+    return head + (f"the model misses part of this response, and the error bars are optimistic by a factor of "
+                   f"about {factor_text}; no flag fixes this: compare the fitted and measured curves in the report")
+
+
+def _outlier_sentence(c: ChannelResiduals, e: dict[str, Any], unit: str) -> str:
+    count = e["n_outliers"]
+    what = "residual lies" if count == 1 else "residuals lie"
+    return (f"{_where(c)}: {count} {what} beyond {e['outlier_sigmas']:.2g} sigma "
+            f"({e['outlier_sigmas'] * e['scale']:.3g} {unit}), the "
+            f"largest at {e['max_deviation_sigma']:.0f} sigma: spikes in the recording? try --loss huber")
+
+
+def _start_sentence(c: ChannelResiduals, e: dict[str, Any], unit: str) -> str:
+    return (f"{_where(c)}: the first {1e3 * e['start_window_s']:.3g} ms of the trace misfit "
+            f"{e['start_rms_ratio']:.2g} times the rest's noise (RMS, {_format_p(e['start_p'])}): did the "
+            f"recording start after the test? try --initial-state fit (this early misfit also biases and "
+            f"correlates the residuals of the whole trace; the other checks looked at it from "
+            f"{1e3 * e['from_s']:.3g} ms on)")
+
+
+_SENTENCES = {"bias": _bias_sentence, "correlation": _correlation_sentence, "outliers": _outlier_sentence,
+              "start": _start_sentence}
+
+
+# --------------------------------------------------------------------------------------
+# One file-channel, all of them
+# --------------------------------------------------------------------------------------
+def _remedied(check: str, c: ChannelResiduals, remedies: Remedies) -> bool:
+    if check == "bias":
+        return c.channel in remedies.offsets
+    if check == "outliers":
+        return remedies.loss != "l2" or c.weights is not None
+    if check == "start":
+        return remedies.initial_state == "fit"
+    return False
+
+
+def _start_entry(r: np.ndarray, time: np.ndarray | None) -> tuple[dict[str, Any], int]:
+    """The start check's entries and the sample the other checks start from."""
+    start = start_misfit(r, time) if time is not None else None
+    if start is None:
+        return {"start_window": None, "start_window_s": None, "start_rms_ratio": None, "start_p": None,
+                "from_sample": 0, "from_s": 0.0}, 0
+    begin = r.size // 2 if start["p"] < ALPHA else 0
+    return {"start_window": start["window"], "start_window_s": start["window_s"],
+            "start_rms_ratio": start["rms_ratio"], "start_p": start["p"], "from_sample": begin,
+            "from_s": float(time[begin] - time[0])}, begin
+
+
+def diagnose_channel(c: ChannelResiduals, remedies: Remedies = Remedies()) -> tuple[dict[str, Any], list[str]]:
+    """The JSON-ready entry of one file-channel and its sentences (module docstring)."""
+    r = np.asarray(c.residuals, dtype=float).ravel()
+    finite = np.isfinite(r)
+    time = None if c.time is None else np.asarray(c.time, dtype=float).ravel()[finite]
+    r = r[finite]
+    entry: dict[str, Any] = {"file": c.file, "channel": c.channel, "kind": "curve" if time is None else "trace",
+                             "n": int(r.size), "sigma": _float(c.sigma), "unit": UNIT_LABELS.get(c.channel, "")}
+    if c.weights is not None:
+        w = np.asarray(c.weights, dtype=float).ravel()[finite]
+        entry["n_downweighted"] = int(np.sum(w < 0.5))
+    if r.size < MIN_SAMPLES:
+        return {**entry, "fired": [], "remedied": [], "warned": []}, []
+    start, begin = _start_entry(r, time)
+    stats = _segment_statistics(r[begin:])
+    entry["n_analysed"] = int(r.size - begin)
+    sigma = entry["sigma"]
+    entry["mean_in_sigma"] = _float(stats["mean"] / sigma) if sigma is not None and sigma > 0 else None
+    entry.update({k: (_float(v) if isinstance(v, float) else v) for k, v in {**stats, **start}.items()})
+    p_values = {"bias": stats["mean_p"], "correlation": stats["corr_p"], "start": start["start_p"]}
+    fired = [k for k in CHECKS if k != "outliers" and (p_values[k] is not None and p_values[k] < ALPHA)]
+    if stats["n_outliers"] >= 1:
+        fired.append("outliers")
+    fired = [k for k in CHECKS if k in fired]
+    remedied = [k for k in fired if _remedied(k, c, remedies)]
+    warned = [k for k in fired if k not in remedied]
+    entry.update({"fired": fired, "remedied": remedied, "warned": warned})
+    entry["initial_state_fitted"] = remedies.initial_state == "fit"
+    sentences = [_SENTENCES[k](c, entry, entry["unit"]) for k in ("start", "bias", "correlation", "outliers")
+                 if k in warned]
+    return entry, sentences
+
+
+def diagnose(channels: Sequence[ChannelResiduals], remedies: Remedies = Remedies()) -> Diagnostics:
+    """Run the four checks (module docstring) on every file-channel.
+
+    Returns a `Diagnostics`: one JSON-ready entry per file-channel (n, mean, its standard error
+    and z, r1 and the Ljung-Box p-value, the error-bar factor, the count of outliers, the
+    start statistic and its p-value, which checks fired, were remedied, were warned about) and
+    the sentences for params.json "warnings" and report.md.
+
+    Example::
+
+        d = diagnose([ChannelResiduals("step.csv", "p_bar", r, sigma=0.05, time=t)],
+                     Remedies(offsets=frozenset({"e_mm"})))
+        d.warnings  # ['step.csv, p_bar: the residuals have a mean of 0.148 bar (z = 41): ...']
+    """
+    entries, warnings = [], []
+    for c in channels:
+        entry, sentences = diagnose_channel(c, remedies)
+        entries.append(entry)
+        warnings.extend(sentences)
+    return Diagnostics(entries=entries, warnings=warnings)
+
+
+# --------------------------------------------------------------------------------------
+# From a fit
+# --------------------------------------------------------------------------------------
+def _file_name(experiment) -> str:
+    """The file name without folder (the experiment's name when it has no file)."""
+    path = getattr(getattr(experiment, "dataset", None), "path", None)
+    return str(path if path is not None else experiment.name).replace("\\", "/").rsplit("/", 1)[-1]
+
+
+def fit_channels(result) -> list[ChannelResiduals]:
+    """One `ChannelResiduals` per file and channel of a fit (``identification.fit.result.FitResult``),
+    in `FitProblem.blocks` order.
+
+    The result's ``residuals_si`` are prediction - measurement (offsets removed) per channel,
+    SI, the channel's blocks one after the other; here they become measured - predicted in
+    file units (MODEL.md section 5), with the fit's noise level of the channel in file units,
+    the sample times of a trace (``Experiment.x``) and the robust weights of the block's rows
+    (``result.sample_weights``, per row of the residual vector; None for l2).
+    """
+    from ..data.csv_files import CHANNEL_UNITS
+
+    cursor = {c: 0 for c in result.residuals_si}
+    weights = None if result.sample_weights is None else np.asarray(result.sample_weights, dtype=float)
+    channels = []
+    for i, c, rows in result.problem.blocks():
+        e = result.problem.experiments[i]
+        n = rows.stop - rows.start
+        unit = CHANNEL_UNITS[c]
+        r_si = np.asarray(result.residuals_si[c], dtype=float)[cursor[c]:cursor[c] + n]
+        cursor[c] += n
+        channels.append(ChannelResiduals(
+            file=_file_name(e), channel=c, residuals=-r_si / unit, sigma=float(result.sigma[c]) / unit,
+            time=None if e.kind == "steady" else np.asarray(e.x, dtype=float),
+            weights=None if weights is None else weights[rows]))
+    return channels
+
+
+def fit_remedies(result) -> Remedies:
+    """What a fit already does about each defect: the channels with fitted offsets, its loss
+    and its initial state."""
+    return Remedies(offsets=frozenset(o.channel for o in result.offsets), loss=result.loss,
+                    initial_state=getattr(result, "initial_state", "rest"))
+
+
+def fit_diagnostics(result) -> Diagnostics:
+    """The four checks (module docstring) on every file and channel of a fit, quiet about the
+    defects the fit remedies (`fit_channels`, `fit_remedies`).
+
+    Example::
+
+        d = fit_diagnostics(fit(datasets))
+        d.warnings  # ['valve_step.csv, p_bar: the residuals have a mean of 0.15 bar ...']
+    """
+    return diagnose(fit_channels(result), fit_remedies(result))

@@ -1,0 +1,78 @@
+"""Levenberg-Marquardt on a small curve fit: convergence, the counters, the given
+start, and the statuses of a NaN start and of an exhausted iteration budget."""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from identification.fit.optimize import Tolerances, bind_data, levenberg_marquardt, make_residual_functions
+
+TRUE_U = np.array([2.0, 0.7, 0.5, 1.3])
+
+
+def _model(u, x):
+    return u[0] * jnp.exp(-u[1] * x) + u[2] * jnp.sin(u[3] * x)
+
+
+def _residuals(u, s, d):
+    return (_model(u, d["x"]) - d["y"]) / s[0]
+
+
+@pytest.fixture(scope="module")
+def problem():
+    x = np.linspace(0.0, 5.0, 50)
+    data = {"x": jnp.asarray(x), "y": _model(jnp.asarray(TRUE_U), jnp.asarray(x))}
+    res, res_jac = make_residual_functions(_residuals)
+    return bind_data(res, data), bind_data(res_jac, data)
+
+
+SIGMA = jnp.asarray([0.01])
+START = jnp.asarray([1.0, 1.0, 1.0, 1.0])
+
+
+def test_noise_free_curve_is_recovered(problem):
+    res_fn, res_jac_fn = problem
+    out = levenberg_marquardt(None, res_jac_fn, START, SIGMA)
+    assert out.converged and out.status == "converged", out.message
+    # Exact data: the optimum is the truth, to round-off amplified by the conditioning.
+    np.testing.assert_allclose(out.u, TRUE_U, rtol=1e-7)
+    # Every trial point costs one evaluation (with its Jacobian), plus the start.
+    assert out.n_evaluations == out.n_jacobians == len(out.history) + 1
+    assert [h.iteration for h in out.history] == list(range(1, len(out.history) + 1))
+    np.testing.assert_array_equal(out.r, np.asarray(res_fn(jnp.asarray(out.u), SIGMA)))
+
+
+def test_residual_only_trials_reach_the_same_point(problem):
+    res_fn, res_jac_fn = problem
+    joint = levenberg_marquardt(None, res_jac_fn, START, SIGMA)
+    split = levenberg_marquardt(res_fn, res_jac_fn, START, SIGMA)
+    # The trial residuals come from another compiled function (round-off may differ).
+    np.testing.assert_allclose(split.u, joint.u, rtol=1e-9)
+    # A rejected trial costs no Jacobian; an accepted one costs one afterwards.
+    accepted = sum(h.accepted for h in split.history)
+    assert split.n_jacobians == 1 + accepted and split.n_evaluations == len(split.history) + 1
+
+
+def test_a_given_start_saves_its_evaluation(problem):
+    _, res_jac_fn = problem
+    r0, J0 = res_jac_fn(START, SIGMA)
+    fresh = levenberg_marquardt(None, res_jac_fn, START, SIGMA)
+    given = levenberg_marquardt(None, res_jac_fn, START, SIGMA, initial=(r0, J0))
+    np.testing.assert_array_equal(given.u, fresh.u)
+    assert given.n_jacobians == fresh.n_jacobians - 1
+
+
+def test_a_nan_start_is_a_nan_status(problem):
+    _, res_jac_fn = problem
+    out = levenberg_marquardt(None, res_jac_fn, jnp.asarray([np.nan, 1.0, 1.0, 1.0]), SIGMA)
+    assert out.status == "nan" and not out.converged and out.iterations == 0
+
+
+def test_the_iteration_budget_ends_with_max_iter(problem):
+    _, res_jac_fn = problem
+    seen = []
+    out = levenberg_marquardt(None, res_jac_fn, START, SIGMA, tol=Tolerances(max_iter=2), callback=seen.append)
+    assert out.status == "max_iter" and out.iterations == 2 and not out.converged
+    assert seen == out.history

@@ -1,0 +1,367 @@
+"""Residual diagnostics (identification/uncertainty/diagnostics.py, issue 13 item 4): each defect of realistic
+size fires its sentence (file, channel, flag), clean white noise stays quiet, remedied defects
+stay quiet, and one defect does not pass for another. Synthetic residual arrays, numpy only."""
+
+import re
+
+import numpy as np
+import pytest
+
+from identification.uncertainty.diagnostics import (ALPHA, ChannelResiduals, Diagnostics, Remedies, chi2_sf,
+                                                    diagnose, diagnose_channel, f_sf, ljung_box_p,
+                                                    t_two_sided_p)
+from identification.report.diagnostics import diagnostics_markdown
+
+NOISE = {"flow_lpm": 0.2, "y_mm": 0.01, "p_bar": 0.05, "e_mm": 0.002}
+"""Noise levels of the channels [file units], as on the bench."""
+SEEDS = range(20)
+
+
+def _trace_time(rng):
+    """A trace's sample times: 500-3000 samples at 2, 5 or 10 kHz."""
+    n = int(rng.integers(500, 3001))
+    return np.arange(n) / float(rng.choice([2000.0, 5000.0, 10000.0]))
+
+
+def _ml_sigma(r):
+    """The maximum-likelihood noise level of one file: it absorbs part of any misfit."""
+    return float(np.sqrt(np.mean(r ** 2)))
+
+
+def _clean_fit(seed):
+    """The file-channel mix of a fit: 2 steady curves (flow_lpm, 10-40 rows) and 2 traces
+    (y_mm, p_bar, e_mm) of white Gaussian residuals; sigma as the fit estimates it."""
+    rng = np.random.default_rng(seed)
+    channels = []
+    for i in range(2):
+        r = rng.normal(0.0, NOISE["flow_lpm"], int(rng.integers(10, 41)))
+        channels.append(ChannelResiduals(f"curve_{i}.csv", "flow_lpm", r, _ml_sigma(r)))
+    for i in range(2):
+        t = _trace_time(rng)
+        for ch in ("y_mm", "p_bar", "e_mm"):
+            r = rng.normal(0.0, NOISE[ch], t.size)
+            channels.append(ChannelResiduals(f"step_{i}.csv", ch, r, _ml_sigma(r), time=t))
+    return channels
+
+
+def _with_offset(seed, channel, size):
+    rng = np.random.default_rng(seed)
+    t = _trace_time(rng)
+    r = rng.normal(0.0, NOISE[channel], t.size) + size * rng.choice([-1.0, 1.0])
+    return ChannelResiduals("valve_step.csv", channel, r, _ml_sigma(r), time=t)
+
+
+def _with_spikes(seed, channel="p_bar"):
+    """0.3 % of the samples (at least one) shifted by 30-60 sigma, either sign; and the same noise clean."""
+    rng = np.random.default_rng(seed)
+    t = _trace_time(rng)
+    clean = rng.normal(0.0, NOISE[channel], t.size)
+    k = max(1, round(0.003 * t.size))
+    spiky = clean.copy()
+    spiky[rng.choice(t.size, k, replace=False)] += rng.uniform(30, 60, k) * NOISE[channel] * rng.choice([-1, 1], k)
+    return (ChannelResiduals("spiky.csv", channel, spiky, _ml_sigma(spiky), time=t),
+            ChannelResiduals("spiky.csv", channel, clean, NOISE[channel], time=t))
+
+
+def _late_start(seed, channel="p_bar", amplitude=10.0, tau=5e-3, freq=0.0):
+    """White noise plus the misfit of a simulation from rest on a recording that starts late:
+    a transient of ``amplitude`` sigma decaying with ``tau`` [s], oscillating at ``freq`` [Hz]."""
+    rng = np.random.default_rng(seed)
+    t = _trace_time(rng)
+    transient = amplitude * NOISE[channel] * np.exp(-t / tau) * np.cos(2 * np.pi * freq * t)
+    r = rng.normal(0.0, NOISE[channel], t.size) + transient
+    return ChannelResiduals("late.csv", channel, r, _ml_sigma(r), time=t)
+
+
+def _only(d: Diagnostics):
+    assert len(d.entries) == 1
+    return d.entries[0]
+
+
+# --------------------------------------------------------------------------------------
+# The distributions against scipy (a development dependency)
+# --------------------------------------------------------------------------------------
+def test_p_values_match_scipy():
+    st = pytest.importorskip("scipy.stats")
+    for x, dof in [(0.1, 1), (30, 10), (200, 2), (2.0, 6.6), (120, 100), (40, 3.5)]:
+        assert chi2_sf(x, dof) == pytest.approx(st.chi2.sf(x, dof), rel=1e-9)
+    for t, dof in [(3, 5), (10, 9), (0.5, 3), (4.78, 9), (3.3, 2000)]:
+        assert t_two_sided_p(t, dof) == pytest.approx(2 * st.t.sf(t, dof), rel=1e-9)
+    for x, d1, d2 in [(2, 5, 100), (1.1, 500, 1500), (30, 8, 2000), (0.3, 1.7, 300)]:
+        assert f_sf(x, d1, d2) == pytest.approx(st.f.sf(x, d1, d2), rel=1e-9)
+
+
+def test_short_series_ljung_box_is_exact():
+    """The permutation test of short series holds its level (the chi-square one does not)."""
+    rng = np.random.default_rng(5)
+    p = np.array([ljung_box_p(x - x.mean(), 2) for x in rng.normal(size=(400, 12))])
+    assert np.mean(p < 0.05) < 0.05 + 3 * np.sqrt(0.05 * 0.95 / 400)  # 3 binomial SE above nominal
+
+
+# --------------------------------------------------------------------------------------
+# Clean data stay quiet
+# --------------------------------------------------------------------------------------
+def test_clean_data_false_alarms_at_most_one_file_channel_in_20():
+    fired = total = 0
+    for seed in SEEDS:
+        d = diagnose(_clean_fit(seed))
+        total += len(d.entries)
+        fired += sum(bool(e["fired"]) for e in d.entries)
+        assert len(d.warnings) == sum(len(e["warned"]) for e in d.entries)
+    assert total == 8 * len(SEEDS)
+    assert fired <= total / 20, f"{fired} of {total} clean file-channels fired a check"
+
+
+def test_entries_are_json_ready():
+    import json
+
+    d = diagnose(_clean_fit(0))
+    json.dumps(d.to_json(), allow_nan=False)
+    curve, trace = d.entries[0], d.entries[2]
+    assert curve["kind"] == "curve" and curve["start_p"] is None and curve["n"] >= 10
+    assert trace["kind"] == "trace" and 0.0 <= trace["start_p"] <= 1.0
+    for key in ("n", "mean", "mean_se", "mean_z", "r1", "corr_p", "error_bar_factor", "n_outliers", "fired"):
+        assert key in trace
+
+
+# --------------------------------------------------------------------------------------
+# Each defect fires its sentence, naming file, channel and flag
+# --------------------------------------------------------------------------------------
+@pytest.mark.parametrize("channel, size", [("p_bar", 0.1), ("p_bar", 0.15), ("e_mm", 0.01)])
+def test_offset_fires_bias_not_correlation(channel, size):
+    for seed in SEEDS:
+        d = diagnose([_with_offset(seed, channel, size)])
+        e = _only(d)
+        assert e["fired"] == ["bias"], e
+        assert abs(e["mean_z"]) > 20
+        (w,) = d.warnings
+        assert w.startswith(f"valve_step.csv, {channel}: the residuals have a mean of")
+        assert f"--offsets {channel}" in w
+
+
+def test_bias_sentence_reads_as_in_the_issue():
+    rng = np.random.default_rng(1)
+    r = rng.normal(0.0, 0.05, 2000) + 0.148
+    (w,) = diagnose([ChannelResiduals("valve_step.csv", "p_bar", r, 0.155, time=np.arange(2000) / 5e3)]).warnings
+    assert w.startswith("valve_step.csv, p_bar: the residuals have a mean of 0.14")
+    assert " bar (z = " in w and w.endswith("a sensor offset? try --offsets p_bar")
+
+
+def test_spikes_fire_outliers_not_bias_or_correlation():
+    for seed in SEEDS:
+        spiky, clean = _with_spikes(seed)
+        d = diagnose([spiky])
+        e, e_clean = _only(d), _only(diagnose([clean]))
+        assert e["fired"] == ["outliers"], e
+        assert e["n_outliers"] == max(1, round(0.003 * spiky.residuals.size))
+        # Spikes leave the bias and correlation statistics where the clean noise had them.
+        assert e["mean_z"] == pytest.approx(e_clean["mean_z"], abs=0.3)
+        assert e["r1"] == pytest.approx(e_clean["r1"], abs=0.02)
+        (w,) = d.warnings
+        assert w.startswith("spiky.csv, p_bar: ") and re.search(r"beyond 5(\.1)? sigma", w) and "--loss huber" in w
+        assert e["outlier_sigmas"] == pytest.approx(5.0, abs=0.13)  # 5 + 60 / n, n >= 500
+
+
+@pytest.mark.parametrize("amplitude, tau, freq", [(10.0, 5e-3, 0.0), (20.0, 10e-3, 100.0), (5.0, 3e-3, 0.0)])
+def test_late_start_fires_start_and_not_its_consequences(amplitude, tau, freq):
+    for seed in SEEDS:
+        c = _late_start(seed, amplitude=amplitude, tau=tau, freq=freq)
+        whole = diagnose_channel(ChannelResiduals(c.file, c.channel, c.residuals, c.sigma))[0]
+        d = diagnose([c])
+        e = _only(d)
+        assert e["fired"] == ["start"], e
+        assert e["from_sample"] == c.residuals.size // 2
+        assert e["n_analysed"] == c.residuals.size - e["from_sample"]
+        w = d.warnings[0]
+        assert w.startswith("late.csv, p_bar: the first ") and "--initial-state fit" in w
+        if amplitude >= 10:
+            # Without the start check's priority the transient would pass for another defect.
+            assert {"bias", "correlation", "outliers"} & set(whole["fired"])
+
+
+def test_start_misfit_is_found_on_every_channel_of_a_late_trace():
+    for ch in ("y_mm", "p_bar", "e_mm"):
+        d = diagnose([_late_start(3, channel=ch, amplitude=15.0, tau=8e-3)])
+        assert _only(d)["fired"] == ["start"]
+        assert d.warnings[0].startswith(f"late.csv, {ch}: ")
+
+
+def test_correlated_misfit_fires_correlation_with_its_factor():
+    """A misfit smooth in time (AR(1), r1 = 0.8) throughout: the error bars are optimistic x ~3."""
+    rng = np.random.default_rng(2)
+    n = 2000
+    r = np.zeros(n)
+    shocks = rng.normal(0.0, 0.05 * np.sqrt(1 - 0.8 ** 2), n)
+    for i in range(1, n):
+        r[i] = 0.8 * r[i - 1] + shocks[i]
+    d = diagnose([ChannelResiduals("slow.csv", "y_mm", r, _ml_sigma(r), time=np.arange(n) / 2e3)])
+    e = _only(d)
+    assert "correlation" in e["fired"] and "start" not in e["fired"]
+    assert e["error_bar_factor"] == pytest.approx(3.0, rel=0.15)  # r1 from 2000 samples: SE ~0.015
+    w = [s for s in d.warnings if "correlated" in s][0]
+    assert w.startswith("slow.csv, y_mm: the residuals are correlated")
+    assert f"factor of about {e['error_bar_factor']:.1f}" in w
+
+
+def test_persisting_offset_after_a_late_start_is_still_reported():
+    c = _late_start(4, amplitude=10.0)
+    shifted = ChannelResiduals(c.file, c.channel, c.residuals + 0.12, c.sigma, time=c.time)
+    d = diagnose([shifted])
+    assert _only(d)["fired"] == ["bias", "start"]
+    assert "after its start misfit" in d.warnings[1] and "--offsets p_bar" in d.warnings[1]
+
+
+# --------------------------------------------------------------------------------------
+# Remedied defects stay quiet (their statistics are still reported)
+# --------------------------------------------------------------------------------------
+def test_remedied_defects_stay_quiet():
+    offset = _with_offset(0, "p_bar", 0.12)
+    spiky, _ = _with_spikes(0)
+    late = _late_start(0)
+    remedies = Remedies(offsets=frozenset({"p_bar"}), loss="huber", initial_state="fit")
+    d = diagnose([offset, spiky, late], remedies)
+    assert d.warnings == []
+    assert [e["remedied"] for e in d.entries] == [["bias"], ["outliers"], ["start"]]
+    assert abs(d.entries[0]["mean_z"]) > 20
+    # An offset remedy covers only its channel.
+    e_offset = _with_offset(0, "e_mm", 0.01)
+    assert len(diagnose([e_offset], Remedies(offsets=frozenset({"p_bar"}))).warnings) == 1
+
+
+def test_robust_loss_weights_count_as_the_outlier_remedy():
+    spiky, _ = _with_spikes(1)
+    weights = np.where(np.abs(spiky.residuals) > 0.5, 0.01, 1.0)
+    c = ChannelResiduals(spiky.file, spiky.channel, spiky.residuals, spiky.sigma, spiky.time, weights)
+    d = diagnose([c])
+    assert d.warnings == [] and _only(d)["remedied"] == ["outliers"]
+    assert _only(d)["n_downweighted"] == _only(d)["n_outliers"]
+
+
+# --------------------------------------------------------------------------------------
+# Steady curves: few rows, no time
+# --------------------------------------------------------------------------------------
+def test_steady_curves_work_with_few_rows():
+    rng = np.random.default_rng(7)
+    r = rng.normal(0.0, 0.2, 12)
+    e = _only(diagnose([ChannelResiduals("curve.csv", "flow_lpm", r, 0.2)]))
+    assert e["fired"] == [] and e["start_p"] is None and e["n"] == 12
+    spiked = r.copy()
+    spiked[5] += 8.0  # 40 sigma
+    d = diagnose([ChannelResiduals("curve.csv", "flow_lpm", spiked, _ml_sigma(spiked))])
+    assert _only(d)["fired"] == ["outliers"]
+    assert d.warnings[0].startswith("curve.csv, flow_lpm: 1 residual lies beyond 10 sigma")  # 5 + 60 / 12
+    shifted = diagnose([ChannelResiduals("curve.csv", "flow_lpm", r + 1.0, _ml_sigma(r + 1.0))])
+    assert _only(shifted)["fired"] == ["bias"] and "--offsets flow_lpm" in shifted.warnings[0]
+
+
+def test_too_few_or_non_finite_residuals():
+    d = diagnose([ChannelResiduals("tiny.csv", "flow_lpm", np.array([0.1, -0.2, np.nan]), 0.2)])
+    e = _only(d)
+    assert e["n"] == 2 and e["fired"] == [] and d.warnings == []
+    flat = _only(diagnose([ChannelResiduals("flat.csv", "flow_lpm", np.zeros(20), 0.2)]))
+    assert flat["fired"] == []
+    no_sigma = _only(diagnose([ChannelResiduals("c.csv", "flow_lpm", np.random.default_rng(0).normal(size=20),
+                                                float("nan"))]))
+    assert no_sigma["sigma"] is None and no_sigma["mean_in_sigma"] is None and no_sigma["fired"] == []
+
+
+def test_unit_labels_agree_with_the_data_module():
+    from identification.data.csv_files import CHANNEL_UNIT_LABELS
+    from identification.uncertainty.diagnostics import UNIT_LABELS
+
+    assert UNIT_LABELS == CHANNEL_UNIT_LABELS
+
+
+# --------------------------------------------------------------------------------------
+# The report section
+# --------------------------------------------------------------------------------------
+def test_markdown_has_table_and_sentences():
+    spiky, _ = _with_spikes(2)
+    d = diagnose([_with_offset(2, "p_bar", 0.12), spiky], Remedies(loss="huber"))
+    md = diagnostics_markdown(d)
+    assert md.startswith("## Residual diagnostics")
+    assert "| File | Channel | n |" in md and "| valve_step.csv | p_bar |" in md
+    assert "**bias**" in md and "(outliers)" in md
+    assert f"- {d.warnings[0]}" in md and len(d.warnings) == 1
+    late = _late_start(2)
+    assert f"| {late.residuals.size - late.residuals.size // 2} of {late.residuals.size} |" in (
+        diagnostics_markdown(diagnose([late])))
+    quiet = diagnostics_markdown(diagnose(_clean_fit(1)[:2]))
+    assert "No check warns" in quiet
+    assert ALPHA == 1e-3
+
+
+# --------------------------------------------------------------------------------------
+# fit_diagnostics: from a FitResult (steady curves of data/: a fit of about 2 s, no simulation)
+# --------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def spiky_curves():
+    import dataclasses
+    from pathlib import Path
+
+    from identification.data.csv_files import CHANNEL_UNITS, load_datasets
+
+    data = Path(__file__).resolve().parents[2] / "data"
+    curves = load_datasets([data / "flow_vs_speed.csv", data / "flow_vs_pressure.csv"])
+    flow = np.array(curves[0].flow, dtype=float)
+    flow[4] += 0.12 * CHANNEL_UNITS["flow_lpm"]  # 40 noise levels
+    return [dataclasses.replace(curves[0], flow=flow), curves[1]]
+
+
+def _model_flow_lpm(curve, params):
+    from ieha_jax import delivered_flow
+
+    return np.asarray(delivered_flow(curve.eccentricity, curve.pressure, curve.speed, params)) * 60000.0
+
+
+def test_fit_diagnostics_residuals_are_measured_minus_predicted_in_file_units(spiky_curves):
+    from identification.uncertainty.diagnostics import fit_channels, fit_diagnostics, fit_remedies
+    from identification.fit.stages import fit
+
+    result = fit(spiky_curves)
+    channels = fit_channels(result)
+    assert [(c.file, c.channel, c.time, c.weights) for c in channels] == [
+        ("flow_vs_speed.csv", "flow_lpm", None, None), ("flow_vs_pressure.csv", "flow_lpm", None, None)]
+    for c, curve in zip(channels, spiky_curves):
+        measured = np.asarray(curve.flow) * 60000.0
+        np.testing.assert_allclose(c.residuals, measured - _model_flow_lpm(curve, result.params), atol=1e-12)
+        assert c.sigma == pytest.approx(result.sigma["flow_lpm"] * 60000.0)
+    assert channels[0].residuals[4] > 0.1  # the spike reads high: measured above the model
+    assert fit_remedies(result) == Remedies()
+    d = fit_diagnostics(result)
+    assert [e["file"] for e in d.entries] == ["flow_vs_speed.csv", "flow_vs_pressure.csv"]
+    assert len(d.warnings) == 1 and d.warnings[0].startswith("flow_vs_speed.csv, flow_lpm: 1 residual lies")
+    assert "try --loss huber" in d.warnings[0]
+
+
+def test_fit_diagnostics_carry_the_robust_weights_and_the_remedies(spiky_curves):
+    from identification.uncertainty.diagnostics import fit_channels, fit_diagnostics, fit_remedies
+    from identification.fit.stages import fit
+    from identification.fit.residual_model import DOWN_WEIGHTED
+
+    result = fit(spiky_curves, offsets=("flow_lpm",), loss="huber")
+    channels = fit_channels(result)
+    weights = np.concatenate([c.weights for c in channels])
+    np.testing.assert_array_equal(weights, result.sample_weights)
+    assert channels[0].weights[4] < DOWN_WEIGHTED
+    # the offsets are removed from the residuals: each file's weighted mean residual is 0
+    for c in channels:
+        assert abs(np.sum(c.weights * c.residuals) / np.sum(c.weights)) < 1e-9 * c.sigma
+    assert fit_remedies(result) == Remedies(offsets=frozenset({"flow_lpm"}), loss="huber", initial_state="rest")
+    d = fit_diagnostics(result)
+    assert d.warnings == []
+    assert d.entries[0]["n_downweighted"] >= 1 and "outliers" in d.entries[0]["remedied"]
+
+
+def test_a_gross_misfit_of_a_trace_points_at_the_start_state():
+    """A trace the fit does not follow at all (residuals a slow wave 20x the noise, as a
+    late start that wrecks a plain fit leaves them) suggests --initial-state fit, unless
+    it is in use."""
+    rng = np.random.default_rng(7)
+    t = np.arange(2000) / 1e4
+    r = 0.05 * (20 * np.sin(2 * np.pi * 7 * t) + rng.standard_normal(t.size))
+    ch = ChannelResiduals("late.csv", "p_bar", r, 0.05 * 20, time=t)
+    text = " ".join(diagnose([ch]).warnings)
+    assert "late.csv, p_bar" in text and "--initial-state fit" in text
+    text_fitted = " ".join(diagnose([ch], Remedies(initial_state="fit")).warnings)
+    assert "--initial-state fit" not in text_fitted and "no flag fixes this" in text_fitted
