@@ -29,6 +29,7 @@ def bench(request):
     return request.param, _bench()(E0, P, w, Params())
 
 
+@pytest.mark.slow
 def test_revolution_average_is_the_steady_flow_formula(bench):
     """S_v mean(dY) + the compressibility term over whole revolutions equals
     delivered_flow(mean E, mean P_v, omega) to 1e-4 relative (MODEL.md section 5).
@@ -74,6 +75,7 @@ def test_bench_starts_in_equilibrium():
     assert abs(float(r.P_v)) < 1e-9 * p.B / p.V0 * float(delivered_flow(E0, P, w, p))
 
 
+@pytest.mark.slow
 def test_bench_flow_is_differentiable():
     """The fitting reuses the bench under `grad`: d flow / d K_leak is -P (the leakage
     term of Q), up to the tiny indirect effect of K_leak on the held E and P (measured

@@ -57,6 +57,7 @@ def test_anti_windup_is_off_by_default():
     assert inspect.signature(state_rates).parameters["anti_windup"].default is False
 
 
+@pytest.mark.slow
 def test_closed_loop_runs_and_saturates():
     """The loop starts at rest with the barrel centred and z = 0 (MODEL.md section 5),
     tracks the step, and the command saturates exactly at X_max (a clip) for a good part
@@ -86,6 +87,7 @@ def test_integrator_state_integrates_the_error():
     assert np.max(np.abs(z - np.asarray(traj.state.z))) < 1e-4 * np.max(np.abs(z))
 
 
+@pytest.mark.slow
 def test_anti_windup_changes_the_response():
     """With back-calculation the integrator winds up less (the unsaturated command
     exceeds X_max by less), X leaves saturation earlier and the overshoot shrinks;

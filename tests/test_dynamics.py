@@ -120,6 +120,7 @@ def _as(dtype, tree):
 
 @pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64], ids=["float32", "float64"])
 @pytest.mark.parametrize("closed_loop", [False, True], ids=["open", "closed"])
+@pytest.mark.slow
 def test_finite_values_and_derivatives_at_singular_points(dtype, closed_loop):
     """At x_v = 0, a zero valve pressure difference, dY = 0, E at (and past) a stop and
     omega = omega_c = 0, the rates, their Jacobians (jacfwd) w.r.t. state and parameters

@@ -36,6 +36,7 @@ def _values(results):
     return [r[:2] for r in results]
 
 
+@pytest.mark.slow
 def test_serial_pool_and_dask_agree():
     pytest.importorskip("distributed")
     from distributed import Client, LocalCluster

@@ -98,6 +98,7 @@ _SLOPE_TOL = {"euler": 0.15, "sdirk2": 0.2, "sdirk3": 0.3, "esdirk4": 0.3, "kvae
 
 
 @pytest.mark.parametrize("method", sorted(_SLOPE_TOL))
+@pytest.mark.slow
 def test_observed_order(method, fine):
     """The slope of log(error) over log(dt) when halving dt is the method's order."""
     solve = _solver(method)
@@ -129,6 +130,7 @@ def test_methods_listed():
         get_stepper("rk4")
 
 
+@pytest.mark.slow
 def test_newton_converges_and_says_so_when_it_cannot():
     """Every implicit stage of a valve step (the orifice choking included) meets the
     Newton tolerance, and the trajectory reports it; capped at one chord iteration a

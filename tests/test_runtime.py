@@ -111,6 +111,7 @@ value, grad = jax.jit(jax.value_and_grad(loss))(0.62)
 """
 
 
+@pytest.mark.slow
 def test_flag_takes_effect_in_quoted_extra_options():
     # The flag merged into a user's quoted extra options must still reach XLA.
     flags = xla_flags_with_compiled_loops('--xla_backend_extra_options="xla_cpu_disable_slp_vectorizer"')

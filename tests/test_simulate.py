@@ -218,6 +218,7 @@ def _assert_same_trajectory(got, want):
     assert bool(got.converged) and bool(got.finite)
 
 
+@pytest.mark.slow
 def test_sequence_equals_separate_simulations():
     """Each signal of `simulate_sequence` starts from its own rest state and steps as it
     would alone: the same trajectory, outputs and Newton counts as `simulate` (signals
@@ -239,6 +240,7 @@ def test_sequence_closed_loop_restarts_the_integrator():
     _assert_same_trajectory(second, first)
 
 
+@pytest.mark.slow
 def test_sequence_derivative_equals_separate_simulations():
     """Forward-mode derivative through the restarts (the rest states depend on the
     parameters) equals each signal's own."""
@@ -275,6 +277,7 @@ def _mixed_signals():
     return [fast, slow, closed]
 
 
+@pytest.mark.slow
 def test_sequence_of_mixed_kinds_and_rates_equals_separate_simulations():
     """Open- and closed-loop signals at different sampling rates in one scan: each steps
     as it would alone (its own sub-steps; z's Newton row trivial in open loop), so states,
@@ -290,6 +293,7 @@ def test_sequence_of_mixed_kinds_and_rates_equals_separate_simulations():
     assert abs(float(seq[2].state.z[-1])) > 0
 
 
+@pytest.mark.slow
 def test_sequence_of_mixed_kinds_and_rates_derivative_equals_separate_simulations():
     """`jax.jacfwd` with respect to parameters through the mixed sequence equals each
     signal's own (the PI gains matter for the closed-loop signal only)."""
@@ -314,6 +318,7 @@ def test_sequence_of_mixed_kinds_and_rates_derivative_equals_separate_simulation
                                atol=1e-10 * float(np.max(np.abs(np.asarray(want)))))
 
 
+@pytest.mark.slow
 def test_sequence_sub_steps_per_signal():
     """``n_substeps`` may be one count per signal (what a jitted fit passes: its signals
     are traced); it is checked for length."""
@@ -372,6 +377,7 @@ def _late_start():
     return whole, late, start, theta0, _recording(t2, y_ref2, f_c2)
 
 
+@pytest.mark.slow
 def test_sequence_initial_states_equal_simulate():
     """`simulate_sequence` with ``initial_states`` gives what `simulate` gives for each
     signal with its ``initial_state`` (one late-started, one from rest: None), and the
@@ -419,6 +425,7 @@ def _nuisance_outputs(late, other, start, theta0):
     return outputs
 
 
+@pytest.mark.slow
 def test_initial_state_and_angle_derivatives_match_finite_differences():
     """`jax.jacfwd` with respect to the late recording's state at its first sample (E, dE,
     phi, dY, P_v, z) and its shaft angle theta0, through the whole sequence, against

@@ -84,6 +84,7 @@ def test_scheduler_defaults_to_the_environment(monkeypatch):
     assert args.scheduler == "tcp://127.0.0.1:8786"
 
 
+@pytest.mark.slow
 def test_scheduler_address_runs_the_fits_on_that_cluster(tmp_path):
     """--scheduler ADDRESS: the profile and variants run on a Dask LocalCluster's workers
     (2, loopback) and give the intervals of the serial run."""

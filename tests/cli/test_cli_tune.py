@@ -22,6 +22,7 @@ def _write_fit_without_covariance(path):
     path.write_text(json.dumps({"parameters": {n: {"value": v} for n, v in vals.items()}}))
 
 
+@pytest.mark.slow
 def test_cli_end_to_end(tmp_path, capsys):
     out = tmp_path / "tune"
     rc = main(["tune", "--out", str(out), "--yref-mm", "2", "--duration-s", "0.2", "--max-iter", "10",
@@ -73,6 +74,7 @@ def test_cli_bad_params_files_exit_2(tmp_path, capsys):
     assert "covariance" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_cli_nan_exits_1(tmp_path, capsys):
     # A negative density makes the orifice flow sqrt(2 / rho) NaN: a computation failure.
     f = tmp_path / "params.json"

@@ -77,6 +77,7 @@ def short_variants():
     return none, defects
 
 
+@pytest.mark.slow
 def test_without_defects_equals_the_clean_generation(short_variants):
     """No defects: exactly the columns `SCENARIOS` makes with the same seed and noise (the
     defects' own generator never shifts the noise draws)."""

@@ -75,6 +75,7 @@ def test_non_empty_out_is_refused(tmp_path, capsys):
     assert (tmp_path / "keep.txt").read_text() == "mine"
 
 
+@pytest.mark.slow
 def test_tiny_run_writes_the_design(prior_file, tmp_path, capsys):
     out = tmp_path / "design"
     code = cli_design.run(parse(["--out", str(out), "--params", str(prior_file), "--duration-s", "0.04",

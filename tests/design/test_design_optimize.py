@@ -55,6 +55,7 @@ def study(problem, compiled):
     return run_design(problem, LIMITS, SETTINGS, value_and_grad=compiled[1])
 
 
+@pytest.mark.slow
 def test_criterion_gradient_matches_central_differences(problem, compiled):
     signals, vg = compiled
     args = (jnp.zeros((2, len(problem.times))), jnp.asarray(problem.prior_coords()),
@@ -74,11 +75,13 @@ def test_criterion_gradient_matches_central_differences(problem, compiled):
         assert abs(fd - exact) <= 2e-3 * max(abs(exact), 1e-3 * float(jnp.linalg.norm(g))), (fd, exact)
 
 
+@pytest.mark.slow
 def test_design_respects_limits(study):
     assert np.max(np.abs(study.design.x)) <= LIMITS.x_max * (1 + 1e-12)
     assert np.max(np.abs(study.design.fc)) <= LIMITS.fc_max * (1 + 1e-12)
 
 
+@pytest.mark.slow
 def test_design_beats_every_reference(study):
     assert study.references, "no reference was scored"
     for fam, r in study.references.items():
@@ -90,6 +93,7 @@ def test_design_beats_every_reference(study):
     assert min(hist) < hist[0] and study.design.criterion == min(hist)
 
 
+@pytest.mark.slow
 def test_multi_start_through_a_serial_executor(problem, compiled):
     """Several starts run as executor tasks (`identification.engine`'s SerialExecutor where it
     exists): the best reference's offset first, then a random start; the best one wins."""
@@ -150,6 +154,7 @@ def test_fit_of_synthetic_design_data_meets_predicted_stderr(study, problem, tmp
         assert abs(unc.values[i] - TRUE_VALUES[n]) < 3.0 * unc.stderr[i], (n, unc.values[i], unc.stderr[i])
 
 
+@pytest.mark.slow
 def test_screened_starts_are_ranked_and_the_best_one_starts(problem, compiled):
     """--screen: random draws scored by forward mode, best first; the descent starts from the
     best draw (warm_starts 0: no reference start) and ends at or below its criterion."""
@@ -168,6 +173,7 @@ def test_screened_starts_are_ranked_and_the_best_one_starts(problem, compiled):
     assert abs(start.history[0] - crits[0]) < 0.05 and study.design.criterion <= start.history[0]
 
 
+@pytest.mark.slow
 def test_screened_starts_reranked_on_draws_from_the_prior(problem, compiled):
     """--screen-draws: the best screened draws ranked again on their mean criterion over the
     prior and parameter sets drawn from its covariance (the mean is what is returned)."""

@@ -46,6 +46,7 @@ def _errors(guess: State, truth: State) -> dict[str, float]:
     return {k: abs(float(getattr(guess, k)) - float(getattr(truth, k))) for k in FIELDS}
 
 
+@pytest.mark.slow
 def test_guess_is_close_to_the_true_state(tmp_path):
     """At the true parameters and shaft angle, every field within its tolerance; at
     MODEL.md's default parameters (a fit's start) as well; and the rest state (what a
@@ -131,6 +132,7 @@ def closed_loop_late_start(tmp_path_factory):
     return trace, dataclasses.replace(truth, Y=0.0), float(traj.inputs.theta[cut])
 
 
+@pytest.mark.slow
 def test_closed_loop_integrator_state(closed_loop_late_start):
     """z from the PI law with the spool at X = E: k_i z misses by the true opening x_v
     (5.3 um here) plus E's error (< 6 um, its tolerance), so within 4e-5 m s, where
@@ -152,6 +154,7 @@ def _ringing_late_start():
     return late_start_columns(sine_force_signal, 0.02, 0.03, TRUE, rate=2_000.0, dt=1e-5)
 
 
+@pytest.mark.slow
 def test_refined_start_follows_a_pressure_that_rings_between_samples(tmp_path):
     """`nuisance.refine_initial_states`, as a fit runs it (at the default parameters, the
     fit's start): the guess from the first samples misses P_v by > 2 bar and dY by

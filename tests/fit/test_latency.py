@@ -54,6 +54,7 @@ def two_setups(tmp_path_factory):
     return _setup(a), _setup(b)
 
 
+@pytest.mark.slow
 def test_files_of_the_same_kinds_and_lengths_share_a_fingerprint(two_setups, tmp_path):
     a, b = two_setups
     assert _fingerprint(a.problem, "adam", DT) == _fingerprint(b.problem, "adam", DT)
@@ -130,6 +131,7 @@ def test_a_new_store_key_compiles_afresh_although_jax_cached_the_same_program(mo
     assert seen["source-before-the-edit"] == [["cache_misses"], ["cache_hits"]]
 
 
+@pytest.mark.slow
 def test_simulate_sequence_with_the_sub_steps_given_equals_the_default():
     t = jnp.linspace(0.0, 0.004, 41)
     u = PiecewiseLinearInputs.open_loop(t, X=jnp.where(t > 1e-3, 2e-4, 0.0), F_c=50.0, omega=3000 * RPM)
@@ -151,6 +153,7 @@ def _mixed_files(folder, *, slow_rate: float):
     return load_datasets([write_csv(folder / name, c) for name, c in cols.items()])
 
 
+@pytest.mark.slow
 def test_traces_of_both_kinds_and_rates_share_one_loop_and_predict_as_alone(tmp_path):
     setup = _setup(_mixed_files(tmp_path / "a", slow_rate=5_000.0))
     experiments = setup.problem.experiments
@@ -191,6 +194,7 @@ def _assert_own_residuals(setup, compiled):
     np.testing.assert_array_equal(np.asarray(compiled.residuals(u, s)), r)
 
 
+@pytest.mark.slow
 def test_files_of_lengths_in_one_bucket_share_one_program_and_get_their_own_residuals(tmp_path):
     # 121 and 126 samples both pad to 128 (`buckets.bucket_length`); 141 pad to 144
     a = _lm_setup(_files(tmp_path / "a", 1, step_at=0.002, amplitude=0.3, samples=121))
@@ -204,6 +208,7 @@ def test_files_of_lengths_in_one_bucket_share_one_program_and_get_their_own_resi
     assert _fingerprint(other.problem, "lm", DT) != _fingerprint(a.problem, "lm", DT)
 
 
+@pytest.mark.slow
 def test_padded_programs_with_offsets_and_fitted_initial_states(tmp_path):
     """Offsets and fitted initial states act on the compiled (r, J), which is unpadded, and
     the initial states' coordinates enter the padded program as they enter the unpadded one."""

@@ -56,6 +56,7 @@ def _same(got, ref):
         assert got.sigma[c] == pytest.approx(ref.sigma[c], rel=RTOL)
 
 
+@pytest.mark.slow
 def test_starts_through_every_executor_equal_the_serial_fit(datasets):
     pytest.importorskip("distributed")
     from distributed import Client, LocalCluster

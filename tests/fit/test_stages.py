@@ -54,6 +54,7 @@ def clean_columns(true_params):
     return _scenario_columns(true_params, dt=DT)
 
 
+@pytest.mark.slow
 def test_steady_prediction_equals_simulated_bench(true_params):
     """The steady experiments' formula is what the full model delivers on a bench."""
     for E0, P, rpm in [(1.3e-4, 30e5, 3000.0)]:
@@ -63,6 +64,7 @@ def test_steady_prediction_equals_simulated_bench(true_params):
         assert abs(float(bench.flow) - formula) <= 1e-4 * abs(formula)
 
 
+@pytest.mark.slow
 def test_noise_free_recovery_from_30_percent_off(tmp_path, clean_columns):
     data = _write(tmp_path, clean_columns)
     start = Params().replace(**{n: TRUE[n] * (1.3 if i % 2 else 0.7) for i, n in enumerate(UNKNOWN_PARAMS)})
@@ -121,6 +123,7 @@ def test_friction_from_steady_curves_alone_is_flagged(tmp_path, clean_columns):
     assert not np.isfinite(res.uncertainty.stderr[i])
 
 
+@pytest.mark.slow
 def test_a_fit_that_yields_nan_raises(tmp_path, clean_columns):
     data = _write(tmp_path, {"step.csv": clean_columns["step.csv"]})
     with pytest.raises(FitError):
@@ -172,6 +175,7 @@ def test_vanishing_residuals_get_the_noise_floor(tmp_path, clean_columns):
     assert initial_sigma(zero)["flow_lpm"] == noise_floor(zero, "flow_lpm")
 
 
+@pytest.mark.slow
 def test_a_noise_free_file_fits_with_its_noise_level_at_the_floor(tmp_path, true_params):
     """Issue 17, item 1: a closed-loop file that also logs x_mm, whose only measured channel
     is constant and predicted exactly (the model's own output at rest): its residuals are

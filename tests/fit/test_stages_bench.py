@@ -78,6 +78,7 @@ def test_huber_ignores_spikes_and_estimates_the_noise_robustly(tmp_path, columns
     assert r.sample_weights is not None and np.sum(r.sample_weights < 0.5) >= 3
 
 
+@pytest.mark.slow
 def test_initial_state_fit_finds_the_rest_state(tmp_path, columns):
     ds = _datasets(tmp_path, columns, 3)
     r = fit(ds, dt=DT, initial_state="fit")
@@ -89,6 +90,7 @@ def test_initial_state_fit_finds_the_rest_state(tmp_path, columns):
     assert all(abs(z) < 3 for z in _z(r).values()), _z(r)
 
 
+@pytest.mark.slow
 def test_the_initial_state_columns_of_the_jacobian_against_central_differences(tmp_path, columns):
     ds = _datasets(tmp_path, columns, 4)
     setup = build_setup(ds, free=("C_d", "b_v"), fixed=None, sigma=None, method="lm", dt=DT, base=None,
@@ -111,6 +113,7 @@ def test_the_initial_state_columns_of_the_jacobian_against_central_differences(t
         assert np.max(np.abs(J[:, k] - fd)) < 1e-4 * scale, k
 
 
+@pytest.mark.slow
 def test_projected_offset_jacobian_against_central_differences(tmp_path, columns):
     """The Jacobian the optimiser sees with offsets eliminated (P J) is the derivative of
     the eliminated residuals (the offsets re-estimated at every u)."""

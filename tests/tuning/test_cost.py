@@ -34,6 +34,7 @@ def short_objective():
 # --------------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("gains", [(0.01, 0.3), (1.0, 0.05)], ids=["seed", "saturating"])
+@pytest.mark.slow
 def test_gradient_matches_central_differences(short_objective, gains):
     # (1.0, 0.05) starts saturated (k_p DY = 2 mm > X_max): the clip stays in the loop.
     x = jnp.log(jnp.asarray(gains))
@@ -100,6 +101,7 @@ def _write_fit(path, *, with_cov=True):
     return vals, sd, C
 
 
+@pytest.mark.slow
 def test_robust_objective_vmaps_over_parameter_sets_from_a_covariance(tmp_path):
     from identification.data.params_io import read_fit_document, read_params
 

@@ -26,6 +26,7 @@ def short_objective():
     return T.make_objective(Params(), SHORT, T.CostWeights())
 
 
+@pytest.mark.slow
 def test_tuning_lowers_the_objective_below_the_seed(short_objective):
     records = []
     res = T.tune_gains(short_objective, callback=records.append, max_iter=6)

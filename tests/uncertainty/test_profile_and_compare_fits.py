@@ -159,6 +159,7 @@ def test_model_comparison_finds_no_coulomb_friction_where_there_is_none(tmp_path
     assert c.supported and c.delta_aic > 0 and c.delta_bic > 0
 
 
+@pytest.mark.slow
 def test_dask_local_cluster_profile_equals_the_serial_one(tmp_path, steady_clean):
     pytest.importorskip("distributed")
     from distributed import Client, LocalCluster
