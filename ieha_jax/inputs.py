@@ -8,7 +8,9 @@ Two kinds exist:
 
 * `PiecewiseLinearInputs`: sampled arrays, linear between samples (MODEL.md
   section 1; a CSV file's inputs). The shaft angle theta is the exact integral of
-  the piecewise linear speed (piecewise quadratic).
+  the piecewise linear speed (piecewise quadratic), or, where a file logs it
+  (``shaft_angle_deg``, an encoder: MODEL.md section 5), those samples, linear
+  between them (`with_measured_angle`).
 * `FunctionInputs`: a traceable function of time returning `InputValues`; the
   grid ``t`` is then only the output grid.
 
@@ -59,6 +61,9 @@ class PiecewiseLinearInputs:
     Y_ref: Any
     theta: Any
     closed_loop: bool = False
+    measured_angle: bool = False
+    """Static: theta holds an encoder's samples (MODEL.md section 5), linear between
+    them, instead of the integral of omega (piecewise quadratic)."""
 
     @classmethod
     def open_loop(cls, t, X, F_c, omega) -> "PiecewiseLinearInputs":
@@ -83,12 +88,24 @@ class PiecewiseLinearInputs:
         """
         return dataclasses.replace(self, theta=self.theta + jnp.asarray(theta0, dtype=self.theta.dtype))
 
+    def with_measured_angle(self, theta) -> "PiecewiseLinearInputs":
+        """The same inputs with the shaft angle theta [rad] given at every sample (an
+        encoder, unwrapped; MODEL.md section 5: "theta(t) is that column (piecewise
+        linear, unwrapped), not the integral of omega from 0")."""
+        theta = jnp.asarray(theta, dtype=jnp.result_type(self.t))
+        if theta.shape != jnp.shape(self.t):
+            raise ValueError(f"the shaft angle has shape {theta.shape}; the sample times {jnp.shape(self.t)}")
+        return dataclasses.replace(self, theta=theta, measured_angle=True)
+
     # --- what the simulation uses ---------------------------------------------
     def segments(self):
         """Per-segment data (leading axis: segment), the ``xs`` of the outer scan."""
         lo = self._values_at_index(slice(None, -1))
         hi = self._values_at_index(slice(1, None))
-        return {"t0": self.t[:-1], "h": self.t[1:] - self.t[:-1], "lo": lo, "hi": hi}
+        # The weight of theta's quadratic term (`segment_at`): a numpy constant of the
+        # static flag, so that signals of both kinds share one loop (`simulate_sequence`).
+        quadratic = np.full(np.shape(self.t)[0] - 1, 0.0 if self.measured_angle else 1.0)
+        return {"t0": self.t[:-1], "h": self.t[1:] - self.t[:-1], "lo": lo, "hi": hi, "theta_quadratic": quadratic}
 
     @staticmethod
     def segment_at(seg, tau) -> InputValues:
@@ -96,8 +113,12 @@ class PiecewiseLinearInputs:
         s = tau / seg["h"]
         lo, hi = seg["lo"], seg["hi"]
         lin = lambda a, b: a + s * (b - a)  # noqa: E731
-        # theta: exact integral of the linear speed over [0, tau].
-        theta = lo.theta + lo.omega * tau + 0.5 * (hi.omega - lo.omega) * s * tau
+        # theta: the exact integral of the linear speed over [0, tau], or (an encoder's
+        # samples, weight 0) linear between them. A blend by a 0/1 weight, not a branch:
+        # one loop carries both kinds, and weight 1 gives the integral bit for bit.
+        q = seg["theta_quadratic"]
+        integral = lo.theta + lo.omega * tau + 0.5 * (hi.omega - lo.omega) * s * tau
+        theta = q * integral + (1.0 - q) * lin(lo.theta, hi.theta)
         return InputValues(lin(lo.X, hi.X), lin(lo.F_c, hi.F_c), lin(lo.omega, hi.omega), theta,
                            lin(lo.Y_ref, hi.Y_ref))
 
@@ -124,7 +145,7 @@ class PiecewiseLinearInputs:
 jax.tree_util.register_dataclass(
     PiecewiseLinearInputs,
     data_fields=["t", "X", "F_c", "omega", "Y_ref", "theta"],
-    meta_fields=["closed_loop"],
+    meta_fields=["closed_loop", "measured_angle"],
 )
 
 

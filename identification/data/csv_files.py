@@ -7,6 +7,7 @@ ignored; column names carry their units):
   per operating point -> `SteadyCurve`;
 * transient trace: inputs ``time_s, x_mm, fc_N, speed_rpm`` and at least one measured
   column of ``y_mm, p_bar, e_mm`` -> `Trace` with ``closed_loop=False``;
+  An optional ``shaft_angle_deg`` (an encoder) is theta(t) (MODEL.md section 5);
 * closed-loop trace: as a transient trace with ``yref_mm`` in place of ``x_mm`` ->
   `Trace` with ``closed_loop=True``. A file that holds both ``yref_mm`` and ``x_mm``
   is a closed-loop trace (``x_mm`` is then the logged controller output, which the
@@ -40,6 +41,8 @@ import numpy as np
 
 from ieha_jax import RPM, PiecewiseLinearInputs
 
+from .measured_inputs import DEGREE, ENCODER_TOLERANCE_DEG, unwrap_shaft_angle
+
 # --- columns and units (MODEL.md section 5) ----------------------------------------------
 
 STEADY_COLUMNS: tuple[str, ...] = ("speed_rpm", "pressure_bar", "eccentricity_mm", "flow_lpm")
@@ -70,6 +73,7 @@ COLUMN_UNITS: dict[str, float] = {
     "speed_rpm": RPM,
     "pressure_bar": 1e5,
     "eccentricity_mm": 1e-3,
+    "shaft_angle_deg": DEGREE,
     **CHANNEL_UNITS,
 }
 """SI value of one file unit of every recognised column."""
@@ -121,11 +125,8 @@ class DataError(ValueError):
         self.row = row
         self.column = column
         self.reason = reason
-        where = [str(path)]
-        if row is not None:
-            where.append(f"row {row}")
-        if column is not None:
-            where.append(f"column {column!r}")
+        where = [str(path), *([f"row {row}"] if row is not None else []),
+                 *([f"column {column!r}"] if column is not None else [])]
         super().__init__(", ".join(where) + ": " + reason)
 
 
@@ -207,6 +208,9 @@ class Trace:
     """Line number in the file of each sample (for messages)."""
     ignored_columns: tuple[str, ...] = ()
     """Columns of the file that this kind does not use."""
+    theta: np.ndarray | None = None
+    """Shaft angle theta [rad] from an encoder (column ``shaft_angle_deg``, unwrapped;
+    MODEL.md section 5), or None: theta is then the integral of omega from 0."""
 
     @property
     def kind(self) -> str:
@@ -228,10 +232,11 @@ class Trace:
         # compile a small program on first use; `ieha_jax.inputs._broadcast_samples`).
         t = np.asarray(self.t)
         if self.closed_loop:
-            return PiecewiseLinearInputs.closed_loop(t, np.asarray(self.Y_ref), np.asarray(self.F_c),
-                                                     np.asarray(self.omega))
-        return PiecewiseLinearInputs.open_loop(t, np.asarray(self.X), np.asarray(self.F_c),
-                                               np.asarray(self.omega))
+            u = PiecewiseLinearInputs.closed_loop(t, np.asarray(self.Y_ref), np.asarray(self.F_c),
+                                                  np.asarray(self.omega))
+        else:
+            u = PiecewiseLinearInputs.open_loop(t, np.asarray(self.X), np.asarray(self.F_c), np.asarray(self.omega))
+        return u if self.theta is None else u.with_measured_angle(np.asarray(self.theta))
 
 
 Dataset = SteadyCurve | Trace
@@ -386,7 +391,8 @@ def _classify(table: _Table, *, require_measured: bool) -> tuple[str, dict[str, 
         kind = trace_kind
     else:
         raise _no_kind_error(table, present)
-    used = set(_KIND_INPUTS[kind]) | ({"flow_lpm"} if kind == "steady" else set(TRACE_MEASURED_COLUMNS))
+    used = set(_KIND_INPUTS[kind]) | ({"flow_lpm"} if kind == "steady"
+                                      else {*TRACE_MEASURED_COLUMNS, "shaft_angle_deg"})
     return kind, {name: i for name, i in index.items() if name in used}
 
 
@@ -470,7 +476,8 @@ def load_dataset(path: str | os.PathLike, *, require_measured: bool = True) -> D
       DataError: the file cannot be read or is not a valid file of any kind. Checked:
         readable text, a header, the columns of a kind, no duplicated column, rows as
         wide as the header, numbers in every used cell, no NaN/inf, at least 2 data
-        rows, time strictly increasing, no negative speed; in a steady curve, no flow
+        rows, time strictly increasing, no negative speed, an encoder angle that unwraps
+        (`measured_inputs.unwrap_shaft_angle`); in a steady curve, no flow
         opposite in sign to the eccentricity where the line pressure cannot drive the
         flow backwards (pressure * eccentricity <= 0: the leakage -K_leak P_v then adds
         to the delivery, MODEL.md section 3), beyond `STEADY_SIGN_TOLERANCE` of the
@@ -494,9 +501,8 @@ def load_dataset(path: str | os.PathLike, *, require_measured: bool = True) -> D
     ignored = tuple(c for c in table.header if c and c not in index)
 
     speed = cols["speed_rpm"]
-    negative = np.flatnonzero(speed < 0)
-    if negative.size:
-        k = int(negative[0])
+    if np.any(speed < 0):
+        k = int(np.flatnonzero(speed < 0)[0])
         raise DataError(table.path, f"the shaft speed must be >= 0 rpm, got {_fmt(speed[k])}",
                         row=table.lines[k], column="speed_rpm")
 
@@ -511,15 +517,21 @@ def load_dataset(path: str | os.PathLike, *, require_measured: bool = True) -> D
             rows=rows, ignored_columns=ignored)
 
     t = cols["time_s"]
-    steps = np.diff(t)
-    not_after = np.flatnonzero(steps <= 0)
-    if not_after.size:
-        k = int(not_after[0]) + 1
+    if np.any(np.diff(t) <= 0):
+        k = int(np.flatnonzero(np.diff(t) <= 0)[0]) + 1
         raise DataError(table.path, f"time must be strictly increasing: {float(t[k])!r} s is not after "
                                     f"the previous sample's {float(t[k - 1])!r} s (line {table.lines[k - 1]})",
                         row=table.lines[k], column="time_s")
     closed = kind == "closed_loop"
     measured = {c: _frozen_array(cols[c] * CHANNEL_UNITS[c]) for c in TRACE_MEASURED_COLUMNS if c in cols}
+    theta = None
+    if "shaft_angle_deg" in cols:
+        theta, k = unwrap_shaft_angle(t, cols["shaft_angle_deg"], speed * COLUMN_UNITS["speed_rpm"])
+        if k is not None:
+            raise DataError(table.path, f"the encoder's step from the previous sample is more than "
+                            f"{ENCODER_TOLERANCE_DEG:g} deg (modulo 360) from speed_rpm's; the angle cannot be "
+                            "unwrapped (sampled too slowly, or a wrong column)",
+                            row=table.lines[k], column="shaft_angle_deg")
     return Trace(
         path=Path(path),
         t=_frozen_array(t),
@@ -527,7 +539,8 @@ def load_dataset(path: str | os.PathLike, *, require_measured: bool = True) -> D
         Y_ref=_frozen_array(cols["yref_mm"] * COLUMN_UNITS["yref_mm"]) if closed else None,
         F_c=_frozen_array(cols["fc_N"]),
         omega=_frozen_array(speed * COLUMN_UNITS["speed_rpm"]),
-        measured=measured, closed_loop=closed, rows=rows, ignored_columns=ignored)
+        measured=measured, closed_loop=closed, rows=rows, ignored_columns=ignored,
+        theta=None if theta is None else _frozen_array(theta))
 
 
 def _check_steady_signs(table: _Table, cols: Mapping[str, np.ndarray]) -> None:
@@ -582,6 +595,6 @@ def load_datasets(paths: Iterable[str | os.PathLike], *, require_measured: bool 
 __all__ = [
     "CHANNELS", "CHANNEL_SI_UNIT_LABELS", "CHANNEL_SYMBOLS", "CHANNEL_UNITS", "CHANNEL_UNIT_LABELS",
     "CLOSED_LOOP_INPUT_COLUMNS", "COLUMN_UNITS", "DataError", "Dataset", "KINDS", "KIND_DESCRIPTIONS",
-    "STEADY_COLUMNS", "STEADY_SIGN_TOLERANCE", "SteadyCurve", "TRACE_MEASURED_COLUMNS",
-    "TRANSIENT_INPUT_COLUMNS", "Trace", "load_dataset", "load_datasets", "load_trace",
+    "STEADY_COLUMNS", "STEADY_SIGN_TOLERANCE", "SteadyCurve", "TRACE_MEASURED_COLUMNS", "TRANSIENT_INPUT_COLUMNS",
+    "Trace", "load_dataset", "load_datasets", "load_trace",
 ]
