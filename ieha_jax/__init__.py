@@ -14,6 +14,7 @@ from .integrate import METHODS, STATE_SCALES, ros2_step, sdirk_step
 from .pump import delivered_flow, fill_efficiency, ideal_flow
 from .runtime import (SMALL_WHILE_LOOP_BYTES, use_compiled_loops, xla_flags_with_compiled_loops,
                       xla_flags_without_compiled_loops)
+from .sensor import first_order_lag
 from .simulate import DEFAULT_DT, Trajectory, simulate, simulate_sequence, substeps_for
 from .smooth import sgn_s, softplus_k, ssqrt, step_k
 from .types import (PARAM_NAMES, RPM, STATE_NAMES, UNKNOWN_PARAMS, InputValues, Params, State,

@@ -104,7 +104,8 @@ class PiecewiseLinearInputs:
         hi = self._values_at_index(slice(1, None))
         # The weight of theta's quadratic term (`segment_at`): a numpy constant of the
         # static flag, so that signals of both kinds share one loop (`simulate_sequence`).
-        quadratic = np.full(np.shape(self.t)[0] - 1, 0.0 if self.measured_angle else 1.0)
+        quadratic = np.full(np.shape(self.t)[0] - 1, 0.0 if self.measured_angle else 1.0,
+                            dtype=jnp.result_type(self.t))  # float32 signals stay float32
         return {"t0": self.t[:-1], "h": self.t[1:] - self.t[:-1], "lo": lo, "hi": hi, "theta_quadratic": quadratic}
 
     @staticmethod

@@ -106,6 +106,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="rest (default): every trace starts at rest at its first sample (MODEL.md section 5); "
                         "fit: each trace's state at its first sample is fitted (for recordings that start after "
                         "the test began) and reported per file")
+    p.add_argument("--sensor-lag", metavar="CH[,CH...]",
+                   help="a first-order lag of the listed channels' sensors (y_mm, p_bar, e_mm; MODEL.md section 5): "
+                        "CH fits its time constant (one for all files), CH=0.3ms holds a known one (units s, ms, "
+                        "us); the lag is reported with its error bar under \"sensor\" (default: none)")
     p.add_argument("--overwrite", action="store_true",
                    help="write into an existing non-empty --out directory (replaces params.json, report.md and "
                         "the plots of the same names; other files are left alone)")
@@ -245,6 +249,8 @@ def command_line(args: argparse.Namespace) -> list[str]:
         cmd += ["--loss-scale", f"{args.loss_scale:g}"]
     if args.initial_state != "rest":
         cmd += ["--initial-state", args.initial_state]
+    if getattr(args, "sensor_lag", None):
+        cmd += ["--sensor-lag", args.sensor_lag]
     cmd += fit_extras.command_args(args)
     if args.overwrite:
         cmd.append("--overwrite")
@@ -384,9 +390,12 @@ def _free_parameters(experiments, free: tuple[str, ...] | None, fixed: dict[str,
 
 
 def _nuisance_options(fit_function, args: argparse.Namespace, offsets: tuple[str, ...]) -> dict:
-    """The keywords of issue 13 for ``fit``: offsets, loss, initial state."""
+    """The keywords of issues 13 and 26 for ``fit``: offsets, loss, initial state, sensor lags
+    (a bad ``--sensor-lag`` is a `ValueError`, which `_fit` reports as bad input)."""
+    from ..fit.sensor_lag import parse_sensor_lags
+
     return {"offsets": offsets, "loss": args.loss, "loss_scale": args.loss_scale,
-            "initial_state": args.initial_state}
+            "initial_state": args.initial_state, "sensor_lags": parse_sensor_lags(getattr(args, "sensor_lag", None))}
 
 
 def _fit(experiments, args: argparse.Namespace, *, free, fixed, sigma_file, offsets=(), executor=None):

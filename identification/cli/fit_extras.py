@@ -117,7 +117,7 @@ def _parallel_starts(args) -> int:
     with offsets, a robust loss or fitted initial states, whose staged first fit runs
     its starts in this process (`stages.fit`); else 0."""
     plain = (not getattr(args, "offsets", None) and getattr(args, "loss", "l2") == "l2"
-             and getattr(args, "initial_state", "rest") == "rest")
+             and getattr(args, "initial_state", "rest") == "rest" and not getattr(args, "sensor_lag", None))
     return args.starts if args.starts > 1 and plain else 0
 
 

@@ -16,7 +16,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ieha_jax import RPM, Params, PiecewiseLinearInputs, State, delivered_flow, rest_state, simulate
+from ieha_jax import (RPM, Params, PiecewiseLinearInputs, State, delivered_flow, first_order_lag, rest_state,
+                      simulate)
 
 from .params_io import write_text_atomic
 
@@ -385,3 +386,116 @@ def _late_start_readme(data: RealisticDatasets) -> list[str]:
             "",
         ]
     return lines
+
+
+# --- the bench, round 2 (issue 26): sensor lag, a measured speed, quantisation, an encoder ---
+
+@dataclasses.dataclass(frozen=True)
+class BenchDefects2:
+    """A real bench's defects of issue 26 (MODEL.md section 5), as `realistic2_datasets` adds them.
+
+    The simulation that makes a trace runs on a grid ``oversample`` times finer than the
+    file (the file's inputs interpolated linearly onto it, as the fit reads them), so that
+    the sensor lag and the speed ripple act on the model's continuous output, not on the
+    fit's own piecewise-linear convention (no inverse crime)."""
+
+    lag_s: Mapping[str, float] = dataclasses.field(default_factory=lambda: {"p_bar": 3e-4})
+    """First-order lag tau [s] per channel (a transducer with its anti-alias filter)."""
+    ripple: float = 0.005
+    """Relative amplitude of the true speed's ripple, once a revolution."""
+    speed_noise_rpm: float = 3.0
+    """White noise on the logged speed column [rpm] (the speed sensor)."""
+    quantum: Mapping[str, float] = dataclasses.field(
+        default_factory=lambda: {"p_bar": 0.005, "e_mm": 0.0005, "y_mm": 0.001})
+    """ADC step per channel, file units (0.005 bar, 0.5 um, 1 um)."""
+    encoder: Mapping[str, float] = dataclasses.field(default_factory=lambda: {"sine_force.csv": 1.1})
+    """Trace files that log ``shaft_angle_deg``, and the true shaft angle at their first
+    sample [rad] (known from the encoder); the others start at theta = 0."""
+    encoder_quantum_deg: float = 0.1
+    oversample: int = 10
+
+
+def _true_speed(t, rpm: float, ripple: float, theta0: float) -> tuple[np.ndarray, np.ndarray]:
+    """(speed [rpm], shaft angle [rad]) of a shaft at ``rpm`` with a ripple once a
+    revolution: omega = omega0 (1 + ripple sin(theta)), theta integrated exactly for the
+    nominal speed and to first order in the ripple (the ripple's own phase drift, ~ripple
+    rad, is below any effect here)."""
+    w0 = rpm * RPM
+    nominal = theta0 + w0 * t
+    theta = nominal + ripple * (np.cos(theta0) - np.cos(nominal))
+    return rpm * (1.0 + ripple * np.sin(nominal)), theta
+
+
+def bench2_trace_columns(signal, duration: float, params: Params, defects: BenchDefects2, theta0: float,
+                         rng: np.random.Generator, *, rate: float = 10_000.0, dt: float = GENERATION_DT,
+                         noise: Mapping[str, float] = NOISE, encoder: bool = False) -> dict[str, np.ndarray]:
+    """A trace as the bench of issue 26 records it (see `BenchDefects2`)."""
+    t = sample_times(duration, rate)
+    x_mm, fc_N, rpm = (np.broadcast_to(np.asarray(a, float), t.shape) for a in signal(t))
+    fine = sample_times(duration, rate * defects.oversample)
+    speed_fine, theta_fine = _true_speed(fine, float(rpm[0]), defects.ripple, theta0)
+    u = PiecewiseLinearInputs.open_loop(jnp.asarray(fine), jnp.asarray(np.interp(fine, t, x_mm)) * 1e-3,
+                                        jnp.asarray(np.interp(fine, t, fc_N)), jnp.asarray(speed_fine) * RPM)
+    traj = simulate(u.with_measured_angle(theta_fine), params, dt=dt).check_finite()
+    model = {"y_mm": np.asarray(traj.state.Y) * 1e3, "p_bar": np.asarray(traj.state.P_v) / 1e5,
+             "e_mm": np.asarray(traj.state.E) * 1e3}
+    for c, tau in defects.lag_s.items():
+        model[c] = np.asarray(first_order_lag(jnp.asarray(fine), jnp.asarray(model[c]), tau))
+    step = defects.oversample
+    cols = {"time_s": t, "x_mm": x_mm, "fc_N": fc_N,
+            "speed_rpm": speed_fine[::step] + rng.normal(0.0, defects.speed_noise_rpm, t.shape)}
+    for c in ("y_mm", "p_bar", "e_mm"):
+        v = model[c][::step] + rng.normal(0.0, noise[c], t.shape)
+        q = defects.quantum.get(c, 0.0)
+        cols[c] = np.round(v / q) * q if q > 0 else v
+    if encoder:
+        deg = np.rad2deg(theta_fine[::step])
+        cols["shaft_angle_deg"] = np.mod(np.round(deg / defects.encoder_quantum_deg) * defects.encoder_quantum_deg,
+                                         360.0)
+    return cols
+
+
+def realistic2_datasets(seed: int = 2026, *, params: Params | None = None,
+                        defects: BenchDefects2 = BenchDefects2(),
+                        durations: Mapping[str, float] | None = None) -> dict[str, dict[str, np.ndarray]]:
+    """data/'s four experiments as the bench of issue 26 records them: the steady curves as
+    data/ makes them (their speed is a set point), each trace at 10 kHz from rest with the
+    defects of ``defects`` (noise from ``default_rng([seed, 26])``)."""
+    params = Params().replace(**TRUE_VALUES) if params is None else params
+    rng = np.random.default_rng([seed, 26])
+    out = {}
+    for name, make in SCENARIOS.items():
+        if name not in TRACE_SIGNALS:
+            out[name] = add_noise(make(params), {"flow_lpm": NOISE["flow_lpm"]}, rng)
+            continue
+        signal, duration = TRACE_SIGNALS[name]
+        out[name] = bench2_trace_columns(signal, (durations or {}).get(name, duration), params, defects,
+                                         defects.encoder.get(name, 0.0), rng, encoder=name in defects.encoder)
+    return out
+
+
+def realistic2_readme(seed: int, defects: BenchDefects2) -> str:
+    """The README of data/realistic2/: what was added, and how."""
+    lags = ", ".join(f"`{c}` {tau * 1e3:g} ms" for c, tau in defects.lag_s.items())
+    quanta = ", ".join(f"`{c}` {q:g}" for c, q in defects.quantum.items())
+    enc = ", ".join(f"`{n}` (true shaft angle {th:g} rad at its first sample)" for n, th in defects.encoder.items())
+    return "\n".join([
+        "# data/realistic2/: SYNTHETIC bench files with a real bench's defects, round 2 (issue 26)", "",
+        "**These files are not bench measurements.** They were made by",
+        f"`experiments/make_synthetic_data.py --realistic2` (seed {seed}) with",
+        "`identification.data.synthetic.realistic2_datasets`: data/'s four experiments with data/'s true",
+        "values (`data/README.md`) and noise levels, the steady curves as data/ makes them (new draws),",
+        "and each trace at 10 kHz from rest with these defects:", "",
+        f"* a first-order sensor lag (MODEL.md section 5): {lags};",
+        f"* the true shaft speed rippling by {defects.ripple:.1%} once a revolution, and the logged",
+        f"  `speed_rpm` that speed plus white noise of {defects.speed_noise_rpm:g} rpm;",
+        f"* ADC quantisation (file units): {quanta}, after the white noise;",
+        f"* an encoder column `shaft_angle_deg` (0.1 deg steps, wrapped at 360) on {enc}; the other",
+        "  trace starts at theta = 0 (MODEL.md section 1).", "",
+        f"Each trace was simulated on a grid {defects.oversample} times finer than the file (step 2.5e-6 s),",
+        "its inputs the file's x_mm and fc_N interpolated linearly (as a fit reads them) and the true",
+        "rippling speed; the lag acted on that fine output (the exact filter `ieha_jax.first_order_lag`),",
+        "and the file keeps every tenth sample. So the lag and the ripple act on the model's continuous",
+        "output, not on the fit's piecewise-linear reading of it.", "",
+        "## Regenerate", "",
+        "    python experiments/make_synthetic_data.py --realistic2 --out data/realistic2 --overwrite", ""])

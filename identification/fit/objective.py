@@ -22,6 +22,7 @@ from ieha_jax import PARAM_NAMES, UNKNOWN_PARAMS, Params, param_info
 from .buckets import padding_of
 from ..data.csv_files import CHANNEL_UNIT_LABELS
 from ..data.experiments import CHANNEL_SI, Experiment, experiment_inputs, predict_all
+from .sensor_lag import lag_traces, lagged_predictions, start_lag
 from .transforms import Transform
 
 CHANNELS = ("flow_lpm", "y_mm", "p_bar", "e_mm")
@@ -77,6 +78,9 @@ class FitProblem:
     initial: tuple = ()
     """`initial_state.InitialStateCoords` of the traces whose first state is fitted: their
     coordinates follow the free parameters' in u."""
+    lags: tuple = ()
+    """`sensor_lag.SensorLag` of the lagged channels: a fitted one's log(tau) follows the
+    initial states' coordinates in u; a held one is a constant of the program."""
 
     @classmethod
     def build(cls, experiments: Sequence[Experiment], free: Sequence[str], base: Params | None = None,
@@ -102,6 +106,24 @@ class FitProblem:
         """The problem with these traces' initial states as nuisance coordinates."""
         return dataclasses.replace(self, initial=tuple(initial))
 
+    def with_lags(self, lags) -> "FitProblem":
+        """The problem with these channels' sensors lagged (MODEL.md section 5), each fitted
+        lag starting at `sensor_lag.start_lag`."""
+        lag_traces(self.experiments, lags)  # every lagged channel must be a trace's
+        lags = tuple(dataclasses.replace(g, start_s=start_lag(self.experiments, g.channel)) if g.fitted else g
+                     for g in lags)
+        return dataclasses.replace(self, lags=lags)
+
+    def lag_index(self, channel: str) -> int:
+        """The position of a fitted lag's log(tau) in u."""
+        k = self.n_free + sum(b.size for b in self.initial)
+        fitted = [g.channel for g in self.lags if g.fitted]
+        return k + fitted.index(channel)
+
+    def lag_of(self, u) -> dict:
+        """{channel: tau [s]} of every lag at u (traceable)."""
+        return {g.channel: (jnp.exp(u[self.lag_index(g.channel)]) if g.fitted else g.value_s) for g in self.lags}
+
     @property
     def n_free(self) -> int:
         """Number of free physical coordinates (the first of u)."""
@@ -109,7 +131,8 @@ class FitProblem:
 
     def start_coords(self, values: dict[str, float] | None = None) -> np.ndarray:
         """The whole u to start from: `coords_of` then the initial states' guesses."""
-        return np.concatenate([self.coords_of(values or {})] + [b.start for b in self.initial])
+        lags = [np.log([g.start_s]) for g in self.lags if g.fitted]
+        return np.concatenate([self.coords_of(values or {})] + [b.start for b in self.initial] + lags)
 
     def initial_of(self, u, params: Params) -> dict:
         """{experiment index: (State, theta0)} of the fitted initial states (traceable)."""
@@ -147,8 +170,11 @@ class FitProblem:
         return out
 
     def predictions(self, u) -> list[dict]:
+        """What the files' columns should read at u: the model's values through the sensors'
+        lags (MODEL.md section 5)."""
         p = self.params_of(u)
-        return predict_all(self.experiments, p, initial=self.initial_of(u, p))
+        predicted = predict_all(self.experiments, p, initial=self.initial_of(u, p))
+        return lagged_predictions(predicted, experiment_inputs(self.experiments), self.lags, self.lag_of(u))
 
     def measured_data(self) -> dict:
         """What `residuals` takes as data, a pytree: {"measured": per experiment {channel:
@@ -173,6 +199,7 @@ class FitProblem:
         parts = []
         # All traces are simulated together (one compiled loop, `predict_all`).
         predicted = predict_all(self.experiments, p, initial=self.initial_of(u, p), inputs=data["inputs"])
+        predicted = lagged_predictions(predicted, data["inputs"], self.lags, self.lag_of(u))
         for pred, meas in zip(predicted, data["measured"]):
             for c in CHANNELS:
                 if c in meas:
@@ -319,6 +346,8 @@ def program_fingerprint(problem: FitProblem, method: str, dt: float) -> str:
     h = hashlib.sha256()
     h.update(repr((method, dt, problem.free, problem.channels)).encode())
     h.update(repr(tuple((b.experiment, tuple(b.fields)) for b in problem.initial)).encode())
+    if problem.lags:  # a held lag's tau is a constant of the program; a fitted one's an argument
+        h.update(repr(tuple((g.channel, g.value_s) for g in problem.lags)).encode())
     h.update(np.asarray([float(v) for v in problem.base.as_dict().values()]).tobytes())
     for e in problem.experiments:
         sim = e.simulation

@@ -77,6 +77,8 @@ class FitResult:
     initial_state: str = "rest"
     """"rest" (MODEL.md section 5) or "fit" (each trace's first state fitted)."""
     initial_states: tuple[InitialStateEstimate, ...] = ()
+    sensor_lags: tuple = ()
+    """`sensor_lag.LagEstimate` of every lagged channel (fitted or held), MODEL.md section 5."""
 
     @property
     def warnings(self) -> list[str]:

@@ -88,9 +88,11 @@ class CompiledResiduals:
 
 def build_setup(datasets: Sequence, *, free, fixed, sigma, method: str, dt: float, base: Params | None,
                 tol: Tolerances, offsets: Sequence[str] = (), loss: str = "l2",
-                loss_scale: float | None = None, initial_state: str = "rest") -> FitSetup:
+                loss_scale: float | None = None, initial_state: str = "rest",
+                sensor_lags: Sequence = ()) -> FitSetup:
     """The experiments, the free set, the `FitProblem` and the starting noise levels;
-    a `ValueError` that names what is wrong with the arguments."""
+    a `ValueError` that names what is wrong with the arguments. ``sensor_lags``:
+    `sensor_lag.SensorLag` of the lagged channels (fitted or held)."""
     base = (Params() if base is None else base).replace(**(fixed or {}))
     experiments = [d if isinstance(d, Experiment) else make_experiment(d, dt=dt) for d in datasets]
     if not experiments:
@@ -105,6 +107,8 @@ def build_setup(datasets: Sequence, *, free, fixed, sigma, method: str, dt: floa
             raise ValueError("--initial-state fit needs a transient or closed-loop trace; the files are "
                              "steady flow curves only")
         problem = problem.with_initial(initial_coords(i, experiments[i].dataset, base) for i in traces)
+    if sensor_lags:
+        problem = problem.with_lags(sensor_lags)
     sigma_given = tuple(c for c in (sigma or {}) if c in problem.channels)
     unknown_ch = [c for c in (sigma or {}) if c not in problem.channels]
     if unknown_ch:
@@ -115,9 +119,9 @@ def build_setup(datasets: Sequence, *, free, fixed, sigma, method: str, dt: floa
         raise ValueError(f"--offsets for channel(s) {missing} that no file measures; channels: "
                          f"{', '.join(problem.channels)}")
     model = ResidualModel.build(problem.blocks(), offsets, loss, loss_scale)
-    if (model.active or problem.initial) and method != "lm":
-        raise ValueError("sensor offsets, robust losses and fitted initial states need --method lm (they "
-                         "act on the residuals and the exact Jacobian)")
+    if (model.active or problem.initial or problem.lags) and method != "lm":
+        raise ValueError("sensor offsets, robust losses, fitted initial states and sensor lags need --method lm "
+                         "(they act on the residuals and the exact Jacobian)")
     sigma_start = {**initial_sigma(problem), **(sigma or {})}
     estimated = [c for c in problem.channels if c not in sigma_given]
     tol_first = tol

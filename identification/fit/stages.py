@@ -48,6 +48,7 @@ from .optimize import IterationInfo, OptimResult, Tolerances
 from .residual_model import DOWN_WEIGHTED, ResidualModel, next_round
 from .result import FitError, FitResult, OffsetEstimate, StartReport
 from .robust import mad_sigma, rho, variance_factor as robust_variance_factor
+from .sensor_lag import lag_estimates
 from .setup import METHODS, CompiledResiduals, FitSetup, Say, build_setup, compile_residuals, run_optimiser
 
 SIGMA_RTOL = 0.01
@@ -91,7 +92,8 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
         progress: Callable[[str], None] | None = None,
         on_iteration: Callable[[int, IterationInfo], None] | None = None,
         compile_cache: dict | None = None, offsets: Sequence[str] = (), loss: str = "l2",
-        loss_scale: float | None = None, initial_state: str = "rest", executor=None) -> FitResult:
+        loss_scale: float | None = None, initial_state: str = "rest", sensor_lags: Sequence = (),
+        executor=None) -> FitResult:
     """Fit the free parameters to the datasets by weighted least squares.
 
     Args:
@@ -115,6 +117,8 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
       initial_state: "rest" (MODEL.md section 5) or "fit": each trace's state at its
         first sample (E, dE, dY, P_v, z in closed loop, and the shaft angle) is fitted
         as nuisance (`initial_state`, `nuisance`).
+      sensor_lags: `sensor_lag.SensorLag` of the channels whose sensor lags (MODEL.md
+        section 5): each fitted (one tau for all files of that channel) or held.
       executor: an `engine.Executor` for the starts (``starts`` > 1), each a task with
         the serial run's result (`first_fit`); the rest runs here, and so do the starts
         of the staged first fit (offsets, robust loss, fitted initial states: a
@@ -126,10 +130,11 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
         raise ValueError("starts must be at least 1")
     say = progress or (lambda s: None)
     setup = build_setup(datasets, free=free, fixed=fixed, sigma=sigma, method=method, dt=dt, base=base, tol=tol,
-                        offsets=offsets, loss=loss, loss_scale=loss_scale, initial_state=initial_state)
+                        offsets=offsets, loss=loss, loss_scale=loss_scale, initial_state=initial_state,
+                        sensor_lags=sensor_lags)
     compiled = compile_residuals(setup, compile_cache, say)
     t_f = time.perf_counter()
-    if setup.model.active or setup.problem.initial:
+    if setup.model.active or setup.problem.initial or setup.problem.lags:
         # The first fit is least squares (from the defaults a robust loss sits in its
         # linear arms: slow steps), with fitted initial states by continuation over the
         # traces (a late-started trace alone is no convex problem from the defaults),
@@ -335,7 +340,7 @@ def _fit_with_model(setup: FitSetup, compiled: CompiledResiduals, first: FirstFi
     n_fitted = J_raw.shape[1] + len(model.offsets)
     J_eff = model.covariance_rows(z, J_proj, n_fitted)
     unc = uncertainty_at_optimum(setup, rounds, marginal_jacobian(J_eff, problem.n_free))
-    cov_all = full_covariance(J_eff) if problem.initial else unc.cov_u
+    cov_all = full_covariance(J_eff) if problem.initial or problem.lags else unc.cov_u
     unit = lambda c: rounds.sigma[c] / CHANNEL_SI[c]  # noqa: E731 - offsets in file units
     found = offset_estimates(r_raw, J_raw, model.offsets, unit, cov_all, w,
                              robust_variance_factor(z, model.loss, model.scale, n_fitted))
@@ -345,6 +350,7 @@ def _fit_with_model(setup: FitSetup, compiled: CompiledResiduals, first: FirstFi
     initial = initial_estimates(problem, rounds.fitted.u, cov_all)
     return dataclasses.replace(result, cost=float(np.sum(rho(z, model.loss, model.scale))), loss=model.loss,
                                initial_state="fit" if problem.initial else "rest", initial_states=initial,
+                               sensor_lags=lag_estimates(problem, rounds.fitted.u, cov_all),
                                loss_scale=model.scale, offsets=offsets,
                                sample_weights=w if model.robust else None)
 

@@ -165,6 +165,19 @@ def nuisance_document(result, fits: list[DatasetFit]) -> dict[str, dict]:
     return out
 
 
+def sensor_document(result) -> dict[str, dict]:
+    """The ``"sensor"`` block of params.json (issue 26, item 2): per lagged channel its
+    first-order lag tau (MODEL.md section 5) ``{"lag_s": {"value", "stderr", "ci95", "unit",
+    "source"}}``; a fitted tau's interval is exp(log tau +- 1.96 se), it was fitted in log
+    space; a held one has null error bars."""
+    out = {}
+    for g in getattr(result, "sensor_lags", ()):
+        out[g.channel] = {"lag_s": {"value": g.value_s, "stderr": g.stderr_s if g.fitted else None,
+                                    "ci95": list(g.ci95_s) if g.fitted else None, "unit": "s",
+                                    "source": "fitted (--sensor-lag)" if g.fitted else "held (--sensor-lag)"}}
+    return out
+
+
 def loss_document(result) -> dict[str, Any]:
     """The ``"loss"`` block: the loss's name and its tuning constant in noise levels (null for l2)."""
     return {"name": result.loss, "scale": result.loss_scale if result.loss != "l2" else None,
@@ -269,6 +282,7 @@ def params_document(result, *, fixed: dict[str, float] | None = None,
                              "description": "right singular vectors (columns) of the noise-weighted Jacobian, "
                                             "in the fitted coordinates"},
         "nuisance": nuisance_document(result, fits),
+        **({"sensor": sensor_document(result)} if getattr(result, "sensor_lags", ()) else {}),
         "loss": loss_document(result),
         "diagnostics": diagnostics.to_json(),
         "warnings": _warnings(result, cov_finite, diagnostics),
@@ -302,6 +316,11 @@ def nuisance_table(doc: dict) -> str:
             se = "-" if e.get("note") else g(e["stderr"], "11.3g")
             lines.append(f"{f:{width}s} {q:14s} {g(e['value'], '13.6g'):>13s} {se:>11s}  "
                          f"{ci:>27s}  {e['unit']}")
+    for c, e in doc.get("sensor", {}).items():
+        lag = e["lag_s"]
+        ci = f"[{g(lag['ci95'][0], '.4g')}, {g(lag['ci95'][1], '.4g')}]" if lag.get("ci95") else "(held)"
+        lines.append(f"sensor lag {c}: tau = {g(lag['value'], '.6g')} s, std. error "
+                     f"{'-' if lag['stderr'] is None else g(lag['stderr'], '.3g')} s, 95 % interval {ci} s")
     loss = doc.get("loss", {})
     if loss.get("name", "l2") != "l2":
         counts = [f"{Path(q['file']).name} {q['channel']} {q['down_weighted']} of {q['samples']}"

@@ -76,7 +76,7 @@ def _title_and_summary(result, doc: dict) -> list[str]:
             "are the best point found, not an optimum, and their error bars are not reliable. Run again "
             "with more data, fewer free parameters, or another start (`--starts`).")
     diagnosed = len(doc.get("diagnostics", {}).get("warnings", []))
-    if result.loss != "l2" or doc.get("nuisance"):
+    if result.loss != "l2" or doc.get("nuisance") or doc.get("sensor"):
         add(f"- **Bench-data remedies**: {_robust_summary(result, doc)}.")
     if doc["warnings"] and result.converged and not diagnosed:
         add(f"- **Identifiability**: {len(doc['warnings'])} warning(s), see [Identifiability](#identifiability).")
@@ -97,6 +97,8 @@ def _robust_summary(result, doc: dict) -> str:
         parts.append("each trace's initial state fitted")
     if parts:
         parts[-1] += " (see [Sensor offsets and initial states](#sensor-offsets-and-initial-states))"
+    if doc.get("sensor"):
+        parts.append("sensor lag " + ", ".join(doc["sensor"]) + " (see [Sensor dynamics](#sensor-dynamics))")
     if result.loss != "l2":
         parts.append(f"{result.loss} loss with scale {result.loss_scale:.4g} sigma (see [Loss](#loss))")
     return "; ".join(parts) if parts else "none"
@@ -119,6 +121,24 @@ def _nuisance(doc: dict) -> list[str]:
             "marginal ones: they include the correlation with these quantities. The 95 % interval is "
             "value +- 1.96 standard errors.", "",
             md_table(["file", "quantity", "value", "std. error", "95 % interval", "unit"], rows), ""]
+
+
+def _sensor(doc: dict) -> list[str]:
+    """## Sensor dynamics: each lagged channel's first-order time constant (issue 26, item 2)."""
+    if not doc.get("sensor"):
+        return []
+    rows = []
+    for c, e in doc["sensor"].items():
+        lag = e["lag_s"]
+        rows.append([f"`{c}`", fmt(lag["value"], 4), "-" if lag["stderr"] is None else fmt(lag["stderr"], 3),
+                     f"[{fmt(lag['ci95'][0], 4)}, {fmt(lag['ci95'][1], 4)}]" if lag.get("ci95") else "-",
+                     lag["source"]])
+    return ["## Sensor dynamics", "",
+            "A first-order lag tau dm/dt = c - m between the model's value c and the file's column m (MODEL.md "
+            "section 5), one tau per channel for all files, applied to the simulated trace as an exact "
+            "discretised filter; the fitted curves on the plots include it. A fitted tau was fitted in log "
+            "space: its 95 % interval is exp(log tau +- 1.96 standard errors of log tau).", "",
+            md_table(["channel", "tau [s]", "std. error [s]", "95 % interval [s]", "source"], rows), ""]
 
 
 def _loss(result, doc: dict) -> list[str]:
@@ -430,6 +450,7 @@ def markdown_report(result, doc: dict, plots: Sequence[Plot] = ()) -> str:
         _parameters_not_fitted(result, doc),
         _noise_levels(doc),
         _nuisance(doc),
+        _sensor(doc),
         _loss(result, doc),
         _fit_quality(doc),
         _diagnostics(doc),

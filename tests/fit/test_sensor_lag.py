@@ -1,0 +1,90 @@
+"""Sensor dynamics: the first-order lag of MODEL.md section 5 as an exact discretised
+filter, its derivatives, and `--sensor-lag`'s parsing (issue 26, item 2)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from identification.fit.sensor_lag import SensorLag, parse_sensor_lags
+from ieha_jax import first_order_lag
+
+
+def _signal(t):
+    return np.sin(2 * np.pi * 300 * t) + 0.5 * (t > 0.004) + 40 * t
+
+
+def _ode_reference(t, c, tau, refine=400):
+    """tau dm/dt = c - m with c linear between samples, by RK4 on a grid ``refine`` times
+    finer (an independent solution: fourth order, error ~ (h/refine/tau)^4)."""
+    m = [c[0]]
+    for k in range(len(t) - 1):
+        h = (t[k + 1] - t[k]) / refine
+        cl = lambda s, k=k: c[k] + (c[k + 1] - c[k]) * s / (t[k + 1] - t[k])  # noqa: E731
+        f = lambda s, y, cl=cl: (cl(s) - y) / tau  # noqa: E731
+        y, s = m[-1], 0.0
+        for _ in range(refine):
+            k1 = f(s, y)
+            k2 = f(s + h / 2, y + h / 2 * k1)
+            k3 = f(s + h / 2, y + h / 2 * k2)
+            k4 = f(s + h, y + h * k3)
+            y, s = y + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), s + h
+        m.append(y)
+    return np.array(m)
+
+
+@pytest.mark.parametrize("tau", [3e-5, 3e-4, 3e-3])  # h/tau = 3.3, 0.33, 0.033 at 10 kHz
+def test_filter_is_the_exact_solution_for_a_piecewise_linear_input(tau):
+    t = np.linspace(0.0, 0.006, 61)
+    c = _signal(t)
+    m = np.asarray(first_order_lag(jnp.asarray(t), jnp.asarray(c), tau))
+    ref = _ode_reference(t, c, tau)
+    # RK4 at h/400 is accurate to ~1e-12 of the signal here; the filter is exact up to
+    # round-off, so any discretisation error (a plain exp-Euler step errs by ~h/tau) shows.
+    np.testing.assert_allclose(m, ref, rtol=0, atol=1e-9)
+    assert m[0] == c[0]
+
+
+def test_filter_limits():
+    t = jnp.linspace(0.0, 0.01, 101)
+    c = jnp.asarray(_signal(np.asarray(t)))
+    # A fast sensor reads c(t) - tau dc/dt (the ramp's steady lag), here ~2e-6 behind.
+    fast = first_order_lag(t, c, 1e-9)
+    slope = jnp.concatenate([jnp.zeros(1), jnp.diff(c) / jnp.diff(t)])
+    np.testing.assert_allclose(fast, c - 1e-9 * slope, atol=1e-12)
+    slow = first_order_lag(t, c, 1e3)
+    np.testing.assert_allclose(slow, c[0], atol=1e-4)  # a very slow sensor stays at its first value
+
+
+def test_gradient_matches_central_differences():
+    """d m / d log(tau) and d m / d c (jacfwd through the scan) against central finite
+    differences in float64. Steps 1e-6 in log(tau) and in c: truncation ~1e-12, round-off
+    ~1e-10 of the values; tolerance 1e-7 relative leaves room for both."""
+    t = jnp.linspace(0.0, 0.005, 51)
+    c = jnp.asarray(_signal(np.asarray(t)))
+    f = lambda log_tau, cc: first_order_lag(t, cc, jnp.exp(log_tau))  # noqa: E731
+    lt = jnp.log(3e-4)
+    d_tau = jax.jacfwd(f, argnums=0)(lt, c)
+    eps = 1e-6
+    fd_tau = (f(lt + eps, c) - f(lt - eps, c)) / (2 * eps)
+    np.testing.assert_allclose(d_tau, fd_tau, rtol=1e-7, atol=1e-9 * float(jnp.max(jnp.abs(fd_tau))))
+    assert float(jnp.max(jnp.abs(d_tau))) > 1e-3  # the lag does move the output
+    d_c = jax.jacfwd(f, argnums=1)(lt, c)
+    for j in (0, 7, 50):
+        e = jnp.zeros_like(c).at[j].set(eps)
+        np.testing.assert_allclose(d_c[:, j], (f(lt, c + e) - f(lt, c - e)) / (2 * eps), rtol=1e-6, atol=1e-9)
+    assert np.allclose(np.triu(np.asarray(d_c), 1), 0.0)  # causal
+
+
+def test_parse_sensor_lags():
+    assert parse_sensor_lags("p_bar") == (SensorLag("p_bar"),)
+    lags = parse_sensor_lags("p_bar=0.3ms, e_mm=20us,y_mm")
+    assert [g.channel for g in lags] == ["p_bar", "e_mm", "y_mm"]
+    assert lags[0].value_s == pytest.approx(3e-4) and lags[1].value_s == pytest.approx(2e-5)
+    assert lags[2].fitted and not lags[0].fitted
+    assert parse_sensor_lags(None) == ()
+    for bad in ("flow_lpm", "p_bar=-1ms", "p_bar=abc", "p_bar,p_bar", "p_bar=0.3 hours"):
+        with pytest.raises(ValueError, match="--sensor-lag"):
+            parse_sensor_lags(bad)
