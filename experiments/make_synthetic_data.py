@@ -17,7 +17,7 @@ README.md written beside them states every defect (values, files, samples, seed)
 With --realistic2 (issue 26; identification.data.synthetic.realistic2_datasets): the
 traces at 10 kHz from rest with a 0.3 ms lag on p_bar, a speed rippling 0.5 % once a
 revolution logged with 3 rpm of noise, ADC quantisation, and an encoder column on
-sine_force.csv (whose shaft starts at 1.1 rad).
+valve_step.csv (whose shaft starts at 1.1 rad).
 """
 
 from __future__ import annotations

@@ -36,6 +36,8 @@ import numpy as np
 from ieha_jax import (Params, PiecewiseLinearInputs, delivered_flow, simulate, simulate_sequence,
                       substeps_for)
 
+from .measured_inputs import handled_speed
+
 FIT_DT = 5e-6
 """Default simulation step of a fit [s]: keeps the simulation error near 1e-5 of range
 (at 1e-5 s it reaches 5e-4 on valve openings), far below a bench's noise."""
@@ -75,6 +77,9 @@ class Experiment:
     curve's {"speed", "pressure", "eccentricity"} (SI)."""
     predict_from: Callable[[Params, Any], dict[str, Any]] | None = None
     """``predict`` with the input signals as an argument (a pytree like ``inputs``)."""
+    speed_handling: Any = None
+    """A trace's `measured_inputs.SpeedHandling`: what was done to its noisy speed column
+    (None for a steady curve)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -121,8 +126,11 @@ _STATE_OF_CHANNEL = {"y_mm": "Y", "p_bar": "P_v", "e_mm": "E"}
 
 
 def trace_experiment(trace, *, dt: float = FIT_DT, method: str = "sdirk2") -> Experiment:
-    """A transient or closed-loop trace predicted by the simulator from rest."""
-    inputs = trace.inputs()
+    """A transient or closed-loop trace predicted by the simulator from rest, its speed
+    column as `measured_inputs.handled_speed` reads it (a set point as is; a noisy column
+    smoothed or, constant within its noise, its mean)."""
+    omega, handling = handled_speed(np.asarray(trace.t), np.asarray(trace.omega))
+    inputs = (trace if handling.action == "as is" else dataclasses.replace(trace, omega=omega)).inputs()
     channels = [c for c in _STATE_OF_CHANNEL if c in trace.measured]
     if not channels:
         raise ValueError(f"{trace.path}: a trace needs at least one measured column (y_mm, p_bar, e_mm)")
@@ -140,7 +148,8 @@ def trace_experiment(trace, *, dt: float = FIT_DT, method: str = "sdirk2") -> Ex
         name=str(trace.path), kind="closed_loop" if trace.closed_loop else "transient",
         measured={c: np.asarray(trace.measured[c]) for c in channels},
         predict=lambda params: predict_from(params, inputs), informs=tuple(UNKNOWN_PARAMS),
-        x=np.asarray(trace.t), dataset=trace, simulation=sim, inputs=inputs, predict_from=predict_from)
+        x=np.asarray(trace.t), dataset=trace, simulation=sim, inputs=inputs, predict_from=predict_from,
+        speed_handling=handling)
 
 
 def make_experiment(dataset, *, dt: float = FIT_DT, method: str = "sdirk2") -> Experiment:

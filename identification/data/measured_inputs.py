@@ -15,6 +15,8 @@ Pure functions of numpy arrays; the readers (`csv_files`) turn a failure into a
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 DEGREE = np.pi / 180.0
@@ -42,3 +44,91 @@ def unwrap_shaft_angle(t: np.ndarray, degrees: np.ndarray, omega: np.ndarray) ->
     bad = np.flatnonzero(np.abs(step - predicted) > ENCODER_TOLERANCE_DEG)
     theta = (deg[0] + np.concatenate([[0.0], np.cumsum(step)])) * DEGREE
     return theta, (int(bad[0]) + 1 if bad.size else None)
+
+
+# --- the speed column -------------------------------------------------------------------
+
+SPEED_NOISE_FLOOR = 1e-6
+"""A speed column whose noise (`speed_noise`) is below this fraction of its level is taken
+as exact (a set point written to the file, as in data/): it is used as is."""
+
+LINE_FACTOR = 30.0
+"""A periodogram bin is signal where it exceeds the white-noise floor this many times: for
+a noise-only bin (exponential, mean 1) the chance is exp(-30) ~ 1e-13, so over the
+~1e3-1e4 bins of a trace no noise bin passes, and a ripple of 0.5 % at 3000 rpm under 3 rpm
+of noise (its bin ~1e4 times the floor over 2000 samples) does."""
+
+
+@dataclasses.dataclass(frozen=True)
+class SpeedHandling:
+    """What was done to a trace's speed column (issue 26, item 3), for the report."""
+
+    action: str
+    """"as is" (no noise: a set point), "constant" (constant within its noise: the file's
+    mean), or "smoothed" (zero-phase, cut-off ``cutoff_hz``)."""
+    noise_rpm: float
+    """The column's white noise [rpm] (`speed_noise`)."""
+    cutoff_hz: float = float("nan")
+    removed_rpm: float = 0.0
+    """RMS of what was taken out [rpm]."""
+
+    def sentence(self, name: str) -> str:
+        if self.action == "as is":
+            return ""
+        what = (f"taken as its mean (constant within its noise)" if self.action == "constant" else
+                f"smoothed (zero-phase, cut-off {self.cutoff_hz:.4g} Hz, above its last spectral line)")
+        return (f"{name}: the speed column carries {self.noise_rpm:.3g} rpm of measurement noise; it was {what}, "
+                f"removing {self.removed_rpm:.3g} rpm RMS (issue 26: a noisy speed feeds the pump's flow)")
+
+
+def speed_noise(omega: np.ndarray) -> float:
+    """White noise of a sampled speed [its units], from the median absolute second
+    difference (variance 6 sigma^2 for white noise; a smooth speed adds little)."""
+    w = np.asarray(omega, dtype=float)
+    if w.size < 4:
+        return 0.0
+    d2 = w[2:] - 2 * w[1:-1] + w[:-2]
+    return float(1.4826 * np.median(np.abs(d2 - np.median(d2))) / np.sqrt(6.0))
+
+
+def handled_speed(t: np.ndarray, omega: np.ndarray) -> tuple[np.ndarray, SpeedHandling]:
+    """The speed a simulation should use, and what was done (`SpeedHandling`).
+
+    * no noise (below `SPEED_NOISE_FLOOR` of the level): as is, bit for bit;
+    * no spectral line above the noise (the periodogram of the detrended column below
+      `LINE_FACTOR` times the noise floor everywhere): constant within noise, the mean;
+    * else zero-phase smoothing: the detrended column (mirrored, so both ends join
+      smoothly) loses every Fourier component above a cut-off 1.5 times the highest
+      frequency whose bin stands `LINE_FACTOR` above the noise floor, with a raised-cosine
+      edge up to 2 times it; the passband is flat, so a ripple keeps its amplitude and
+      phase (a Butterworth corner near the ripple, measured, attenuates it and biases the
+      fit: docs/real-bench-data.md)."""
+    w = np.asarray(omega, dtype=float)
+    sigma = speed_noise(w)
+    level = float(np.max(np.abs(w))) if w.size else 0.0
+    if sigma <= SPEED_NOISE_FLOOR * max(level, 1e-300):
+        return w, SpeedHandling("as is", sigma / _RPM_RAD)
+    n = w.size
+    x = np.arange(n)
+    trend = np.polyval(np.polyfit(x, w, 1), x)
+    mirrored = np.concatenate([w - trend, (w - trend)[::-1]])
+    spectrum = np.fft.rfft(mirrored)
+    power = np.abs(spectrum) ** 2 / mirrored.size
+    lines = np.flatnonzero(power[1:] > LINE_FACTOR * sigma ** 2) + 1
+    h = float(np.median(np.diff(t)))
+    freqs = np.fft.rfftfreq(mirrored.size, h)
+    if lines.size == 0:
+        mean = np.full_like(w, np.mean(w))
+        return mean, SpeedHandling("constant", sigma / _RPM_RAD, removed_rpm=_rms(w - mean) / _RPM_RAD)
+    cutoff = 1.5 * freqs[lines[-1]]
+    edge = np.clip((freqs - cutoff) / (0.5 * cutoff), 0.0, 1.0)
+    gain = 0.5 * (1.0 + np.cos(np.pi * edge))
+    smooth = np.fft.irfft(spectrum * gain, mirrored.size)[:n] + trend
+    return smooth, SpeedHandling("smoothed", sigma / _RPM_RAD, float(cutoff), _rms(w - smooth) / _RPM_RAD)
+
+
+_RPM_RAD = 2.0 * np.pi / 60.0
+
+
+def _rms(a) -> float:
+    return float(np.sqrt(np.mean(np.square(a))))

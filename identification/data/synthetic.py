@@ -408,7 +408,7 @@ class BenchDefects2:
     quantum: Mapping[str, float] = dataclasses.field(
         default_factory=lambda: {"p_bar": 0.005, "e_mm": 0.0005, "y_mm": 0.001})
     """ADC step per channel, file units (0.005 bar, 0.5 um, 1 um)."""
-    encoder: Mapping[str, float] = dataclasses.field(default_factory=lambda: {"sine_force.csv": 1.1})
+    encoder: Mapping[str, float] = dataclasses.field(default_factory=lambda: {"valve_step.csv": 1.1})
     """Trace files that log ``shaft_angle_deg``, and the true shaft angle at their first
     sample [rad] (known from the encoder); the others start at theta = 0."""
     encoder_quantum_deg: float = 0.1

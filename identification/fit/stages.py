@@ -28,6 +28,7 @@ import dataclasses
 import functools
 import math
 import time
+from pathlib import Path
 from typing import Callable, Sequence
 
 import jax.numpy as jnp
@@ -380,6 +381,11 @@ def uncertainty_at_optimum(setup: FitSetup, rounds: NoiseRounds, J: np.ndarray) 
     whose noise level is at its floor (`objective.noise_floor`): the error bars rest on it."""
     unc = analyse(setup.problem, rounds.fitted.u, J)
     floors = noise_floor_warnings(setup.problem, rounds.sigma, setup.estimated)
+    # A noisy speed column was smoothed (or averaged) before the fit: said, since it
+    # changes the inputs the parameters were fitted to (`measured_inputs.handled_speed`).
+    speeds = [h.sentence(Path(str(e.name)).name) for e in setup.problem.experiments
+              if (h := getattr(e, "speed_handling", None)) is not None and h.action != "as is"]
+    floors = [*floors, *speeds]
     return dataclasses.replace(unc, warnings=[*floors, *unc.warnings]) if floors else unc
 
 
