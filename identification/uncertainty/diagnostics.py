@@ -31,6 +31,11 @@ that fires into a plain sentence naming the file, the channel and the flag to tr
   spike in the head (it adds at most 9 to a chi-square of mean m) from passing for a
   transient; a transient of a few ms at kHz rates fills many samples beyond 3.
 
+* **lag** (traces only; issue 26) -- the residuals against those of the prediction through
+  a first-order lag of the best tau (`lag_statistic`), over the whole trace. A significant lag names ``--sensor-lag CH``, and the other checks then look at the
+  residuals with the lag's regression taken out, so that the lag's misfit at a step's edge is
+  not called a late start or spikes (`diagnose_channel`).
+
 Thresholds and false alarms: each check fires when its p-value is below `ALPHA` = 1e-3 (the
 outlier check: at least one residual beyond its threshold, which on clean files has about that
 probability too: n x 5.7e-7 <= 1.7e-3 for traces up to 3000 samples, <= 1e-3 by construction
@@ -54,8 +59,8 @@ a robust loss -- or robust-loss weights passed in -- for the outliers, ``--initi
 fit`` for the start) still reports its statistic, and is listed under ``remedied``, but
 issues no sentence.
 
-Pure numpy (the p-values come from the regularized incomplete gamma and beta functions
-below); nothing prints.
+Pure numpy (the p-values come from the regularized incomplete gamma and beta functions,
+`distributions`); nothing prints.
 """
 
 from __future__ import annotations
@@ -65,6 +70,8 @@ import math
 from typing import Any, Sequence
 
 import numpy as np
+
+from .distributions import chi2_sf, f_sf, t_two_sided_p  # noqa: F401 - re-exported
 
 ALPHA = 1e-3
 """p-value below which a check fires (see the module docstring for the false-alarm rate)."""
@@ -83,8 +90,9 @@ MIN_SAMPLES = 5
 MIN_OUTLIER_SAMPLES = 10
 """Fewer residuals than this: no outlier check (see `outlier_sigmas`)."""
 
-CHECKS = ("bias", "correlation", "outliers", "start")
-FLAGS = {"bias": "--offsets {channel}", "outliers": "--loss huber", "start": "--initial-state fit"}
+CHECKS = ("bias", "correlation", "outliers", "start", "lag")
+FLAGS = {"bias": "--offsets {channel}", "outliers": "--loss huber", "start": "--initial-state fit",
+         "lag": "--sensor-lag {channel}"}
 """The flag each check suggests (the correlation has none)."""
 
 UNIT_LABELS = {"flow_lpm": "L/min", "y_mm": "mm", "p_bar": "bar", "e_mm": "mm"}
@@ -113,6 +121,9 @@ class ChannelResiduals:
     sigma: float
     time: np.ndarray | None = None
     weights: np.ndarray | None = None
+    predicted: np.ndarray | None = None
+    """The fit's prediction of the column [file units] (a trace's: the lag check regresses
+    the residuals on its rate of change), or None."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -125,6 +136,8 @@ class Remedies:
     """"l2" | "huber" | "cauchy"."""
     initial_state: str = "rest"
     """"rest" | "fit"."""
+    sensor_lags: frozenset[str] = frozenset()
+    """Channels given ``--sensor-lag`` (their sensor's lag is modelled)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -137,93 +150,6 @@ class Diagnostics:
 
     def to_json(self) -> dict[str, Any]:
         return {"entries": self.entries, "warnings": list(self.warnings)}
-
-
-# --------------------------------------------------------------------------------------
-# Distributions (numpy-only: scipy is a development dependency)
-# --------------------------------------------------------------------------------------
-def _gamma_q(a: float, x: float) -> float:
-    """Regularized upper incomplete gamma Q(a, x): series below a + 1, Lentz's continued
-    fraction above (Numerical Recipes, section 6.2)."""
-    if not x > 0.0:
-        return 1.0
-    log_prefactor = -x + a * math.log(x) - math.lgamma(a)
-    if x < a + 1.0:
-        term = total = 1.0 / a
-        ap = a
-        for _ in range(10000):
-            ap += 1.0
-            term *= x / ap
-            total += term
-            if abs(term) < abs(total) * 1e-16:
-                break
-        return min(1.0, max(0.0, 1.0 - total * math.exp(log_prefactor)))
-    tiny = 1e-300
-    b = x + 1.0 - a
-    c, d = 1.0 / tiny, 1.0 / b
-    h = d
-    for i in range(1, 10000):
-        an = -i * (i - a)
-        b += 2.0
-        d = an * d + b
-        d = d if abs(d) > tiny else tiny
-        c = b + an / c
-        c = c if abs(c) > tiny else tiny
-        d = 1.0 / d
-        h *= d * c
-        if abs(d * c - 1.0) < 1e-16:
-            break
-    return min(1.0, max(0.0, math.exp(log_prefactor) * h))
-
-
-def _beta_continued_fraction(a: float, b: float, x: float) -> float:
-    tiny = 1e-300
-    c, d = 1.0, 1.0 - (a + b) * x / (a + 1.0)
-    d = 1.0 / (d if abs(d) > tiny else tiny)
-    h = d
-    for m in range(1, 10000):
-        for num in (m * (b - m) * x / ((a + 2 * m - 1) * (a + 2 * m)),
-                    -(a + m) * (a + b + m) * x / ((a + 2 * m) * (a + 2 * m + 1))):
-            d = 1.0 + num * d
-            d = 1.0 / (d if abs(d) > tiny else tiny)
-            c = 1.0 + num / c
-            c = c if abs(c) > tiny else tiny
-            h *= d * c
-        if abs(d * c - 1.0) < 1e-16:
-            break
-    return h
-
-
-def _beta_inc(a: float, b: float, x: float) -> float:
-    """Regularized incomplete beta I_x(a, b) (Numerical Recipes, section 6.4)."""
-    if x <= 0.0:
-        return 0.0
-    if x >= 1.0:
-        return 1.0
-    log_front = (math.lgamma(a + b) - math.lgamma(a) - math.lgamma(b)
-                 + a * math.log(x) + b * math.log1p(-x))
-    if x < (a + 1.0) / (a + b + 2.0):
-        return math.exp(log_front) * _beta_continued_fraction(a, b, x) / a
-    return 1.0 - math.exp(log_front) * _beta_continued_fraction(b, a, 1.0 - x) / b
-
-
-def chi2_sf(x: float, dof: float) -> float:
-    """P(chi-square with ``dof`` degrees of freedom > x)."""
-    return _gamma_q(0.5 * dof, 0.5 * x)
-
-
-def f_sf(x: float, dof1: float, dof2: float) -> float:
-    """P(F with (dof1, dof2) degrees of freedom > x)."""
-    if not x > 0.0:
-        return 1.0
-    return _beta_inc(0.5 * dof2, 0.5 * dof1, dof2 / (dof2 + dof1 * x))
-
-
-def t_two_sided_p(t: float, dof: float) -> float:
-    """P(|Student t with ``dof`` degrees of freedom| > |t|)."""
-    if not math.isfinite(t):
-        return 0.0
-    return _beta_inc(0.5 * dof, 0.5, dof / (dof + t * t))
 
 
 # --------------------------------------------------------------------------------------
@@ -335,6 +261,53 @@ def start_misfit(residuals: np.ndarray, time: np.ndarray) -> dict[str, Any] | No
             "p": min(1.0, p_windows[best] * len(windows)), "rho_rest": rho}
 
 
+def _lagged(t: np.ndarray, c: np.ndarray, tau: float) -> np.ndarray:
+    """MODEL.md section 5's first-order lag of c (linear between samples), exact: numpy's
+    twin of `ieha_jax.first_order_lag` (this module needs numpy only)."""
+    x = np.diff(t) / tau
+    b = -np.expm1(-x)
+    a, ramp = 1.0 - b, (1.0 - b) - b / x
+    m = np.empty_like(c)
+    m[0] = c[0]
+    for k in range(c.size - 1):
+        m[k + 1] = a[k] * m[k] + b[k] * c[k + 1] + ramp[k] * (c[k + 1] - c[k])
+    return m
+
+
+LAG_GRID = np.geomspace(0.1, 100.0, 31)
+"""Lags tried by the lag check, in sample intervals (0.1 to 100)."""
+
+
+def lag_statistic(r: np.ndarray, predicted: np.ndarray, time: np.ndarray) -> dict[str, Any] | None:
+    """The lag check (issue 26, item 4): the residuals (measured - predicted) are compared with
+    those of the prediction passed through a first-order lag (MODEL.md section 5) of the
+    best tau on `LAG_GRID`; the drop in their sum of squares (outliers left out) is tested as
+    F(1, n_eff - 2), n_eff reduced by the lagged residuals' lag-1 autocorrelation. A late
+    start leaves a misfit at the start only and spikes at isolated samples: no lag of the
+    whole prediction removes either."""
+    if r.size < 4 * START_FIRST_WINDOW:
+        return None
+    pred = np.asarray(predicted, dtype=float)
+    meas = r + pred
+    inlier = np.abs(r - np.median(r)) <= OUTLIER_SIGMAS * robust_scale(r)
+    h = float(np.median(np.diff(time)))
+
+    def ss(res):
+        res = res[inlier] - np.mean(res[inlier])
+        return float(res @ res)
+
+    tried = [(ss(meas - _lagged(time, pred, g * h)), g * h) for g in LAG_GRID]
+    ss1, tau = min(tried)
+    ss0 = ss(r)
+    left = meas - _lagged(time, pred, tau)
+    kept = left[inlier] - np.mean(left[inlier])
+    r1 = float(np.clip(autocorrelations(kept, 1)[0], 0.0, 0.99))
+    n_eff = kept.size * (1.0 - r1) / (1.0 + r1)
+    stat = (ss0 - ss1) / max(ss1 / max(kept.size - 2, 1), 1e-300) * (1.0 - r1) / (1.0 + r1)
+    return {"lag_s": tau, "lag_gain": ss0 / max(ss1, 1e-300), "lag_p": f_sf(stat, 1.0, max(n_eff - 2.0, 1.0)),
+            "lagged_residuals": left}
+
+
 def outlier_sigmas(n: int) -> float:
     """The outlier threshold in robust sigmas for n residuals: 5 + 60 / n.
 
@@ -407,6 +380,8 @@ def _correlation_sentence(c: ChannelResiduals, e: dict[str, Any], unit: str) -> 
     head = (f"{_where(c)}: the residuals are correlated (lag-1 autocorrelation {e['r1']:.2f}, Ljung-Box "
             f"{_format_p(e['corr_p'])})"
             f"{_where_measured(e, 'where the tail of its start misfit may still reach')}: ")
+    if c.time is not None and "lag" in e.get("warned", ()):
+        return head + f"a sensor lag misfits the whole trace: try --sensor-lag {c.channel} (see its lag warning)"
     if c.time is not None and (factor is None or factor >= GROSS_MISFIT_FACTOR) and not e.get("initial_state_fitted"):
         # A misfit this gross swamps the start and bias checks (the noise estimate absorbs it):
         # the causes that wreck a whole trace come first.
@@ -433,8 +408,16 @@ def _start_sentence(c: ChannelResiduals, e: dict[str, Any], unit: str) -> str:
             f"{1e3 * e['from_s']:.3g} ms on)")
 
 
+def _lag_sentence(c: ChannelResiduals, e: dict[str, Any], unit: str) -> str:
+    return (f"{_where(c)}: the column reads like the fitted curve through a first-order lag of about "
+            f"{1e3 * e['lag_s']:.2g} ms (the lag divides the residuals' sum of squares by {e['lag_gain']:.3g}, "
+            f"{_format_p(e['lag_p'])}), as a transducer or its anti-alias filter lags; a late start would misfit "
+            f"the start only, spikes isolated samples (the other checks looked at the residuals with this lag "
+            f"taken out): try --sensor-lag {c.channel}")
+
+
 _SENTENCES = {"bias": _bias_sentence, "correlation": _correlation_sentence, "outliers": _outlier_sentence,
-              "start": _start_sentence}
+              "start": _start_sentence, "lag": _lag_sentence}
 
 
 # --------------------------------------------------------------------------------------
@@ -447,6 +430,8 @@ def _remedied(check: str, c: ChannelResiduals, remedies: Remedies) -> bool:
         return remedies.loss != "l2" or c.weights is not None
     if check == "start":
         return remedies.initial_state == "fit"
+    if check == "lag":
+        return c.channel in remedies.sensor_lags
     return False
 
 
@@ -475,13 +460,21 @@ def diagnose_channel(c: ChannelResiduals, remedies: Remedies = Remedies()) -> tu
         entry["n_downweighted"] = int(np.sum(w < 0.5))
     if r.size < MIN_SAMPLES:
         return {**entry, "fired": [], "remedied": [], "warned": []}, []
-    start, begin = _start_entry(r, time)
-    stats = _segment_statistics(r[begin:])
+    lag = (lag_statistic(r, np.asarray(c.predicted, dtype=float).ravel()[finite], time)
+           if time is not None and c.predicted is not None else None)
+    lag_p = lag["lag_p"] if lag is not None else None
+    # A lag misfits every fast change (a step's edge: a late start's window, "spikes"): the
+    # other checks look at what is left with the lag taken out.
+    checked = lag["lagged_residuals"] if lag_p is not None and lag_p < ALPHA else r
+    start, begin = _start_entry(checked, time)
+    stats = _segment_statistics(checked[begin:])
+    if lag is not None:
+        entry.update({k: _float(lag[k]) for k in ("lag_s", "lag_gain", "lag_p")})
     entry["n_analysed"] = int(r.size - begin)
     sigma = entry["sigma"]
     entry["mean_in_sigma"] = _float(stats["mean"] / sigma) if sigma is not None and sigma > 0 else None
     entry.update({k: (_float(v) if isinstance(v, float) else v) for k, v in {**stats, **start}.items()})
-    p_values = {"bias": stats["mean_p"], "correlation": stats["corr_p"], "start": start["start_p"]}
+    p_values = {"bias": stats["mean_p"], "correlation": stats["corr_p"], "start": start["start_p"], "lag": lag_p}
     fired = [k for k in CHECKS if k != "outliers" and (p_values[k] is not None and p_values[k] < ALPHA)]
     if stats["n_outliers"] >= 1:
         fired.append("outliers")
@@ -490,7 +483,7 @@ def diagnose_channel(c: ChannelResiduals, remedies: Remedies = Remedies()) -> tu
     warned = [k for k in fired if k not in remedied]
     entry.update({"fired": fired, "remedied": remedied, "warned": warned})
     entry["initial_state_fitted"] = remedies.initial_state == "fit"
-    sentences = [_SENTENCES[k](c, entry, entry["unit"]) for k in ("start", "bias", "correlation", "outliers")
+    sentences = [_SENTENCES[k](c, entry, entry["unit"]) for k in ("lag", "start", "bias", "correlation", "outliers")
                  if k in warned]
     return entry, sentences
 
@@ -547,10 +540,12 @@ def fit_channels(result) -> list[ChannelResiduals]:
         unit = CHANNEL_UNITS[c]
         r_si = np.asarray(result.residuals_si[c], dtype=float)[cursor[c]:cursor[c] + n]
         cursor[c] += n
+        trace = e.kind != "steady"
         channels.append(ChannelResiduals(
             file=_file_name(e), channel=c, residuals=-r_si / unit, sigma=float(result.sigma[c]) / unit,
-            time=None if e.kind == "steady" else np.asarray(e.x, dtype=float),
-            weights=None if weights is None else weights[rows]))
+            time=np.asarray(e.x, dtype=float) if trace else None,
+            weights=None if weights is None else weights[rows],
+            predicted=(np.asarray(e.measured[c], dtype=float) + r_si) / unit if trace else None))
     return channels
 
 
@@ -558,7 +553,8 @@ def fit_remedies(result) -> Remedies:
     """What a fit already does about each defect: the channels with fitted offsets, its loss
     and its initial state."""
     return Remedies(offsets=frozenset(o.channel for o in result.offsets), loss=result.loss,
-                    initial_state=getattr(result, "initial_state", "rest"))
+                    initial_state=getattr(result, "initial_state", "rest"),
+                    sensor_lags=frozenset(g.channel for g in getattr(result, "sensor_lags", ())))
 
 
 def fit_diagnostics(result) -> Diagnostics:

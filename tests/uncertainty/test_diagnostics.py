@@ -365,3 +365,56 @@ def test_a_gross_misfit_of_a_trace_points_at_the_start_state():
     assert "late.csv, p_bar" in text and "--initial-state fit" in text
     text_fitted = " ".join(diagnose([ch], Remedies(initial_state="fit")).warnings)
     assert "--initial-state fit" not in text_fitted and "no flag fixes this" in text_fitted
+
+
+# --- the lag check (issue 26, item 4) ------------------------------------------------------
+
+def _pressure_like(t):
+    """A model prediction with fast edges and a slow swing [bar]: a valve step at 5 ms ringing
+    down, and a 20 Hz sine."""
+    step = np.where(t >= 0.005, 1.0, 0.0) * (1 - np.exp(-np.clip(t - 0.005, 0, None) / 4e-4)
+                                            * np.cos(2 * np.pi * 800 * np.clip(t - 0.005, 0, None)))
+    return 5.0 * step + 3.0 * np.sin(2 * np.pi * 20 * t)
+
+
+def _lagged_channel(seed, tau=3e-4, late=False, spikes=False):
+    """A trace whose column is the prediction through a first-order lag (or, ``late``, a late
+    start's misfit; ``spikes``, spikes) plus noise: residuals measured - predicted."""
+    from ieha_jax import first_order_lag
+
+    rng = np.random.default_rng(seed)
+    t = np.arange(1000) / 1e4
+    pred = _pressure_like(t)
+    meas = np.asarray(first_order_lag(t, pred, tau)) if tau else pred.copy()
+    meas = meas + rng.normal(0.0, NOISE["p_bar"], t.size)
+    if late:
+        meas += 10 * NOISE["p_bar"] * np.exp(-t / 5e-3)
+    if spikes:
+        k = rng.choice(t.size, 4, replace=False)
+        meas[k] += 40 * NOISE["p_bar"]
+    r = meas - pred
+    return ChannelResiduals("step.csv", "p_bar", r, _ml_sigma(r), time=t, predicted=pred)
+
+
+def test_a_sensor_lag_is_named_and_not_taken_for_a_late_start_or_spikes():
+    d = diagnose([_lagged_channel(s) for s in range(5)])
+    for e in d.entries:
+        assert "lag" in e["warned"] and "start" not in e["fired"] and "outliers" not in e["fired"], e["fired"]
+        # The best lag of the grid (31 values over 3 decades: 26 % apart): within one step.
+        assert e["lag_s"] == pytest.approx(3e-4, rel=0.3)
+    assert sum("--sensor-lag p_bar" in w for w in d.warnings) == 5
+    assert not any("--initial-state fit" in w or "--loss huber" in w for w in d.warnings)
+
+
+def test_a_late_start_and_spikes_are_not_called_a_lag():
+    late = diagnose([_lagged_channel(s, tau=0.0, late=True) for s in range(5)])
+    assert all("start" in e["warned"] and "lag" not in e["fired"] for e in late.entries)
+    spiky = diagnose([_lagged_channel(s, tau=0.0, spikes=True) for s in range(5)])
+    assert all("outliers" in e["warned"] and "lag" not in e["fired"] for e in spiky.entries)
+
+
+def test_no_lag_no_lag_warning_and_a_modelled_lag_stays_quiet():
+    clean = diagnose([_lagged_channel(s, tau=0.0) for s in range(10)])
+    assert not any("lag" in e["fired"] for e in clean.entries) and not clean.warnings
+    d = diagnose([_lagged_channel(0)], Remedies(sensor_lags=frozenset({"p_bar"})))
+    assert "lag" in d.entries[0]["remedied"] and not any("--sensor-lag" in w for w in d.warnings)
