@@ -88,3 +88,46 @@ def test_parse_sensor_lags():
     for bad in ("flow_lpm", "p_bar=-1ms", "p_bar=abc", "p_bar,p_bar", "p_bar=0.3 hours"):
         with pytest.raises(ValueError, match="--sensor-lag"):
             parse_sensor_lags(bad)
+
+
+@pytest.mark.slow
+def test_fit_recovers_the_lag_and_the_parameters(tmp_path):
+    """A short bench-round-2 set (issue 26: 0.3 ms p_bar lag, a rippling speed logged with
+    noise, quantisation, an encoder on the step) fitted with a fitted lag: the lag and every
+    parameter within 3.5 standard errors of the truth; a held lag adds no coordinate; and the
+    Jacobian column of log(tau) is d r / d log(tau) by central differences."""
+    from identification.data import load_datasets
+    from identification.data.synthetic import TRUE_VALUES, realistic2_datasets, write_csv
+    from identification.fit import fit
+    from identification.fit.setup import build_setup
+    from identification.fit.optimize import Tolerances
+
+    cols = realistic2_datasets(5, durations={"valve_step.csv": 0.03, "sine_force.csv": 0.08})
+    paths = [write_csv(tmp_path / name, c) for name, c in cols.items()]
+    data = load_datasets(paths)
+    assert data[3 if paths[3].name == "valve_step.csv" else 2].theta is not None  # the encoder
+    result = fit(data, sensor_lags=(SensorLag("p_bar"),))
+    (lag,) = result.sensor_lags
+    assert lag.fitted and abs(lag.value_s - 3e-4) < 3.5 * lag.stderr_s, (lag.value_s, lag.stderr_s)
+    for i, name in enumerate(result.uncertainty.names):
+        z = (result.uncertainty.values[i] - TRUE_VALUES[name]) / result.uncertainty.stderr[i]
+        assert abs(z) < 3.5, (name, z)
+
+    held = build_setup(data, free=None, fixed=None, sigma=None, method="lm", dt=5e-6, base=None,
+                       tol=Tolerances(), sensor_lags=(SensorLag("p_bar", 3e-4),)).problem
+    assert len(held.start_coords()) == held.n_free and held.lag_of(held.start_coords()) == {"p_bar": 3e-4}
+    setup = build_setup(data, free=None, fixed=None, sigma=None, method="lm", dt=5e-6, base=None,
+                        tol=Tolerances(), sensor_lags=(SensorLag("p_bar"),))
+    problem = setup.problem
+    k = problem.lag_index("p_bar")
+    assert k == len(problem.start_coords()) - 1 and k == problem.n_free
+    u = np.asarray(result.u)
+    s = setup.sigma_vector(result.sigma)
+    f = jax.jit(lambda v: problem.residuals(v, s))
+    col = np.asarray(jax.jacfwd(f)(jnp.asarray(u))[:, k])
+    e = np.zeros_like(u)
+    e[k] = 1e-5
+    fd = (np.asarray(f(jnp.asarray(u + e))) - np.asarray(f(jnp.asarray(u - e)))) / 2e-5
+    # Central differences in float64 at 1e-5: truncation ~1e-10, round-off ~1e-9 of the
+    # residuals' scale (standardised: order 1); the column itself is order 1-100.
+    np.testing.assert_allclose(col, fd, rtol=1e-5, atol=1e-6 * float(np.max(np.abs(fd))))
