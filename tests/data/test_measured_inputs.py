@@ -9,7 +9,7 @@ import pytest
 
 from identification.data.csv_files import DataError, load_dataset
 from identification.data.experiments import make_experiment
-from identification.data.measured_inputs import unwrap_shaft_angle
+from identification.data.measured_inputs import handled_speed, unwrap_shaft_angle
 from ieha_jax import RPM, Params, PiecewiseLinearInputs, simulate
 
 
@@ -88,3 +88,40 @@ def test_a_text_cell_in_the_encoder_column_is_refused(tmp_path):
     with pytest.raises(DataError) as info:
         load_dataset(_write(tmp_path, text))
     assert info.value.column == "shaft_angle_deg" and info.value.row == 3
+
+
+# --- the speed column (issue 26, item 3) ---------------------------------------------------
+
+def _speed(rng, ripple=0.005, noise_rpm=3.0, n=2001, rate=10_000.0):
+    t = np.arange(n) / rate
+    true = 3000.0 * (1 + ripple * np.sin(2 * np.pi * 50.0 * t + 0.3))   # once a revolution at 3000 rpm
+    return t, true * RPM, (true + rng.normal(0.0, noise_rpm, n)) * RPM
+
+
+def test_a_set_point_speed_is_used_as_is():
+    t = np.arange(501) / 1e4
+    w = np.full_like(t, 3000 * RPM)
+    out, how = handled_speed(t, w)
+    assert how.action == "as is" and np.array_equal(out, w)
+
+
+def test_a_noisy_constant_speed_becomes_its_mean():
+    for seed in range(5):
+        t, true, logged = _speed(np.random.default_rng(seed), ripple=0.0)
+        out, how = handled_speed(t, logged)
+        assert how.action == "constant"
+        assert how.noise_rpm == pytest.approx(3.0, rel=0.15)       # MAD of 2000 samples: ~3 % sd
+        np.testing.assert_allclose(out, np.mean(logged))
+
+
+def test_a_rippling_noisy_speed_keeps_its_ripple_and_loses_most_noise():
+    for seed in range(5):
+        t, true, logged = _speed(np.random.default_rng(seed))
+        out, how = handled_speed(t, logged)
+        assert how.action == "smoothed" and 50.0 < how.cutoff_hz < 500.0
+        err_raw, err = np.std((logged - true) / RPM), np.std((out - true) / RPM)
+        assert err < err_raw / 3.0, (err, err_raw)                  # 3 rpm -> ~0.5 rpm measured
+        # The ripple's amplitude survives (a flat passband): its least-squares fit within 2 %.
+        basis = np.stack([np.sin(2 * np.pi * 50 * t), np.cos(2 * np.pi * 50 * t), np.ones_like(t)], 1)
+        amp = lambda w: np.hypot(*np.linalg.lstsq(basis, w / RPM, rcond=None)[0][:2])  # noqa: E731
+        assert amp(out) == pytest.approx(amp(true), rel=0.02)
