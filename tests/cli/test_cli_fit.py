@@ -126,6 +126,9 @@ def test_fix_sigma_starts_overwrite(steady_run, tmp_path):
     (["--sigma", "flow_lpm=-1"], "must be positive"),
     (["--free", "K_leak", "--fix", "K_leak=1e-13"], "both in --free and --fix"),
     (["--fix", "K_leak=1e-13", "--fix", "omega_c=40"], "nothing to fit"),
+    (["--sensor-lag", "p_bar=-1ms"], "must be a positive number"),
+    (["--sensor-lag", "flow_lpm"], "unknown channel 'flow_lpm'"),
+    (["--sensor-lag", "p_bar"], "no transient or closed-loop trace measures p_bar"),
 ])
 def test_bad_options_exit_2(tmp_path, extra, message):
     out = tmp_path / "out"
