@@ -106,11 +106,22 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="rest (default): every trace starts at rest at its first sample (MODEL.md section 5); "
                         "fit: each trace's state at its first sample is fitted (for recordings that start after "
                         "the test began) and reported per file")
+    p.add_argument("--start", metavar="PARAMS.json", default=None,
+                   help="start the fit from these parameter values: a previous fit's params.json or a "
+                        "{\"name\": value} file (SI); names not given keep their defaults (or --fix)")
+    p.add_argument("--shooting-segment-ms", metavar="MS", type=float, default=SEGMENT_MS,
+                   help="segment length of the multiple-shooting first fit of the transient traces [ms] "
+                        f"(default {SEGMENT_MS:g}); 0: single shooting from the start")
     p.add_argument("--overwrite", action="store_true",
                    help="write into an existing non-empty --out directory (replaces params.json, report.md and "
                         "the plots of the same names; other files are left alone)")
     fit_extras.add_arguments(p)
     return p
+
+
+SEGMENT_MS = 10.0
+"""Default of ``--shooting-segment-ms``: `identification.fit.shooting.DEFAULT_SEGMENT_S` in ms
+(a literal: the parser is built without importing JAX)."""
 
 
 class _InputError(ValueError):
@@ -245,6 +256,10 @@ def command_line(args: argparse.Namespace) -> list[str]:
         cmd += ["--loss-scale", f"{args.loss_scale:g}"]
     if args.initial_state != "rest":
         cmd += ["--initial-state", args.initial_state]
+    if getattr(args, "start", None) is not None:
+        cmd += ["--start", str(args.start)]
+    if getattr(args, "shooting_segment_ms", SEGMENT_MS) != SEGMENT_MS:
+        cmd += ["--shooting-segment-ms", f"{args.shooting_segment_ms:g}"]
     cmd += fit_extras.command_args(args)
     if args.overwrite:
         cmd.append("--overwrite")
@@ -385,8 +400,16 @@ def _free_parameters(experiments, free: tuple[str, ...] | None, fixed: dict[str,
 
 def _nuisance_options(fit_function, args: argparse.Namespace, offsets: tuple[str, ...]) -> dict:
     """The keywords of issue 13 for ``fit``: offsets, loss, initial state."""
-    return {"offsets": offsets, "loss": args.loss, "loss_scale": args.loss_scale,
-            "initial_state": args.initial_state}
+    out = {"offsets": offsets, "loss": args.loss, "loss_scale": args.loss_scale,
+           "initial_state": args.initial_state,
+           "shooting_segment_s": getattr(args, "shooting_segment_ms", SEGMENT_MS) * 1e-3}
+    if getattr(args, "start", None) is not None:
+        from ..data.params_io import read_param_overrides
+        try:
+            out["start"] = read_param_overrides(args.start)
+        except (OSError, ValueError) as exc:
+            raise CommandError(f"--start {args.start}: {exc}", EXIT_BAD_INPUT) from None
+    return out
 
 
 def _fit(experiments, args: argparse.Namespace, *, free, fixed, sigma_file, offsets=(), executor=None):

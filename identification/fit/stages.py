@@ -5,8 +5,9 @@
 1. `setup.build_setup`: the experiments, the free parameters, the problem
    (`objective.FitProblem`) and the noise levels to start from;
 2. `setup.compile_residuals`: the residual function with its exact Jacobian, compiled once;
-3. `first_fit`: the optimiser from every start (`start_points`); the best one is kept
-   (with fitted initial states, 3-4 run per initial-state strategy: `nuisance.best_start_strategy`);
+3. `first_fit`: from every start (`start_points`), the multiple-shooting fit of every
+   transient trace (`shooting`: a wide basin of attraction, Bock 1981), then single
+   shooting from its solution; the best one is kept;
 4. `noise_rounds`: unless given, the noise levels, by alternating the fit with the
    maximum-likelihood update sigma_c^2 = RSS_c / N_c until they settle; each re-fit
    starts from the last residuals and Jacobian reweighted (`reweighted`): no simulation;
@@ -28,19 +29,20 @@ import dataclasses
 import functools
 import math
 import time
+from pathlib import Path
 from typing import Callable, Sequence
 
 import jax.numpy as jnp
 import numpy as np
 
-from ieha_jax import Params
+from ieha_jax import PARAM_NAMES, Params
 
 from ..data.csv_files import CHANNEL_UNIT_LABELS
 from ..data.experiments import CHANNEL_SI, FIT_DT
 from . import tasks
 from .covariance import Uncertainty, analyse
-from .nuisance import (best_start_strategy, full_covariance, initial_estimates, marginal_jacobian,
-                       staged_first_fit)
+from . import shooting
+from .nuisance import full_covariance, initial_estimates, marginal_jacobian, scan_initial_angles
 from .objective import (FitProblem, noise_floor, noise_floor_warnings, search_bounds, sigma_from_residuals,
                         sigma_to_file_units)
 from .offsets import offset_estimates
@@ -48,6 +50,7 @@ from .optimize import IterationInfo, OptimResult, Tolerances
 from .residual_model import DOWN_WEIGHTED, ResidualModel, next_round
 from .result import FitError, FitResult, OffsetEstimate, StartReport
 from .robust import mad_sigma, rho, variance_factor as robust_variance_factor
+from .shooting import DEFAULT_SEGMENT_S
 from .setup import METHODS, CompiledResiduals, FitSetup, Say, build_setup, compile_residuals, run_optimiser
 
 SIGMA_RTOL = 0.01
@@ -91,7 +94,8 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
         progress: Callable[[str], None] | None = None,
         on_iteration: Callable[[int, IterationInfo], None] | None = None,
         compile_cache: dict | None = None, offsets: Sequence[str] = (), loss: str = "l2",
-        loss_scale: float | None = None, initial_state: str = "rest", executor=None) -> FitResult:
+        loss_scale: float | None = None, initial_state: str = "rest", executor=None,
+        start: dict[str, float] | None = None, shooting_segment_s: float = DEFAULT_SEGMENT_S) -> FitResult:
     """Fit the free parameters to the datasets by weighted least squares.
 
     Args:
@@ -115,10 +119,13 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
       initial_state: "rest" (MODEL.md section 5) or "fit": each trace's state at its
         first sample (E, dE, dY, P_v, z in closed loop, and the shaft angle) is fitted
         as nuisance (`initial_state`, `nuisance`).
-      executor: an `engine.Executor` for the starts (``starts`` > 1), each a task with
-        the serial run's result (`first_fit`); the rest runs here, and so do the starts
-        of the staged first fit (offsets, robust loss, fitted initial states: a
-        continuation over the traces, not one optimiser run).
+      executor: an `engine.Executor` for the starts (``starts`` > 1) of a plain fit, each
+        a task with the serial run's result (`first_fit`); the rest runs here (with
+        offsets, a robust loss or fitted initial states every start runs here).
+      start: {name: value} of the first start (a previous fit's values, ``ieha fit
+        --start``); the names not given keep their base values.
+      shooting_segment_s: segment length of the multiple-shooting first fit [s]
+        (`shooting`); 0 starts single shooting from the start points directly.
     """
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
@@ -129,27 +136,16 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
                         offsets=offsets, loss=loss, loss_scale=loss_scale, initial_state=initial_state)
     compiled = compile_residuals(setup, compile_cache, say)
     t_f = time.perf_counter()
+    optimise = functools.partial(run_optimiser, setup, compiled, on_iteration)
     if setup.model.active or setup.problem.initial:
         # The first fit is least squares (from the defaults a robust loss sits in its
-        # linear arms: slow steps), with fitted initial states by continuation over the
-        # traces (a late-started trace alone is no convex problem from the defaults),
-        # and from each initial-state strategy, the likelihood choosing (`nuisance`).
-        def first_of(s: FitSetup) -> FirstFit:
-            optimise = functools.partial(run_optimiser, s, compiled, on_iteration)
-            return first_fit(s, functools.partial(_staged_first_fit, s, compiled, optimise),
-                             starts=starts, seed=seed, say=say)
-
-        def rounds_of(s: FitSetup, first: FirstFit) -> NoiseRounds:
-            return model_rounds(s, functools.partial(run_optimiser, s, compiled, on_iteration), first, say)
-        if not setup.problem.initial:
-            first = first_of(setup)
-            return _fit_with_model(setup, compiled, first, rounds_of(setup, first), t_f)
-        compile_short = functools.partial(compile_residuals, compile_cache=compile_cache, say=lambda _: None)
-        chosen = best_start_strategy(setup, compiled, compile_short, first_of, rounds_of, say)
-        return _fit_with_model(chosen.setup, compiled, chosen.first, chosen.rounds, t_f)
-    optimise = functools.partial(run_optimiser, setup, compiled, on_iteration)
+        # linear arms: slow steps); the rounds then fit the loss itself.
+        first = first_fit(setup, functools.partial(optimise, model=setup.model.first_fit_model()), starts=starts,
+                          seed=seed, say=say, start=start, shooting_segment_s=shooting_segment_s,
+                          on_iteration=on_iteration, compiled=compiled)
+        return _fit_with_model(setup, compiled, first, model_rounds(setup, optimise, first, say), t_f)
     first = first_fit(setup, optimise, starts=starts, seed=seed, say=say, executor=executor,
-                      on_iteration=on_iteration)
+                      on_iteration=on_iteration, start=start, shooting_segment_s=shooting_segment_s, compiled=compiled)
     rounds = noise_rounds(setup, compiled, optimise, first, say)
     r_final, J_final, n_jac_final = linearise_at_optimum(setup, compiled, rounds)
     unc = uncertainty_at_optimum(setup, rounds, J_final)
@@ -159,11 +155,14 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
 
 # --- 3. the first fit ---------------------------------------------------------------
 
-def start_points(problem: FitProblem, starts: int, seed: int) -> list[np.ndarray]:
-    """The base values, then ``starts - 1`` points drawn inside `search_bounds`
-    (log-uniformly for a positive range)."""
+def start_points(problem: FitProblem, starts: int, seed: int, start: dict[str, float] | None = None) -> list[np.ndarray]:
+    """The base values (with ``start``'s values where given), then ``starts - 1`` points
+    drawn inside `search_bounds` (log-uniformly for a positive range)."""
     rng = np.random.default_rng(seed)
-    points = [problem.start_coords()]
+    unknown = sorted(set(start or {}) - set(PARAM_NAMES))
+    if unknown:
+        raise ValueError(f"the start names unknown parameter(s) {unknown}")
+    points = [problem.start_coords({n: v for n, v in (start or {}).items() if n in problem.free})]
     for _ in range(starts - 1):
         vals = {}
         for n in problem.free:
@@ -174,25 +173,28 @@ def start_points(problem: FitProblem, starts: int, seed: int) -> list[np.ndarray
 
 
 def first_fit(setup: FitSetup, optimise: Callable, *, starts: int, seed: int, say: Say, executor=None,
-              on_iteration: Callable[[int, IterationInfo], None] | None = None) -> FirstFit:
-    """The optimiser from every start with the starting noise levels; `FitError` when
-    every start ends in NaN/inf.
+              on_iteration: Callable[[int, IterationInfo], None] | None = None, start: dict | None = None,
+              shooting_segment_s: float = DEFAULT_SEGMENT_S, compiled: CompiledResiduals | None = None) -> FirstFit:
+    """From every start, the multiple-shooting fit (`shooting_starts`) and then the
+    optimiser (single shooting) from its solution, with the starting noise levels;
+    `FitError` when every start ends in NaN/inf.
 
-    With an ``executor`` and starts > 1, they are its tasks (`tasks.run_start`: the
-    `run_optimiser` run on the worker's compile of the problem) and ``on_iteration`` gets
-    each start's history afterwards, in start order."""
+    With an ``executor`` and starts > 1, the single-shooting runs are its tasks
+    (`tasks.run_start`: the `run_optimiser` run on the worker's compile of the problem)
+    and ``on_iteration`` gets each start's history afterwards, in start order."""
     problem = setup.problem
-    points = start_points(problem, starts, seed)
+    points = start_points(problem, starts, seed, start)
+    entered = shooting_starts(setup, points, shooting_segment_s, say, compiled)
     if executor is not None and starts > 1:
         say(f"{starts} starts on {executor.name} ({executor.workers} worker(s))")
-        results = list(executor.map(tasks.run_start, tasks.start_tasks(setup, points)))
+        results = list(executor.map(tasks.run_start, tasks.start_tasks(setup, entered)))
         for k, r in enumerate(results):
             say(f"start {k + 1}/{starts} (on {executor.name}): cost {r.cost:.6g}, {r.status}")
             for info in r.history if on_iteration else ():
                 on_iteration(k, info)
     else:
         results = []
-        for k, us in enumerate(points):
+        for k, us in enumerate(entered):
             if starts > 1:
                 say(f"start {k + 1}/{starts}")
             results.append(optimise(us, setup.sigma_start, k, tol=setup.tol_first))
@@ -202,6 +204,37 @@ def first_fit(setup: FitSetup, optimise: Callable, *, starts: int, seed: int, sa
     if not finite:
         raise FitError("every start ended in NaN/inf: " + "; ".join(r.message for r in results))
     return FirstFit(tuple(results), tuple(reports), min(finite, key=lambda i: results[i].cost))
+
+
+def shooting_starts(setup: FitSetup, points: list[np.ndarray], segment_s: float, say: Say,
+                    compiled: CompiledResiduals | None = None) -> list[np.ndarray]:
+    """Each start point moved to the multiple-shooting solution (`shooting.shooting_fit`,
+    least squares with the offsets): the start of single shooting. The points as they are
+    where no transient trace is fitted, with ``segment_s`` 0, or with a first-order
+    method (then, with fitted initial states, each trace's shaft angle is scanned on the
+    single-shooting residuals: `nuisance.scan_initial_angles`)."""
+    problem = setup.problem
+    if not any(e.simulation is not None for e in problem.experiments) or segment_s <= 0 or setup.method != "lm":
+        if problem.initial and compiled is not None:
+            scanned = scan_initial_angles(setup, compiled, say).problem
+            n = problem.n_free
+            return [np.concatenate([p[:n], scanned.start_coords()[n:]]) for p in points]
+        return points
+    t0 = time.perf_counter()
+    sp = shooting.build(problem, segment_s)
+    say("multiple shooting: " + ", ".join(
+        f"{Path(problem.experiments[s.experiment].name).name} {s.n_segments} segments of {s.length} samples"
+        for s in sp.traces))
+    out = []
+    for k, point in enumerate(points):
+        if len(points) > 1:
+            say(f"multiple shooting from start {k + 1}/{len(points)}")
+        point = shooting.best_phases(sp, point, setup.sigma_start)
+        u, _, worst = shooting.shooting_fit(sp, point, setup.sigma_start, model=setup.model.first_fit_model(),
+                                            say=say)
+        out.append(u if np.all(np.isfinite(u)) else point)
+    say(f"multiple shooting done in {time.perf_counter() - t0:.1f} s")
+    return out
 
 
 # --- 4. the noise rounds ------------------------------------------------------------
@@ -287,17 +320,6 @@ def model_rounds(setup: FitSetup, optimise: Callable, first: FirstFit, say: Say)
         if fitted.status == "nan":
             raise FitError(f"the fit became NaN/inf while re-estimating the noise: {fitted.message}")
     return NoiseRounds(fitted, sigma_of_fit, sigma, tuple(refits), model)
-
-
-def _staged_first_fit(setup: FitSetup, compiled: CompiledResiduals, optimise: Callable, u_start, sigma,
-                      start_index: int, *, tol: Tolerances) -> OptimResult:
-    """The first fit with a `ResidualModel`, by least squares (`ResidualModel.first_fit_model`);
-    with fitted initial states, by continuation over the traces (`nuisance.staged_first_fit`)."""
-    model = setup.model.first_fit_model()
-    if setup.problem.initial:
-        return staged_first_fit(setup, compiled, functools.partial(optimise, model=model), u_start, sigma,
-                                start_index, tol=tol)
-    return optimise(u_start, sigma, start_index, tol=tol, model=model)
 
 
 def _estimator(setup: FitSetup) -> Callable:
