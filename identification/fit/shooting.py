@@ -459,3 +459,143 @@ def best_phases(sp: ShootingProblem, u_single: np.ndarray, sigma_si: dict) -> np
     for e, col in theta_at.items():
         u[col] = angles[int(np.argmin(costs[e]))]
     return u
+
+
+# --- constrained Gauss-Newton with condensing (Bock 1981) ----------------------------
+
+def _first_maps(sp: ShootingProblem, s: SegmentedTrace) -> tuple[np.ndarray, np.ndarray]:
+    """(D0 (6, n_single), Theta (n_single,)): d(segment 0's state, SI)/du and d theta0/du
+    of a trace in the single-shooting coordinates u (zero at a rest start: its dependence
+    on the parameters is in segment 0's parameter Jacobian, `_group_evaluation`)."""
+    D0, Theta = np.zeros((6, sp.n_single)), np.zeros(sp.n_single)
+    if s.block is not None:
+        k = sp.problem.n_free + sum(b.size for b in sp.problem.initial[:s.block])
+        for j, f in enumerate(sp.problem.initial[s.block].fields):
+            if f == "theta":
+                Theta[k + j] = COORD_SCALES[f]
+            else:
+                D0[STATE_FIELDS.index(f), k + j] = COORD_SCALES[f]
+    return D0, Theta
+
+
+def _segment_states(sp: ShootingProblem, q: np.ndarray, S: list[np.ndarray]) -> tuple[jnp.ndarray, ...]:
+    """Each trace's x7 per segment: segment 0 from q (or rest), the others from S, theta0 from q."""
+    out = []
+    for s, Sk in zip(sp.traces, S):
+        D0, Theta = _first_maps(sp, s)
+        X0 = np.zeros((s.n_segments, 7))
+        X0[1:, :6] = Sk[1:]
+        X0[0, :6] = D0 @ q
+        X0[:, 6] = Theta @ q
+        out.append(jnp.asarray(X0))
+    return tuple(out)
+
+
+def condensed(sp: ShootingProblem, q: np.ndarray, S: list[np.ndarray], sigma_si: dict):
+    """The multiple-shooting linearisation at (q, S) condensed onto q (Bock 1981): with the
+    linearised continuity ds_{k+1} = c_k + G_k ds_k (+ the parameters' and the phase's
+    columns), each segment's state change is a_k + D_k dq, so the rows' model is
+    r~ + J~ dq with r~ = r + R_s a and J~ = R_q + R_s D: the single-shooting problem's size.
+
+    Returns (r~, J~, a per trace, D per trace, the largest defect over its range, the rows
+    r as simulated, the sum of the defects' magnitudes over their ranges)."""
+    problem = sp.problem
+    per_trace, flows, J_flows = sp.evaluate(jnp.asarray(q[:problem.n_free]), _segment_states(sp, q, S))
+    n_rows = sum(sl.stop - sl.start for _, _, sl in problem.blocks())
+    n_free, n_q = problem.n_free, sp.n_single
+    r, J, r_sim = np.zeros(n_rows), np.zeros((n_rows, n_q)), np.zeros(n_rows)
+    lin, worst, total = [], 0.0, 0.0
+    for s, Sk, out in zip(sp.traces, S, per_trace):
+        pred, end, Jp_pred, Jx_pred, Jp_end, Jx_end = out
+        D0, Theta = _first_maps(sp, s)
+        K = s.n_segments
+        a, D = np.zeros((K, 6)), np.zeros((K, 6, n_q))
+        D[0] = D0
+        for k in range(K - 1):
+            G6 = Jx_end[k, :, :6]
+            c = end[k] - Sk[k + 1]
+            worst = max(worst, float(np.max(np.abs(c) / s.ranges)))
+            total += float(np.sum(np.abs(c) / s.ranges))
+            a[k + 1] = c + G6 @ a[k]
+            D[k + 1] = G6 @ D[k] + np.outer(Jx_end[k, :, 6], Theta)
+            D[k + 1, :, :n_free] += Jp_end[k]
+        lin.append((pred, Jp_pred, Jx_pred, a, D, Theta))
+    of_trace = {s.experiment: k for k, s in enumerate(sp.traces)}
+    steady_at = {i: k for k, i in enumerate(i for i, e in enumerate(problem.experiments) if e.simulation is None)}
+    for e, c, sl in problem.blocks():
+        sig = float(sigma_si[c])
+        meas = np.asarray(problem.experiments[e].measured[c], dtype=float)
+        if e in steady_at:
+            r[sl] = r_sim[sl] = (np.asarray(flows[steady_at[e]]) - meas) / sig
+            J[sl, :n_free] = np.asarray(J_flows[steady_at[e]]) / sig
+            continue
+        s = sp.traces[of_trace[e]]
+        pred, Jp_pred, Jx_pred, a, D, Theta = lin[of_trace[e]]
+        ci = s.channels.index(c)
+        kk, loc = s.row_index()
+        Rx = Jx_pred[kk, loc, ci, :]  # (rows, 7)
+        r_sim[sl] = (pred[kk, loc, ci] - meas) / sig
+        r[sl] = r_sim[sl] + np.einsum("ns,ns->n", Rx[:, :6], a[kk]) / sig
+        J[sl] = (np.einsum("ns,nsq->nq", Rx[:, :6], D[kk]) + np.outer(Rx[:, 6], Theta)) / sig
+        J[sl, :n_free] += Jp_pred[kk, loc, ci, :] / sig
+    return r, J, [(x[3], x[4]) for x in lin], worst, r_sim, total
+
+
+CONDENSED_TOL = Tolerances(xtol=1e-8, ftol=1e-4, gtol=1e-8, decrement=1e-2, max_iter=40)
+"""The condensed fit's stopping: relative cost decrease below ftol with the defects below
+`DEFECT_TOL`, or max_iter iterations."""
+
+
+def condensed_fit(sp: ShootingProblem, u_single: np.ndarray, sigma_si: dict, *, model=None,
+                  say: Callable[[str], None] = lambda s: None,
+                  tol: Tolerances = CONDENSED_TOL) -> tuple[np.ndarray, int, float]:
+    """The multiple-shooting fit by constrained Gauss-Newton with condensing (`condensed`):
+    the step (dq from the condensed rows, damped as Levenberg-Marquardt with Marquardt's
+    scaling; each segment's state by a_k + D_k dq, closing the defects to first order)
+    is shortened (t = 1, 1/2, ...) until the merit, the rows' cost plus `MERIT_WEIGHT`
+    times the defects' sum (an exact penalty, Bock 1981's relaxed steps), falls.
+    ``model``: the offsets (`residual_model.ResidualModel`), applied to the rows.
+
+    Returns (u of the single-shooting problem, iterations, the largest defect)."""
+    t0 = time.perf_counter()
+    q = np.asarray(u_single, dtype=float).copy()
+    S = [s.guesses[:, :6].copy() for s in sp.traces]
+    apply = (lambda r, J=None: model.apply(r, J)) if model is not None and model.active else (lambda r, J=None: (r, J))
+
+    def at(q_, S_):
+        r, J, lin, worst, r_sim, total = condensed(sp, q_, S_, sigma_si)
+        r, J = apply(r, J)
+        z = apply(r_sim)[0]
+        return r, J, lin, worst, 0.5 * float(z @ z), total
+
+    r, J, lin, worst, data, total = at(q, S)
+    weight = MERIT_WEIGHT * max(data, 1.0) / max(total, 1e-12)
+    merit, damping, it = data + weight * total, 1e-3, 0
+    for it in range(1, tol.max_iter + 1):
+        A, g = J.T @ J, J.T @ r
+        dq = -np.linalg.lstsq(A + damping * np.diag(np.maximum(np.diag(A), 1e-30)), g, rcond=None)[0]
+        dS = [a + np.einsum("ksq,q->ks", D, dq) for a, D in lin]
+        step = 1.0
+        for _ in range(6):
+            trial = at(q + step * dq, [Sk + step * d for Sk, d in zip(S, dS)])
+            merit_t = trial[4] + weight * trial[5]
+            if math.isfinite(merit_t) and merit_t < merit:
+                break
+            step *= 0.5
+        else:
+            break
+        decrease = (merit - merit_t) / max(merit, 1e-300)
+        q, S = q + step * dq, [Sk + step * d for Sk, d in zip(S, dS)]
+        r, J, lin, worst, data, total = trial
+        merit = merit_t
+        damping = max(damping / 3.0, 1e-12) if step == 1.0 else min(damping * 2.0, 1e8)
+        if decrease < tol.ftol and worst < DEFECT_TOL:
+            break
+    say(f"multiple shooting (condensed Gauss-Newton): cost {data:.6g}, {it} iterations, largest defect "
+        f"{worst:.2e} of its range ({time.perf_counter() - t0:.1f} s)")
+    return q, it, worst
+
+
+MERIT_WEIGHT = 10.0
+"""The defects' weight in the merit at the start, relative to the rows' cost: closing the
+segments comes first."""
