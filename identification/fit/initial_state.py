@@ -167,9 +167,6 @@ class InitialStateCoords:
     fields: tuple[str, ...]
     start: np.ndarray
     """The guess, in coordinates (field / `COORD_SCALES`)."""
-    by_horizon: bool = False
-    """Whether the first fit enters this trace by continuation over its horizon
-    (`nuisance.staged_first_fit`; one of `nuisance.START_STRATEGIES`)."""
 
     @property
     def size(self) -> int:
@@ -192,33 +189,6 @@ def quasi_static_phi(E, dE, P_v, theta0, params: Params):
     (seed eq. 12 / 36, MODEL.md section 3); traceable."""
     p = params
     return (-p.S_p * P_v * jnp.cos(theta0) + p.b_e * dE - stop_force(E, dE, p)) / (2.0 * p.S_e)
-
-
-def start_candidates(trace: Trace, block: InitialStateCoords) -> list[np.ndarray]:
-    """First guesses of a trace's block (coordinates) for `nuisance.refine_initial_states`
-    to score: every combination of `THETA_SCAN` shaft angles, two pressures and three
-    payload speeds, the other fields at ``block.start``.
-
-    Why these: where the pressure rings between samples (a 2 kHz recording of a moving
-    actuator: P_v changes by ~10 bar from one sample to the next), the quadratic over the
-    first samples (`initial_state_guess`) misses P_v by bars, and its slope, hence dY
-    from the chamber's flow balance, with it; the first sample alone is then within its
-    noise (and a spike's rare bad luck) of P_v, and the slope of ``y_mm`` or rest are the
-    fallbacks for dY. The shaft angle is unknown (the cost is periodic in it)."""
-    start = dict(zip(block.fields, block.start))
-    measured = trace.measured
-    t = np.asarray(trace.t, float) - float(trace.t[0])
-    pressures = [start["P_v"]] + ([float(measured["p_bar"][0]) / COORD_SCALES["P_v"]] if "p_bar" in measured else [])
-    speeds = [start["dY"], 0.0] + ([_robust_quadratic(t, measured["y_mm"], Y_WINDOW_S)[1] / COORD_SCALES["dY"]]
-                                   if "y_mm" in measured else [])
-    angles = scan_angles()
-    out = []
-    for P_v in pressures:
-        for dY in speeds:
-            for theta in angles:
-                guess = {**start, "P_v": P_v, "dY": dY, "theta": theta}
-                out.append(np.array([float(guess[f]) for f in block.fields]))
-    return out
 
 
 def initial_coords(experiment_index: int, trace: Trace, params: Params, theta0: float = 0.0) -> InitialStateCoords:

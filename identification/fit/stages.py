@@ -86,6 +86,8 @@ class NoiseRounds:
     refits: tuple[OptimResult, ...]
     model: ResidualModel = ResidualModel()
     """The residual model of the last fit (its robust weights)."""
+    capped: int = 0
+    """The cap on the rounds where they reached it before the noise levels settled, else 0."""
 
 
 def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[str, float] | None = None,
@@ -264,7 +266,17 @@ def noise_rounds(setup: FitSetup, compiled: CompiledResiduals, optimise: Callabl
         refits.append(fitted)
         if fitted.status == "nan":
             raise FitError(f"the fit became NaN/inf while re-estimating the noise: {fitted.message}")
+    else:
+        if setup.estimated:
+            return _capped(NoiseRounds(fitted, sigma_of_fit, sigma, tuple(refits)), MAX_SIGMA_ROUNDS, say)
     return NoiseRounds(fitted, sigma_of_fit, sigma, tuple(refits))
+
+
+def _capped(rounds: NoiseRounds, cap: int, say: Say) -> NoiseRounds:
+    """The rounds marked as stopped by their cap, and said so (issue 24: the cap is a
+    decision, not a convergence)."""
+    say(f"noise rounds: stopped at the cap of {cap} rounds before the noise levels settled")
+    return dataclasses.replace(rounds, capped=cap)
 
 
 def reweighted(problem: FitProblem, fitted: OptimResult, sigma_from: dict[str, float],
@@ -319,6 +331,9 @@ def model_rounds(setup: FitSetup, optimise: Callable, first: FirstFit, say: Say)
         refits.append(fitted)
         if fitted.status == "nan":
             raise FitError(f"the fit became NaN/inf while re-estimating the noise: {fitted.message}")
+    else:
+        return _capped(NoiseRounds(fitted, sigma_of_fit, sigma, tuple(refits), model),
+                       MAX_ROBUST_ROUNDS if model.robust else MAX_SIGMA_ROUNDS, say)
     return NoiseRounds(fitted, sigma_of_fit, sigma, tuple(refits), model)
 
 
@@ -412,9 +427,16 @@ def assemble_result(setup: FitSetup, first: FirstFit, rounds: NoiseRounds, unc: 
                      message=fitted.message, iterations=sum(r.iterations for r in first.results),
                      n_simulations=sum(r.n_evaluations for r in runs),
                      n_jacobians=sum(r.n_jacobians for r in runs) + n_jacobians_final, history=history,
-                     starts=list(first.reports), method=setup.method, notes=list(setup.notes),
+                     starts=list(first.reports), method=setup.method, notes=[*setup.notes, *_cap_notes(rounds)],
                      compile_s=compile_s, fit_s=fit_s, dt=setup.dt,
                      residuals_si=_raw_by_channel(problem, r_final, rounds.sigma))
+
+
+def _cap_notes(rounds: NoiseRounds) -> list[str]:
+    if not rounds.capped:
+        return []
+    return [f"the noise rounds stopped at their cap of {rounds.capped} before the noise levels settled (to "
+            f"{100 * SIGMA_RTOL:g} %): the noise levels and error bars are those of the last round"]
 
 
 def _values(problem: FitProblem, u) -> dict[str, float]:
