@@ -2,7 +2,7 @@
 and (issue 14) the profile likelihood of all six parameters on three engines.
 
     python experiments/benchmarks/bench_fit.py [--radau-iterations N]
-        [--section all|fit|profile|latency] [--workers N] [--previous REV]
+        [--section all|fit|profile|latency|realistic] [--workers N] [--previous REV]
 
 All three minimise the same objective: the weighted residuals of data/*.csv with the
 noise levels that ieha-jax estimated (held fixed for the comparison), over the six
@@ -27,6 +27,11 @@ includes starting the workers and each worker's imports and compile (loaded from
 persistent compile cache where another process wrote it), "warm" is the same engine again
 with every worker holding its compiled program. The speed-up is against the serial run of
 the same kind, and the intervals must agree with the serial ones.
+
+Section "realistic" (issue 24): the remedied fit of data/realistic (``--offsets p_bar,e_mm
+--loss huber --initial-state fit``) by the code before issue 24 (three competing
+initial-state starts) and by this tree (the multiple-shooting first fit), side by side in
+one run, wall and CPU seconds, and how far their parameters differ.
 
 Section "latency" (issue 15): the previous approach (the source at ``--previous``, by
 default the main branch before issue 15, extracted with ``git archive``) and this tree,
@@ -297,17 +302,75 @@ def latency_section(previous: str) -> None:
         print(f"| {label} | {get(rows['previous'])} | {get(rows['new'])} | {target} |")
 
 
+REALISTIC_PREVIOUS = "6eade8e"
+"""The tree before issue 24: three competing initial-state starts, staged entry, horizons."""
+
+
+def _cpu_of(run):
+    """(result of run(), CPU seconds of the child processes it waited for)."""
+    import resource
+
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    out = run()
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return out, (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)
+
+
+def realistic_section(previous: str) -> None:
+    """Issue 24: the remedied fit of data/realistic (offsets, Huber, fitted initial states),
+    the previous approach (``previous``, extracted with ``git archive``) and this tree, each
+    in fresh processes with a fresh compilation cache: a cold run, then (this tree) a warm
+    one. CPU seconds beside the wall time: the shared machine's load inflates the wall."""
+    import json
+    import subprocess
+    import tempfile
+
+    tmp = tempfile.mkdtemp(prefix="ieha-realistic-")
+    prev_root = os.path.join(tmp, "previous")
+    os.makedirs(prev_root)
+    archive = subprocess.run(["git", "archive", previous, "identification", "ieha_jax"], cwd=REPO,
+                             capture_output=True, check=True).stdout
+    subprocess.run(["tar", "-x", "-C", prev_root], input=archive, check=True)
+    files = sorted(glob.glob(os.path.join(REPO, "data", "realistic", "*.csv")))
+    flags = ["--offsets", "p_bar,e_mm", "--loss", "huber", "--initial-state", "fit"]
+    print(f"== data/realistic, remedied fit (issue 24): previous = {previous}, new = this tree ==", flush=True)
+    rows = []
+    for label, root, runs in (("previous", prev_root, ("cold",)), ("new", REPO, ("cold", "warm"))):
+        cache = os.path.join(tmp, f"cache_{label}")
+        for kind in runs:
+            out = os.path.join(tmp, f"out_{label}_{kind}")
+            (wall, _), cpu = _cpu_of(lambda: _run(root, ["-m", "identification.cli.main", "fit", *files, "--out",
+                                                         out, "--overwrite", *flags], cache))
+            with open(os.path.join(out, "params.json")) as f:
+                doc = json.load(f)
+            values = {n: p["value"] for n, p in doc["parameters"].items()}
+            rows.append((label, kind, wall, cpu, doc["timings"]["compile_s"], doc["timings"]["fit_s"],
+                         doc.get("cost"), values))
+            print(f"  {label}, {kind}: wall {wall:.1f} s, CPU {cpu:.1f} s, {doc['timings']}", flush=True)
+    ref = rows[0][7]
+    print()
+    print("| code | cache | wall [s] | CPU [s] | compile [s] | fit [s] | cost | max rel. difference to previous |")
+    print("|---|---|---|---|---|---|---|---|")
+    for label, kind, wall, cpu, comp, fit_s, cost, values in rows:
+        diff = max(abs(values[n] / ref[n] - 1.0) for n in ref if ref[n])
+        print(f"| {label} | {kind} | {wall:.1f} | {cpu:.1f} | {comp:.1f} | {fit_s:.1f} | {cost} | {diff:.2e} |")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--radau-iterations", type=int, default=1,
                     help="Jacobian evaluations that comparator (a) is allowed before extrapolating")
-    ap.add_argument("--section", choices=("all", "fit", "profile", "latency", "report-child"), default="all",
+    ap.add_argument("--section", choices=("all", "fit", "profile", "latency", "report-child", "realistic"),
+                    default="all",
                     help="fit: the comparators; profile: the profile engines (issue 14); all: both; "
                          "latency: issue 15's latencies, previous vs new (report-child: its helper)")
     ap.add_argument("--previous", default=PREVIOUS, help="git revision of the previous approach (latency)")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1,
                     help="workers of the pool and the LocalCluster (default: one per core)")
     args = ap.parse_args(argv)
+    if args.section == "realistic":
+        realistic_section(REALISTIC_PREVIOUS)
+        return
     if args.section == "latency":
         latency_section(args.previous)
         return

@@ -109,9 +109,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--start", metavar="PARAMS.json", default=None,
                    help="start the fit from these parameter values: a previous fit's params.json or a "
                         "{\"name\": value} file (SI); names not given keep their defaults (or --fix)")
-    p.add_argument("--shooting-segment-ms", metavar="MS", type=float, default=SEGMENT_MS,
+    p.add_argument("--shooting-segment-ms", metavar="MS", type=float, default=None,
                    help="segment length of the multiple-shooting first fit of the transient traces [ms] "
-                        f"(default {SEGMENT_MS:g}); 0: single shooting from the start")
+                        f"(default {SEGMENT_MS:g} with --initial-state fit; else single shooting from the "
+                        "start, 0)")
     p.add_argument("--overwrite", action="store_true",
                    help="write into an existing non-empty --out directory (replaces params.json, report.md and "
                         "the plots of the same names; other files are left alone)")
@@ -258,7 +259,7 @@ def command_line(args: argparse.Namespace) -> list[str]:
         cmd += ["--initial-state", args.initial_state]
     if getattr(args, "start", None) is not None:
         cmd += ["--start", str(args.start)]
-    if getattr(args, "shooting_segment_ms", SEGMENT_MS) != SEGMENT_MS:
+    if getattr(args, "shooting_segment_ms", None) is not None:
         cmd += ["--shooting-segment-ms", f"{args.shooting_segment_ms:g}"]
     cmd += fit_extras.command_args(args)
     if args.overwrite:
@@ -402,7 +403,8 @@ def _nuisance_options(fit_function, args: argparse.Namespace, offsets: tuple[str
     """The keywords of issue 13 for ``fit``: offsets, loss, initial state."""
     out = {"offsets": offsets, "loss": args.loss, "loss_scale": args.loss_scale,
            "initial_state": args.initial_state,
-           "shooting_segment_s": getattr(args, "shooting_segment_ms", SEGMENT_MS) * 1e-3}
+           "shooting_segment_s": None if getattr(args, "shooting_segment_ms", None) is None
+           else args.shooting_segment_ms * 1e-3}
     if getattr(args, "start", None) is not None:
         from ..data.params_io import read_param_overrides
         try:

@@ -97,7 +97,7 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
         on_iteration: Callable[[int, IterationInfo], None] | None = None,
         compile_cache: dict | None = None, offsets: Sequence[str] = (), loss: str = "l2",
         loss_scale: float | None = None, initial_state: str = "rest", executor=None,
-        start: dict[str, float] | None = None, shooting_segment_s: float = DEFAULT_SEGMENT_S) -> FitResult:
+        start: dict[str, float] | None = None, shooting_segment_s: float | None = None) -> FitResult:
     """Fit the free parameters to the datasets by weighted least squares.
 
     Args:
@@ -127,17 +127,24 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
       start: {name: value} of the first start (a previous fit's values, ``ieha fit
         --start``); the names not given keep their base values.
       shooting_segment_s: segment length of the multiple-shooting first fit [s]
-        (`shooting`); 0 starts single shooting from the start points directly.
+        (`shooting`); 0 starts single shooting from the start points directly; None
+        (default): `shooting.DEFAULT_SEGMENT_S` with fitted initial states, else 0 (a
+        trace that starts at rest has a known first state, single shooting from the
+        defaults reaches data/'s optimum, and its optimum stays exactly what it was).
     """
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
     if starts < 1:
         raise ValueError("starts must be at least 1")
+    if shooting_segment_s is not None and not shooting_segment_s >= 0:
+        raise ValueError(f"the shooting segment must be a length of 0 s or more, not {shooting_segment_s}")
     say = progress or (lambda s: None)
     setup = build_setup(datasets, free=free, fixed=fixed, sigma=sigma, method=method, dt=dt, base=base, tol=tol,
                         offsets=offsets, loss=loss, loss_scale=loss_scale, initial_state=initial_state)
     compiled = compile_residuals(setup, compile_cache, say)
     t_f = time.perf_counter()
+    if shooting_segment_s is None:
+        shooting_segment_s = DEFAULT_SEGMENT_S if setup.problem.initial else 0.0
     optimise = functools.partial(run_optimiser, setup, compiled, on_iteration)
     if setup.model.active or setup.problem.initial:
         # The first fit is least squares (from the defaults a robust loss sits in its

@@ -233,3 +233,34 @@ def test_compilation_cache_dir_follows_the_environment(monkeypatch, tmp_path):
     for off in ("", "off", "OFF"):
         monkeypatch.setenv("IEHA_CACHE_DIR", off)
         assert compilation_cache_dir() is None
+
+
+def test_start_from_a_previous_fit_and_from_a_name_value_file(steady_run, tmp_path):
+    """``--start`` (issue 24): a previous fit's params.json is its own optimum, so the fit
+    from it stops at once at the same values; a {"name": value} file far off starts there
+    (its first start says so) and reaches the same optimum."""
+    _, first, _, _ = steady_run
+    before = strict_json(first / "params.json")
+    out = tmp_path / "again"
+    code, _, stderr = run_cli(["fit", *STEADY, "--out", str(out), "--start", str(first / "params.json")])
+    assert code == 0, stderr
+    doc = strict_json(out / "params.json")
+    for n in ("K_leak", "omega_c"):
+        assert doc["parameters"][n]["value"] == pytest.approx(before["parameters"][n]["value"], rel=1e-6)
+        assert doc["starts"][0]["start"][n] == pytest.approx(before["parameters"][n]["value"], rel=1e-9)
+    assert doc["iterations"] < before["iterations"] or before["iterations"] <= 2
+    assert "--start" in doc["command"]
+    far = tmp_path / "far.json"
+    far.write_text(json.dumps({"omega_c": 100.0}))
+    out2 = tmp_path / "far"
+    code, _, stderr = run_cli(["fit", *STEADY, "--out", str(out2), "--start", str(far)])
+    assert code == 0, stderr
+    doc2 = strict_json(out2 / "params.json")
+    assert doc2["starts"][0]["start"]["omega_c"] == pytest.approx(100.0)
+    assert doc2["parameters"]["omega_c"]["value"] == pytest.approx(before["parameters"]["omega_c"]["value"],
+                                                                   rel=1e-3)
+
+
+def test_start_file_that_cannot_be_read_exits_2(tmp_path):
+    code, _, stderr = run_cli(["fit", *STEADY, "--out", str(tmp_path / "o"), "--start", str(tmp_path / "nope.json")])
+    assert code == 2 and "--start" in stderr
