@@ -429,6 +429,9 @@ def shooting_fit(sp: ShootingProblem, u_single: np.ndarray, sigma_si: dict, *, m
             f"largest defect {worst:.2e} of its range ({time.perf_counter() - t0:.1f} s)")
         if worst < DEFECT_TOL:
             break
+    else:
+        say(f"multiple shooting: the last penalty left a defect of {worst:.2e} of its range (> {DEFECT_TOL:g}); "
+            "single shooting starts from there")
     return u[:sp.n_single], out, worst
 
 
