@@ -54,7 +54,7 @@ DEFAULT_SEGMENT_S = 10e-3
 payload's time constant m / b_v is ~15 ms, the pressure's response ~1 ms) and that the
 segments' number stays small (a 200 ms trace: 20 segments, 100 state coordinates);
 short enough that the error of the starting parameters does not build up within one.
-Measured on data/realistic: docs/real-bench-data.md."""
+Measured at this length only (data/realistic: docs/multiple-shooting.md); the tests use 5 ms."""
 MIN_SEGMENT_SAMPLES = 8
 """A segment spans at least this many samples (a slow recording)."""
 

@@ -116,3 +116,23 @@ def test_quasi_static_phi_of_a_segment_is_the_single_shooting_convention():
     phi = quasi_static_phi(0.0, 0.0, 1e6, 0.3, p)
     traj = simulate(inputs, p, initial_state=State(E=0.0, dE=0.0, phi=phi, Y=0.0, dY=0.0, P_v=1e6, z=0.0))
     assert np.isfinite(np.asarray(traj.state.E)).all()
+
+
+def test_noise_rounds_stopped_by_their_cap_say_so(monkeypatch):
+    """Issue 24: a cap on the noise rounds is a decision, not a convergence: the progress
+    and the result's notes say when it stopped them (one round allowed: the loose first
+    fit is always re-fitted, so one round cannot settle)."""
+    from pathlib import Path
+
+    from identification.fit import stages
+
+    data = Path(__file__).resolve().parents[2] / "data"
+    ds = load_datasets([data / "flow_vs_speed.csv", data / "flow_vs_pressure.csv"])
+    monkeypatch.setattr(stages, "MAX_SIGMA_ROUNDS", 1)
+    lines = []
+    r = stages.fit(ds, progress=lines.append)
+    assert any("cap of 1 rounds" in s for s in lines), lines
+    assert any("cap of 1" in n for n in r.notes), r.notes
+    monkeypatch.setattr(stages, "MAX_SIGMA_ROUNDS", 6)
+    r = stages.fit(ds, progress=lines.append)
+    assert not any("cap" in n for n in r.notes), r.notes
