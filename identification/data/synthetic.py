@@ -270,7 +270,7 @@ def realistic_datasets(seed: int = 2026, *, params: Params | None = None,
                        spikes: Mapping[str, Spikes] = REALISTIC_SPIKES,
                        late_start_s: Mapping[str, float] = REALISTIC_LATE_START_S,
                        noise: Mapping[str, float] = NOISE, durations: Mapping[str, float] | None = None,
-                       dt: float = GENERATION_DT) -> RealisticDatasets:
+                       dt: float = GENERATION_DT, rates: Mapping[str, float] | None = None) -> RealisticDatasets:
     """The four experiments of `SCENARIOS` as a real bench records them (issue 13).
 
     Each file is made as `SCENARIOS` makes it (true values `TRUE_VALUES` unless
@@ -285,12 +285,14 @@ def realistic_datasets(seed: int = 2026, *, params: Params | None = None,
       durations: trace file name -> duration [s], to make short variants (tests);
         default `TRACE_SIGNALS`'s.
       dt: integration step of the generation [s].
+      rates: trace file name -> sampling rate [Hz] (stress sets, issue 24); default 10 kHz.
 
     Returns:
       A `RealisticDatasets`: the columns and the record of every defect.
     """
     params = Params().replace(**TRUE_VALUES) if params is None else params
-    unknown = (set(offsets) | set(spikes) | set(late_start_s) | set(durations or {})) - set(TRACE_SIGNALS)
+    unknown = (set(offsets) | set(spikes) | set(late_start_s) | set(durations or {})
+               | set(rates or {})) - set(TRACE_SIGNALS)
     if unknown:
         raise ValueError(f"defects are for the trace files {sorted(TRACE_SIGNALS)}; got {sorted(unknown)}")
     noise_rng, defect_rng = np.random.default_rng(seed), np.random.default_rng([seed, 13])
@@ -301,10 +303,12 @@ def realistic_datasets(seed: int = 2026, *, params: Params | None = None,
         else:
             signal, duration = TRACE_SIGNALS[name]
             duration = (durations or {}).get(name, duration)
+            rate = (rates or {}).get(name, 10_000.0)
             if late_start_s.get(name, 0.0) > 0.0:
-                cols, late[name] = late_start_columns(signal, duration, late_start_s[name], params, dt=dt)
+                cols, late[name] = late_start_columns(signal, duration, late_start_s[name], params, dt=dt,
+                                                      rate=rate)
             else:
-                t = sample_times(duration, 10_000.0)
+                t = sample_times(duration, rate)
                 cols = trace_columns(t, *signal(t), params, dt=dt)
         cols = add_offsets(add_noise(cols, dict(noise), noise_rng), offsets.get(name, {}))
         if name in spikes:
