@@ -19,7 +19,6 @@ import time
 from typing import Callable, Sequence
 
 import jax.numpy as jnp
-import numpy as np
 
 from ieha_jax import PARAM_NAMES, Params
 
@@ -189,42 +188,15 @@ def compile_residuals(setup: FitSetup, compile_cache: dict | None, say: Say) -> 
 
 def run_optimiser(setup: FitSetup, compiled: CompiledResiduals, on_iteration, u_start, sigma: dict[str, float],
               start_index: int, *, tol: Tolerances, initial: tuple | None = None,
-              model: ResidualModel | None = None, hold: Sequence[int] = (),
-              rows: np.ndarray | None = None) -> OptimResult:
+              model: ResidualModel | None = None) -> OptimResult:
     """One run of the chosen optimiser from u_start with the residuals weighted by sigma
-    (and transformed by ``model``, by default the setup's: offsets, robust loss), the
-    coordinates ``hold`` kept at their start values, the rows where ``rows`` is 0 left
-    out (the first fit's continuation over traces: `nuisance.staged_first_fit`)."""
+    (and transformed by ``model``, by default the setup's: offsets, robust loss)."""
     cb = (lambda info: on_iteration(start_index, info)) if on_iteration else None
     s = setup.sigma_vector(sigma)
     model = setup.model if model is None else model
     if setup.method == "lm":
         res_jac = model.wrap(compiled.residuals_and_jacobian) if model.active else compiled.residuals_and_jacobian
-        if rows is not None:
-            res_jac = _masked(res_jac, rows)
-        if not hold:
-            return levenberg_marquardt(None, res_jac, u_start, s, tol=tol, callback=cb, initial=initial)
-        u_full = np.asarray(u_start, dtype=float)
-        keep = np.array([i for i in range(u_full.size) if i not in set(hold)])
-
-        def sub(v, s_):
-            u = u_full.copy()
-            u[keep] = v
-            r, J = res_jac(jnp.asarray(u), s_)
-            return np.asarray(r), np.asarray(J)[:, keep]
-
-        out = levenberg_marquardt(None, sub, u_full[keep], s, tol=tol, callback=cb)
-        u_out = u_full.copy()
-        u_out[keep] = out.u
-        return dataclasses.replace(out, u=u_out, J=None)
+        return levenberg_marquardt(None, res_jac, u_start, s, tol=tol, callback=cb, initial=initial)
     if setup.method == "adam":
         return adam(compiled.plain_residuals, u_start, s, tol=tol, callback=cb)
     return lbfgs(compiled.plain_residuals, u_start, s, tol=tol, callback=cb)
-
-
-def _masked(res_jac: Callable, rows: np.ndarray) -> Callable:
-    """(r, J)(u, s) with the rows where ``rows`` is 0 zeroed (no pull on the fit)."""
-    def masked(u, s):
-        r, J = res_jac(u, s)
-        return np.asarray(r) * rows, np.asarray(J) * rows[:, None]
-    return masked

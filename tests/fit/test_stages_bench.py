@@ -138,7 +138,7 @@ def test_remedied_fit_of_a_realistic_set_recovers_the_truth_from_the_defaults(tm
     """Issue 13's "Done when" on a seeded realistic set (shorter traces): offsets, spikes
     and a late-started trace, fitted from the default parameters with every remedy; the
     parameters, the offsets and the late start's state come out within 3 error bars
-    (the first fit's continuation over traces: `nuisance.staged_first_fit`). ~35 s.
+    (the multiple-shooting first fit, then single shooting: `shooting`).
     The seed is one where all 14 quantities checked land within 3 error bars: at seed 7 the
     fit from the defaults reaches the optimum of a fit started from the truth (same cost
     to 1e-6), where valve_step's p_bar offset sits at 3.2 error bars."""
