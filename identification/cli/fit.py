@@ -110,11 +110,23 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="a first-order lag of the listed channels' sensors (y_mm, p_bar, e_mm; MODEL.md section 5): "
                         "CH fits its time constant (one for all files), CH=0.3ms holds a known one (units s, ms, "
                         "us); the lag is reported with its error bar under \"sensor\" (default: none)")
+    p.add_argument("--start", metavar="PARAMS.json", default=None,
+                   help="start the fit from these parameter values: a previous fit's params.json or a "
+                        "{\"name\": value} file (SI); names not given keep their defaults (or --fix)")
+    p.add_argument("--shooting-segment-ms", metavar="MS", type=float, default=None,
+                   help="segment length of the multiple-shooting first fit of the transient traces [ms] "
+                        f"(default {SEGMENT_MS:g} with --initial-state fit; else single shooting from the "
+                        "start, 0)")
     p.add_argument("--overwrite", action="store_true",
                    help="write into an existing non-empty --out directory (replaces params.json, report.md and "
                         "the plots of the same names; other files are left alone)")
     fit_extras.add_arguments(p)
     return p
+
+
+SEGMENT_MS = 10.0
+"""Default of ``--shooting-segment-ms``: `identification.fit.shooting.DEFAULT_SEGMENT_S` in ms
+(a literal: the parser is built without importing JAX)."""
 
 
 class _InputError(ValueError):
@@ -251,6 +263,10 @@ def command_line(args: argparse.Namespace) -> list[str]:
         cmd += ["--initial-state", args.initial_state]
     if getattr(args, "sensor_lag", None):
         cmd += ["--sensor-lag", args.sensor_lag]
+    if getattr(args, "start", None) is not None:
+        cmd += ["--start", str(args.start)]
+    if getattr(args, "shooting_segment_ms", None) is not None:
+        cmd += ["--shooting-segment-ms", f"{args.shooting_segment_ms:g}"]
     cmd += fit_extras.command_args(args)
     if args.overwrite:
         cmd.append("--overwrite")
@@ -390,12 +406,23 @@ def _free_parameters(experiments, free: tuple[str, ...] | None, fixed: dict[str,
 
 
 def _nuisance_options(fit_function, args: argparse.Namespace, offsets: tuple[str, ...]) -> dict:
-    """The keywords of issues 13 and 26 for ``fit``: offsets, loss, initial state, sensor lags
-    (a bad ``--sensor-lag`` is a `ValueError`, which `_fit` reports as bad input)."""
+    """The keywords of issues 13, 24 and 26 for ``fit``: offsets, loss, initial state, the
+    multiple-shooting segment, the start, sensor lags (a bad ``--sensor-lag`` is a
+    `ValueError`, which `_fit` reports as bad input)."""
     from ..fit.sensor_lag import parse_sensor_lags
 
-    return {"offsets": offsets, "loss": args.loss, "loss_scale": args.loss_scale,
-            "initial_state": args.initial_state, "sensor_lags": parse_sensor_lags(getattr(args, "sensor_lag", None))}
+    out = {"offsets": offsets, "loss": args.loss, "loss_scale": args.loss_scale,
+           "initial_state": args.initial_state,
+           "sensor_lags": parse_sensor_lags(getattr(args, "sensor_lag", None)),
+           "shooting_segment_s": None if getattr(args, "shooting_segment_ms", None) is None
+           else args.shooting_segment_ms * 1e-3}
+    if getattr(args, "start", None) is not None:
+        from ..data.params_io import read_param_overrides
+        try:
+            out["start"] = read_param_overrides(args.start)
+        except (OSError, ValueError) as exc:
+            raise CommandError(f"--start {args.start}: {exc}", EXIT_BAD_INPUT) from None
+    return out
 
 
 def _fit(experiments, args: argparse.Namespace, *, free, fixed, sigma_file, offsets=(), executor=None):
