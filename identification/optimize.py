@@ -40,7 +40,8 @@ class OptimResult:
     cost: float
     converged: bool
     status: str
-    """"converged", "max_iter" or "nan"."""
+    """"converged", "stalled" (no progress possible, no minimum certified: see
+    `levenberg_marquardt`), "max_iter" or "nan"."""
     message: str
     iterations: int
     n_evaluations: int
@@ -55,16 +56,16 @@ class OptimResult:
 
 @dataclasses.dataclass(frozen=True)
 class Tolerances:
-    """Convergence criteria: stop when any holds (after at least one accepted step).
+    """Stopping criteria.
 
-    * ``xtol``: the step in fitted coordinates is below xtol * (||u|| + xtol);
-    * ``ftol``: the relative cost reduction of an accepted step and the predicted one
-      are both below ftol;
+    Levenberg-Marquardt ends "converged" only at a point where the undamped Gauss-Newton
+    step is below ``decrement`` (in standard errors, see there) and either
     * ``gtol``: the largest cosine between the residual vector and a Jacobian column,
-      |J_i . r| / (||J_i|| ||r||), is below gtol (MINPACK's scale-free criterion).
-
-    A step (accepted or not) below xtol also ends the search: the cost can no longer
-    be decreased within round-off.
+      |J_i . r| / (||J_i|| ||r||), is below gtol (MINPACK's scale-free criterion), or
+    * the last accepted step decreased the cost by less than `CONFIRM` times the stopping
+      decrement, or by less than ``ftol`` relative to the cost.
+    It ends "stalled" when the damped step (or the trust region) falls below ``xtol``
+    relative to ||u|| without that: no progress possible, no minimum certified.
     """
 
     xtol: float = 1e-9
@@ -87,6 +88,14 @@ class Tolerances:
     away, where its log-space gradient vanishes and the search would stall. Measured
     on data/ from the nominal start: 1.0 takes 21 iterations (27 Jacobians), 3.0
     takes 14 (16), 10 takes 15 (16), all to the same cost."""
+
+    @classmethod
+    def precise(cls, max_iter: int = 1000) -> "Tolerances":
+        """To round-off, for reference problems (NIST StRD: 6 correct digits on every
+        parameter needs steps of 4e-7 standard errors on ENSO, whose b8 has a standard
+        error 2.4 times its value): the Gauss-Newton step below 1.4e-8 standard errors."""
+        # ftol and gtol only confirm the decrement test: at the round-off of the cost.
+        return cls(xtol=1e-15, ftol=1e-12, gtol=1e-10, decrement=1e-16, max_iter=max_iter)
 
 
 def make_residual_functions(residuals: Callable):
@@ -122,13 +131,32 @@ class LMState(NamedTuple):
     """Their Jacobian at ``u``."""
     cost: float
     damping: float
-    """lambda, relative to the Marquardt scaling."""
-    nu: float
-    """Nielsen's growth factor of the damping after a rejected step."""
+    """The Levenberg-Marquardt parameter lambda of the last step (relative to D^2; 0 for
+    a Gauss-Newton step)."""
+    radius: float
+    """The trust region: the largest scaled step ||D step|| (Moré 1978)."""
     scaling: np.ndarray | None
-    """Marquardt's diagonal scaling so far (None before the first iteration)."""
+    """Moré's scaling D so far (None before the first iteration)."""
     n_evaluations: int
     n_jacobians: int
+    reduction: float
+    """The cost decrease of the last accepted step (inf before the first)."""
+
+
+class LMModel(NamedTuple):
+    """The Gauss-Newton model at the current point, from the SVD of the column-scaled
+    Jacobian J D^-1 = U diag(S) V^T: no normal equations, whose squared condition number
+    hid the weakly scaled directions of Misra1c or MGH10 from the old stopping test."""
+
+    S: np.ndarray
+    Vt: np.ndarray
+    c: np.ndarray
+    """U^T r: the residuals in the range of the Jacobian."""
+    rank: int
+    decrement: float
+    """The decrease that the undamped (minimum-norm) Gauss-Newton step promises,
+    0.5 ||c||^2 over the resolved singular values: half its squared length in standard
+    errors estimated with unit noise."""
 
 
 class LMTrial(NamedTuple):
@@ -144,6 +172,8 @@ class LMTrial(NamedTuple):
     """The decrease of the cost that the Gauss-Newton model promises."""
     rho: float
     """Actual over predicted decrease (-1 when none is predicted)."""
+    damping: float
+    """lambda of this step."""
 
 
 def _all_finite(*arrays) -> bool:
@@ -152,7 +182,7 @@ def _all_finite(*arrays) -> bool:
 
 def _lm_start(res_jac_fn, u0, sigma, initial) -> LMState:
     """The state at ``u0``: residuals and Jacobian evaluated, or the caller's (the cost
-    is NaN where they are not finite)."""
+    is NaN where they are not finite). The trust radius is set at the first iteration."""
     u = np.asarray(u0, dtype=float)
     if initial is None:
         r, J = (np.asarray(a) for a in res_jac_fn(jnp.asarray(u), sigma))
@@ -161,47 +191,77 @@ def _lm_start(res_jac_fn, u0, sigma, initial) -> LMState:
         r, J = (np.asarray(a, dtype=float) for a in initial)
         n_eval, n_jac = 0, 0
     cost = 0.5 * float(r @ r) if _all_finite(r, J) else math.nan
-    return LMState(u, r, J, cost, 1e-3, 2.0, None, n_eval, n_jac)
+    return LMState(u, r, J, cost, 0.0, math.nan, None, n_eval, n_jac, math.inf)
 
 
-def _marquardt_scaling(A: np.ndarray, previous: np.ndarray | None) -> np.ndarray:
-    """diag(J^T J), floored, and kept non-decreasing over the iterations (as MINPACK
-    does): a parameter whose sensitivity fades (a loss drifting to zero in log space)
-    keeps the damping it had, instead of being left free to run away."""
-    d_now = np.maximum(np.diag(A), 1e-12 * max(np.max(np.diag(A)), 1e-300))
+def _more_scaling(J: np.ndarray, previous: np.ndarray | None) -> np.ndarray:
+    """Moré's scaling (MINPACK's mode 1): D_j = the largest norm of Jacobian column j
+    so far, a zero column counted as 1. Non-decreasing: a parameter whose sensitivity
+    fades (a loss drifting to zero in log space) keeps the damping it had instead of
+    being left free to run away."""
+    d_now = np.linalg.norm(J, axis=0)
+    d_now = np.where(d_now > 0, d_now, 1.0)
     return d_now if previous is None else np.maximum(previous, d_now)
 
 
-def _stationary(state: LMState, g: np.ndarray, A: np.ndarray, tol: Tolerances) -> str | None:
-    """Why no further step is needed (gtol, or the promised decrement), or None."""
-    col = np.sqrt(np.maximum(np.diag(A), 1e-300))
-    if np.max(np.abs(g) / col) < tol.gtol * math.sqrt(2.0 * max(state.cost, 1e-300)):
-        return "gradient below gtol"
-    s2 = 2.0 * state.cost / max(state.r.shape[0] - state.u.shape[0], 1)
-    if 0.5 * float(g @ np.linalg.lstsq(A, g, rcond=None)[0]) < tol.decrement * s2:
-        return (f"further steps would move the parameters by less than "
-                f"{math.sqrt(2.0 * tol.decrement):.0e} standard errors")
-    return None
+def _gn_model(state: LMState) -> LMModel:
+    U, S, Vt = np.linalg.svd(state.J / state.scaling, full_matrices=False)
+    c = U.T @ state.r
+    # Singular values below round-off of the largest are unresolved: the minimum-norm
+    # Gauss-Newton step leaves those directions alone.
+    rank = int(np.sum(S > S[0] * np.finfo(float).eps * max(state.J.shape))) if S.size and S[0] > 0 else 0
+    return LMModel(S, Vt, c, rank, 0.5 * float(c[:rank] @ c[:rank]))
 
 
-def _damped_step(A, g, scaling, damping, max_step) -> tuple[np.ndarray | None, float]:
-    """The step of the damped normal equations (A + lambda D) step = -g, with the damping
-    raised until no coordinate moves by more than max_step: the damping shrinks the
-    weakly determined directions most, which is what a trust region should do.
-    Returns (step or None where the equations stay singular, the damping used)."""
-    step = None
+def _scaled_step(model: LMModel, damping: float) -> np.ndarray:
+    """y = D step for (J^T J + lambda D^2) step = -J^T r, in the SVD's coordinates."""
+    S, c, k = model.S[:model.rank], model.c[:model.rank], model.rank
+    w = -S * c / (S * S + damping) if damping > 0 else -c / S
+    return model.Vt[:k].T @ w
+
+
+def _lm_parameter(model: LMModel, radius: float) -> float:
+    """Moré's (1978) lmpar on the SVD: lambda = 0 when the Gauss-Newton step fits the
+    trust region, else the lambda with ||D step(lambda)|| within 10 % of the radius, by
+    the safeguarded Newton iteration on 1/||D step|| (nearly linear in lambda)."""
+    S, c = model.S[:model.rank], model.c[:model.rank]
+    w2 = (S * c) ** 2
+
+    def norm_and_slope(lam):
+        n = math.sqrt(float(np.sum(w2 / (S * S + lam) ** 2)))
+        return n, -float(np.sum(w2 / (S * S + lam) ** 3)) / max(n, 1e-300)
+
+    if model.rank == 0 or np.linalg.norm(_scaled_step(model, 0.0)) <= 1.1 * radius:
+        return 0.0
+    lo, hi = 0.0, math.sqrt(float(np.sum(w2))) / radius
+    lam = 0.0
     for _ in range(60):
-        try:
-            step = np.linalg.solve(A + damping * np.diag(scaling), -g)
-        except np.linalg.LinAlgError:
-            step = None
-        if step is not None and np.max(np.abs(step)) <= max_step:
+        if not lo <= lam <= hi or lam == 0.0:
+            lam = max(math.sqrt(lo * hi), 1e-3 * hi)
+        n, slope = norm_and_slope(lam)
+        if abs(n - radius) <= 0.1 * radius:
             break
-        damping *= 4.0
-    return step, damping
+        lo, hi = (lam, hi) if n > radius else (lo, lam)
+        lam = lam - (n - radius) * n / (radius * slope)
+    return lam
 
 
-def _trial(res_fn, res_jac_fn, state: LMState, step, g, A, sigma) -> tuple[LMTrial, int]:
+def _damped_step(model: LMModel, state: LMState, max_step: float) -> tuple[np.ndarray, float, float]:
+    """The step of the trust region, the radius shrunk until no coordinate moves by more
+    than max_step (the old guard against throwing a weakly determined parameter far
+    away). Returns (step, lambda, the radius used)."""
+    radius = state.radius
+    for _ in range(60):
+        lam = _lm_parameter(model, radius)
+        step = _scaled_step(model, lam) / state.scaling
+        big = float(np.max(np.abs(step))) if step.size else 0.0
+        if big <= max_step:
+            break
+        radius = min(radius, float(np.linalg.norm(step * state.scaling))) * 0.9 * max_step / big
+    return step, lam, radius
+
+
+def _trial(res_fn, res_jac_fn, state: LMState, model: LMModel, step, lam, sigma) -> tuple[LMTrial, int]:
     """Evaluate the trial point u + step; returns it and the Jacobians this cost."""
     u_new = state.u + step
     if res_fn is None:
@@ -212,62 +272,119 @@ def _trial(res_fn, res_jac_fn, state: LMState, step, g, A, sigma) -> tuple[LMTri
     else:
         r_new, J_new, n_jac = np.asarray(res_fn(jnp.asarray(u_new), sigma)), None, 0
     cost_new = 0.5 * float(r_new @ r_new) if np.all(np.isfinite(r_new)) else math.inf
-    predicted = -(g @ step) - 0.5 * step @ A @ step
+    Jy = model.S * (model.Vt @ (step * state.scaling))
+    predicted = -float(model.c @ Jy) - 0.5 * float(Jy @ Jy)
     rho = (state.cost - cost_new) / predicted if predicted > 0 else -1.0
-    return LMTrial(u_new, step, r_new, J_new, cost_new, predicted, rho), n_jac
+    return LMTrial(u_new, step, r_new, J_new, cost_new, predicted, rho, lam), n_jac
 
 
-def _is_accepted(trial: LMTrial) -> bool:
-    """A trial is taken when it is finite and decreases the cost."""
-    return bool(np.isfinite(trial.cost) and trial.rho > 0)
+RADIUS_FACTOR = 1.0
+"""The initial trust radius, times ||D u0|| (MINPACK's ``factor``)."""
+
+ACCEPT_RHO = 1e-4
+"""A trial is taken when it achieves this fraction of the promised decrease (MINPACK)."""
 
 
-def _accept(res_jac_fn, state: LMState, trial: LMTrial, damping, n_jac, sigma) -> LMState:
-    """Move to the trial point; Nielsen's damping decrease; its Jacobian (evaluated here
-    when the trial was evaluated without it)."""
-    damping *= max(1.0 / 3.0, 1.0 - (2.0 * trial.rho - 1.0) ** 3)
+def _update(res_jac_fn, state: LMState, trial: LMTrial, radius, n_jac, sigma) -> LMState:
+    """The trust-region update of MINPACK's lmder (Moré 1978): halve the radius after a
+    poor model prediction (rho < 1/4; a quarter after a non-finite trial), set it to
+    twice the step after a good one (rho > 3/4) or a Gauss-Newton step; move to the
+    trial point when rho > ACCEPT_RHO (its Jacobian evaluated here when the trial was
+    evaluated without it)."""
+    pnorm = float(np.linalg.norm(trial.step * state.scaling))
+    if state.reduction == math.inf and state.n_evaluations <= 1:
+        radius = min(radius, pnorm)  # MINPACK: the first step bounds the initial radius
+    if not trial.rho > 0.25:
+        # MINPACK's factor: 1/2, less after a cost increase (from the directional
+        # derivative g.step and the actual increase), never below 1/10.
+        actred = (state.cost - trial.cost) / state.cost if math.isfinite(trial.cost) else -math.inf
+        dirder = float(state.J.T @ state.r @ trial.step) / (2.0 * state.cost)
+        temp = 0.5 if actred >= 0 else 0.5 * dirder / (dirder + 0.5 * actred)
+        temp = 0.1 if not temp >= 0.1 or trial.cost > 100.0 * state.cost else temp
+        radius = temp * min(radius, 10.0 * pnorm)
+    elif trial.damping == 0.0 or trial.rho > 0.75:
+        radius = 2.0 * pnorm
+    state = state._replace(damping=trial.damping, radius=radius, n_evaluations=state.n_evaluations + 1,
+                           n_jacobians=n_jac)
+    if not trial.rho > ACCEPT_RHO:
+        return state
     if trial.J is None:
         r, J = (np.asarray(a) for a in res_jac_fn(jnp.asarray(trial.u), sigma))
         n_jac += 1
     else:
         r, J = trial.r, trial.J
-    return LMState(trial.u, r, J, trial.cost, damping, 2.0, state.scaling, state.n_evaluations + 1, n_jac)
+    return state._replace(u=trial.u, r=r, J=J, cost=trial.cost, n_jacobians=n_jac,
+                          reduction=state.cost - trial.cost)
 
 
-def _reject(state: LMState, damping, n_jac) -> LMState:
-    """Stay; Nielsen's damping increase (by nu, which doubles at every rejection in a row)."""
-    return state._replace(damping=damping * state.nu, nu=state.nu * 2.0, n_evaluations=state.n_evaluations + 1,
-                          n_jacobians=n_jac)
+CONFIRM = 100.0
+"""The last accepted step confirms convergence when it decreased the cost by less than
+CONFIRM x the stopping decrement (it moved by less than sqrt(CONFIRM) = 10 times the
+stopping distance): two small steps in a row, not one promise of the model."""
 
 
-def _small_step(state: LMState, step_norm: float, tol: Tolerances) -> bool:
-    return step_norm < tol.xtol * (np.linalg.norm(state.u) + tol.xtol)
+def _variance(state: LMState) -> float:
+    return 2.0 * state.cost / max(state.r.shape[0] - state.u.shape[0], 1)
 
 
-def _converged_after(state: LMState, trial: LMTrial, accepted: bool, cost_old: float,
-                     tol: Tolerances) -> str | None:
-    """Why the search ends after this step (xtol, ftol, exhausted damping), or None."""
-    step_norm = float(np.linalg.norm(trial.step))
-    if accepted:
-        if _small_step(state, step_norm, tol):
-            return "step below xtol"
-        rel_red = (cost_old - trial.cost) / max(cost_old, 1e-300)
-        if rel_red < tol.ftol and trial.predicted / max(cost_old, 1e-300) < tol.ftol:
-            return "relative cost reduction below ftol"
-    if _small_step(state, step_norm, tol):
-        return "step below xtol"
-    if state.damping > 1e30:
-        return "no further decrease possible (damping exhausted)"
+def _se_distance(model: LMModel, state: LMState) -> float:
+    """The Gauss-Newton step's length in standard errors (noise from the residual scatter)."""
+    return math.sqrt(2.0 * model.decrement / max(_variance(state), 1e-300))
+
+
+def _converged(state: LMState, model: LMModel, tol: Tolerances) -> str | None:
+    """Why the current point is a minimum, or None: the undamped Gauss-Newton step moves
+    the parameters by less than sqrt(2 decrement) standard errors, and a gradient test
+    (MINPACK's cosine, below gtol) or a relative-reduction test (the last accepted step
+    decreased the cost by less than CONFIRM x the stopping decrement, or by a relative
+    ftol) holds."""
+    if model.rank < state.u.shape[0]:
+        return None  # an unresolved direction: its standard error is infinite
+    s2 = _variance(state)
+    gn = _scaled_step(model, 0.0) / state.scaling
+    if float(np.linalg.norm(gn)) <= tol.xtol * (float(np.linalg.norm(state.u)) + tol.xtol):
+        # Noise-free data: the residuals are round-off, and so would be their "standard
+        # errors"; a step that leaves u unchanged to xtol is a minimum to round-off.
+        return f"the Gauss-Newton step is below xtol ({float(np.linalg.norm(gn)):.1e})"
+    # A decrease below the rounding of the cost itself (eps cost) can be neither realised
+    # nor checked: the tightest decrement that means anything (Tolerances.precise).
+    threshold = max(tol.decrement * s2, np.finfo(float).eps * state.cost)
+    if not model.decrement <= threshold:
+        return None
+    col = np.linalg.norm(state.J, axis=0)
+    cosine = np.abs(state.J.T @ state.r) / np.maximum(col, 1e-300) / math.sqrt(max(2.0 * state.cost, 1e-300))
+    small = (f"the Gauss-Newton step is {_se_distance(model, state):.1e} standard errors "
+             f"(< {math.sqrt(2.0 * threshold / max(s2, 1e-300)):.0e})")
+    if float(np.max(cosine, initial=0.0)) < tol.gtol:
+        return small + " and the gradient is below gtol"
+    if state.reduction < CONFIRM * tol.decrement * s2 or state.reduction < tol.ftol * state.cost:
+        return small + " and so was the last step"
     return None
+
+
+def _stalled(state: LMState, model: LMModel, step, tol: Tolerances) -> str | None:
+    """Why no further progress can be made away from a minimum, or None: the damped step
+    (or the trust region) fell below xtol while the undamped step is not small."""
+    xnorm = float(np.linalg.norm(state.u)) + tol.xtol
+    if np.linalg.norm(step) >= tol.xtol * xnorm and state.radius >= tol.xtol * (
+            float(np.linalg.norm(state.u * state.scaling)) + tol.xtol):
+        return None
+    return (f"stalled: the damped step fell below xtol (lambda {state.damping:.1e}) while the "
+            f"Gauss-Newton step is {_se_distance(model, state):.1e} standard errors")
 
 
 def levenberg_marquardt(res_fn, res_jac_fn, u0, sigma, *, tol: Tolerances = Tolerances(),
                         callback: Callable[[IterationInfo], None] | None = None,
                         initial: tuple | None = None) -> OptimResult:
-    """Minimise 0.5 ||r(u)||^2 by Levenberg-Marquardt with exact Jacobians.
+    """Minimise 0.5 ||r(u)||^2 by Levenberg-Marquardt with exact Jacobians, as a trust
+    region with Moré's (1978) scaling and lambda (MINPACK's lmder, on an SVD).
 
-    An iteration: the Marquardt scaling, the stationarity tests, a damped step, its trial
-    point, its acceptance (`_accept` / `_reject`, Nielsen's update), the stopping tests.
+    An iteration: the scaling, the Gauss-Newton model, the convergence tests (`_converged`),
+    the trust-region step (`_damped_step`), its trial point, the radius update and the
+    acceptance (`_update`), the stall test (`_stalled`). Statuses: "converged" (a
+    minimum: see `_converged`), "stalled" (a step too small to make progress where the
+    undamped step is not small: not a minimum that the tolerances certify), "max_iter",
+    "nan".
 
     ``initial``: the residuals and Jacobian at ``u0`` when the caller has them (a re-fit
     after new noise levels rescales the last ones), saving their evaluation.
@@ -284,39 +401,34 @@ def levenberg_marquardt(res_fn, res_jac_fn, u0, sigma, *, tol: Tolerances = Tole
     status, message = "max_iter", f"stopped after {tol.max_iter} iterations without meeting the tolerances"
     it = 0
     for it in range(1, tol.max_iter + 1):
-        g = state.J.T @ state.r
-        A = state.J.T @ state.J
-        state = state._replace(scaling=_marquardt_scaling(A, state.scaling))
-        reason = _stationary(state, g, A, tol)
+        state = state._replace(scaling=_more_scaling(state.J, state.scaling))
+        if not math.isfinite(state.radius):  # MINPACK's initial radius: factor ||D u0||
+            dnorm = float(np.linalg.norm(state.u * state.scaling))
+            state = state._replace(radius=RADIUS_FACTOR * (dnorm if dnorm > 0 else 1.0))
+        model = _gn_model(state)
+        reason = _converged(state, model, tol)
         if reason is not None:
             status, message = "converged", reason
             it -= 1
             break
-        step, damping = _damped_step(A, g, state.scaling, state.damping, tol.max_step)
-        if step is None:
-            status, message = "converged", "the damped normal equations are singular"
+        step, lam, radius = _damped_step(model, state, tol.max_step)
+        trial, n_jac_trial = _trial(res_fn, res_jac_fn, state, model, step, lam, sigma)
+        state = _update(res_jac_fn, state, trial, radius, state.n_jacobians + n_jac_trial, sigma)
+        accepted = state.u is trial.u
+        if accepted and not _all_finite(state.r, state.J):
+            status, message = "nan", "the Jacobian became NaN/inf during the search"
+            history.append(IterationInfo(it, state.cost, float(np.linalg.norm(step)), math.nan,
+                                         lam, True, time.perf_counter() - t0))
             break
-        trial, n_jac_trial = _trial(res_fn, res_jac_fn, state, step, g, A, sigma)
-        accepted = _is_accepted(trial)
-        step_norm = float(np.linalg.norm(step))
-        cost_old, n_jac = state.cost, state.n_jacobians + n_jac_trial
-        if accepted:
-            state = _accept(res_jac_fn, state, trial, damping, n_jac, sigma)
-            if not _all_finite(state.r, state.J):
-                status, message = "nan", "the Jacobian became NaN/inf during the search"
-                history.append(IterationInfo(it, state.cost, step_norm, math.nan, state.damping, True,
-                                             time.perf_counter() - t0))
-                break
-        else:
-            state = _reject(state, damping, n_jac)
-        info = IterationInfo(it, state.cost, step_norm, float(np.max(np.abs(state.J.T @ state.r))),
-                             float(state.damping), accepted, time.perf_counter() - t0)
+        info = IterationInfo(it, state.cost, float(np.linalg.norm(step)),
+                             float(np.max(np.abs(state.J.T @ state.r))), float(lam), accepted,
+                             time.perf_counter() - t0)
         history.append(info)
         if callback is not None:
             callback(info)
-        reason = _converged_after(state, trial, accepted, cost_old, tol)
+        reason = _stalled(state, model, step, tol)
         if reason is not None:
-            status, message = "converged", reason
+            status, message = "stalled", reason
             break
     return OptimResult(state.u, state.cost, status == "converged", status, message, it, state.n_evaluations,
                        state.n_jacobians, history, state.r, state.J)
