@@ -422,7 +422,9 @@ def _fit(experiments, args: argparse.Namespace, *, free, fixed, sigma_file, offs
 
 def _announce_result(result) -> None:
     """Status lines: how the fit ended, and each start of a multi-start."""
-    status(PROG, f"fit {'converged' if result.converged else 'stopped'}: {result.message}; {result.iterations} "
+    # "stalled": the optimiser could make no progress where no minimum is certified.
+    how = "converged" if result.converged else ("stalled" if result.status == "stalled" else "stopped")
+    status(PROG, f"fit {how}: {result.message}; {result.iterations} "
                  f"iterations, {result.n_simulations} simulations, {result.n_jacobians} Jacobians; cost "
                  f"{result.cost:.6g}; compile {result.compile_s:.1f} s, fit {result.fit_s:.1f} s")
     if len(result.starts) > 1:

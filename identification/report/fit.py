@@ -91,7 +91,8 @@ def parameter_table(doc: dict) -> str:
         lines.append(f"{n:10s} {e['value']:13.6g} {'':>11s}  {'':>27s}  {e['unit']:12s} {e['source']}")
     lines.append("noise: " + ", ".join(f"{c} = {v:.4g} {doc['sigma_units'][c]} ({doc['sigma_source'][c]})"
                                       for c, v in doc["sigma"].items()))
-    lines.append(f"cost {doc['cost']:.6g}, {'converged' if doc['converged'] else 'NOT CONVERGED'}, "
+    how = "converged" if doc["converged"] else f"NOT CONVERGED ({doc.get('status', 'unknown')})"
+    lines.append(f"cost {doc['cost']:.6g}, {how}, "
                  f"{doc['iterations']} iterations, method {doc['method']}")
     return "\n".join(lines)
 

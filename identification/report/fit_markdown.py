@@ -72,7 +72,8 @@ def _title_and_summary(result, doc: dict) -> list[str]:
             f"final cost {result.cost:.6g}.")
     else:
         add("")
-        add(f"> **WARNING: the fit did NOT converge** ({result.status}: {result.message}). The values below "
+        how = "stalled" if result.status == "stalled" else "did NOT converge"
+        add(f"> **WARNING: the fit {how}** ({result.status}: {result.message}). The values below "
             "are the best point found, not an optimum, and their error bars are not reliable. Run again "
             "with more data, fewer free parameters, or another start (`--starts`).")
     diagnosed = len(doc.get("diagnostics", {}).get("warnings", []))

@@ -336,7 +336,7 @@ def cost_history_plot(result, iteration_log=None) -> Plot:
         plain_log_labels(a.yaxis)
     if ax.get_legend_handles_labels()[0]:
         ax.legend(loc="best", fontsize=8, framealpha=0.9)
-    status = "converged" if result.converged else "NOT converged"
+    status = "converged" if result.converged else f"NOT converged ({result.status})"
     fig.suptitle(f"cost history ({result.method}, {status}: {result.message})", fontsize=11)
     cap = ("Cost (log scale) and gradient norm against iteration. The cost is the noise-weighted sum "
            "of squares; when the noise levels are re-estimated the weights change, so the cost jumps "

@@ -190,6 +190,22 @@ def test_not_converged_is_written_and_flagged(tmp_path, monkeypatch):
     assert "did NOT converge" in (out / "report.md").read_text()
 
 
+def test_a_stalled_fit_is_written_and_flagged_as_stalled(tmp_path, monkeypatch):
+    import identification.fitting as fit_module
+    from identification.optimize import Tolerances
+
+    real = fit_module.fit
+    # Steps capped far below xtol: no progress possible, and no minimum certified (issue 23).
+    monkeypatch.setattr(fit_module, "fit", lambda *a, **k: real(*a, tol=Tolerances(max_step=1e-12), **k))
+    out = tmp_path / "out"
+    code, stdout, stderr = run_cli(["fit", *STEADY, "--out", str(out)])
+    assert code == 0
+    doc = strict_json(out / "params.json")
+    assert doc["converged"] is False and doc["status"] == "stalled"
+    assert "fit stalled:" in stderr and "fit converged" not in stderr and "NOT CONVERGED (stalled)" in stdout
+    assert "the fit stalled" in (out / "report.md").read_text()
+
+
 @pytest.mark.slow
 def test_transient_end_to_end(tmp_path):
     # A 20 ms valve step at 10 kHz made with C_d and b_v off their defaults, the other
