@@ -271,7 +271,8 @@ def _trial(res_fn, res_jac_fn, state: LMState, model: LMModel, step, lam, sigma)
         n_jac = 1
     else:
         r_new, J_new, n_jac = np.asarray(res_fn(jnp.asarray(u_new), sigma)), None, 0
-    cost_new = 0.5 * float(r_new @ r_new) if np.all(np.isfinite(r_new)) else math.inf
+    with np.errstate(over="ignore"):  # an overflowing trial is rejected, not an error
+        cost_new = 0.5 * float(r_new @ r_new) if np.all(np.isfinite(r_new)) else math.inf
     Jy = model.S * (model.Vt @ (step * state.scaling))
     predicted = -float(model.c @ Jy) - 0.5 * float(Jy @ Jy)
     rho = (state.cost - cost_new) / predicted if predicted > 0 else -1.0
@@ -369,7 +370,7 @@ def _stalled(state: LMState, model: LMModel, step, tol: Tolerances) -> str | Non
     if np.linalg.norm(step) >= tol.xtol * xnorm and state.radius >= tol.xtol * (
             float(np.linalg.norm(state.u * state.scaling)) + tol.xtol):
         return None
-    return (f"stalled: the damped step fell below xtol (lambda {state.damping:.1e}) while the "
+    return (f"the damped step fell below xtol (lambda {state.damping:.1e}) while the "
             f"Gauss-Newton step is {_se_distance(model, state):.1e} standard errors")
 
 
