@@ -212,7 +212,9 @@ def _gn_model(state: LMState) -> LMModel:
     c = U.T @ state.r
     # Singular values below round-off of the largest are unresolved: the minimum-norm
     # Gauss-Newton step leaves those directions alone.
-    rank = int(np.sum(S > S[0] * np.finfo(float).eps * max(state.J.shape))) if S.size and S[0] > 0 else 0
+    # Singular values whose square underflows (a channel at rest, J ~ 1e-239) are none.
+    floor = max(S[0] * np.finfo(float).eps * max(state.J.shape), math.sqrt(np.finfo(float).tiny)) if S.size else 0
+    rank = int(np.sum(S > floor))
     return LMModel(S, Vt, c, rank, 0.5 * float(c[:rank] @ c[:rank]))
 
 
@@ -314,8 +316,9 @@ def _update(res_jac_fn, state: LMState, trial: LMTrial, radius, n_jac, sigma) ->
     if not trial.rho > 0.25:
         # MINPACK's factor: 1/2, less after a cost increase (from the directional
         # derivative g.step and the actual increase), never below 1/10.
-        actred = (state.cost - trial.cost) / state.cost if math.isfinite(trial.cost) else -math.inf
-        dirder = float(state.J.T @ state.r @ trial.step) / (2.0 * state.cost)
+        scale = max(state.cost, np.finfo(float).tiny)  # an exact fit has cost 0
+        actred = (state.cost - trial.cost) / scale if math.isfinite(trial.cost) else -math.inf
+        dirder = float(state.J.T @ state.r @ trial.step) / (2.0 * scale)
         temp = 0.5 if actred >= 0 else 0.5 * dirder / (dirder + 0.5 * actred)
         temp = 0.1 if not temp >= 0.1 or trial.cost > 100.0 * state.cost else temp
         radius = temp * min(radius, 10.0 * pnorm)
