@@ -34,7 +34,8 @@ PRECISE = dataclasses.replace(Tolerances.precise(), max_step=math.inf)
 
 SLOW = {"Bennett5", "MGH09", "MGH10", "MGH17", "Eckerle4", "Lanczos1", "Lanczos2", "Lanczos3", "Thurber",
         "Misra1a", "Misra1b", "Nelson", "Rat43", "Roszman1"}
-"""Many iterations from start 1 (or slow compiles): measured 20 s of the file's 40 s."""
+"""Many iterations from start 1, or slow compiles. Measured on 2 shared cores: the rest
+(-m 'not slow', 79 tests) in 22 s, the whole file (163) in 84 s."""
 
 NAMES = sorted(p.name for p in load_all()) if STRD_DIR.is_dir() else []
 CASES = [pytest.param(n, k, id=f"{n}-start{k + 1}", marks=[pytest.mark.slow] if n in SLOW else [])
