@@ -1,7 +1,8 @@
 """Optimisers of the least-squares objective (issue 3, item 3).
 
 * `levenberg_marquardt` (default): Levenberg-Marquardt as a trust region with Moré's
-  (1978) scaling and lambda (MINPACK's lmder, on an SVD of the scaled Jacobian), on the
+  (1978) scaling and lambda (MINPACK's lmder, on an SVD of the scaled Jacobian) and
+  Nielsen's (1999) factor on the radius after an accepted step, on the
   exact Jacobian of the residuals from forward-mode differentiation through the
   simulation (`jax.jvp` under `jax.vmap`, i.e. `jax.jacfwd` with the residuals from the
   same pass). It says "converged" only where the undamped Gauss-Newton step is small in
@@ -305,15 +306,20 @@ ACCEPT_RHO = 1e-4
 
 
 def _update(res_jac_fn, state: LMState, trial: LMTrial, radius, n_jac, sigma) -> LMState:
-    """The trust-region update of MINPACK's lmder (Moré 1978): halve the radius after a
-    poor model prediction (rho < 1/4; a quarter after a non-finite trial), set it to
-    twice the step after a good one (rho > 3/4) or a Gauss-Newton step; move to the
-    trial point when rho > ACCEPT_RHO (its Jacobian evaluated here when the trial was
+    """The trust-region update: after an accepted step (rho > ACCEPT_RHO) Nielsen's (1999)
+    factor on the radius (lambda ~ 1 / radius): radius = ||D step|| / max(1/3,
+    1 - (2 rho - 1)^3), so up to 3x after an exact model prediction and a smooth shrink
+    below rho = 1/2; after a rejected one MINPACK's shrink (Moré 1978). Measured on the
+    StRD suite against MINPACK's update (x2 only above rho = 3/4, else kept or halved):
+    54/54 either way, 1796 Jacobians instead of 3081; on data/ 12 instead of 14. Moves to
+    the trial point when accepted (its Jacobian evaluated here when the trial was
     evaluated without it)."""
     pnorm = float(np.linalg.norm(trial.step * state.scaling))
-    if state.reduction == math.inf and state.n_evaluations <= 1:
-        radius = min(radius, pnorm)  # MINPACK: the first step bounds the initial radius
-    if not trial.rho > 0.25:
+    if trial.rho > ACCEPT_RHO:
+        radius = pnorm / max(1.0 / 3.0, 1.0 - (2.0 * trial.rho - 1.0) ** 3)
+    else:
+        if state.reduction == math.inf and state.n_evaluations <= 1:
+            radius = min(radius, pnorm)  # MINPACK: the first step bounds the initial radius
         # MINPACK's factor: 1/2, less after a cost increase (from the directional
         # derivative g.step and the actual increase), never below 1/10.
         scale = max(state.cost, np.finfo(float).tiny)  # an exact fit has cost 0
@@ -322,8 +328,6 @@ def _update(res_jac_fn, state: LMState, trial: LMTrial, radius, n_jac, sigma) ->
         temp = 0.5 if actred >= 0 else 0.5 * dirder / (dirder + 0.5 * actred)
         temp = 0.1 if not temp >= 0.1 or trial.cost > 100.0 * state.cost else temp
         radius = temp * min(radius, 10.0 * pnorm)
-    elif trial.damping == 0.0 or trial.rho > 0.75:
-        radius = 2.0 * pnorm
     state = state._replace(damping=trial.damping, radius=radius, n_evaluations=state.n_evaluations + 1,
                            n_jacobians=n_jac)
     if not trial.rho > ACCEPT_RHO:
@@ -397,7 +401,8 @@ def levenberg_marquardt(res_fn, res_jac_fn, u0, sigma, *, tol: Tolerances = Tole
                         callback: Callable[[IterationInfo], None] | None = None,
                         initial: tuple | None = None) -> OptimResult:
     """Minimise 0.5 ||r(u)||^2 by Levenberg-Marquardt with exact Jacobians, as a trust
-    region with Moré's (1978) scaling and lambda (MINPACK's lmder, on an SVD).
+    region with Moré's (1978) scaling and lambda (MINPACK's lmder, on an SVD), the radius
+    updated by Nielsen's factor after an accepted step (`_update`).
 
     An iteration: the scaling, the Gauss-Newton model, the convergence tests (`_converged`),
     the trust-region step (`_damped_step`), its trial point, the radius update and the

@@ -15,7 +15,8 @@ exact Jacobians (`jax.jacfwd`).
 * ``--variants``: the alternatives measured for issue 23, patched into the project's
   optimiser: Nielsen's (1999) damping update instead of the trust region (same SVD model
   and stopping tests), geodesic acceleration (Transtrum & Sethna 2012) on the trust-region
-  step, and MINPACK's initial radius factor 100 instead of 1.
+  step, MINPACK's initial radius factor 100 instead of 1, and MINPACK's radius update
+  after an accepted step instead of Nielsen's factor.
 
 The residuals are divided by the certified residual SD, so that the project's standard
 errors are the certified ones. Scored per run:
@@ -109,6 +110,7 @@ def solvers(variants=False):
         out["variant: Nielsen update"] = (patched(run_project, _nielsen), DEFAULT)
         out["variant: geodesic accel."] = (patched(run_project, _geodesic), DEFAULT)
         out["variant: radius factor 100"] = (patched(run_project, _factor_100), DEFAULT)
+        out["variant: MINPACK radius update"] = (patched(run_project, _minpack_update), DEFAULT)
     out["MINPACK lm"] = (run_scipy("lm"), None)
     out["MINPACK lm tight"] = (run_scipy("lm", True), None)
     out["scipy trf"] = (run_scipy("trf"), None)
@@ -132,6 +134,27 @@ def patched(run, patch):
 
 def _factor_100():
     opt.RADIUS_FACTOR = 100.0
+
+
+def _minpack_update():
+    """MINPACK's lmder radius update throughout (Moré 1978): x2 the step only above
+    rho = 3/4 or after a Gauss-Newton step, kept between 1/4 and 3/4, shrunk below."""
+    update0 = opt._update
+
+    def update(res_jac_fn, state, trial, radius, n_jac, sigma):
+        new = update0(res_jac_fn, state, trial, radius, n_jac, sigma)
+        if not trial.rho > opt.ACCEPT_RHO:
+            return new
+        pnorm = float(np.linalg.norm(trial.step * state.scaling))
+        if state.reduction == math.inf and state.n_evaluations <= 1:
+            radius = min(radius, pnorm)
+        if trial.rho <= 0.25:
+            radius = 0.5 * min(radius, 10.0 * pnorm)
+        elif trial.damping == 0.0 or trial.rho > 0.75:
+            radius = 2.0 * pnorm
+        return new._replace(radius=radius)
+
+    opt._update = update
 
 
 def _nielsen():
