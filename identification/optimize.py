@@ -386,9 +386,13 @@ def _converged(state: LMState, model: LMModel, tol: Tolerances) -> str | None:
     return None
 
 
-def _stalled(state: LMState, model: LMModel, step, tol: Tolerances) -> str | None:
+def _stalled(state: LMState, model: LMModel, step, tol: Tolerances, accepted: bool = False) -> str | None:
     """Why no further progress can be made away from a minimum, or None: the damped step
-    (or the trust region) fell below xtol while the undamped step is not small."""
+    (or the trust region) fell below xtol while the undamped step is not small. An
+    accepted undamped step is progress at the Gauss-Newton rate, however small (the
+    radius follows it down on noise-free data): the next convergence test decides."""
+    if accepted and state.damping == 0.0:
+        return None
     xnorm = float(np.linalg.norm(state.u)) + tol.xtol
     if np.linalg.norm(step) >= tol.xtol * xnorm and state.radius >= tol.xtol * (
             float(np.linalg.norm(state.u * state.scaling)) + tol.xtol):
@@ -451,7 +455,7 @@ def levenberg_marquardt(res_fn, res_jac_fn, u0, sigma, *, tol: Tolerances = Tole
         history.append(info)
         if callback is not None:
             callback(info)
-        reason = _stalled(state, model, step, tol)
+        reason = _stalled(state, model, step, tol, accepted)
         if reason is not None:
             status, message = "stalled", reason
             break

@@ -179,7 +179,7 @@ def _nielsen():
         return state._replace(u=trial.u, r=trial.r, J=trial.J, cost=trial.cost, damping=lam, radius=2.0,
                               reduction=state.cost - trial.cost)
 
-    def stalled(state, model, step, tol):
+    def stalled(state, model, step, tol, accepted=False):
         small = np.linalg.norm(step) < tol.xtol * (float(np.linalg.norm(state.u)) + tol.xtol)
         return "stalled" if small or state.damping > 1e30 else None
 
