@@ -394,8 +394,11 @@ def _stalled(state: LMState, model: LMModel, step, tol: Tolerances, accepted: bo
     if accepted and state.damping == 0.0:
         return None
     xnorm = float(np.linalg.norm(state.u)) + tol.xtol
-    if np.linalg.norm(step) >= tol.xtol * xnorm and state.radius >= tol.xtol * (
-            float(np.linalg.norm(state.u * state.scaling)) + tol.xtol):
+    # The radius test (MINPACK's delta <= xtol ||D u||) only after a rejection: ||D u|| can
+    # be dominated by one heavily scaled coordinate, and an accepted step is progress.
+    dnorm = float(np.linalg.norm(state.u * state.scaling)) + tol.xtol
+    collapsed = not accepted and state.radius < tol.xtol * dnorm
+    if np.linalg.norm(step) >= tol.xtol * xnorm and not collapsed:
         return None
     return (f"the damped step fell below xtol (lambda {state.damping:.1e}) while the "
             f"Gauss-Newton step is {_se_distance(model, state):.1e} standard errors")
