@@ -27,13 +27,14 @@ def is_static_loop(closed_loop) -> bool:
 
 
 def valve_command(state: State, u: InputValues, params: Params, *, closed_loop=False):
-    """The spool position X [m]: the input X in open loop, the PI output in closed loop.
+    """The spool position X [m]: the input X in open loop, the PI output (with the velocity
+    feedforward k_ff dY_ref/dt, MODEL.md section 3 v1.1) in closed loop.
 
     ``closed_loop``: a static bool, or a traced boolean that selects per value."""
     if not is_static_loop(closed_loop):
-        return jnp.where(closed_loop, pi_command(u.Y_ref - state.Y, state.z, params), u.X)
+        return jnp.where(closed_loop, pi_command(u.Y_ref - state.Y, state.z, params, dY_ref=u.dY_ref), u.X)
     if closed_loop:
-        return pi_command(u.Y_ref - state.Y, state.z, params)
+        return pi_command(u.Y_ref - state.Y, state.z, params, dY_ref=u.dY_ref)
     return u.X
 
 
@@ -48,10 +49,11 @@ def state_rates(state: State, u: InputValues, params: Params, *, closed_loop=Fal
     Q_e = valve_flow(valve_opening(X, s.E), s.phi, p)
     Q = delivered_flow(s.E, s.P_v, u.omega, p)
     if not is_static_loop(closed_loop):
-        dz = jnp.where(closed_loop, integrator_rate(u.Y_ref - s.Y, s.z, p, anti_windup=anti_windup),
+        dz = jnp.where(closed_loop, integrator_rate(u.Y_ref - s.Y, s.z, p, anti_windup=anti_windup,
+                                                    dY_ref=u.dY_ref),
                        jnp.zeros_like(s.z))
     elif closed_loop:
-        dz = integrator_rate(u.Y_ref - s.Y, s.z, p, anti_windup=anti_windup)
+        dz = integrator_rate(u.Y_ref - s.Y, s.z, p, anti_windup=anti_windup, dY_ref=u.dY_ref)
     else:
         dz = jnp.zeros_like(s.z)
     return State(

@@ -98,8 +98,9 @@ class PiecewiseLinearInputs:
         lin = lambda a, b: a + s * (b - a)  # noqa: E731
         # theta: exact integral of the linear speed over [0, tau].
         theta = lo.theta + lo.omega * tau + 0.5 * (hi.omega - lo.omega) * s * tau
+        # dY_ref: the segment's slope, constant over it (lo's entry is this segment's slope).
         return InputValues(lin(lo.X, hi.X), lin(lo.F_c, hi.F_c), lin(lo.omega, hi.omega), theta,
-                           lin(lo.Y_ref, hi.Y_ref))
+                           lin(lo.Y_ref, hi.Y_ref), lo.dY_ref)
 
     def values_at_samples(self) -> InputValues:
         """Input values at every sample time."""
@@ -114,11 +115,19 @@ class PiecewiseLinearInputs:
             d = (a[1:] - a[:-1]) / dt
             return jnp.concatenate([d, d[-1:]])
 
+        # dY_ref is constant within each segment: its rate is 0.
         return InputValues(slope(self.X), slope(self.F_c), slope(self.omega), self.omega,
-                           slope(self.Y_ref))
+                           slope(self.Y_ref), jnp.zeros_like(self.Y_ref))
+
+    def reference_slopes(self):
+        """dY_ref/dt at the samples [m/s] (MODEL.md section 3, v1.1): the slope of the
+        segment that starts at each sample, 0 at the last sample (after it)."""
+        d = (self.Y_ref[1:] - self.Y_ref[:-1]) / (self.t[1:] - self.t[:-1])
+        return jnp.concatenate([d, jnp.zeros_like(d[:1])])
 
     def _values_at_index(self, idx) -> InputValues:
-        return InputValues(self.X[idx], self.F_c[idx], self.omega[idx], self.theta[idx], self.Y_ref[idx])
+        return InputValues(self.X[idx], self.F_c[idx], self.omega[idx], self.theta[idx], self.Y_ref[idx],
+                           self.reference_slopes()[idx])
 
 
 jax.tree_util.register_dataclass(
@@ -154,7 +163,9 @@ class FunctionInputs:
 
         def fn(tt):
             tt = jnp.asarray(tt)
-            return InputValues(fx(tt), ff(tt), omega + zero(tt), omega * tt, fy(tt))
+            # dY_ref/dt: the reference function's derivative (its slope, MODEL.md section 3).
+            y_ref, dy_ref = jax.jvp(fy, (tt,), (jnp.ones_like(tt),))
+            return InputValues(fx(tt), ff(tt), omega + zero(tt), omega * tt, y_ref, dy_ref)
 
         return cls(jnp.asarray(t), fn, Y_ref is not None)
 

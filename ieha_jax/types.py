@@ -72,6 +72,12 @@ class Params:
     k_p: Any = _param(0.01, "-", "`k_p`: proportional gain [m of X per m of error], seed section 3.3")
     k_i: Any = _param(0.3, "1/s", "`k_i`: integral gain [m of X per m s of integrated error], seed section 3.3")
     X_max: Any = _param(1e-3, "m", "`X_max`: saturation of the valve command, seed section 3.3")
+    k_ff: Any = _param(
+        0.0,
+        "s",
+        "`k_ff`: velocity feedforward gain [m of X per m/s of dY_ref/dt], MODEL.md section 3 "
+        "(v1.1); 0 = the seed's PI law",
+    )
     T_aw: Any = _param(
         0.05,
         "s",
@@ -165,3 +171,7 @@ class InputValues:
     """`theta`: shaft angle, integral of omega from theta(0) = 0 [rad]."""
     Y_ref: Any
     """`Y_ref`: position reference (closed loop only) [m]."""
+    dY_ref: Any = 0.0
+    """`dY_ref/dt`: slope of the piecewise-linear reference between its samples (0 after
+    the last one), the velocity feedforward's input (closed loop only) [m/s], MODEL.md
+    section 3 (v1.1)."""

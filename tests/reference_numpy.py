@@ -15,7 +15,7 @@ from scipy.integrate import solve_ivp
 NOMINAL = dict(
     m=10.0, S_v=2.35e-4, m_e=0.09, N_p=15.0, S_p=1.9e-5, S_e=1.64e-4, E_max=5e-4, R=2.5e-3,
     rho=840.0, P0=1e5, B=1.6e9, L0=0.1, V0=2e-6, V_e=3.3e-7, p_tr=1e3, x_eps=1e-6, v_eps=1e-3,
-    k_stop=1e7, c_stop=200.0, k_p=0.01, k_i=0.3, X_max=1e-3,
+    k_stop=1e7, c_stop=200.0, k_p=0.01, k_i=0.3, X_max=1e-3, k_ff=0.0,
     C_d=0.62, K_leak=5e-14, omega_c=30.0, F_C=5.0, b_v=800.0, b_e=0.5,
 )
 K_STOP = 1e6  # MODEL.md's k of softplus_k / step_k [1/m]
@@ -31,12 +31,18 @@ def _step(x):
 
 
 class NumpyIEHA:
-    """MODEL.md section 3 as a numpy right-hand side; inputs are callables of time."""
+    """MODEL.md section 3 as a numpy right-hand side; inputs are callables of time.
 
-    def __init__(self, params=None, *, X=None, Y_ref=None, F_c=None, omega, theta=None):
+    ``dY_ref``: the reference's slope dY_ref/dt for the velocity feedforward k_ff (MODEL.md
+    section 3, v1.1); default 0. `piecewise_linear` makes both from samples."""
+
+    def __init__(self, params=None, *, X=None, Y_ref=None, F_c=None, omega, theta=None, dY_ref=None,
+                 dF_c=None):
         self.p = dict(NOMINAL, **(params or {}))
         self.X, self.Y_ref = X, Y_ref
+        self.dY_ref = dY_ref or (lambda t: 0.0)
         self.F_c = F_c or (lambda t: 0.0)
+        self.dF_c = dF_c or (lambda t: 0.0)
         self.omega = omega
         self.theta = theta
         self.closed_loop = Y_ref is not None
@@ -48,7 +54,7 @@ class NumpyIEHA:
         th = self.theta(t)
         if self.closed_loop:
             e = self.Y_ref(t) - Y
-            X = min(max(p["k_p"] * e + p["k_i"] * z, -p["X_max"]), p["X_max"])
+            X = min(max(p["k_p"] * e + p["k_i"] * z + p["k_ff"] * self.dY_ref(t), -p["X_max"]), p["X_max"])
             dz = e
         else:
             X = self.X(t)
@@ -69,6 +75,15 @@ class NumpyIEHA:
         ddY = (p["S_v"] * P_v - self.F_c(t) - F_f) / p["m"]
         return np.array([dE, ddE, dphi, dY, ddY, dP, dz])
 
+    def jerk(self, t, y):
+        """Y''' = d/dt of ddY along the vector field (MODEL.md section 3), analytically:
+        m Y''' = S_v dP_v/dt - dF_c/dt - F_f'(dY) ddY."""
+        p = self.p
+        r = self.rhs(t, y)
+        dY, ddY, dP = y[4], r[4], r[5]
+        dF_f = p["F_C"] * (1.0 - math.tanh(dY / p["v_eps"]) ** 2) / p["v_eps"] + p["b_v"]
+        return (p["S_v"] * dP - self.dF_c(t) - dF_f * ddY) / p["m"]
+
     def initial_state(self):
         p = self.p
         P_v = self.F_c(0.0) / p["S_v"]
@@ -85,3 +100,19 @@ class NumpyIEHA:
 
 def constant_speed(omega):
     return (lambda t: omega), (lambda t: omega * t)
+
+
+def piecewise_linear(t, values):
+    """``(f, slope)``: the piecewise-linear interpolant of samples (MODEL.md section 1) and
+    its slope, right-continuous, 0 after the last sample (MODEL.md section 3, dY_ref/dt)."""
+    t, values = np.asarray(t, float), np.asarray(values, float)
+    d = np.diff(values) / np.diff(t)
+
+    def f(tt):
+        return float(np.interp(tt, t, values))
+
+    def slope(tt):
+        k = int(np.searchsorted(t, tt, side="right")) - 1
+        return float(d[k]) if 0 <= k < d.size else 0.0
+
+    return f, slope

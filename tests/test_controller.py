@@ -107,3 +107,112 @@ def test_anti_windup_changes_the_response():
     np.testing.assert_allclose(np.asarray(on.state.Y[:first]), np.asarray(off.state.Y[:first]),
                                rtol=0, atol=1e-12)
     assert float(jnp.max(jnp.abs(on.state.Y - off.state.Y))) > 1e-3 * Y_STEP
+
+
+# --- velocity feedforward k_ff (MODEL.md section 3, v1.1) -----------------------------
+
+RAMP_H, RAMP_T, RAMP_MOVE, RAMP_DUR = 1e-3, 0.35, 0.01, 0.25
+
+
+def _ramp_inputs():
+    """A 10 mm ramp over 0.25 s on a 1 kHz grid (slope 0.04 m/s), then held."""
+    t = np.arange(round(RAMP_T / RAMP_H) + 1) * RAMP_H
+    return PiecewiseLinearInputs.closed_loop(jnp.asarray(t), jnp.asarray(RAMP_MOVE * np.clip(t / RAMP_DUR, 0, 1)),
+                                             0.0, OMEGA)
+
+
+def test_feedforward_law_with_k_ff_zero_is_the_pi_law_bit_for_bit():
+    """k_ff = 0 adds an exact 0 whatever the slope: the v1 law, identical bits."""
+    p = Params()
+    rng = np.random.default_rng(0)
+    e, z, v = rng.normal(0, 1e-3, 50), rng.normal(0, 1e-3, 50), rng.normal(0, 1e3, 50)
+    X = np.asarray(pi_command(jnp.asarray(e), jnp.asarray(z), p, dY_ref=jnp.asarray(v)))
+    assert np.array_equal(X, np.clip(p.k_p * e + p.k_i * z, -p.X_max, p.X_max))
+    X = np.asarray(pi_command(jnp.asarray(e), jnp.asarray(z), p.replace(k_ff=8e-3), dY_ref=jnp.asarray(v * 1e-4)))
+    np.testing.assert_allclose(X, np.clip(p.k_p * e + p.k_i * z + 8e-3 * v * 1e-4, -p.X_max, p.X_max), rtol=1e-14)
+
+
+class _WrongSlopes(PiecewiseLinearInputs):
+    """A reference whose slope is replaced by a large wrong one."""
+
+    def reference_slopes(self):
+        return 1e3 + 0.0 * self.Y_ref
+
+
+import jax as _jax  # noqa: E402
+
+_jax.tree_util.register_dataclass(_WrongSlopes, data_fields=["t", "X", "F_c", "omega", "Y_ref", "theta"],
+                                  meta_fields=["closed_loop"])
+
+
+def test_simulation_with_k_ff_zero_ignores_the_reference_slope():
+    """With k_ff = 0 the trajectory does not depend on dY_ref/dt at all (bit for bit),
+    so every v1 result stands; with k_ff != 0 the same change moves it."""
+    import dataclasses as dc
+    u = _ramp_inputs()
+    wrong = _WrongSlopes(**{f.name: getattr(u, f.name) for f in dc.fields(u)})
+    a, b = run(u, dt=1e-4), run(wrong, dt=1e-4)
+    for name in ("Y", "E", "z"):
+        assert np.array_equal(np.asarray(getattr(a.state, name)), np.asarray(getattr(b.state, name)))
+    assert np.array_equal(np.asarray(a.jerk), np.asarray(b.jerk))
+    p = Params(k_ff=1e-6)
+    assert float(jnp.max(jnp.abs(run(u, p, dt=1e-4).state.Y - run(wrong, p, dt=1e-4).state.Y))) > 1e-6
+
+
+def test_reference_slopes_are_the_segment_slopes():
+    u = _ramp_inputs()
+    d = np.asarray(u.reference_slopes())
+    assert d[0] == pytest.approx(RAMP_MOVE / RAMP_DUR, rel=1e-12) and d[-1] == 0.0
+    k = round(RAMP_DUR / RAMP_H)
+    assert d[k - 1] == pytest.approx(RAMP_MOVE / RAMP_DUR, rel=1e-9) and d[k] == pytest.approx(0.0, abs=1e-12)
+    np.testing.assert_array_equal(np.asarray(u.values_at_samples().dY_ref), d)
+
+
+@functools.lru_cache(maxsize=None)
+def _ff_run():
+    return run(_ramp_inputs(), Params(k_p=0.5, k_i=1e-3, k_ff=8e-3), dt=2e-5)
+
+
+def test_feedforward_matches_the_numpy_reference():
+    """The ramp tracked with k_p = 0.5, k_i = 1e-3 (0 would give the reference's numerical
+    Jacobian 0 * inf), k_ff = 8 ms against scipy's Radau on MODEL.md
+    written independently (tests/reference_numpy.py, same piecewise-linear Y_ref and
+    slope): Y within 1e-4 of its range and the jerk within 2 % of its peak (dt = 2e-5
+    here; the reference's rtol 1e-9 and max_step of one sample interval)."""
+    from reference_numpy import NumpyIEHA, constant_speed, piecewise_linear
+
+    u = _ramp_inputs()
+    t, yref = np.asarray(u.t), np.asarray(u.Y_ref)
+    f, slope = piecewise_linear(t, yref)
+    w, th = constant_speed(OMEGA)
+    model = NumpyIEHA(dict(k_p=0.5, k_i=1e-3, k_ff=8e-3), Y_ref=f, dY_ref=slope, omega=w, theta=th)
+    with np.errstate(over="ignore"):
+        sol = model.solve(t, max_step=RAMP_H)
+    assert sol.status == 0
+    traj = _ff_run()
+    y = np.asarray(traj.state.Y)
+    assert np.max(np.abs(y - sol.y[3])) < 1e-4 * np.ptp(sol.y[3])
+    jerk_ref = np.array([model.jerk(tt, sol.y[:, i]) for i, tt in enumerate(sol.t)])
+    assert np.max(np.abs(np.asarray(traj.jerk) - jerk_ref)) < 2e-2 * np.max(np.abs(jerk_ref))
+    # the feedforward helps: the lag behind the ramp at mid-move is below the P law's
+    lag_ff = float(yref[150] - y[150])
+    lag_p = float(yref[150] - run(u, Params(k_p=0.5, k_i=1e-3), dt=2e-5).state.Y[150])
+    assert lag_ff < 0.5 * lag_p
+
+
+def test_gradient_with_respect_to_k_ff():
+    """jax.grad of a smooth score through the closed loop against central differences in
+    float64 (step 1e-5 of k_ff; agreement 1e-5 relative)."""
+    import jax
+
+    u = _ramp_inputs()
+
+    def score(kff):
+        tr = simulate(u, Params(k_p=0.5, k_i=0.0, k_ff=kff), dt=1e-4, n_substeps=10)
+        return jnp.sum((tr.inputs.Y_ref - tr.state.Y) ** 2) * 1e6
+
+    g = jax.jit(jax.grad(score))(6e-3)
+    f = jax.jit(score)
+    h = 6e-3 * 1e-5
+    fd = (f(6e-3 + h) - f(6e-3 - h)) / (2 * h)
+    assert float(g) == pytest.approx(float(fd), rel=1e-5)
