@@ -10,7 +10,13 @@ one way, down this list):
 * `cost`: the differentiable cost J of the gains (`make_objective`; its module docstring
   defines J), batched over parameter sets, and its forward-mode gradient;
 * `search`: gradient tuning, L-BFGS or Adam with a stopping test (`tune_gains`);
-* `baselines`: the grid search and Nelder-Mead on the same objective.
+* `baselines`: the grid search and Nelder-Mead on the same objective;
+* `reference`: the motion references of a move (step, minimum-jerk, jerk-limited S-curve);
+* `motion`: the gains (k_p, k_i, k_ff) and the reference's shape tuned together on a
+  move (`MoveProblem`), with a smooth limit on the peak payload jerk;
+* `move_search`: L-BFGS on a move's objective (`tune_move`);
+* `front`: the front of settling time against peak jerk, one tuning per jerk limit
+  (`tune_front`), its bounds and the Nelder-Mead baseline (`nelder_mead_move`).
 
 Parameter sets drawn from a fit's covariance come from `identification.sampling`.
 """
