@@ -105,10 +105,33 @@ def _load_inputs(input_path: Path, params_name: str | None):
     except DataError as exc:
         raise CommandError(str(exc), EXIT_BAD_INPUT) from None
     try:
-        params = read_params(params_name)
+        point_params = _tune_point_params(params_name, input_path)
+        params = read_params(point_params or params_name)
     except ParamsFileError as exc:
         raise CommandError(str(exc), EXIT_BAD_INPUT) from None
     return trace, params
+
+
+def _tune_point_params(params_name: str | None, input_path: Path) -> Path | None:
+    """For ``--params gains.json`` of a move tuning (``ieha tune --reference ...``): the
+    parameter file of the point whose reference CSV is the input (its gains with k_ff);
+    None when the file is a plain parameter file."""
+    import json
+
+    if params_name is None:
+        return None
+    path = Path(params_name)
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None  # read_params reports it
+    if not (isinstance(doc, dict) and "reference_csv" in doc and "params_json" in doc):
+        return None
+    for point in [doc] + list(doc.get("front") or []):
+        if (path.parent / str(point.get("reference_csv"))).resolve() == input_path.resolve():
+            return path.parent / str(point["params_json"])
+    raise CommandError(f"{path} is the gains.json of a move tuning and none of its points has the reference "
+                       f"{input_path}; give that point's _params.json", EXIT_BAD_INPUT)
 
 
 def _simulate(trace, params, *, dt: float, input_path: Path, params_name: str | None):

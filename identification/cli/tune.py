@@ -32,7 +32,8 @@ from .common import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, fail, status
 
 PROG = "ieha tune"
 OUTPUT_FILES = ("gains.json", "report.md", "step_response.png", "cost_history.png", "landscape.png",
-                "robust.png", "disturbance.png")
+                "robust.png", "disturbance.png", "move_response.png", "front.png", "reference.csv",
+                "reference_params.json")
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -49,11 +50,27 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--params", metavar="FILE", help="params.json of `ieha fit` (or plain overrides); "
                    "default: the nominal model of MODEL.md")
     p.add_argument("--out", metavar="DIR", required=True, help="output folder (must be empty or new)")
-    p.add_argument("--yref-mm", type=float, default=10.0, metavar="V", help="position step [mm] (default 10)")
+    p.add_argument("--yref-mm", "--move-mm", dest="yref_mm", type=float, default=10.0, metavar="V",
+                   help="position step, or the move's length D [mm] (default 10)")
+    p.add_argument("--reference", choices=("step", "minjerk", "scurve"), default="step",
+                   help="the reference of the move, tuned with the gains (k_p, k_i, k_ff): a step (default; "
+                        "k_ff has no slope to act on), a minimum-jerk move (its duration) or a jerk-limited "
+                        "S-curve (v_max, a_max, j_max)")
+    p.add_argument("--jerk-max", type=float, default=None, metavar="J",
+                   help="limit on the peak payload jerk [m/s^3], a smooth (log-sum-exp) constraint")
+    p.add_argument("--pareto", type=int, default=0, metavar="N",
+                   help="N points of the front of settling time against peak jerk, one full tuning per jerk "
+                        "limit (geometric over --pareto-jerk); default 0: none")
+    p.add_argument("--pareto-jerk", default="150,3000", metavar="LO,HI",
+                   help="range of the front's jerk limits [m/s^3] (default 150,3000)")
+    p.add_argument("--baseline-max-evals", type=int, default=600, metavar="N",
+                   help="simulations a move's Nelder-Mead baseline may take per jerk limit (default 600)")
     p.add_argument("--fc-N", dest="fc_N", type=float, default=0.0, metavar="V",
                    help="external force step F_c [N], opposing positive motion (default 0: none)")
     p.add_argument("--fc-time-s", type=float, default=None, metavar="T",
-                   help="time of the force step [s] (default: half the duration)")
+                   help="time of the force step [s] (default: half the duration; for a move 0.1 s, during it)")
+    p.add_argument("--fc-ramp-s", type=float, default=0.01, metavar="T",
+                   help="duration of the force step's raised-cosine ramp [s] (default 0.01)")
     p.add_argument("--xmax-mm", type=float, default=1.0, metavar="V",
                    help="saturation X_max of the valve command [mm] (default 1)")
     p.add_argument("--duration-s", type=float, default=2.0, metavar="V",
@@ -116,6 +133,10 @@ def _validate(args):
     _check(args.max_iter >= 0, f"--max-iter must be >= 0, got {args.max_iter}")
     _check(_finite(args.gtol) and args.gtol > 0, f"--gtol must be positive, got {args.gtol}")
     _check(args.grid_n >= 2, f"--grid-n must be >= 2, got {args.grid_n}")
+    _check(_finite(args.fc_ramp_s) and args.fc_ramp_s >= 0.0, f"--fc-ramp-s must be >= 0, got {args.fc_ramp_s}")
+    from .tune_move import check_move_options
+
+    check_move_options(args, _check)
     if args.fc_time_s is not None:
         _check(_finite(args.fc_time_s), f"--fc-time-s must be a finite number, got {args.fc_time_s}")
     out = Path(args.out)
@@ -146,7 +167,7 @@ def _read_inputs(args) -> _Inputs:
     weights = T.CostWeights.parse(args.weights)
     scenario = T.StepScenario(y_step=args.yref_mm * 1e-3, duration=args.duration_s, force=args.fc_N,
                               force_time=args.fc_time_s, dt=args.dt_s, sample_dt=max(2e-4, args.dt_s),
-                              anti_windup=args.anti_windup)
+                              anti_windup=args.anti_windup, force_ramp=args.fc_ramp_s)
     params = read_params(args.params).replace(X_max=args.xmax_mm * 1e-3, k_p=T.SEED_GAINS[0],
                                               k_i=T.SEED_GAINS[1])
     half = 0.5 * float(params.L0) * 1e3
@@ -187,6 +208,8 @@ def _clear_outputs(out: Path) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     for name in OUTPUT_FILES:  # --overwrite: no stale plot of an earlier run survives
         (out / name).unlink(missing_ok=True)
+    for stale in (out / "front").glob("point_*"):  # nor a front of an earlier move tuning
+        stale.unlink()
     return out
 
 
@@ -267,6 +290,10 @@ def _run(args, inputs: _Inputs) -> int:
 
     t_start = time.time()
     out = _clear_outputs(Path(args.out))
+    from .tune_move import run_move, wants_move
+
+    if wants_move(args):
+        return run_move(args, inputs, out, _model_source(args))
     params, scenario, weights, batch = inputs.params, inputs.scenario, inputs.weights, inputs.batch
     scales = T.CostScales.for_scenario(params, scenario)
     n_sets = 1 if batch is None else args.robust
