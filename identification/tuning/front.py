@@ -21,6 +21,7 @@ does not depend on J.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import Any, Callable
 
@@ -123,14 +124,17 @@ def tune_front(params: Params, problem: MoveProblem, limits: list[float], *, bat
     import time
 
     scales = scales or CostScales.for_scenario(params, problem.scenario)
+    # One objective with the limit as its argument, one simulation: compiled once.
+    limited = dataclasses.replace(problem, jerk_max=float(limits[0]))
+    fun = make_move_objective(params if batch is None else batch, limited, scales=scales, robust=robust,
+                              limit_argument=True)
+    sim = jax.jit(lambda th: simulate_move(th, params, limited))
     points = []
     for J in limits:
         prob = dataclasses.replace(problem, jerk_max=float(J))
-        fun = make_move_objective(params if batch is None else batch, prob, scales=scales, robust=robust)
         t0 = time.time()
         cb = None if callback is None else (lambda rec, J=J: callback(J, rec))
-        res = tune_move(fun, initial_theta(prob, params), callback=cb, **options)
-        sim = jax.jit(lambda th, prob=prob: simulate_move(th, params, prob))
+        res = tune_move(fun, initial_theta(prob, params), args=(float(J),), callback=cb, **options)
         points.append(point_from_theta(res.theta, params, prob, res, sim, time.time() - t0))
     return points
 
@@ -147,6 +151,13 @@ class MoveBaseline:
     metrics: dict[str, float]
 
 
+@functools.lru_cache(maxsize=8)
+def _forward_objective(params: Params, problem: MoveProblem, scales: CostScales):
+    """The jitted (theta, jerk_max) -> J of a problem (its limit's value aside): compiled
+    once for all the limits of a baseline."""
+    return jax.jit(make_move_objective(params, problem, scales=scales, limit_argument=True))
+
+
 def nelder_mead_move(params: Params, problem: MoveProblem, *, x0=None, max_evals: int = 600,
                      xatol: float = 1e-3, fatol: float = 1e-6, scales: CostScales | None = None) -> MoveBaseline:
     """scipy's Nelder-Mead on the same theta and objective as `tune_front`, from the same
@@ -157,9 +168,18 @@ def nelder_mead_move(params: Params, problem: MoveProblem, *, x0=None, max_evals
     from scipy.optimize import minimize  # lazy: dev/test-only dependency
 
     scales = scales or CostScales.for_scenario(params, problem.scenario)
-    f = jax.jit(make_move_objective(params, problem, scales=scales))
     x0 = initial_theta(problem, params) if x0 is None else np.asarray(x0, float)
     count = [0]
+    if problem.jerk_max is None:
+        f = jax.jit(make_move_objective(params, problem, scales=scales))
+    else:
+        base = dataclasses.replace(problem, jerk_max=1.0)
+        try:
+            shared = _forward_objective(params, base, scales)
+        except TypeError:  # parameters with array leaves are not hashable: compile for this call
+            shared = jax.jit(make_move_objective(params, base, scales=scales, limit_argument=True))
+        limit = jnp.asarray(problem.jerk_max)
+        f = lambda th: shared(th, limit)  # noqa: E731
 
     def g(x):
         count[0] += 1

@@ -161,27 +161,44 @@ def move_total(terms: dict, problem: MoveProblem):
     return J
 
 
-def move_objective(theta, params: Params, problem: MoveProblem, scales: CostScales):
-    """J(theta) for one parameter set; ``inf`` where the simulation did not stay finite."""
+def move_objective(theta, params: Params, problem: MoveProblem, scales: CostScales, jerk_max=None):
+    """J(theta) for one parameter set; ``inf`` where the simulation did not stay finite.
+
+    ``jerk_max``: the limit's value (may be traced), default ``problem.jerk_max``; whether
+    there is a limit at all is ``problem.jerk_max is not None`` (static)."""
     traj = simulate_move(theta, params, problem)
-    J = move_total(move_cost_terms(traj, scales, problem.jerk_max), problem)
+    limit = None if problem.jerk_max is None else (problem.jerk_max if jerk_max is None else jerk_max)
+    J = move_total(move_cost_terms(traj, scales, limit), problem)
     return jnp.where(traj.finite, J, jnp.inf)
 
 
 def make_move_objective(params: Params, problem: MoveProblem, *, scales: CostScales | None = None,
-                        robust: str = "mean", temperature: float = 0.1) -> Callable:
+                        robust: str = "mean", temperature: float = 0.1, limit_argument: bool = False) -> Callable:
     """theta -> J, for one parameter set or a batch (`jax.vmap`, combined by `aggregate`),
-    as `identification.tuning.cost.make_objective`."""
+    as `identification.tuning.cost.make_objective`.
+
+    ``limit_argument``: return (theta, jerk_max) -> J instead, the limit's value an
+    argument (one compiled program for a whole front; ``problem.jerk_max`` must not be None)."""
+    if limit_argument:
+        if problem.jerk_max is None:
+            raise ValueError("limit_argument needs a problem with a jerk limit")
+        return _objective(params, problem, scales, robust, temperature)
+    g = _objective(params, problem, scales, robust, temperature)
+    return lambda th: g(th, None)
+
+
+def _objective(params, problem, scales, robust, temperature) -> Callable:
+    """(theta, jerk_max or None) -> J."""
     n = batch_size(params)
     if scales is None:
         p0 = params if n is None else jax.tree_util.tree_map(lambda a: np.ravel(a)[0] if np.ndim(a) else a, params)
         scales = CostScales.for_scenario(p0, problem.scenario)
     if n is None:
-        return lambda th: move_objective(th, params, problem, scales)
+        return lambda th, jmax: move_objective(th, params, problem, scales, jmax)
     axes = Params(**{k: (0 if np.ndim(v) > 0 else None) for k, v in params.as_dict().items()})
 
-    def batched(th):
-        costs = jax.vmap(lambda p: move_objective(th, p, problem, scales), in_axes=(axes,))(params)
+    def batched(th, jmax):
+        costs = jax.vmap(lambda p: move_objective(th, p, problem, scales, jmax), in_axes=(axes,))(params)
         return aggregate(costs, robust, temperature)
 
     return batched
