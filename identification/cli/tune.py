@@ -2,6 +2,15 @@
 
     ieha tune [--params DIR/params.json] --out DIR [--yref-mm V] [--fc-N V]
               [--xmax-mm V] [--duration-s V] [--robust N] [--weights ...] [--overwrite]
+    ieha tune --out DIR --move-mm D --reference step|minjerk|scurve [--jerk-max J]
+              [--pareto N [--pareto-jerk LO,HI]] [--fc-N V [--fc-time-s T] [--fc-ramp-s T]] ...
+
+The second form (issue 27; `identification.cli.tune_move`) tunes the gains (k_p, k_i,
+k_ff) together with the reference's shape, optionally under a limit on the peak payload
+jerk, and with ``--pareto`` gives the front of settling time against peak jerk; it
+writes gains.json with a ``front`` list and one reference CSV per point. Without
+``--reference``/``--jerk-max``/``--pareto`` the command is the step tuning below,
+unchanged.
 
 Defaults: a 10 mm step, no external force, X_max = 1 mm, 2 s, the nominal model of
 MODEL.md when no ``--params``. Writes ``DIR/gains.json``, ``DIR/report.md`` and the

@@ -1,9 +1,11 @@
 """The front of settling time against peak payload jerk: one full tuning per jerk limit.
 
 `tune_front` tunes a `MoveProblem` (gains and reference shape, `identification.tuning.motion`)
-at each of a list of jerk limits (`jerk_limits`: geometric between two values), each from
-the start of `initial_theta` for its limit (independent tunings, so that a point does not
-inherit its neighbour's basin), and measures the tuned move on the nominal model
+at each of a list of jerk limits (`jerk_limits`: geometric between two values), each a
+full tuning from the start of `initial_theta` for its limit (independent tunings: a warm
+start from the previous point's optimum was tried and measured worse, the neighbour's
+optimum is a stall point at the next limit: 209 ms at both 150 and 317 m/s^3 against
+194 ms from the cold start), and measures the tuned move on the nominal model
 (`move_metrics`). `nelder_mead_move` is the derivative-free baseline on the same objective.
 
 Bounds (`reach_time_bound`): no motion that starts at rest with a speed of at most

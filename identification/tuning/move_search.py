@@ -89,7 +89,7 @@ def _compiled(fun: Callable, max_linesearch_steps: int):
 
 
 def tune_move(fun: Callable, x0, *, args: tuple = (), max_iter: int = 40, gtol: float = 1e-4,
-              ftol: float = 1e-5, patience: int = 3, max_linesearch_steps: int = 16, max_restarts: int = 3,
+              ftol: float = 1e-6, patience: int = 4, max_linesearch_steps: int = 16, max_restarts: int = 3,
               callback: Callable[[MoveIteration], Any] | None = None) -> MoveTuneResult:
     """Minimise ``fun(theta, *args)`` over theta from ``x0`` by L-BFGS (forward-mode gradient).
 
