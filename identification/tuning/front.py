@@ -103,9 +103,25 @@ def move_metrics(traj, problem: MoveProblem) -> dict[str, float]:
                         jerk=np.asarray(traj.jerk), X=np.asarray(traj.X))
 
 
+EVAL_DT = 1e-5
+"""Integration step of the stated metrics [s]. The tuning runs at dt = 1e-4 s, which damps
+the barrel's contact with its end stop (~1.7 kHz, k_stop = 1e7 N/m on m_e = 0.09 kg):
+measured at 200 m/s^3, a point tuned to a peak jerk of 191 m/s^3 at dt = 1e-4 s had 413
+in the Radau replay. The points are therefore measured at dt = 1e-5 s (10 sub-steps a
+sample), on the same sample grid and reference."""
+
+
+def evaluation_problem(problem: MoveProblem) -> MoveProblem:
+    """The problem with the integration step of the stated metrics (`EVAL_DT`)."""
+    sc = problem.scenario
+    return dataclasses.replace(problem, scenario=sc.replace(dt=min(sc.dt, EVAL_DT)))
+
+
 def evaluate_move(theta, params: Params, problem: MoveProblem, simulate_fn: Callable | None = None):
-    """(trajectory, metrics) of theta on ``params`` (the nominal model)."""
-    traj = (simulate_fn or jax.jit(lambda th: simulate_move(th, params, problem)))(jnp.asarray(theta))
+    """(trajectory, metrics) of theta on ``params`` (the nominal model) at `EVAL_DT`;
+    ``simulate_fn``: a jitted theta -> trajectory of `evaluation_problem` to reuse."""
+    ev = evaluation_problem(problem)
+    traj = (simulate_fn or jax.jit(lambda th: simulate_move(th, params, ev)))(jnp.asarray(theta))
     return traj, (move_metrics(traj, problem) if bool(traj.finite) else {})
 
 
@@ -130,7 +146,7 @@ def tune_front(params: Params, problem: MoveProblem, limits: list[float], *, bat
     limited = dataclasses.replace(problem, jerk_max=float(limits[0]))
     fun = make_move_objective(params if batch is None else batch, limited, scales=scales, robust=robust,
                               limit_argument=True)
-    sim = jax.jit(lambda th: simulate_move(th, params, limited))
+    sim = jax.jit(lambda th: simulate_move(th, params, evaluation_problem(limited)))
     points = []
     for J in limits:
         prob = dataclasses.replace(problem, jerk_max=float(J))
