@@ -23,6 +23,13 @@ most tau log(n) above it (the peak's neighbours share it: in practice a few tau)
 relu_s(x) = softplus(beta x) / beta with beta = 100 (a corner 1 % of J wide).
 w_peak = 1e3 by default: a 1 % excess costs 0.1, about half the ITAE of an ideal travel.
 
+With a jerk limit, an end-stop margin joins it, w_peak (1/t_min) integral
+relu_s(|E| / E_max - 0.97)^2 dt: the barrel's contact with its stop (~1.7 kHz) is damped
+by the tuning's 1e-4 s step, so its jerk is invisible to the limit there (measured: a
+point tuned to 127 m/s^3 at dt = 1e-4 s had 291 at 1e-5 s and in the Radau replay, its
+reference at 1.01 v_top with the barrel on the stop); keeping |E| below 97 % of E_max
+keeps the tuned jerk the true one.
+
 Counting: each evaluation of the objective is one closed-loop simulation (its
 forward-mode tangents ride along).
 """
@@ -48,6 +55,7 @@ _ABS_EPS = 1e-4
 _OS_BETA = 200.0
 _PEAK_BETA = 100.0
 _JERK_EPS = 1e-3  # smooth |jerk| = sqrt(j^2 + eps^2) - eps [m/s^3]
+_STOP_MARGIN = 0.97  # |E| / E_max above which the end-stop margin term acts
 
 
 @dataclasses.dataclass(frozen=True)
@@ -133,8 +141,9 @@ def smooth_peak(values, tau):
     return tau * jax.nn.logsumexp(a / tau)
 
 
-def move_cost_terms(traj, scales: CostScales, jerk_max: float | None) -> dict:
-    """The cost terms of a move (module docstring): errors against the target D."""
+def move_cost_terms(traj, scales: CostScales, jerk_max: float | None, E_max=None) -> dict:
+    """The cost terms of a move (module docstring): errors against the target D; with a
+    jerk limit and ``E_max`` [m], also the end-stop margin."""
     t = traj.t
     e_n = (scales.y_step - traj.state.Y) / scales.y_step
     abs_e = jnp.sqrt(e_n * e_n + _ABS_EPS**2) - _ABS_EPS
@@ -149,6 +158,9 @@ def move_cost_terms(traj, scales: CostScales, jerk_max: float | None) -> dict:
     if jerk_max is not None:
         excess = smooth_peak(traj.jerk, 0.01 * jerk_max) / jerk_max - 1.0
         terms["peak"] = (jax.nn.softplus(_PEAK_BETA * excess) / _PEAK_BETA) ** 2
+        if E_max is not None:
+            over = jnp.abs(traj.state.E) / E_max - _STOP_MARGIN
+            terms["stop"] = _trapz((jax.nn.softplus(_PEAK_BETA * over) / _PEAK_BETA) ** 2, t) / tm
     return terms
 
 
@@ -158,6 +170,8 @@ def move_total(terms: dict, problem: MoveProblem):
          + w.jerk * terms["jerk"] / w.jerk_scale**2)
     if "peak" in terms:
         J = J + problem.peak_weight * terms["peak"]
+    if "stop" in terms:
+        J = J + problem.peak_weight * terms["stop"]
     return J
 
 
@@ -168,7 +182,7 @@ def move_objective(theta, params: Params, problem: MoveProblem, scales: CostScal
     there is a limit at all is ``problem.jerk_max is not None`` (static)."""
     traj = simulate_move(theta, params, problem)
     limit = None if problem.jerk_max is None else (problem.jerk_max if jerk_max is None else jerk_max)
-    J = move_total(move_cost_terms(traj, scales, limit), problem)
+    J = move_total(move_cost_terms(traj, scales, limit, params.E_max), problem)
     return jnp.where(traj.finite, J, jnp.inf)
 
 
