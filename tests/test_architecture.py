@@ -118,6 +118,14 @@ def test_resolves_relative_imports():
     assert _layer("identification.cli.fit")[0] > _layer("identification.fit.stages")[0]
 
 
+@pytest.mark.parametrize("name", sorted(ALL), ids=str)
+def test_every_import_of_ours_names_a_module_that_exists(name):
+    # A stale import (a module that moved) is otherwise invisible here until it runs.
+    missing = sorted(m for m in _imported(ALL[name])
+                     if m.split(".")[0] in ("identification", "ieha_jax") and m not in ALL)
+    assert not missing, f"{name} imports modules that do not exist: {missing}"
+
+
 def test_every_module_lies_in_a_layer():
     for name in ALL:
         _layer(name)

@@ -79,9 +79,9 @@ def _title_and_summary(result, doc: dict) -> list[str]:
     diagnosed = len(doc.get("diagnostics", {}).get("warnings", []))
     if result.loss != "l2" or doc.get("nuisance") or doc.get("sensor"):
         add(f"- **Bench-data remedies**: {_robust_summary(result, doc)}.")
-    if doc["warnings"] and result.converged and not diagnosed:
+    if doc["warnings"] and not diagnosed:
         add(f"- **Identifiability**: {len(doc['warnings'])} warning(s), see [Identifiability](#identifiability).")
-    elif doc["warnings"] and result.converged:
+    elif doc["warnings"]:
         add(f"- **Warnings**: {len(doc['warnings']) - diagnosed} on identifiability (see "
             f"[Identifiability](#identifiability)), {diagnosed} from the residual diagnostics (see "
             "[Residual diagnostics](#residual-diagnostics)).")

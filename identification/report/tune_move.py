@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from ..params_io import write_json_atomic, write_text_atomic
+from ..data.params_io import write_json_atomic, write_text_atomic
 from ..tuning.reference import shape_dict
 from .common import json_number, md_table
 

@@ -194,8 +194,8 @@ def test_not_converged_is_written_and_flagged(tmp_path, monkeypatch):
 
 
 def test_a_stalled_fit_is_written_and_flagged_as_stalled(tmp_path, monkeypatch):
-    import identification.fitting as fit_module
-    from identification.optimize import Tolerances
+    import identification.fit as fit_module
+    from identification.fit.optimize import Tolerances
 
     real = fit_module.fit
     # Steps capped far below xtol: no progress possible, and no minimum certified (issue 23).
@@ -256,8 +256,9 @@ def test_compilation_cache_dir_follows_the_environment(monkeypatch, tmp_path):
 
 def test_start_from_a_previous_fit_and_from_a_name_value_file(steady_run, tmp_path):
     """``--start`` (issue 24): a previous fit's params.json is its own optimum, so the fit
-    from it stops at once at the same values; a {"name": value} file far off starts there
-    (its first start says so) and reaches the same optimum."""
+    from it stops at once at the same values (within the 0.01 standard errors that the
+    stopping test leaves); a {"name": value} file far off starts there (its first start
+    says so) and reaches the same optimum."""
     _, first, _, _ = steady_run
     before = strict_json(first / "params.json")
     out = tmp_path / "again"
@@ -265,7 +266,8 @@ def test_start_from_a_previous_fit_and_from_a_name_value_file(steady_run, tmp_pa
     assert code == 0, stderr
     doc = strict_json(out / "params.json")
     for n in ("K_leak", "omega_c"):
-        assert doc["parameters"][n]["value"] == pytest.approx(before["parameters"][n]["value"], rel=1e-6)
+        moved = abs(doc["parameters"][n]["value"] - before["parameters"][n]["value"])
+        assert moved <= 0.011 * before["parameters"][n]["stderr"], (n, moved)
         assert doc["starts"][0]["start"][n] == pytest.approx(before["parameters"][n]["value"], rel=1e-9)
     assert doc["iterations"] < before["iterations"] or before["iterations"] <= 2
     assert "--start" in doc["command"]
