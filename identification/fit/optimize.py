@@ -145,6 +145,9 @@ class LMState(NamedTuple):
     n_jacobians: int
     reduction: float
     """The cost decrease of the last accepted step (inf before the first)."""
+    seen: np.ndarray | None = None
+    """The largest norm of each Jacobian column at any iterate so far: whether the data
+    ever saw that coordinate (`NEGLIGIBLE_COLUMN`)."""
 
 
 class LMModel(NamedTuple):
@@ -161,6 +164,9 @@ class LMModel(NamedTuple):
     """The decrease that the undamped (minimum-norm) Gauss-Newton step promises,
     0.5 ||c||^2 over the resolved singular values: half its squared length in standard
     errors estimated with unit noise."""
+    negligible: np.ndarray | None = None
+    """Which Jacobian columns are below `NEGLIGIBLE_COLUMN` of the largest: left out of
+    the model (None: none)."""
 
 
 class LMTrial(NamedTuple):
@@ -208,15 +214,30 @@ def _more_scaling(J: np.ndarray, previous: np.ndarray | None) -> np.ndarray:
     return d_now if previous is None else np.maximum(previous, d_now)
 
 
+NEGLIGIBLE_COLUMN = 1e-9
+"""A Jacobian column below this fraction of the largest column's norm is round-off of
+the model (the simulation's Newton solver stops at 1e-8 of the scaled states), not a
+sensitivity: Moré's scaling would blow it up to unit norm and let the step follow noise
+(measured: calibration fits whose b_e column was 4e-14 of the largest stalled in 7 of 20
+seeds at a point where the Gauss-Newton step on the other columns delivered its
+promised decrease). Such a column is left out of the model, so its coordinate does not
+move; the covariance flags the parameter as undetermined. A coordinate that had a
+sensitivity at an earlier iterate and lost it (a plateau, as BoxBOD thrown to b2 ~ 1e2,
+where exp(-b2 x) underflows) is no minimum: the fit is never "converged" there."""
+
+
 def _gn_model(state: LMState) -> LMModel:
-    U, S, Vt = np.linalg.svd(state.J / state.scaling, full_matrices=False)
+    col = np.linalg.norm(state.J, axis=0)
+    negligible = col <= NEGLIGIBLE_COLUMN * float(np.max(col, initial=0.0))
+    J = np.where(negligible[None, :], 0.0, state.J) if np.any(negligible) else state.J
+    U, S, Vt = np.linalg.svd(J / state.scaling, full_matrices=False)
     c = U.T @ state.r
     # Singular values below round-off of the largest are unresolved: the minimum-norm
     # Gauss-Newton step leaves those directions alone.
     # Singular values whose square underflows (a channel at rest, J ~ 1e-239) are none.
     floor = max(S[0] * np.finfo(float).eps * max(state.J.shape), math.sqrt(np.finfo(float).tiny)) if S.size else 0
     rank = int(np.sum(S > floor))
-    return LMModel(S, Vt, c, rank, 0.5 * float(c[:rank] @ c[:rank]))
+    return LMModel(S, Vt, c, rank, 0.5 * float(c[:rank] @ c[:rank]), negligible if np.any(negligible) else None)
 
 
 def _scaled_step(model: LMModel, damping: float) -> np.ndarray:
@@ -362,8 +383,13 @@ def _converged(state: LMState, model: LMModel, tol: Tolerances) -> str | None:
     (MINPACK's cosine, below gtol) or a relative-reduction test (the last accepted step
     decreased the cost by less than CONFIRM x the stopping decrement, or by a relative
     ftol) holds."""
-    if model.rank < state.u.shape[0]:
+    n_negligible = 0 if model.negligible is None else int(np.sum(model.negligible))
+    if model.rank < state.u.shape[0] - n_negligible:
         return None  # an unresolved direction: its standard error is infinite
+    if _lost_sensitivity(state, model):
+        return None  # a plateau: the coordinate mattered elsewhere
+    # (A column negligible at every iterate is no direction the data resolve at all: the
+    # minimum is the other coordinates', and the covariance reports it undetermined.)
     s2 = _variance(state)
     gn = _scaled_step(model, 0.0) / state.scaling
     if float(np.linalg.norm(gn)) <= tol.xtol * (float(np.linalg.norm(state.u)) + tol.xtol):
@@ -386,11 +412,20 @@ def _converged(state: LMState, model: LMModel, tol: Tolerances) -> str | None:
     return None
 
 
+def _lost_sensitivity(state: LMState, model: LMModel) -> bool:
+    """Whether a column negligible now had a sensitivity at an earlier iterate."""
+    if model.negligible is None or state.seen is None:
+        return False
+    return bool(np.any(model.negligible & (state.seen > NEGLIGIBLE_COLUMN * float(np.max(state.seen)))))
+
+
 def _stalled(state: LMState, model: LMModel, step, tol: Tolerances, accepted: bool = False) -> str | None:
     """Why no further progress can be made away from a minimum, or None: the damped step
     (or the trust region) fell below xtol while the undamped step is not small. An
     accepted undamped step is progress at the Gauss-Newton rate, however small (the
     radius follows it down on noise-free data): the next convergence test decides."""
+    if _lost_sensitivity(state, model) and np.linalg.norm(step) < tol.xtol * (float(np.linalg.norm(state.u)) + 1.0):
+        return "a coordinate lost its sensitivity (a plateau) and the others cannot move: no minimum"
     if accepted and state.damping == 0.0:
         return None
     xnorm = float(np.linalg.norm(state.u)) + tol.xtol
@@ -433,7 +468,9 @@ def levenberg_marquardt(res_fn, res_jac_fn, u0, sigma, *, tol: Tolerances = Tole
     status, message = "max_iter", f"stopped after {tol.max_iter} iterations without meeting the tolerances"
     it = 0
     for it in range(1, tol.max_iter + 1):
-        state = state._replace(scaling=_more_scaling(state.J, state.scaling))
+        col = np.linalg.norm(state.J, axis=0)
+        state = state._replace(scaling=_more_scaling(state.J, state.scaling),
+                               seen=col if state.seen is None else np.maximum(state.seen, col))
         if not math.isfinite(state.radius):  # MINPACK's initial radius: factor ||D u0||
             dnorm = float(np.linalg.norm(state.u * state.scaling))
             state = state._replace(radius=RADIUS_FACTOR * (dnorm if dnorm > 0 else 1.0))
