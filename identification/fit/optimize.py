@@ -164,6 +164,8 @@ class LMModel(NamedTuple):
     """The decrease that the undamped (minimum-norm) Gauss-Newton step promises,
     0.5 ||c||^2 over the resolved singular values: half its squared length in standard
     errors estimated with unit noise."""
+    columns: np.ndarray | None = None
+    """The norms of the Jacobian's columns (unscaled)."""
     negligible: np.ndarray | None = None
     """Which Jacobian columns are below `NEGLIGIBLE_COLUMN` of the largest: left out of
     the model (None: none)."""
@@ -204,13 +206,12 @@ def _lm_start(res_jac_fn, u0, sigma, initial) -> LMState:
     return LMState(u, r, J, cost, 0.0, math.nan, None, n_eval, n_jac, math.inf)
 
 
-def _more_scaling(J: np.ndarray, previous: np.ndarray | None) -> np.ndarray:
+def _more_scaling(columns: np.ndarray, previous: np.ndarray | None) -> np.ndarray:
     """Moré's scaling (MINPACK's mode 1): D_j = the largest norm of Jacobian column j
     so far, a zero column counted as 1. Non-decreasing: a parameter whose sensitivity
     fades (a loss drifting to zero in log space) keeps the damping it had instead of
     being left free to run away."""
-    d_now = np.linalg.norm(J, axis=0)
-    d_now = np.where(d_now > 0, d_now, 1.0)
+    d_now = np.where(columns > 0, columns, 1.0)
     return d_now if previous is None else np.maximum(previous, d_now)
 
 
@@ -226,8 +227,8 @@ sensitivity at an earlier iterate and lost it (a plateau, as BoxBOD thrown to b2
 where exp(-b2 x) underflows) is no minimum: the fit is never "converged" there."""
 
 
-def _gn_model(state: LMState) -> LMModel:
-    col = np.linalg.norm(state.J, axis=0)
+def _gn_model(state: LMState, col: np.ndarray) -> LMModel:
+    """The model at ``state``; ``col``: the norms of its Jacobian's columns."""
     negligible = col <= NEGLIGIBLE_COLUMN * float(np.max(col, initial=0.0))
     J = np.where(negligible[None, :], 0.0, state.J) if np.any(negligible) else state.J
     U, S, Vt = np.linalg.svd(J / state.scaling, full_matrices=False)
@@ -237,7 +238,8 @@ def _gn_model(state: LMState) -> LMModel:
     # Singular values whose square underflows (a channel at rest, J ~ 1e-239) are none.
     floor = max(S[0] * np.finfo(float).eps * max(state.J.shape), math.sqrt(np.finfo(float).tiny)) if S.size else 0
     rank = int(np.sum(S > floor))
-    return LMModel(S, Vt, c, rank, 0.5 * float(c[:rank] @ c[:rank]), negligible if np.any(negligible) else None)
+    return LMModel(S, Vt, c, rank, 0.5 * float(c[:rank] @ c[:rank]), col,
+                   negligible if np.any(negligible) else None)
 
 
 def _scaled_step(model: LMModel, damping: float) -> np.ndarray:
@@ -401,8 +403,7 @@ def _converged(state: LMState, model: LMModel, tol: Tolerances) -> str | None:
     threshold = max(tol.decrement * s2, np.finfo(float).eps * state.cost)
     if not model.decrement <= threshold:
         return None
-    col = np.linalg.norm(state.J, axis=0)
-    cosine = np.abs(state.J.T @ state.r) / np.maximum(col, 1e-300) / math.sqrt(max(2.0 * state.cost, 1e-300))
+    cosine = np.abs(state.J.T @ state.r) / np.maximum(model.columns, 1e-300) / math.sqrt(max(2.0 * state.cost, 1e-300))
     small = (f"the Gauss-Newton step is {_se_distance(model, state):.1e} standard errors "
              f"(< {math.sqrt(2.0 * threshold / max(s2, 1e-300)):.0e})")
     if float(np.max(cosine, initial=0.0)) < tol.gtol:
@@ -424,11 +425,11 @@ def _stalled(state: LMState, model: LMModel, step, tol: Tolerances, accepted: bo
     (or the trust region) fell below xtol while the undamped step is not small. An
     accepted undamped step is progress at the Gauss-Newton rate, however small (the
     radius follows it down on noise-free data): the next convergence test decides."""
-    if _lost_sensitivity(state, model) and np.linalg.norm(step) < tol.xtol * (float(np.linalg.norm(state.u)) + 1.0):
+    xnorm = float(np.linalg.norm(state.u)) + tol.xtol
+    if _lost_sensitivity(state, model) and np.linalg.norm(step) < tol.xtol * xnorm:
         return "a coordinate lost its sensitivity (a plateau) and the others cannot move: no minimum"
     if accepted and state.damping == 0.0:
         return None
-    xnorm = float(np.linalg.norm(state.u)) + tol.xtol
     # The radius test (MINPACK's delta <= xtol ||D u||) only after a rejection: ||D u|| can
     # be dominated by one heavily scaled coordinate, and an accepted step is progress.
     dnorm = float(np.linalg.norm(state.u * state.scaling)) + tol.xtol
@@ -468,13 +469,13 @@ def levenberg_marquardt(res_fn, res_jac_fn, u0, sigma, *, tol: Tolerances = Tole
     status, message = "max_iter", f"stopped after {tol.max_iter} iterations without meeting the tolerances"
     it = 0
     for it in range(1, tol.max_iter + 1):
-        col = np.linalg.norm(state.J, axis=0)
-        state = state._replace(scaling=_more_scaling(state.J, state.scaling),
+        col = np.linalg.norm(state.J, axis=0)  # once an iteration: scaling, model, tests
+        state = state._replace(scaling=_more_scaling(col, state.scaling),
                                seen=col if state.seen is None else np.maximum(state.seen, col))
         if not math.isfinite(state.radius):  # MINPACK's initial radius: factor ||D u0||
             dnorm = float(np.linalg.norm(state.u * state.scaling))
             state = state._replace(radius=RADIUS_FACTOR * (dnorm if dnorm > 0 else 1.0))
-        model = _gn_model(state)
+        model = _gn_model(state, col)
         reason = _converged(state, model, tol)
         if reason is not None:
             status, message = "converged", reason
