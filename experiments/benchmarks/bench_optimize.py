@@ -5,10 +5,8 @@ exact Jacobians (`jax.jacfwd`).
 
     PYTHONPATH=. python experiments/benchmarks/bench_optimize.py [--detail] [--variants]
 
-* ieha LM: `Tolerances()` (the fit's stopping tolerances) with ``max_step`` lifted (a
-  bound in the project's log-scaled coordinates; the StRD parameters are raw: MGH10's b2
-  starts at 4e5) and the iteration cap raised to 1000; "precise": `Tolerances.precise()`,
-  likewise;
+* ieha LM: `Tolerances()`, the optimiser's defaults (the fit's stopping tests; no bound
+  on a step, 1000 iterations); "precise": `Tolerances.precise()`;
 * scipy: its default tolerances (xtol = ftol = gtol = 1e-8; 'lm' with MINPACK's
   scaling, the default x_scale='jac' of scipy >= 1.16), and "tight": all three 1e-15;
   both with max_nfev = 1000, the project's budget.
@@ -34,7 +32,6 @@ errors are the certified ones. Scored per run:
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import math
 import os
 import sys
@@ -96,10 +93,9 @@ def score(problem, res):
                 false_conv=bool(res["converged"]) and not near, rss_digits=rss_digits)
 
 
-DEFAULT = dataclasses.replace(Tolerances(), max_iter=1000, max_step=math.inf)
+DEFAULT = Tolerances()
 # Absent before issue 23: the script also runs on an older tree (PYTHONPATH=<its root>).
-PRECISE = (dataclasses.replace(Tolerances.precise(), max_iter=1000, max_step=math.inf)
-           if hasattr(Tolerances, "precise") else None)
+PRECISE = Tolerances.precise() if hasattr(Tolerances, "precise") else None
 
 
 def solvers(variants=False):

@@ -18,9 +18,9 @@ The whole fit is `fit` (`stages`: its stages, in order). What it is built from:
 """
 
 from .covariance import Uncertainty
-from .optimize import OptimResult, Tolerances
+from .optimize import FIT_TOLERANCES, OptimResult, Tolerances
 from .result import FitError, FitResult
 from .stages import fit
 from .transforms import Transform
 
-__all__ = ["FitError", "FitResult", "OptimResult", "Tolerances", "Transform", "Uncertainty", "fit"]
+__all__ = ["FIT_TOLERANCES", "FitError", "FitResult", "OptimResult", "Tolerances", "Transform", "Uncertainty", "fit"]

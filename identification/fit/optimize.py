@@ -85,13 +85,15 @@ class Tolerances:
     default ftol = 1e-8 amounts to (a cost change of 1e-8 x 3763). Measured on data/
     from the nominal start (with `fit`'s looser first round): 12 Jacobians instead of 13
     at 1e-3 standard errors, the estimates moving by at most 0.003 standard errors."""
-    max_iter: int = 60
-    max_step: float = 3.0
-    """Largest change of any fitted coordinate in one step (a factor e^3 ~ 20 for a
-    log-fitted parameter): keeps a weakly determined parameter from being thrown far
-    away, where its log-space gradient vanishes and the search would stall. Measured
-    on data/ from the nominal start: 1.0 takes 21 iterations (27 Jacobians), 3.0
-    takes 14 (16), 10 takes 15 (16), all to the same cost."""
+    max_iter: int = 1000
+    """MINPACK's budget for the harder StRD problems (Bennett5 from its first start takes
+    613 iterations; MINPACK's default 100 (n + 1) evaluations would stop it at 400). The
+    fit, whose iterations each cost a simulation and its Jacobian, uses `FIT_TOLERANCES`."""
+    max_step: float = math.inf
+    """Largest change of any coordinate in one step: none by default, since a bound in
+    absolute units means nothing for parameters of arbitrary scale (MGH10's b2 starts at
+    4e5 and must move by 3.9e5). The fit, whose coordinates are logs, bounds it
+    (`FIT_TOLERANCES`)."""
 
     @classmethod
     def precise(cls, max_iter: int = 1000) -> "Tolerances":
@@ -100,6 +102,19 @@ class Tolerances:
         error 2.4 times its value): the Gauss-Newton step below 1.4e-8 standard errors."""
         # ftol and gtol only confirm the decrement test: at the round-off of the cost.
         return cls(xtol=1e-15, ftol=1e-12, gtol=1e-10, decrement=1e-16, max_iter=max_iter)
+
+
+FIT_TOLERANCES = Tolerances(max_iter=60, max_step=3.0)
+"""The fit's: the default stopping tests, a bound on the step and a budget for log- and
+logit-scaled coordinates.
+
+* ``max_step`` 3.0: a factor e^3 ~ 20 at most per step for a log-fitted parameter, so that
+  a weakly determined one is not thrown far away, where its log-space gradient vanishes
+  and the search would stall. Measured on data/ from the nominal start: 1.0 takes 21
+  iterations (27 Jacobians), 3.0 takes 14 (16), 10 takes 15 (16), all to the same cost.
+* ``max_iter`` 60: each iteration is a simulation of every trace and its Jacobian; the
+  fits of data/ and data/realistic converge in 9-25; a fit that reaches the cap says so
+  ("max_iter"), never "converged"."""
 
 
 def make_residual_functions(residuals: Callable):

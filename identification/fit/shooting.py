@@ -66,7 +66,7 @@ PENALTIES = (1e1, 1e2, 1e3, 1e4)
 """The continuity penalty of each round (defect rows = penalty * defect / range)."""
 DEFECT_TOL = 1e-3
 """The segments have joined when no defect exceeds this fraction of its state's range."""
-ROUND_TOL = Tolerances(xtol=1e-8, ftol=1e-4, gtol=1e-8, decrement=1e-2, max_iter=30)
+ROUND_TOL = Tolerances(xtol=1e-8, ftol=1e-4, gtol=1e-8, decrement=1e-2, max_iter=30, max_step=3.0)
 """Each penalty round's tolerances: a start for single shooting, not an estimate."""
 _CHANNEL_STATE = {"y_mm": "Y", "p_bar": "P_v", "e_mm": "E"}
 

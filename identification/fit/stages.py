@@ -46,7 +46,7 @@ from .nuisance import full_covariance, initial_estimates, marginal_jacobian, sca
 from .objective import (FitProblem, noise_floor, noise_floor_warnings, search_bounds, sigma_from_residuals,
                         sigma_to_file_units)
 from .offsets import offset_estimates
-from .optimize import IterationInfo, OptimResult, Tolerances
+from .optimize import FIT_TOLERANCES, IterationInfo, OptimResult, Tolerances
 from .residual_model import DOWN_WEIGHTED, ResidualModel, next_round
 from .result import FitError, FitResult, OffsetEstimate, StartReport
 from .robust import mad_sigma, rho, variance_factor as robust_variance_factor
@@ -93,7 +93,7 @@ class NoiseRounds:
 
 def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[str, float] | None = None,
         sigma: dict[str, float] | None = None, method: str = "lm", starts: int = 1, dt: float = FIT_DT,
-        seed: int = 0, base: Params | None = None, tol: Tolerances = Tolerances(),
+        seed: int = 0, base: Params | None = None, tol: Tolerances = FIT_TOLERANCES,
         progress: Callable[[str], None] | None = None,
         on_iteration: Callable[[int, IterationInfo], None] | None = None,
         compile_cache: dict | None = None, offsets: Sequence[str] = (), loss: str = "l2",

@@ -30,7 +30,7 @@ from ieha_jax import Params
 
 from ..engine import worker_cache
 from . import setup as fit_setup
-from .optimize import Tolerances, levenberg_marquardt
+from .optimize import FIT_TOLERANCES, Tolerances, levenberg_marquardt
 
 KEPT_PROBLEMS = 4
 """Rebuilt problems a worker keeps (their compiled programs stay in the compile cache)."""
@@ -67,7 +67,7 @@ class ProblemSpec:
         carry the noise levels and tolerances they run with)."""
         return fit_setup.build_setup(list(self.datasets), free=self.free, fixed=None, sigma=None,
                                    method=self.method, dt=self.dt, base=Params().replace(**dict(self.base)),
-                                   tol=Tolerances(), **dict(self.options))
+                                   tol=FIT_TOLERANCES, **dict(self.options))
 
     @property
     def token(self) -> str:
@@ -94,10 +94,10 @@ class FitSpec:
     """Standard errors of the coordinates (covariance diagonal; inf where undetermined)."""
     options: tuple[tuple[str, Any], ...] = ()
     """Further `setup.build_setup` keywords of the fit (offsets, initial states)."""
-    tol: Tolerances = Tolerances()
+    tol: Tolerances = FIT_TOLERANCES
 
     @classmethod
-    def of(cls, result, datasets: Sequence | None = None, tol: Tolerances = Tolerances()) -> "FitSpec":
+    def of(cls, result, datasets: Sequence | None = None, tol: Tolerances = FIT_TOLERANCES) -> "FitSpec":
         """The spec of a `FitResult` (its datasets unless given); `ValueError` for a fit
         these analyses cannot redo (a robust loss: its cost is not a likelihood ratio's)."""
         if getattr(result, "loss", "l2") != "l2":

@@ -7,6 +7,7 @@ Bad inputs are refused before anything is compiled.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import re
 import shutil
@@ -178,11 +179,11 @@ def test_fit_error_writes_nothing(tmp_path, monkeypatch):
 
 def test_not_converged_is_written_and_flagged(tmp_path, monkeypatch):
     import identification.fit as fit_module
-    from identification.fit.optimize import Tolerances
+    from identification.fit.optimize import FIT_TOLERANCES
 
     real = fit_module.fit
     # No stopping on the predicted decrement: two iterations cannot meet the other criteria.
-    monkeypatch.setattr(fit_module, "fit", lambda *a, **k: real(*a, tol=Tolerances(max_iter=2, decrement=0.0), **k))
+    monkeypatch.setattr(fit_module, "fit", lambda *a, **k: real(*a, tol=dataclasses.replace(FIT_TOLERANCES, max_iter=2, decrement=0.0), **k))
     out = tmp_path / "out"
     code, stdout, stderr = run_cli(["fit", *STEADY, "--out", str(out)])
     assert code == 0
@@ -195,11 +196,11 @@ def test_not_converged_is_written_and_flagged(tmp_path, monkeypatch):
 
 def test_a_stalled_fit_is_written_and_flagged_as_stalled(tmp_path, monkeypatch):
     import identification.fit as fit_module
-    from identification.fit.optimize import Tolerances
+    from identification.fit.optimize import FIT_TOLERANCES
 
     real = fit_module.fit
     # Steps capped far below xtol: no progress possible, and no minimum certified (issue 23).
-    monkeypatch.setattr(fit_module, "fit", lambda *a, **k: real(*a, tol=Tolerances(max_step=1e-12), **k))
+    monkeypatch.setattr(fit_module, "fit", lambda *a, **k: real(*a, tol=dataclasses.replace(FIT_TOLERANCES, max_step=1e-12), **k))
     out = tmp_path / "out"
     code, stdout, stderr = run_cli(["fit", *STEADY, "--out", str(out)])
     assert code == 0

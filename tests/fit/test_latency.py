@@ -7,6 +7,7 @@ No timings here: the benchmark's latency section measures them."""
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import jax
@@ -21,7 +22,7 @@ from identification.data.experiments import predict_all
 from identification.fit.setup import build_setup, compile_residuals
 from identification.fit.stages import fit
 from identification.fit.objective import program_fingerprint as _fingerprint
-from identification.fit.optimize import Tolerances, make_residual_functions
+from identification.fit.optimize import FIT_TOLERANCES, make_residual_functions
 from identification.data.synthetic import NOISE, add_noise, steady_columns, trace_columns, write_csv
 
 TRUE = {"C_d": 0.66, "K_leak": 8e-14, "omega_c": 45.0, "F_C": 12.0, "b_v": 650.0, "b_e": 0.8}
@@ -44,7 +45,7 @@ def _files(folder, seed: int, *, step_at: float, amplitude: float, samples: int 
 
 def _setup(datasets):
     return build_setup(datasets, free=("C_d", "K_leak", "b_v"), fixed=None, sigma=None, method="adam",
-                       dt=DT, base=None, tol=Tolerances())
+                       dt=DT, base=None, tol=FIT_TOLERANCES)
 
 
 @pytest.fixture(scope="module")
@@ -175,7 +176,7 @@ def test_traces_of_both_kinds_and_rates_share_one_loop_and_predict_as_alone(tmp_
 
 def _lm_setup(datasets, **options):
     return build_setup(datasets, free=("C_d", "K_leak", "b_v"), fixed=None, sigma=None, method="lm",
-                       dt=DT, base=None, tol=Tolerances(), **options)
+                       dt=DT, base=None, tol=FIT_TOLERANCES, **options)
 
 
 def _unpadded_residuals_and_jacobian(setup, u, s):
@@ -223,7 +224,7 @@ def test_padded_programs_with_offsets_and_fitted_initial_states(tmp_path):
     assert z.shape[0] == sum(sl.stop - sl.start for _, _, sl in setup.problem.blocks()) == J.shape[0]
     result = fit(_files(tmp_path / "b", 4, step_at=0.002, amplitude=0.3, samples=123),
                  free=("C_d", "K_leak", "b_v"), dt=DT, offsets=("p_bar",), initial_state="fit",
-                 tol=Tolerances(max_iter=3))
+                 tol=dataclasses.replace(FIT_TOLERANCES, max_iter=3))
     assert all(len(v) == 123 for k, v in result.residuals_si.items() if k != "flow_lpm")
     assert len(result.offsets) == 1 and np.isfinite(result.offsets[0].value)
 

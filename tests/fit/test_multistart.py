@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from ieha_jax import Params
-from identification.fit import Tolerances, tasks
+from identification.fit import FIT_TOLERANCES, tasks
 from identification.cli.worker import init_worker
 from identification.data.csv_files import load_datasets
 from identification.engine import DaskExecutor, ProcessExecutor, SerialExecutor, worker_cache
@@ -102,7 +102,7 @@ def test_profiles_and_starts_share_one_problem_builder(datasets):
     from identification.fit.setup import build_setup
 
     setup = build_setup(datasets, free=("K_leak", "omega_c", "C_d"), fixed=None, sigma=None, method="lm", dt=DT,
-                        base=None, tol=Tolerances())
+                        base=None, tol=FIT_TOLERANCES)
     task = tasks.start_tasks(setup, [setup.problem.start_coords()])[0]
     assert task.problem.token == tasks.FitSpec.of(res).token
     assert tasks.prepared(task.problem) is tasks.prepared(tasks.FitSpec.of(res))

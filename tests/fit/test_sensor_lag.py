@@ -100,7 +100,7 @@ def test_fit_recovers_the_lag_and_the_parameters(tmp_path):
     from identification.data.synthetic import TRUE_VALUES, realistic2_datasets, write_csv
     from identification.fit import fit
     from identification.fit.setup import build_setup
-    from identification.fit.optimize import Tolerances
+    from identification.fit.optimize import FIT_TOLERANCES
 
     cols = realistic2_datasets(5, durations={"valve_step.csv": 0.03, "sine_force.csv": 0.08})
     paths = [write_csv(tmp_path / name, c) for name, c in cols.items()]
@@ -114,10 +114,10 @@ def test_fit_recovers_the_lag_and_the_parameters(tmp_path):
         assert abs(z) < 3.5, (name, z)
 
     held = build_setup(data, free=None, fixed=None, sigma=None, method="lm", dt=5e-6, base=None,
-                       tol=Tolerances(), sensor_lags=(SensorLag("p_bar", 3e-4),)).problem
+                       tol=FIT_TOLERANCES, sensor_lags=(SensorLag("p_bar", 3e-4),)).problem
     assert len(held.start_coords()) == held.n_free and held.lag_of(held.start_coords()) == {"p_bar": 3e-4}
     setup = build_setup(data, free=None, fixed=None, sigma=None, method="lm", dt=5e-6, base=None,
-                        tol=Tolerances(), sensor_lags=(SensorLag("p_bar"),))
+                        tol=FIT_TOLERANCES, sensor_lags=(SensorLag("p_bar"),))
     problem = setup.problem
     k = problem.lag_index("p_bar")
     assert k == len(problem.start_coords()) - 1 and k == problem.n_free

@@ -15,7 +15,7 @@ from identification.data.csv_files import load_datasets
 from identification.data.synthetic import NOISE, add_noise, steady_columns, trace_columns, write_csv
 from identification.fit import shooting
 from identification.fit.initial_state import quasi_static_phi
-from identification.fit.optimize import Tolerances
+from identification.fit.optimize import FIT_TOLERANCES
 from identification.fit.setup import build_setup
 
 TRUE = {"C_d": 0.66, "K_leak": 8e-14, "omega_c": 45.0, "F_C": 12.0, "b_v": 650.0, "b_e": 0.8}
@@ -35,7 +35,7 @@ def problem(tmp_path_factory):
                                                        NOISE, rng)),
              write_csv(out / "step.csv", add_noise(trace_columns(t, x, fc, 3000.0, params, dt=DT), NOISE, rng))]
     setup = build_setup(load_datasets(paths), free=None, fixed=None, sigma=None, method="lm", dt=DT, base=None,
-                        tol=Tolerances(), initial_state="fit")
+                        tol=FIT_TOLERANCES, initial_state="fit")
     return setup, shooting.build(setup.problem, SEGMENT_S)
 
 

@@ -18,7 +18,7 @@ from ieha_jax import Params
 from identification.data.csv_files import load_datasets
 from identification.fit.setup import build_setup
 from identification.fit.stages import fit
-from identification.fit.optimize import Tolerances, make_residual_functions
+from identification.fit.optimize import FIT_TOLERANCES, make_residual_functions
 from identification.data.synthetic import NOISE, add_noise, steady_columns, trace_columns, write_csv
 
 TRUE = {"C_d": 0.66, "K_leak": 8e-14, "omega_c": 45.0, "F_C": 12.0, "b_v": 650.0, "b_e": 0.8}
@@ -94,7 +94,7 @@ def test_initial_state_fit_finds_the_rest_state(tmp_path, columns):
 def test_the_initial_state_columns_of_the_jacobian_against_central_differences(tmp_path, columns):
     ds = _datasets(tmp_path, columns, 4)
     setup = build_setup(ds, free=("C_d", "b_v"), fixed=None, sigma=None, method="lm", dt=DT, base=None,
-                        tol=Tolerances(), initial_state="fit")
+                        tol=FIT_TOLERANCES, initial_state="fit")
     problem = setup.problem
     u = problem.start_coords()
     u[problem.n_free:] += 0.1  # away from the guess, where nothing is special
@@ -119,7 +119,7 @@ def test_projected_offset_jacobian_against_central_differences(tmp_path, columns
     the eliminated residuals (the offsets re-estimated at every u)."""
     ds = _datasets(tmp_path, columns, 5, p_offset=0.1)
     setup = build_setup(ds, free=("C_d", "F_C"), fixed=None, sigma=None, method="lm", dt=DT, base=None,
-                        tol=Tolerances(), offsets=["p_bar"])
+                        tol=FIT_TOLERANCES, offsets=["p_bar"])
     problem, model = setup.problem, setup.model
     res, res_jac = make_residual_functions(problem.residuals)
     s = setup.sigma_vector(setup.sigma_start)

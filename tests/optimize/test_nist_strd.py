@@ -8,15 +8,15 @@ the certified residual SD so that the optimiser's standard errors are the certif
   error) and the certified residual sum of squares;
 * a result not at the certified optimum never carries the status "converged".
 
-``max_step`` (a bound in the project's log-scaled coordinates) is lifted: the StRD
-parameters are raw (MGH10's b2 starts at 4e5); the iteration cap is 1000.
+Both are the optimiser's own settings, unchanged: ``Tolerances()`` (the fit's stopping
+tests; no bound on a step, 1000 iterations) and ``Tolerances.precise()``. The fit runs the
+same tests with a bound on the step for its log coordinates and a smaller budget
+(`FIT_TOLERANCES`).
 """
 
 from __future__ import annotations
 
-import dataclasses
 import functools
-import math
 
 import jax
 import jax.numpy as jnp
@@ -29,8 +29,8 @@ from nist_strd_problems import STRD_DIR, digits, load_all
 
 pytestmark = pytest.mark.skipif(not STRD_DIR.is_dir(), reason=f"the NIST StRD files are not at {STRD_DIR}")
 
-DEFAULT = Tolerances(max_iter=1000, max_step=math.inf)
-PRECISE = dataclasses.replace(Tolerances.precise(), max_step=math.inf)
+DEFAULT = Tolerances()
+PRECISE = Tolerances.precise()
 
 SLOW = {"Bennett5", "MGH09", "MGH10", "MGH17", "Eckerle4", "Lanczos1", "Lanczos2", "Lanczos3", "Thurber",
         "Misra1a", "Misra1b", "Nelson", "Rat43", "Roszman1"}
