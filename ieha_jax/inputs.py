@@ -88,6 +88,18 @@ class PiecewiseLinearInputs:
         """
         return dataclasses.replace(self, theta=self.theta + jnp.asarray(theta0, dtype=self.theta.dtype))
 
+    def with_speed_offset(self, offset) -> "PiecewiseLinearInputs":
+        """The same inputs with ``offset`` [rad/s] added to the speed at every sample, and
+        (unless an encoder gives theta) its integral offset * (t - t_0) to the shaft angle.
+
+        A measured speed column's mean is known only to its noise over the file (3 rpm of
+        white noise over 2000 samples: ~0.07 rpm), and in a trace without an encoder that
+        error integrates into a drift of theta (~1e-3 rad by 0.2 s), which shifts the phase
+        of the pistons' force; ``offset`` may be traced (a nuisance parameter of the file)."""
+        offset = jnp.asarray(offset, dtype=self.omega.dtype)
+        theta = self.theta if self.measured_angle else self.theta + offset * (self.t - self.t[0])
+        return dataclasses.replace(self, omega=self.omega + offset, theta=theta)
+
     def with_measured_angle(self, theta) -> "PiecewiseLinearInputs":
         """The same inputs with the shaft angle theta [rad] given at every sample (an
         encoder, unwrapped; MODEL.md section 5: "theta(t) is that column (piecewise

@@ -106,6 +106,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="rest (default): every trace starts at rest at its first sample (MODEL.md section 5); "
                         "fit: each trace's state at its first sample is fitted (for recordings that start after "
                         "the test began) and reported per file")
+    p.add_argument("--phase", choices=("fit", "zero"), default="fit",
+                   help="fit (default): the shaft angle at the first sample of each trace without a "
+                        "shaft_angle_deg column is fitted (scanned around the turn, then fitted; reported as "
+                        "initial_theta under \"nuisance\"): a bench without an encoder index does not know it; "
+                        "zero: theta(0) = 0 (MODEL.md section 1)")
     p.add_argument("--sensor-lag", metavar="CH[,CH...]",
                    help="a first-order lag of the listed channels' sensors (y_mm, p_bar, e_mm; MODEL.md section 5): "
                         "CH fits its time constant (one for all files), CH=0.3ms holds a known one (units s, ms, "
@@ -261,6 +266,8 @@ def command_line(args: argparse.Namespace) -> list[str]:
         cmd += ["--loss-scale", f"{args.loss_scale:g}"]
     if args.initial_state != "rest":
         cmd += ["--initial-state", args.initial_state]
+    if getattr(args, "phase", "fit") != "fit":
+        cmd += ["--phase", args.phase]
     if getattr(args, "sensor_lag", None):
         cmd += ["--sensor-lag", args.sensor_lag]
     if getattr(args, "start", None) is not None:
@@ -298,7 +305,9 @@ def run(args: argparse.Namespace) -> int:
         # matplotlib's import and first figure (~0.5 s) happen while the fit computes (issue 15).
         plotting = threading.Thread(target=_warm_up_plotting, name="ieha-warm-up-plotting", daemon=True)
         plotting.start()
-        with fit_extras.executor_for(args, chosen) as ex:  # the starts' and the extras' (issue 14)
+        from ..fit.setup import phase_traces
+        phased = args.phase == "fit" and args.method == "lm" and bool(phase_traces(experiments))
+        with fit_extras.executor_for(args, chosen, phased) as ex:  # the starts' and the extras' (issue 14)
             result, iteration_log = _fit(experiments, args, free=free, fixed=fixed, sigma_file=sigma_file,
                                          offsets=offsets, executor=fit_extras.fit_executor(ex))
             _announce_result(result)
@@ -413,6 +422,7 @@ def _nuisance_options(fit_function, args: argparse.Namespace, offsets: tuple[str
 
     out = {"offsets": offsets, "loss": args.loss, "loss_scale": args.loss_scale,
            "initial_state": args.initial_state,
+           "phase": getattr(args, "phase", "fit"),
            "sensor_lags": parse_sensor_lags(getattr(args, "sensor_lag", None)),
            "shooting_segment_s": None if getattr(args, "shooting_segment_ms", None) is None
            else args.shooting_segment_ms * 1e-3}

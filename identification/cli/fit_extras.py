@@ -112,12 +112,14 @@ def _executor(args, tasks: int):
         raise CommandError(f"--scheduler {args.scheduler}: cannot connect ({exc})", EXIT_BAD_INPUT) from None
 
 
-def _parallel_starts(args) -> int:
+def _parallel_starts(args, phased: bool = False) -> int:
     """The starts that run as executor tasks: all of them for ``--starts`` > 1, except
-    with offsets, a robust loss or fitted initial states, whose staged first fit runs
-    its starts in this process (`stages.fit`); else 0."""
+    with offsets, a robust loss, fitted initial states or shaft phases (``phased``: the
+    fit has traces whose phase it fits), whose staged first fit runs its starts in this
+    process (`stages.fit`); else 0."""
     plain = (not getattr(args, "offsets", None) and getattr(args, "loss", "l2") == "l2"
-             and getattr(args, "initial_state", "rest") == "rest" and not getattr(args, "sensor_lag", None))
+             and getattr(args, "initial_state", "rest") == "rest" and not getattr(args, "sensor_lag", None)
+             and not phased)
     return args.starts if args.starts > 1 and plain else 0
 
 
@@ -132,11 +134,11 @@ def _extra_tasks(args, free: tuple[str, ...]) -> int:
 
 
 @contextlib.contextmanager
-def executor_for(args, free: tuple[str, ...]):
+def executor_for(args, free: tuple[str, ...], phased: bool = False):
     """The one executor of the fit's starts and the extras (None when neither asks for
     one), with at most one worker per task; closed on leaving. A dead worker process is
     a failed command (exit 1)."""
-    tasks = max(_parallel_starts(args), _extra_tasks(args, free))
+    tasks = max(_parallel_starts(args, phased), _extra_tasks(args, free))
     if tasks == 0:
         yield None
         return

@@ -159,6 +159,12 @@ def make_experiment(dataset, *, dt: float = FIT_DT, method: str = "sdirk2") -> E
     return trace_experiment(dataset, dt=dt, method=method)
 
 
+def _shifted(inputs, initial):
+    """A trace's inputs with its nuisance shaft angle (and speed offset, where given third)."""
+    out = inputs.with_initial_angle(initial[1])
+    return out.with_speed_offset(initial[2]) if len(initial) > 2 else out
+
+
 def experiment_inputs(experiments) -> tuple:
     """The input signals of the experiments (a pytree: the ``inputs`` of `predict_all`)."""
     return tuple(e.inputs for e in experiments)
@@ -201,8 +207,10 @@ def predict_all(experiments, params: Params, initial: dict | None = None, inputs
     traced and compiled loop for the group (unless their sampling rates differ so much that
     one loop would mostly skip, `loop_groups`); the predictions are those of `simulate` alone.
 
-    ``initial``: {experiment index: (State, theta0)} for traces that start from a given
-    state and shaft angle instead of rest (a fit's nuisance coordinates; traceable).
+    ``initial``: {experiment index: (State or None (rest), theta0[, speed offset])} for
+    traces that start from a given state, shaft angle (and speed offset [rad/s],
+    `PiecewiseLinearInputs.with_speed_offset`) instead of rest at theta0 = 0 (a fit's
+    nuisance coordinates; traceable).
     ``inputs``: the experiments' input signals (`experiment_inputs`; by default their
     own), traceable: under `jit` they are arguments of the program, not constants."""
     initial = initial or {}
@@ -220,8 +228,7 @@ def predict_all(experiments, params: Params, initial: dict | None = None, inputs
                                      members)]
     for (dt, method), members in loops:
         sims = [experiments[i].simulation for i in members]
-        signals = [inputs[i] if i not in initial else inputs[i].with_initial_angle(initial[i][1])
-                   for i in members]
+        signals = [inputs[i] if i not in initial else _shifted(inputs[i], initial[i]) for i in members]
         states = [initial[i][0] if i in initial else None for i in members] if initial else None
         trajs = simulate_sequence(signals, params, dt=dt, method=method, initial_states=states,
                                   n_substeps=[s.n_substeps for s in sims])

@@ -65,18 +65,24 @@ class SpeedHandling:
 
     action: str
     """"as is" (no noise: a set point), "constant" (constant within its noise: the file's
-    mean), or "smoothed" (zero-phase, cut-off ``cutoff_hz``)."""
+    mean), "harmonic" (its mean and ripple at the shaft's harmonics ``orders``) or
+    "smoothed" (zero-phase, cut-off ``cutoff_hz``)."""
     noise_rpm: float
     """The column's white noise [rpm] (`speed_noise`)."""
     cutoff_hz: float = float("nan")
     removed_rpm: float = 0.0
     """RMS of what was taken out [rpm]."""
+    orders: tuple[int, ...] = ()
+    """The harmonics of the revolution kept ("harmonic")."""
 
     def sentence(self, name: str) -> str:
         if self.action == "as is":
             return ""
-        what = (f"taken as its mean (constant within its noise)" if self.action == "constant" else
-                f"smoothed (zero-phase, cut-off {self.cutoff_hz:.4g} Hz, above its last spectral line)")
+        what = {"constant": "taken as its mean (constant within its noise)",
+                "harmonic": "modelled as its mean and a ripple at "
+                            + ", ".join(f"{k}x" for k in self.orders) + " the shaft's revolution (least squares)",
+                }.get(self.action, f"smoothed (zero-phase, cut-off {self.cutoff_hz:.4g} Hz, above its last spectral "
+                                   "line)")
         return (f"{name}: the speed column carries {self.noise_rpm:.3g} rpm of measurement noise; it was {what}, "
                 f"removing {self.removed_rpm:.3g} rpm RMS (issue 26: a noisy speed feeds the pump's flow)")
 
@@ -97,6 +103,12 @@ def handled_speed(t: np.ndarray, omega: np.ndarray) -> tuple[np.ndarray, SpeedHa
     * no noise (below `SPEED_NOISE_FLOOR` of the level): as is, bit for bit;
     * no spectral line above the noise (the periodogram of the detrended column below
       `LINE_FACTOR` times the noise floor everywhere): constant within noise, the mean;
+    * lines at the shaft's own harmonics only (a ripple once or k times a revolution):
+      the mean and those harmonics of the integrated angle, by least squares
+      (`_harmonic_speed`), where what that leaves is white noise of the column's level;
+      the speed's error is then a few coefficients' (its mean's 3 rpm / sqrt(N)), which a
+      fit's speed offset takes up (`initial_state.phase_coords`), not a random walk of
+      theta;
     * else zero-phase smoothing: the detrended column (mirrored, so both ends join
       smoothly) loses every Fourier component above a cut-off 1.5 times the highest
       frequency whose bin stands `LINE_FACTOR` above the noise floor, with a raised-cosine
@@ -120,6 +132,11 @@ def handled_speed(t: np.ndarray, omega: np.ndarray) -> tuple[np.ndarray, SpeedHa
     if lines.size == 0:
         mean = np.full_like(w, np.mean(w))
         return mean, SpeedHandling("constant", sigma / _RPM_RAD, removed_rpm=_rms(w - mean) / _RPM_RAD)
+    harmonic = _harmonic_speed(t, w, freqs[lines], sigma)
+    if harmonic is not None:
+        model, orders = harmonic
+        return model, SpeedHandling("harmonic", sigma / _RPM_RAD, removed_rpm=_rms(w - model) / _RPM_RAD,
+                                    orders=orders)
     cutoff = 1.5 * freqs[lines[-1]]
     edge = np.clip((freqs - cutoff) / (0.5 * cutoff), 0.0, 1.0)
     gain = 0.5 * (1.0 + np.cos(np.pi * edge))
@@ -128,6 +145,41 @@ def handled_speed(t: np.ndarray, omega: np.ndarray) -> tuple[np.ndarray, SpeedHa
 
 
 _RPM_RAD = 2.0 * np.pi / 60.0
+
+MAX_HARMONIC = 8
+"""Highest harmonic of the revolution a speed model keeps."""
+HARMONIC_RMS = 1.1
+"""The harmonic model is kept where what it leaves has an RMS within this factor of the
+column's noise (`speed_noise`) and no spectral line: white noise, nothing unmodelled."""
+
+
+def _harmonic_speed(t, w, line_freqs, sigma) -> tuple[np.ndarray, tuple[int, ...]] | None:
+    """The speed as its mean plus the harmonics of the revolution at which it has lines,
+    omega = a_0 + sum_k (a_k cos k theta + b_k sin k theta), theta the integral of the
+    column (its noise drifts theta by ~1e-3 rad, nothing beside 2 pi); None where the
+    lines are not harmonics of the mean speed or the model leaves more than white noise
+    (a speed that changes otherwise: `handled_speed` then smooths)."""
+    h = np.diff(t)
+    f0 = float(np.mean(w)) / (2.0 * np.pi)
+    if not f0 > 0 or line_freqs.size == 0:
+        return None
+    # Every harmonic up to the highest line's: a strong line leaks into the bins around it
+    # (~6 bins above LINE_FACTOR for a 0.5 % ripple under 3 rpm), so the lines themselves do
+    # not name the orders; the test of what the model leaves does.
+    top = max(1, int(round(float(np.max(line_freqs)) / f0)))
+    if top > MAX_HARMONIC:
+        return None
+    orders = list(range(1, top + 1))
+    theta = np.concatenate([[0.0], np.cumsum(0.5 * (w[1:] + w[:-1]) * h)])
+    design = np.stack([np.ones_like(w)] + [f(k * theta) for k in orders for f in (np.cos, np.sin)], axis=1)
+    model = design @ np.linalg.lstsq(design, w, rcond=None)[0]
+    rest = w - model
+    if _rms(rest) > HARMONIC_RMS * sigma:
+        return None
+    mirrored = np.concatenate([rest, rest[::-1]])
+    if np.any(np.abs(np.fft.rfft(mirrored))[1:] ** 2 / mirrored.size > LINE_FACTOR * sigma ** 2):
+        return None
+    return model, tuple(orders)
 
 
 def _rms(a) -> float:

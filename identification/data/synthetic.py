@@ -415,6 +415,9 @@ class BenchDefects2:
     encoder: Mapping[str, float] = dataclasses.field(default_factory=lambda: {"valve_step.csv": 1.1})
     """Trace files that log ``shaft_angle_deg``, and the true shaft angle at their first
     sample [rad] (known from the encoder); the others start at theta = 0."""
+    phase: Mapping[str, float] = dataclasses.field(default_factory=lambda: {"sine_force.csv": 4.0})
+    """Trace files without an encoder whose shaft is not at theta = 0 at the first sample
+    (a bench without an encoder index: the phase is unknown to the fit) [rad]."""
     encoder_quantum_deg: float = 0.1
     oversample: int = 10
 
@@ -474,7 +477,8 @@ def realistic2_datasets(seed: int = 2026, *, params: Params | None = None,
             continue
         signal, duration = TRACE_SIGNALS[name]
         out[name] = bench2_trace_columns(signal, (durations or {}).get(name, duration), params, defects,
-                                         defects.encoder.get(name, 0.0), rng, encoder=name in defects.encoder)
+                                         defects.encoder.get(name, defects.phase.get(name, 0.0)), rng,
+                                         encoder=name in defects.encoder)
     return out
 
 
@@ -494,8 +498,10 @@ def realistic2_readme(seed: int, defects: BenchDefects2) -> str:
         f"* the true shaft speed rippling by {defects.ripple:.1%} once a revolution, and the logged",
         f"  `speed_rpm` that speed plus white noise of {defects.speed_noise_rpm:g} rpm;",
         f"* ADC quantisation (file units): {quanta}, after the white noise;",
-        f"* an encoder column `shaft_angle_deg` (0.1 deg steps, wrapped at 360) on {enc}; the other",
-        "  trace starts at theta = 0 (MODEL.md section 1).", "",
+        f"* an encoder column `shaft_angle_deg` (0.1 deg steps, wrapped at 360) on {enc or 'no trace'};",
+        "  " + (", ".join(f"`{n}` has no encoder and its shaft at {th:g} rad at its first sample (a bench "
+                          "without an encoder index: the fit does not know it)" for n, th in defects.phase.items())
+                or "the other traces start at theta = 0 (MODEL.md section 1)") + ".", "",
         f"Each trace was simulated on a grid {defects.oversample} times finer than the file (step 2.5e-6 s),",
         "its inputs the file's x_mm and fc_N interpolated linearly (as a fit reads them) and the true",
         "rippling speed; the lag acted on that fine output (the exact filter `ieha_jax.first_order_lag`),",

@@ -146,9 +146,9 @@ column is ~3e-4 of the others', and a free phi would be an undetermined directio
 is set from the barrel's force balance at zero acceleration instead, as in
 `initial_state_guess`. theta is the shaft angle at the first sample (MODEL.md section 5):
 it sets the phase of the pistons' force S_p P_v cos(theta) on the barrel."""
-COORD_SCALES = {"E": 1e-4, "dE": 1e-2, "dY": 1e-2, "P_v": 1e5, "z": 1e-4, "theta": 1.0}
+COORD_SCALES = {"E": 1e-4, "dE": 1e-2, "dY": 1e-2, "P_v": 1e5, "z": 1e-4, "theta": 1.0, "speed": 2.0 * math.pi / 60.0}
 """A fitted coordinate is the field divided by this (SI): O(1) steps for the optimiser."""
-UNITS = {"E": "m", "dE": "m/s", "phi": "Pa", "dY": "m/s", "P_v": "Pa", "z": "m s", "theta": "rad"}
+UNITS = {"E": "m", "dE": "m/s", "phi": "Pa", "dY": "m/s", "P_v": "Pa", "z": "m s", "theta": "rad", "speed": "rad/s"}
 THETA_SCAN = 8
 """Shaft angles tried for the first guess (the cost is periodic in theta, and a
 Gauss-Newton step from the wrong half-turn climbs the wrong side)."""
@@ -172,14 +172,24 @@ class InitialStateCoords:
     def size(self) -> int:
         return len(self.fields)
 
+    @property
+    def phase_only(self) -> bool:
+        """The shaft alone (`phase_coords`: its phase, and its speed offset where the speed
+        column is noisy): the trace starts at MODEL.md's rest."""
+        return "E" not in self.fields
+
     def values(self, coords) -> dict:
         """{field: SI value} of coordinates (traceable)."""
         return {f: coords[k] * COORD_SCALES[f] for k, f in enumerate(self.fields)}
 
-    def state(self, coords, params: Params) -> tuple[State, object]:
-        """The `State` at the first sample and theta0 (traceable; phi from the barrel's
-        force balance at zero acceleration)."""
+    def state(self, coords, params: Params) -> tuple:
+        """(the `State` at the first sample, theta0) (traceable; phi from the barrel's
+        force balance at zero acceleration); None for the state of a `phase_only` block
+        (MODEL.md's rest, its phi balancing the pistons at theta0), and then the speed
+        offset [rad/s] third where the block fits one."""
         v = self.values(coords)
+        if self.phase_only:
+            return (None, v["theta"]) + ((v["speed"],) if "speed" in v else ())
         return State(E=v["E"], dE=v["dE"], phi=quasi_static_phi(v["E"], v["dE"], v["P_v"], v["theta"], params),
                      Y=0.0 * v["E"], dY=v["dY"], P_v=v["P_v"], z=v.get("z", 0.0 * v["E"])), v["theta"]
 
@@ -189,6 +199,22 @@ def quasi_static_phi(E, dE, P_v, theta0, params: Params):
     (seed eq. 12 / 36, MODEL.md section 3); traceable."""
     p = params
     return (-p.S_p * P_v * jnp.cos(theta0) + p.b_e * dE - stop_force(E, dE, p)) / (2.0 * p.S_e)
+
+
+PHASE_FIELDS = ("theta",)
+"""The block of a trace that starts at rest with its shaft phase unknown (issue 26, item 1)."""
+SHAFT_FIELDS = ("theta", "speed")
+"""The same with a noisy speed column: its phase and the offset of its mean speed."""
+
+
+def phase_coords(experiment_index: int, theta0: float = 0.0, speed_offset: bool = False) -> InitialStateCoords:
+    """The nuisance block of a trace's shaft: MODEL.md section 5's rest state at the first
+    sample, theta(0) = theta0 unknown (no encoder); with ``speed_offset`` (a noisy speed
+    column) also a constant added to the speed, whose integral drifts theta
+    (`PiecewiseLinearInputs.with_speed_offset`). Cheap beside the whole state: one or two
+    Jacobian columns per trace."""
+    fields = SHAFT_FIELDS if speed_offset else PHASE_FIELDS
+    return InitialStateCoords(experiment_index, fields, np.array([float(theta0) / COORD_SCALES["theta"], 0.0][:len(fields)]))
 
 
 def initial_coords(experiment_index: int, trace: Trace, params: Params, theta0: float = 0.0) -> InitialStateCoords:

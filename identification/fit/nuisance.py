@@ -58,12 +58,14 @@ def initial_estimates(problem, u: np.ndarray, cov: np.ndarray) -> tuple[InitialS
         C = np.asarray(cov)[np.ix_(idx, idx)]
         vals = b.values(block)
         for j, f in enumerate(b.fields):
-            name = "initial_theta" if f == "theta" else f"initial_{f}"
+            name = {"theta": "initial_theta", "speed": "speed_offset"}.get(f, f"initial_{f}")
             se = float(np.sqrt(max(C[j, j], 0.0))) * COORD_SCALES[f]
             out.append(InitialStateEstimate(b.experiment, name, float(vals[f]), se, UNITS[f]))
+        k += b.size
+        if b.phase_only:  # MODEL.md's rest state: nothing else was estimated
+            continue
         phi = quasi_static_phi(vals["E"], vals["dE"], vals["P_v"], vals["theta"], params)
         out.append(InitialStateEstimate(b.experiment, "initial_phi", float(phi), float("nan"), UNITS["phi"]))
-        k += b.size
     return tuple(out)
 
 

@@ -102,6 +102,12 @@ class FitProblem:
         """`Params` for fitted coordinates u (traceable)."""
         return self.base.replace(**{n: self.transforms[n].to_value(u[i]) for i, n in enumerate(self.free)})
 
+    @property
+    def fitted_states(self) -> tuple:
+        """The blocks of ``initial`` that fit a whole first state (``--initial-state
+        fit``), not a shaft phase alone."""
+        return tuple(b for b in self.initial if not b.phase_only)
+
     def with_initial(self, initial) -> "FitProblem":
         """The problem with these traces' initial states as nuisance coordinates."""
         return dataclasses.replace(self, initial=tuple(initial))

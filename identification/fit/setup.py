@@ -24,7 +24,7 @@ from ieha_jax import PARAM_NAMES, Params
 
 from ..data.experiments import Experiment, make_experiment
 from . import buckets, program_store
-from .initial_state import initial_coords
+from .initial_state import initial_coords, phase_coords
 from .objective import FitProblem, default_free, initial_sigma, program_fingerprint
 from .optimize import (OptimResult, Tolerances, adam, bind_data, lbfgs, levenberg_marquardt,
                        make_residual_functions)
@@ -88,10 +88,14 @@ class CompiledResiduals:
 def build_setup(datasets: Sequence, *, free, fixed, sigma, method: str, dt: float, base: Params | None,
                 tol: Tolerances, offsets: Sequence[str] = (), loss: str = "l2",
                 loss_scale: float | None = None, initial_state: str = "rest",
-                sensor_lags: Sequence = ()) -> FitSetup:
+                sensor_lags: Sequence = (), phase: str = "fit") -> FitSetup:
     """The experiments, the free set, the `FitProblem` and the starting noise levels;
     a `ValueError` that names what is wrong with the arguments. ``sensor_lags``:
-    `sensor_lag.SensorLag` of the lagged channels (fitted or held)."""
+    `sensor_lag.SensorLag` of the lagged channels (fitted or held). ``phase``: "fit"
+    (default) makes the shaft angle at the first sample of every trace without an
+    encoder column a nuisance coordinate (`initial_state.phase_coords`; MODEL.md section
+    5: unknown unless an encoder is logged); "zero" keeps theta(0) = 0. With
+    ``initial_state`` "fit" the phase is part of the fitted state either way."""
     base = (Params() if base is None else base).replace(**(fixed or {}))
     experiments = [d if isinstance(d, Experiment) else make_experiment(d, dt=dt) for d in datasets]
     if not experiments:
@@ -106,6 +110,15 @@ def build_setup(datasets: Sequence, *, free, fixed, sigma, method: str, dt: floa
             raise ValueError("--initial-state fit needs a transient or closed-loop trace; the files are "
                              "steady flow curves only")
         problem = problem.with_initial(initial_coords(i, experiments[i].dataset, base) for i in traces)
+    elif phase not in ("fit", "zero"):
+        raise ValueError(f"unknown phase {phase!r}; choose fit or zero")
+    elif phase == "fit" and phase_traces(experiments):
+        if method == "lm":
+            problem = problem.with_initial(phase_coords(i, speed_offset=noisy_speed(experiments[i]))
+                                           for i in phase_traces(experiments))
+        else:  # the nuisance coordinates need the exact Jacobian (`nuisance`)
+            notes.append(f"the shaft phases at the traces' first samples are not fitted with --method {method} "
+                         "(theta(0) = 0, MODEL.md section 1); --method lm fits them")
     if sensor_lags:
         problem = problem.with_lags(sensor_lags)
     sigma_given = tuple(c for c in (sigma or {}) if c in problem.channels)
@@ -118,7 +131,7 @@ def build_setup(datasets: Sequence, *, free, fixed, sigma, method: str, dt: floa
         raise ValueError(f"--offsets for channel(s) {missing} that no file measures; channels: "
                          f"{', '.join(problem.channels)}")
     model = ResidualModel.build(problem.blocks(), offsets, loss, loss_scale)
-    if (model.active or problem.initial or problem.lags) and method != "lm":
+    if (model.active or problem.fitted_states or problem.lags) and method != "lm":
         raise ValueError("sensor offsets, robust losses, fitted initial states and sensor lags need --method lm "
                          "(they act on the residuals and the exact Jacobian)")
     sigma_start = {**initial_sigma(problem), **(sigma or {})}
@@ -127,6 +140,26 @@ def build_setup(datasets: Sequence, *, free, fixed, sigma, method: str, dt: floa
     if estimated and method == "lm" and tol.decrement < FIRST_ROUND_DECREMENT:
         tol_first = dataclasses.replace(tol, decrement=FIRST_ROUND_DECREMENT)
     return FitSetup(problem, tuple(notes), sigma_given, sigma_start, method, tol, tol_first, dt, model)
+
+
+def phase_traces(experiments) -> list[int]:
+    """The experiments whose shaft phase at the first sample is unknown: transient and
+    closed-loop traces (simulated, their pistons' force S_p P_v cos(theta) on the
+    barrel) without an encoder column."""
+    return [i for i, e in enumerate(experiments)
+            if e.simulation is not None and getattr(e.dataset, "theta", None) is None]
+
+
+SPEED_OFFSETS = True
+"""Whether a trace without an encoder whose speed column is a noisy measurement fits the
+offset of its mean speed beside its phase (`initial_state.phase_coords`)."""
+
+
+def noisy_speed(experiment) -> bool:
+    """Whether the trace's speed column is a measurement with noise (not a set point:
+    `measured_inputs.handled_speed`), so that its mean is uncertain."""
+    h = getattr(experiment, "speed_handling", None)
+    return SPEED_OFFSETS and h is not None and h.action != "as is"
 
 
 def _free_set(experiments, free, fixed: dict) -> tuple[Sequence[str], list[str]]:

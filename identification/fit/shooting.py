@@ -210,7 +210,8 @@ def _group_evaluation(problem, group: list[SegmentedTrace]) -> Callable:
                         in_axes=(None, 0, 0))
     closed = bool(group[0].inputs.closed_loop)
     firsts = np.cumsum([0] + [s.n_segments for s in group])[:-1]
-    rest_at = [int(f) for f, s in zip(firsts, group) if s.block is None]
+    # At rest: no fitted first state, or a fitted shaft phase alone (its theta0 is x7[6]).
+    rest_at = [int(f) for f, s in zip(firsts, group) if s.block is None or problem.initial[s.block].phase_only]
 
     def rest6(up, inputs):
         """The rest states (len(rest_at), 6) of the traces that start at rest."""
@@ -329,6 +330,8 @@ def _column_maps(sp: ShootingProblem, s: SegmentedTrace, seg_col: int) -> tuple[
         k = sp.problem.n_free + sum(b.size for b in sp.problem.initial[:s.block])
         b = sp.problem.initial[s.block]
         for j, f in enumerate(b.fields):
+            if f == "speed":  # a speed offset: held at its value by the segments (single shooting fits it)
+                continue
             i = 6 if f == "theta" else STATE_FIELDS.index(f)
             cols[0, i], scales[0, i] = k + j, COORD_SCALES[f]
         theta_col = cols[0, 6]

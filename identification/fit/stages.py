@@ -99,7 +99,7 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
         compile_cache: dict | None = None, offsets: Sequence[str] = (), loss: str = "l2",
         loss_scale: float | None = None, initial_state: str = "rest", sensor_lags: Sequence = (),
         executor=None, start: dict[str, float] | None = None,
-        shooting_segment_s: float | None = None) -> FitResult:
+        shooting_segment_s: float | None = None, phase: str = "fit") -> FitResult:
     """Fit the free parameters to the datasets by weighted least squares.
 
     Args:
@@ -125,6 +125,10 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
         as nuisance (`initial_state`, `nuisance`).
       sensor_lags: `sensor_lag.SensorLag` of the channels whose sensor lags (MODEL.md
         section 5): each fitted (one tau for all files of that channel) or held.
+      phase: "fit" (default): the shaft angle at the first sample of each trace without
+        an encoder column is a nuisance coordinate, its first guess scanned around the
+        turn (MODEL.md section 5: unknown unless an encoder is logged; issue 26); "zero":
+        theta(0) = 0 (MODEL.md section 1). Fitted with ``method`` "lm" only.
       executor: an `engine.Executor` for the starts (``starts`` > 1) of a plain fit, each
         a task with the serial run's result (`first_fit`); the rest runs here (with
         offsets, a robust loss or fitted initial states every start runs here).
@@ -145,11 +149,11 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
     say = progress or (lambda s: None)
     setup = build_setup(datasets, free=free, fixed=fixed, sigma=sigma, method=method, dt=dt, base=base, tol=tol,
                         offsets=offsets, loss=loss, loss_scale=loss_scale, initial_state=initial_state,
-                        sensor_lags=sensor_lags)
+                        sensor_lags=sensor_lags, phase=phase)
     compiled = compile_residuals(setup, compile_cache, say)
     t_f = time.perf_counter()
     if shooting_segment_s is None:
-        shooting_segment_s = DEFAULT_SEGMENT_S if setup.problem.initial else 0.0
+        shooting_segment_s = DEFAULT_SEGMENT_S if setup.problem.fitted_states else 0.0
     optimise = functools.partial(run_optimiser, setup, compiled, on_iteration)
     if setup.model.active or setup.problem.initial or setup.problem.lags:
         # The first fit is least squares (from the defaults a robust loss sits in its
@@ -393,7 +397,7 @@ def _fit_with_model(setup: FitSetup, compiled: CompiledResiduals, first: FirstFi
                              fit_s=time.perf_counter() - t_f)
     initial = initial_estimates(problem, rounds.fitted.u, cov_all)
     return dataclasses.replace(result, cost=float(np.sum(rho(z, model.loss, model.scale))), loss=model.loss,
-                               initial_state="fit" if problem.initial else "rest", initial_states=initial,
+                               initial_state="fit" if problem.fitted_states else "rest", initial_states=initial,
                                sensor_lags=lag_estimates(problem, rounds.fitted.u, cov_all),
                                loss_scale=model.scale, offsets=offsets,
                                sample_weights=w if model.robust else None)

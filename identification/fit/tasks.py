@@ -110,6 +110,8 @@ class FitSpec:
             options.append(("offsets", channels))
         if getattr(result, "initial_state", "rest") != "rest":
             options.append(("initial_state", result.initial_state))
+        elif not any(b.phase_only for b in problem.initial):
+            options.append(("phase", "zero"))  # fitted with theta(0) = 0 (or no trace to phase)
         if result.problem.lags:  # the same sensors: a fitted lag is refitted, a held one held
             options.append(("sensor_lags", tuple(dataclasses.replace(g, start_s=None) for g in result.problem.lags)))
         ps = ProblemSpec.of(problem, float(result.dt), options=options, datasets=datasets)

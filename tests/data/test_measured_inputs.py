@@ -114,14 +114,49 @@ def test_a_noisy_constant_speed_becomes_its_mean():
         np.testing.assert_allclose(out, np.mean(logged))
 
 
-def test_a_rippling_noisy_speed_keeps_its_ripple_and_loses_most_noise():
+def test_a_ripple_once_a_revolution_is_modelled_and_loses_almost_all_noise():
+    """A ripple at the shaft's harmonics: the mean and the harmonics of the integrated
+    angle. What is left of the error is the mean's (3 rpm / sqrt(2001) ~ 0.07 rpm: a fit's
+    speed offset takes it up) and the harmonics' coefficients' (~0.1 rpm each), where
+    smoothing keeps ~0.5 rpm below its cut-off."""
     for seed in range(5):
         t, true, logged = _speed(np.random.default_rng(seed))
+        out, how = handled_speed(t, logged)
+        assert how.action == "harmonic" and 1 in how.orders and max(how.orders) <= 3, how
+        err = (out - true) / RPM
+        assert np.std(err - np.mean(err)) < 0.25 and abs(np.mean(err)) < 4 * 3.0 / np.sqrt(t.size), err
+        basis = np.stack([np.sin(2 * np.pi * 50 * t), np.cos(2 * np.pi * 50 * t), np.ones_like(t)], 1)
+        amp = lambda w: np.hypot(*np.linalg.lstsq(basis, w / RPM, rcond=None)[0][:2])  # noqa: E731
+        assert amp(out) == pytest.approx(amp(true), rel=0.02)
+        assert "ripple at 1x" in how.sentence("a.csv")
+
+
+def test_a_speed_that_changes_otherwise_is_smoothed_and_keeps_its_ripple():
+    """A 1 % ramp over the file is no harmonic of the revolution: the model would leave it
+    (not white), so the column is smoothed zero-phase instead, its ripple kept."""
+    for seed in range(5):
+        t, true, logged = _speed(np.random.default_rng(seed))
+        ramp = 1.0 + 0.01 * t / t[-1]
+        true, logged = true * ramp, logged * ramp
         out, how = handled_speed(t, logged)
         assert how.action == "smoothed" and 50.0 < how.cutoff_hz < 500.0
         err_raw, err = np.std((logged - true) / RPM), np.std((out - true) / RPM)
         assert err < err_raw / 3.0, (err, err_raw)                  # 3 rpm -> ~0.5 rpm measured
         # The ripple's amplitude survives (a flat passband): its least-squares fit within 2 %.
-        basis = np.stack([np.sin(2 * np.pi * 50 * t), np.cos(2 * np.pi * 50 * t), np.ones_like(t)], 1)
+        basis = np.stack([np.sin(2 * np.pi * 50 * t), np.cos(2 * np.pi * 50 * t), np.ones_like(t), t], 1)
         amp = lambda w: np.hypot(*np.linalg.lstsq(basis, w / RPM, rcond=None)[0][:2])  # noqa: E731
         assert amp(out) == pytest.approx(amp(true), rel=0.02)
+
+
+def test_a_speed_offset_shifts_omega_and_drifts_theta_unless_an_encoder_gives_it():
+    from ieha_jax import PiecewiseLinearInputs
+
+    t = np.linspace(0.0, 0.01, 11)
+    u = PiecewiseLinearInputs.open_loop(t, 0.0, 100.0, 300.0)
+    v = u.with_speed_offset(2.0)
+    np.testing.assert_allclose(np.asarray(v.omega), 302.0)
+    np.testing.assert_allclose(np.asarray(v.theta - u.theta), 2.0 * t, atol=1e-15)
+    enc = u.with_measured_angle(np.asarray(u.theta) + 0.5)
+    w = enc.with_speed_offset(2.0)
+    np.testing.assert_allclose(np.asarray(w.theta), np.asarray(enc.theta))
+    np.testing.assert_allclose(np.asarray(w.omega), 302.0)

@@ -115,12 +115,14 @@ def test_fit_recovers_the_lag_and_the_parameters(tmp_path):
 
     held = build_setup(data, free=None, fixed=None, sigma=None, method="lm", dt=5e-6, base=None,
                        tol=FIT_TOLERANCES, sensor_lags=(SensorLag("p_bar", 3e-4),)).problem
-    assert len(held.start_coords()) == held.n_free and held.lag_of(held.start_coords()) == {"p_bar": 3e-4}
+    n_phases = sum(b.size for b in held.initial)  # the trace without an encoder: its phase
+    assert n_phases == 1 and len(held.start_coords()) == held.n_free + n_phases
+    assert held.lag_of(held.start_coords()) == {"p_bar": 3e-4}
     setup = build_setup(data, free=None, fixed=None, sigma=None, method="lm", dt=5e-6, base=None,
                         tol=FIT_TOLERANCES, sensor_lags=(SensorLag("p_bar"),))
     problem = setup.problem
     k = problem.lag_index("p_bar")
-    assert k == len(problem.start_coords()) - 1 and k == problem.n_free
+    assert k == len(problem.start_coords()) - 1 and k == problem.n_free + n_phases
     u = np.asarray(result.u)
     s = setup.sigma_vector(result.sigma)
     f = jax.jit(lambda v: problem.residuals(v, s))
