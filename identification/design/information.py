@@ -36,7 +36,10 @@ import numpy as np
 
 from ieha_jax import UNKNOWN_PARAMS, Params, PiecewiseLinearInputs, simulate, substeps_for
 from ..data.experiments import CHANNEL_SI, FIT_DT, make_experiment
+from ..fit.initial_state import phase_coords
+from ..fit.nuisance import marginal_jacobian
 from ..fit.objective import FitProblem, default_transform, initial_sigma
+from ..fit.setup import noisy_speed, phase_traces
 from ..fit.transforms import Transform
 
 CRITERIA = ("D", "A", "E")
@@ -69,6 +72,10 @@ class DesignProblem:
     omega: float
     prior_information: np.ndarray
     criterion: str = "D"
+    fit_phase: bool = True
+    """Whether the fit will fit the test's shaft angle at its first sample (``ieha fit``'s
+    default without an encoder, MODEL.md section 5): then the test's information is
+    marginalised over it (`trace_information`), as the fit's covariance is."""
 
     def __post_init__(self):
         if self.criterion not in CRITERIA:
@@ -107,13 +114,14 @@ class DesignProblem:
 
 
 def weighted_channels(problem: DesignProblem, u, x, fc, sigma, *, dt: float = INNER_DT,
-                      checkpoint: bool = False):
+                      checkpoint: bool = False, theta0=0.0):
     """The simulated channels of a test divided by their noise levels, stacked (traceable).
 
     u: coordinates of the free parameters; x [m], fc [N]: the input samples on
-    ``problem.times``; sigma: noise levels in ``problem.channels`` order [SI]."""
+    ``problem.times``; sigma: noise levels in ``problem.channels`` order [SI]; theta0: the
+    shaft angle at the first sample [rad]."""
     t = jnp.asarray(problem.times)
-    inputs = PiecewiseLinearInputs.open_loop(t, x, fc, problem.omega + 0.0 * t)
+    inputs = PiecewiseLinearInputs.open_loop(t, x, fc, problem.omega + 0.0 * t).with_initial_angle(theta0)
     traj = simulate(inputs, problem.params_of(u), dt=dt, checkpoint=checkpoint,
                     n_substeps=substeps_for(problem.times, dt))
     return jnp.concatenate([getattr(traj.state, _STATE_OF_CHANNEL[c]) / sigma[k]
@@ -122,9 +130,21 @@ def weighted_channels(problem: DesignProblem, u, x, fc, sigma, *, dt: float = IN
 
 def trace_information(problem: DesignProblem, u, x, fc, sigma, *, dt: float = INNER_DT,
                      checkpoint: bool = False):
-    """J^T J of the weighted channels over u: the trace's own information (traceable)."""
-    J = jax.jacfwd(lambda v: weighted_channels(problem, v, x, fc, sigma, dt=dt, checkpoint=checkpoint))(u)
-    return J.T @ J
+    """J^T J of the weighted channels over u: the trace's own information (traceable).
+
+    With ``problem.fit_phase``, the information left for u once the shaft angle at the
+    first sample is fitted too (at 0): the Schur complement J^T J - J^T j j^T J / j^T j,
+    j the angle's column, which is the inverse of u's block of the joint covariance (the
+    fit's marginal covariance, `identification.fit.nuisance`)."""
+    if not problem.fit_phase:
+        J = jax.jacfwd(lambda v: weighted_channels(problem, v, x, fc, sigma, dt=dt, checkpoint=checkpoint))(u)
+        return J.T @ J
+    n = u.shape[0]
+    J = jax.jacfwd(lambda v: weighted_channels(problem, v[:n], x, fc, sigma, dt=dt, checkpoint=checkpoint,
+                                               theta0=v[n]))(jnp.concatenate([u, jnp.zeros(1, u.dtype)]))
+    Jp, j = J[:, :n], J[:, n]
+    g = Jp.T @ j
+    return Jp.T @ Jp - jnp.outer(g, g) / (j @ j)
 
 
 def relative_scale(problem: DesignProblem, u):
@@ -226,11 +246,14 @@ def with_information(datasets: Sequence, prior: Params, free: Sequence[str],
     if not datasets:
         return np.zeros((len(free), len(free))), {}
     experiments = [make_experiment(d, dt=dt) for d in datasets]
-    problem = FitProblem.build(experiments, free, prior)
+    # The traces' shaft phases (and speed offsets) as the fit has them: the information
+    # left for the parameters, marginalised over those nuisance coordinates.
+    problem = FitProblem.build(experiments, free, prior).with_initial(
+        phase_coords(i, speed_offset=noisy_speed(experiments[i])) for i in phase_traces(experiments))
     sig = {**initial_sigma(problem), **{c: v for c, v in (sigma or {}).items() if c in problem.channels}}
     s_vec = jnp.asarray([sig[c] for c in problem.channels])
-    u = jnp.asarray(problem.coords_of({}))
-    J = np.asarray(jax.jacfwd(problem.residuals)(u, s_vec))
+    u = jnp.asarray(problem.start_coords())
+    J = marginal_jacobian(np.asarray(jax.jacfwd(problem.residuals)(u, s_vec)), problem.n_free)
     return J.T @ J, sig
 
 

@@ -120,11 +120,13 @@ def test_plain_fit_names_the_offset_and_the_spikes(bench_files, tmp_path):
     assert any(w.startswith("step.csv, p_bar:") and "--loss huber" in w for w in warned), doc["warnings"]
     assert any(w.startswith("speed.csv, flow_lpm:") and "--loss huber" in w for w in warned), doc["warnings"]
     assert doc["warnings"][-len(doc["diagnostics"]["warnings"]):] == doc["diagnostics"]["warnings"]
-    assert doc["nuisance"] == {} and doc["loss"]["name"] == "l2" and doc["loss"]["scale"] is None
+    # The step's shaft phase is the only nuisance (fitted by default: no encoder).
+    assert {k: list(v) for k, v in doc["nuisance"].items()} == {"step.csv": ["initial_theta"]}
+    assert doc["loss"]["name"] == "l2" and doc["loss"]["scale"] is None
     assert all(n == 0 for d in doc["datasets"] for n in d["down_weighted"].values())
     assert "warning: step.csv, p_bar: the residuals have a mean of" in stderr
     assert "## Residual diagnostics" in md and "try --offsets p_bar" in md
-    assert "## Sensor offsets and initial states" not in md and "## Loss" not in md
+    assert "offset_p_bar" not in md and "## Loss" not in md
     assert "offset_p_bar" not in stdout
 
 

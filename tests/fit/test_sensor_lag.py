@@ -3,6 +3,8 @@ filter, its derivatives, and `--sensor-lag`'s parsing (issue 26, item 2)."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -93,30 +95,42 @@ def test_parse_sensor_lags():
 @pytest.mark.slow
 def test_fit_recovers_the_lag_and_the_parameters(tmp_path):
     """A short bench-round-2 set (issue 26: 0.3 ms p_bar lag, a rippling speed logged with
-    noise, quantisation, an encoder on the step) fitted with a fitted lag: the lag and every
-    parameter within 3.5 standard errors of the truth; a held lag adds no coordinate; and the
-    Jacobian column of log(tau) is d r / d log(tau) by central differences."""
+    noise, quantisation, both shaft phases unknown) fitted with a fitted lag: the lag, the
+    phases and every parameter within 3.5 standard errors of the truth; a held lag adds no
+    coordinate; and the Jacobian column of log(tau) is d r / d log(tau) by central
+    differences."""
     from identification.data import load_datasets
-    from identification.data.synthetic import TRUE_VALUES, realistic2_datasets, write_csv
+    from identification.data.synthetic import TRUE_VALUES, BenchDefects2, realistic2_datasets, write_csv
     from identification.fit import fit
     from identification.fit.setup import build_setup
     from identification.fit.optimize import FIT_TOLERANCES
 
-    cols = realistic2_datasets(5, durations={"valve_step.csv": 0.03, "sine_force.csv": 0.08})
+    # Issue 26's acceptance set, shortened: neither trace has an encoder (shafts at 1.1 and
+    # 4.0 rad, fitted by default), the noisy rippling speed modelled, the lag fitted.
+    phases = {"valve_step.csv": 1.1, "sine_force.csv": 4.0}
+    cols = realistic2_datasets(5, durations={"valve_step.csv": 0.03, "sine_force.csv": 0.08},
+                               defects=BenchDefects2(encoder={}, phase=phases))
     paths = [write_csv(tmp_path / name, c) for name, c in cols.items()]
     data = load_datasets(paths)
-    assert data[3 if paths[3].name == "valve_step.csv" else 2].theta is not None  # the encoder
+    assert all(getattr(d, "theta", None) is None for d in data)  # no encoder
     result = fit(data, sensor_lags=(SensorLag("p_bar"),))
     (lag,) = result.sensor_lags
     assert lag.fitted and abs(lag.value_s - 3e-4) < 3.5 * lag.stderr_s, (lag.value_s, lag.stderr_s)
     for i, name in enumerate(result.uncertainty.names):
         z = (result.uncertainty.values[i] - TRUE_VALUES[name]) / result.uncertainty.stderr[i]
         assert abs(z) < 3.5, (name, z)
+    fitted = {Path(result.problem.experiments[e.experiment].name).name: e for e in result.initial_states
+              if e.name == "initial_theta"}
+    for name, theta in phases.items():
+        assert abs(fitted[name].value - theta) < max(3.5 * fitted[name].stderr, 1e-3), (name, fitted[name])
+    assert {e.name for e in result.initial_states} == {"initial_theta", "speed_offset"}
 
     held = build_setup(data, free=None, fixed=None, sigma=None, method="lm", dt=5e-6, base=None,
                        tol=FIT_TOLERANCES, sensor_lags=(SensorLag("p_bar", 3e-4),)).problem
-    n_phases = sum(b.size for b in held.initial)  # the trace without an encoder: its phase
-    assert n_phases == 1 and len(held.start_coords()) == held.n_free + n_phases
+    # The trace without an encoder: its phase and (a noisy speed column) its speed offset.
+    n_phases = sum(b.size for b in held.initial)
+    assert [b.fields for b in held.initial] == [("theta", "speed")] * 2
+    assert len(held.start_coords()) == held.n_free + n_phases
     assert held.lag_of(held.start_coords()) == {"p_bar": 3e-4}
     setup = build_setup(data, free=None, fixed=None, sigma=None, method="lm", dt=5e-6, base=None,
                         tol=FIT_TOLERANCES, sensor_lags=(SensorLag("p_bar"),))

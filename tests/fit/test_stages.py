@@ -205,7 +205,10 @@ def test_error_bars_are_calibrated_over_noise_seeds(tmp_path, clean_columns):
     for seed in range(20):
         (tmp_path / f"s{seed}").mkdir()
         data = _write(tmp_path / f"s{seed}", clean_columns, np.random.default_rng(100 + seed), NOISE)
-        res = fit(data, dt=DT, base=Params().replace(**TRUE), compile_cache=cache)
+        # theta(0) = 0 known (the data start there): with the phase fitted too, this 30 ms
+        # step leaves b_e so weakly determined that on some draws it runs to 0 in log space
+        # (measured: seed 102, "stalled" on the plateau), and the check is of the error bars.
+        res = fit(data, dt=DT, base=Params().replace(**TRUE), compile_cache=cache, phase="zero")
         assert res.converged
         u = res.uncertainty
         zs.append([(u.values[i] - TRUE[n]) / u.stderr[i] for i, n in enumerate(u.names)])

@@ -147,14 +147,16 @@ def test_model_comparison_finds_no_coulomb_friction_where_there_is_none(tmp_path
     verdicts = []
     for seed in range(20, 40):
         data = write(tmp_path / f"s{seed}", clean, np.random.default_rng(seed), noise)
-        res = fit(data, dt=DT, compile_cache=worker_cache())
+        # theta(0) = 0 known (the data start there): "b_e is seen in 20 ms" only with the
+        # phase known; fitted, it leaves b_e unsupported on some draws (measured: seeds 20-39).
+        res = fit(data, dt=DT, compile_cache=worker_cache(), phase="zero")
         comps = uncertainty.compare_mechanisms(res)
         assert set(comps) == {"K_leak", "omega_c", "F_C", "b_v", "b_e"}
         assert all(c.supported for n, c in comps.items() if n != "F_C"), {n: c.p_value for n, c in comps.items()}
         verdicts.append(comps["F_C"].supported)
     assert sum(verdicts) <= 2, verdicts
     present = write(tmp_path / "present", friction_columns(Params().replace(**TRUE)), np.random.default_rng(0), noise)
-    res = fit(present, dt=DT, compile_cache=worker_cache())
+    res = fit(present, dt=DT, compile_cache=worker_cache(), phase="zero")
     c = uncertainty.compare_mechanisms(res, ["F_C"])["F_C"]
     assert c.supported and c.delta_aic > 0 and c.delta_bic > 0
 
