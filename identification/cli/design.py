@@ -62,6 +62,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--target", metavar="all|NAME,...", default="all", help="which parameters to pin down")
     p.add_argument("--criterion", choices=("D", "A", "E"), default="D",
                    help="D: log det of the targeted relative covariance; A: its trace; E: its largest eigenvalue")
+    p.add_argument("--phase", choices=("fit", "zero"), default="fit",
+                   help="fit (default): the predictions are those of a fit that fits the test's shaft angle at "
+                        "its first sample (ieha fit's default without an encoder column); zero: a fit that knows "
+                        "it (an encoder, or ieha fit --phase zero)")
     p.add_argument("--starts", metavar="N", type=positive_int, default=1,
                    help="multi-start: from the N best references (then random starts); default 1")
     p.add_argument("--workers", metavar="N", type=positive_int, default=1,
@@ -187,7 +191,7 @@ def build_problem(args):
         raise _InputError(f"--with: {exc}") from None
     info, _ = with_information(datasets, prior, free, sigma)
     problem = DesignProblem(prior, free, target, channels, {c: sigma[c] for c in channels}, limits.times(),
-                            limits.omega, info, args.criterion)
+                            limits.omega, info, args.criterion, fit_phase=getattr(args, "phase", "fit") == "fit")
     cov = None
     if doc is not None and args.robust > 0 and isinstance(doc.get("covariance"), dict):
         try:

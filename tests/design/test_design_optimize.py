@@ -195,3 +195,26 @@ def test_screened_starts_reranked_on_draws_from_the_prior(problem, compiled):
     rob = robustness(problem, {label: (x, fc)}, cov, 2, info_fn, seed=settings.seed + 1)
     at_prior = dict((e[0], e[3]) for e in screened)[label]
     assert mean == pytest.approx(np.mean([at_prior] + rob.criterion[label]))
+
+
+@pytest.mark.slow
+def test_the_information_is_marginal_over_the_fitted_phase(problem):
+    """With the phase fitted (the default, as `ieha fit` does), the test's information is
+    the Schur complement of the joint information over (u, theta0): never more than with
+    theta0 known, and equal to inverting the joint matrix and taking u's block."""
+    import jax
+
+    from identification.design.information import trace_information, weighted_channels
+
+    ref = chirp(LIMITS, 300.0, 25.0)
+    u = jnp.asarray(problem.prior_coords())
+    sigma = jnp.asarray(problem.sigma_vector())
+    known = np.asarray(trace_information(dataclasses.replace(problem, fit_phase=False), u, ref.x, ref.fc, sigma))
+    marginal = np.asarray(trace_information(problem, u, ref.x, ref.fc, sigma))
+    n = u.shape[0]
+    J = np.asarray(jax.jacfwd(lambda v: weighted_channels(problem, v[:n], ref.x, ref.fc, sigma, theta0=v[n]))(
+        jnp.concatenate([u, jnp.zeros(1)])))
+    joint = J.T @ J
+    np.testing.assert_allclose(np.linalg.inv(marginal), np.linalg.inv(joint)[:n, :n], rtol=1e-6)
+    np.testing.assert_allclose(joint[:n, :n], known, rtol=1e-9, atol=1e-9 * np.max(np.abs(known)))
+    assert np.min(np.linalg.eigvalsh(known - marginal)) > -1e-9 * np.max(np.abs(known))
