@@ -150,9 +150,14 @@ def phase_traces(experiments) -> list[int]:
             if e.simulation is not None and getattr(e.dataset, "theta", None) is None]
 
 
-SPEED_OFFSETS = True
+SPEED_OFFSETS = False
 """Whether a trace without an encoder whose speed column is a noisy measurement fits the
-offset of its mean speed beside its phase (`initial_state.phase_coords`)."""
+offset of its mean speed beside its phase (`initial_state.phase_coords`). Off: measured on
+issue 26's set (experiments/bench_realities_study.py, seed 1, the speed column modelled by
+its harmonics) the lagged fit's lag z is +0.76 with the offsets and +0.46 without, the
+worst parameter -3.93 and -4.24; and the plain fit of the same (lagged) files, which the
+offsets help to wander, takes 295 s instead of 80 s. The study's --speed-offsets turns it
+on."""
 
 
 def noisy_speed(experiment) -> bool:

@@ -8,6 +8,8 @@ One small scenario: a steady curve and a 30 ms valve step at 10 kHz from rest, i
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -142,3 +144,33 @@ def test_the_fit_recovers_the_phase_that_theta_zero_misses(files):
         z = (r.uncertainty.values[i] - TRUE[n]) / r.uncertainty.stderr[i]
         assert abs(z) < 3.5 or not np.isfinite(r.uncertainty.stderr[i]), (n, z)
     assert r.status == "converged", r.message
+
+
+@pytest.mark.slow
+def test_a_speed_offset_beside_the_phase_when_switched_on(files, tmp_path, monkeypatch):
+    """`setup.SPEED_OFFSETS` (off by default, measured): a trace without an encoder whose
+    speed column is noisy gets (theta, speed) coordinates; the speed offset's Jacobian
+    column matches central differences (it shifts omega and drifts theta)."""
+    from identification.fit import setup as fit_setup
+
+    steady, _, _ = files
+    noisy = dataclasses.replace(CLEAN, ripple=0.005, speed_noise_rpm=3.0)
+    step = write_csv(tmp_path / "noisy_step.csv", bench2_trace_columns(
+        valve_step_signal, 0.03, Params().replace(**TRUE), noisy, THETA0, np.random.default_rng(4)))
+    data = load_datasets([steady, step])
+    assert _setup(data).problem.initial[0].fields == ("theta",)
+    monkeypatch.setattr(fit_setup, "SPEED_OFFSETS", True)
+    setup = _setup(data)
+    problem = setup.problem
+    assert problem.initial[0].fields == ("theta", "speed") and problem.initial[0].phase_only
+    s = setup.sigma_vector(setup.sigma_start)
+    f = jax.jit(lambda v: problem.residuals(v, s))
+    u = problem.start_coords()
+    u[problem.n_free] = THETA0
+    k = problem.n_free + 1
+    col = np.asarray(jax.jacfwd(f)(jnp.asarray(u))[:, k])
+    e = np.zeros_like(u)
+    e[k] = 1e-4
+    fd = (np.asarray(f(jnp.asarray(u + e))) - np.asarray(f(jnp.asarray(u - e)))) / 2e-4
+    assert np.max(np.abs(fd)) > 1e-3
+    np.testing.assert_allclose(col, fd, rtol=1e-5, atol=1e-6 * float(np.max(np.abs(fd))))
