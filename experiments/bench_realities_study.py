@@ -69,12 +69,12 @@ def main(argv=None) -> int:
     ap.add_argument("--defect", action="append", default=[], metavar="FIELD=VALUE",
                     help="a numeric BenchDefects2 field changed (e.g. speed_noise_rpm=0: what a defect costs)")
     ap.add_argument("--lag-only", action="store_true", help="the --sensor-lag fit alone")
-    ap.add_argument("--speed-offsets", action="store_true",
-                    help="measure with a fitted speed offset per trace (`fit.setup.SPEED_OFFSETS` on)")
+    ap.add_argument("--no-speed-offsets", action="store_true",
+                    help="measure without the fitted speed offsets (`fit.setup.SPEED_OFFSETS` off)")
     args = ap.parse_args(argv)
-    if args.speed_offsets:
+    if args.no_speed_offsets:
         import identification.fit.setup as fit_setup
-        fit_setup.SPEED_OFFSETS = True
+        fit_setup.SPEED_OFFSETS = False
     overrides = {k: float(v) for k, v in (d.split("=", 1) for d in args.defect)}
     fits = ("--sensor-lag p_bar",) if args.lag_only else ("plain", "--sensor-lag p_bar")
     seeds = [int(s) for s in args.seeds.split(",")]

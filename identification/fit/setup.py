@@ -150,14 +150,13 @@ def phase_traces(experiments) -> list[int]:
             if e.simulation is not None and getattr(e.dataset, "theta", None) is None]
 
 
-SPEED_OFFSETS = False
+SPEED_OFFSETS = True
 """Whether a trace without an encoder whose speed column is a noisy measurement fits the
-offset of its mean speed beside its phase (`initial_state.phase_coords`). Off: measured on
-issue 26's set (experiments/bench_realities_study.py, seed 1, the speed column modelled by
-its harmonics) the lagged fit's lag z is +0.76 with the offsets and +0.46 without, the
-worst parameter -3.93 and -4.24; and the plain fit of the same (lagged) files, which the
-offsets help to wander, takes 295 s instead of 80 s. The study's --speed-offsets turns it
-on."""
+offset of its mean speed beside its phase (`initial_state.phase_coords`). Measured on
+issue 26's set (experiments/bench_realities_study.py, the speed column modelled by its
+harmonics), the lagged fit's worst |z| with the offsets and without: seed 3 2.45 and 6.26
+(b_v), seed 1 3.93 and 4.24; the price is the plain fit of lagged files, which the
+offsets help to wander before the warnings name --sensor-lag (seed 1: 295 s against 80 s)."""
 
 
 def noisy_speed(experiment) -> bool:

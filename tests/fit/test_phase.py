@@ -147,10 +147,10 @@ def test_the_fit_recovers_the_phase_that_theta_zero_misses(files):
 
 
 @pytest.mark.slow
-def test_a_speed_offset_beside_the_phase_when_switched_on(files, tmp_path, monkeypatch):
-    """`setup.SPEED_OFFSETS` (off by default, measured): a trace without an encoder whose
-    speed column is noisy gets (theta, speed) coordinates; the speed offset's Jacobian
-    column matches central differences (it shifts omega and drifts theta)."""
+def test_a_speed_offset_beside_the_phase_of_a_noisy_speed(files, tmp_path, monkeypatch):
+    """A trace without an encoder whose speed column is noisy gets (theta, speed)
+    coordinates (`setup.SPEED_OFFSETS`, on by default; off: the phase alone); the speed
+    offset's Jacobian column matches central differences (it shifts omega, drifts theta)."""
     from identification.fit import setup as fit_setup
 
     steady, _, _ = files
@@ -158,6 +158,7 @@ def test_a_speed_offset_beside_the_phase_when_switched_on(files, tmp_path, monke
     step = write_csv(tmp_path / "noisy_step.csv", bench2_trace_columns(
         valve_step_signal, 0.03, Params().replace(**TRUE), noisy, THETA0, np.random.default_rng(4)))
     data = load_datasets([steady, step])
+    monkeypatch.setattr(fit_setup, "SPEED_OFFSETS", False)
     assert _setup(data).problem.initial[0].fields == ("theta",)
     monkeypatch.setattr(fit_setup, "SPEED_OFFSETS", True)
     setup = _setup(data)

@@ -123,13 +123,13 @@ def test_fit_recovers_the_lag_and_the_parameters(tmp_path):
               if e.name == "initial_theta"}
     for name, theta in phases.items():
         assert abs(fitted[name].value - theta) < max(3.5 * fitted[name].stderr, 1e-3), (name, fitted[name])
-    assert {e.name for e in result.initial_states} == {"initial_theta"}
+    assert {e.name for e in result.initial_states} == {"initial_theta", "speed_offset"}
 
     held = build_setup(data, free=None, fixed=None, sigma=None, method="lm", dt=5e-6, base=None,
                        tol=FIT_TOLERANCES, sensor_lags=(SensorLag("p_bar", 3e-4),)).problem
-    # The traces without an encoder: their phases.
+    # The traces without an encoder: their phases and (noisy speed columns) speed offsets.
     n_phases = sum(b.size for b in held.initial)
-    assert [b.fields for b in held.initial] == [("theta",)] * 2
+    assert [b.fields for b in held.initial] == [("theta", "speed")] * 2
     assert len(held.start_coords()) == held.n_free + n_phases
     assert held.lag_of(held.start_coords()) == {"p_bar": 3e-4}
     setup = build_setup(data, free=None, fixed=None, sigma=None, method="lm", dt=5e-6, base=None,
