@@ -242,17 +242,24 @@ def report_child() -> None:
         print(f"REPORT_S {wall:.3f}")
 
 
-def latency_section(previous: str) -> None:
-    """Issue 15: the previous approach and this tree, side by side (ratios from one run)."""
+def previous_tree(previous: str, prefix: str) -> tuple[str, str]:
+    """A fresh temporary directory, and in it (``previous/``) the packages of commit
+    ``previous`` extracted with ``git archive``: the comparator of a side-by-side run."""
     import subprocess
     import tempfile
 
-    tmp = tempfile.mkdtemp(prefix="ieha-latency-")
+    tmp = tempfile.mkdtemp(prefix=prefix)
     prev_root = os.path.join(tmp, "previous")
     os.makedirs(prev_root)
     archive = subprocess.run(["git", "archive", previous, "identification", "ieha_jax"], cwd=REPO,
                              capture_output=True, check=True).stdout
     subprocess.run(["tar", "-x", "-C", prev_root], input=archive, check=True)
+    return tmp, prev_root
+
+
+def latency_section(previous: str) -> None:
+    """Issue 15: the previous approach and this tree, side by side (ratios from one run)."""
+    tmp, prev_root = previous_tree(previous, "ieha-latency-")
     print(f"== latency (issue 15): previous = {previous} (in {prev_root}), new = this tree ==", flush=True)
     set_a = latency_files(os.path.join(tmp, "files_a"), 1)
     set_b = latency_files(os.path.join(tmp, "files_b"), 2)
@@ -322,15 +329,8 @@ def realistic_section(previous: str) -> None:
     in fresh processes with a fresh compilation cache: a cold run, then (this tree) a warm
     one. CPU seconds beside the wall time: the shared machine's load inflates the wall."""
     import json
-    import subprocess
-    import tempfile
 
-    tmp = tempfile.mkdtemp(prefix="ieha-realistic-")
-    prev_root = os.path.join(tmp, "previous")
-    os.makedirs(prev_root)
-    archive = subprocess.run(["git", "archive", previous, "identification", "ieha_jax"], cwd=REPO,
-                             capture_output=True, check=True).stdout
-    subprocess.run(["tar", "-x", "-C", prev_root], input=archive, check=True)
+    tmp, prev_root = previous_tree(previous, "ieha-realistic-")
     files = sorted(glob.glob(os.path.join(REPO, "data", "realistic", "*.csv")))
     flags = ["--offsets", "p_bar,e_mm", "--loss", "huber", "--initial-state", "fit"]
     print(f"== data/realistic, remedied fit (issue 24): previous = {previous}, new = this tree ==", flush=True)
