@@ -305,8 +305,8 @@ def run(args: argparse.Namespace) -> int:
         # matplotlib's import and first figure (~0.5 s) happen while the fit computes (issue 15).
         plotting = threading.Thread(target=_warm_up_plotting, name="ieha-warm-up-plotting", daemon=True)
         plotting.start()
-        from ..fit.setup import phase_traces
-        phased = args.phase == "fit" and args.method == "lm" and bool(phase_traces(experiments))
+        from ..fit.setup import fits_phases
+        phased = fits_phases(experiments, args.phase, args.method)
         with fit_extras.executor_for(args, chosen, phased) as ex:  # the starts' and the extras' (issue 14)
             result, iteration_log = _fit(experiments, args, free=free, fixed=fixed, sigma_file=sigma_file,
                                          offsets=offsets, executor=fit_extras.fit_executor(ex))

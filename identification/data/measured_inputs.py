@@ -154,11 +154,11 @@ column's noise (`speed_noise`) and no spectral line: white noise, nothing unmode
 
 
 def _harmonic_speed(t, w, line_freqs, sigma) -> tuple[np.ndarray, tuple[int, ...]] | None:
-    """The speed as its mean plus the harmonics of the revolution at which it has lines,
+    """The speed as its mean plus every harmonic of the revolution up to its highest line's,
     omega = a_0 + sum_k (a_k cos k theta + b_k sin k theta), theta the integral of the
-    column (its noise drifts theta by ~1e-3 rad, nothing beside 2 pi); None where the
-    lines are not harmonics of the mean speed or the model leaves more than white noise
-    (a speed that changes otherwise: `handled_speed` then smooths)."""
+    column (its noise drifts theta by ~1e-3 rad, nothing beside 2 pi); None where that line
+    lies above `MAX_HARMONIC` or the model leaves more than white noise (a speed that
+    changes otherwise: `handled_speed` then smooths)."""
     h = np.diff(t)
     f0 = float(np.mean(w)) / (2.0 * np.pi)
     if not f0 > 0 or line_freqs.size == 0:

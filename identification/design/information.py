@@ -36,10 +36,9 @@ import numpy as np
 
 from ieha_jax import UNKNOWN_PARAMS, Params, PiecewiseLinearInputs, simulate, substeps_for
 from ..data.experiments import CHANNEL_SI, FIT_DT, make_experiment
-from ..fit.initial_state import phase_coords
 from ..fit.nuisance import marginal_jacobian
 from ..fit.objective import FitProblem, default_transform, initial_sigma
-from ..fit.setup import noisy_speed, phase_traces
+from ..fit.setup import phase_blocks
 from ..fit.transforms import Transform
 
 CRITERIA = ("D", "A", "E")
@@ -248,8 +247,7 @@ def with_information(datasets: Sequence, prior: Params, free: Sequence[str],
     experiments = [make_experiment(d, dt=dt) for d in datasets]
     # The traces' shaft phases (and speed offsets) as the fit has them: the information
     # left for the parameters, marginalised over those nuisance coordinates.
-    problem = FitProblem.build(experiments, free, prior).with_initial(
-        phase_coords(i, speed_offset=noisy_speed(experiments[i])) for i in phase_traces(experiments))
+    problem = FitProblem.build(experiments, free, prior).with_initial(phase_blocks(experiments))
     sig = {**initial_sigma(problem), **{c: v for c, v in (sigma or {}).items() if c in problem.channels}}
     s_vec = jnp.asarray([sig[c] for c in problem.channels])
     u = jnp.asarray(problem.start_coords())

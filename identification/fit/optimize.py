@@ -113,8 +113,8 @@ logit-scaled coordinates.
   and the search would stall. Measured on data/ from the nominal start: 1.0 takes 21
   iterations (27 Jacobians), 3.0 takes 14 (16), 10 takes 15 (16), all to the same cost.
 * ``max_iter`` 60: each iteration is a simulation of every trace and its Jacobian; the
-  fits of data/ and data/realistic converge in 9-25; a fit that reaches the cap says so
-  ("max_iter"), never "converged"."""
+  fits of data/ converge in 7-9 iterations, those of data/realistic2 in 19-25; a fit that
+  reaches the cap says so ("max_iter"), never "converged"."""
 
 
 def make_residual_functions(residuals: Callable):

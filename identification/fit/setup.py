@@ -114,8 +114,7 @@ def build_setup(datasets: Sequence, *, free, fixed, sigma, method: str, dt: floa
         raise ValueError(f"unknown phase {phase!r}; choose fit or zero")
     elif phase == "fit" and phase_traces(experiments):
         if method == "lm":
-            problem = problem.with_initial(phase_coords(i, speed_offset=noisy_speed(experiments[i]))
-                                           for i in phase_traces(experiments))
+            problem = problem.with_initial(phase_blocks(experiments))
         else:  # the nuisance coordinates need the exact Jacobian (`nuisance`)
             notes.append(f"the shaft phases at the traces' first samples are not fitted with --method {method} "
                          "(theta(0) = 0, MODEL.md section 1); --method lm fits them")
@@ -150,12 +149,24 @@ def phase_traces(experiments) -> list[int]:
             if e.simulation is not None and getattr(e.dataset, "theta", None) is None]
 
 
+def phase_blocks(experiments) -> list:
+    """The nuisance blocks of the `phase_traces`: each trace's shaft phase, and its speed
+    offset where its speed column is noisy (`noisy_speed`), as `build_setup` fits them."""
+    return [phase_coords(i, speed_offset=noisy_speed(experiments[i])) for i in phase_traces(experiments)]
+
+
+def fits_phases(experiments, phase: str, method: str) -> bool:
+    """Whether `build_setup` with ``initial_state`` "rest" gives these experiments phase
+    blocks (``phase`` "fit", Levenberg-Marquardt, a trace without an encoder)."""
+    return phase == "fit" and method == "lm" and bool(phase_traces(experiments))
+
+
 SPEED_OFFSETS = True
 """Whether a trace without an encoder whose speed column is a noisy measurement fits the
 offset of its mean speed beside its phase (`initial_state.phase_coords`). Measured on
 issue 26's set (experiments/bench_realities_study.py, the speed column modelled by its
 harmonics), the lagged fit's worst |z| with the offsets and without: seed 3 2.45 and 6.26
-(b_v), seed 1 3.93 and 4.24; the price is the plain fit of lagged files, which the
+(b_v), seed 6 (other true values) 2.24 and 6.25 (F_C), seed 1 3.93 and 4.24; the price is the plain fit of lagged files, which the
 offsets help to wander before the warnings name --sensor-lag (seed 1: 295 s against 80 s)."""
 
 
