@@ -146,7 +146,8 @@ def _interval(value: float, stderr: float) -> list:
 def nuisance_document(result, fits: list[DatasetFit]) -> dict[str, dict]:
     """The ``"nuisance"`` block of params.json (issue 13, items 1 and 3): per file (name
     without folder) its fitted sensor offsets ``offset_<channel>`` in file units (measured =
-    true + offset) and its fitted initial state ``initial_<state>`` in SI, each with value,
+    true + offset), its fitted initial state ``initial_<state>`` (``initial_theta`` the shaft
+    angle alone, by default) and speed offset ``speed_offset`` in SI, each with value,
     standard error, 95 % interval and unit. Empty for a fit without nuisance quantities."""
     names, used = {}, set()
     for f in fits:  # two files of one name in different folders: the second by its path

@@ -118,7 +118,9 @@ def _nuisance(doc: dict) -> list[str]:
     return ["## Sensor offsets and initial states", "",
             "Fitted jointly with the parameters, per file: `offset_<channel>` is a constant sensor offset in "
             "the file's unit (measured = true + offset; the fitted curves on the plots include it), "
-            "`initial_<state>` a trace's state at its first sample (SI). The parameters' error bars are the "
+            "`initial_<state>` a trace's state at its first sample (SI; `initial_theta` its shaft angle there, "
+            "fitted by default where no encoder logs it), `speed_offset` a constant added to a noisy speed "
+            "column (rad/s; it also drifts the shaft angle). The parameters' error bars are the "
             "marginal ones: they include the correlation with these quantities. The 95 % interval is "
             "value +- 1.96 standard errors.", "",
             md_table(["file", "quantity", "value", "std. error", "95 % interval", "unit"], rows), ""]
