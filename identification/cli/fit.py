@@ -86,8 +86,13 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         "the best is kept, all are reported (default 1)")
     p.add_argument("--method", choices=("lm", "adam", "lbfgs"), default="lm",
                    help="optimiser: Levenberg-Marquardt with exact Jacobians (default), optax Adam or L-BFGS")
-    p.add_argument("--dt", metavar="S", type=positive_seconds, default=FIT_DT,
-                   help=f"maximal simulation step of the transients in seconds (default {FIT_DT:g})")
+    p.add_argument("--dt", metavar="S", type=positive_seconds, default=None,
+                   help=f"maximal simulation step of the transients in seconds (default {FIT_DT:g}, or the "
+                        "step a --design file asks for)")
+    p.add_argument("--design", metavar="DESIGN.json", default=None,
+                   help="the design.json of `ieha design` whose test these files measured: the fit takes the "
+                        "simulation step that the design's predictions were computed at (its fit_dt_s), and warns "
+                        "when --dt is coarser")
     p.add_argument("--seed", metavar="N", type=whole_number, default=0, help="random seed of the random starts (default 0)")
     p.add_argument("--offsets", metavar="CH[,CH...]",
                    help="fit a constant sensor offset (measured = true + offset) per file for each listed channel "
@@ -257,6 +262,8 @@ def command_line(args: argparse.Namespace) -> list[str]:
     for item in args.sigma:
         cmd += ["--sigma", item]
     cmd += ["--starts", str(args.starts), "--method", args.method, "--dt", f"{args.dt:g}", "--seed", str(args.seed)]
+    if getattr(args, "design", None) is not None:
+        cmd += ["--design", str(args.design)]
     # The options of issue 13 only when given, so that a plain fit records the command as before.
     if args.offsets is not None:
         cmd += ["--offsets", args.offsets]
@@ -293,6 +300,7 @@ def run(args: argparse.Namespace) -> int:
     started = time.perf_counter()
     out = Path(args.out)
     try:
+        args.dt = _fit_step(args)
         free, fixed, sigma_file, offsets = _options(args)
         datasets = _load_datasets(args.files, sigma_file, offsets)
         experiments = _experiments(datasets, args.dt)
@@ -333,6 +341,44 @@ def _warm_up_plotting() -> None:
         warm_up_plotting()
     except Exception:  # noqa: BLE001 - a warm-up; the report's own drawing reports errors
         pass
+
+
+def design_step(path) -> float:
+    """The simulation step [s] a design's file (``ieha design``'s design.json) asks the fit
+    of its test for: its ``fit_dt_s``. Raises `CommandError` naming the file and what is
+    wrong."""
+    import json
+
+    try:
+        doc = json.loads(Path(path).read_text())
+    except OSError as exc:
+        raise CommandError(f"--design {path}: cannot read it ({exc.strerror or exc})") from None
+    except ValueError as exc:
+        raise CommandError(f"--design {path}: not JSON ({exc})") from None
+    dt = doc.get("fit_dt_s") if isinstance(doc, dict) else None
+    if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not math.isfinite(dt) or dt <= 0:
+        raise CommandError(f"--design {path}: expected a design.json of `ieha design` with a positive "
+                           f"\"fit_dt_s\" (the step its predictions were computed at), got {dt!r}")
+    return float(dt)
+
+
+def _fit_step(args: argparse.Namespace) -> float:
+    """--dt, else the --design file's step, else the default; a warning when --dt is
+    coarser than the design's (its predicted error bars assume the design's step, and a
+    coarser one adds integrator error to the estimates)."""
+    from ..data.experiments import FIT_DT
+
+    if args.design is None:
+        return FIT_DT if args.dt is None else args.dt
+    wanted = design_step(args.design)
+    if args.dt is None:
+        status(PROG, f"dt = {wanted:g} s from {args.design} (the step its predictions were computed at)")
+        return wanted
+    if args.dt > wanted * (1 + 1e-9):
+        status(PROG, f"warning: --dt {args.dt:g} s is coarser than the {wanted:g} s that {args.design} was "
+                     f"designed at; the estimates carry integrator error that the design's predicted error bars "
+                     f"do not (use --dt {wanted:g} or finer)")
+    return args.dt
 
 
 def _options(args: argparse.Namespace) -> tuple[tuple[str, ...] | None, dict[str, float], dict[str, float],

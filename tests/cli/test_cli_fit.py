@@ -286,3 +286,41 @@ def test_start_from_a_previous_fit_and_from_a_name_value_file(steady_run, tmp_pa
 def test_start_file_that_cannot_be_read_exits_2(tmp_path):
     code, _, stderr = run_cli(["fit", *STEADY, "--out", str(tmp_path / "o"), "--start", str(tmp_path / "nope.json")])
     assert code == 2 and "--start" in stderr
+
+
+def test_a_design_file_sets_the_step_and_a_coarser_dt_is_warned_of(tmp_path):
+    """--design DESIGN.json (issue 25, item 3): the fit runs at the step the design's
+    predictions were computed at (its fit_dt_s), recorded in params.json; a coarser --dt is
+    kept but warned of, naming the design's step; a finer one is not."""
+    design = tmp_path / "design.json"
+    design.write_text(json.dumps({"fit_dt_s": 2.5e-6, "criterion": "E"}))
+    out = tmp_path / "taken"
+    code, _, stderr = run_cli(["fit", *STEADY, "--out", str(out), "--design", str(design)])
+    assert code == 0, stderr
+    doc = strict_json(out / "params.json")
+    assert doc["dt"] == pytest.approx(2.5e-6)
+    assert "--design" in doc["command"] and "2.5e-06" in doc["command"]
+    assert "dt = 2.5e-06 s from" in stderr
+    code, _, stderr = run_cli(["fit", *STEADY, "--out", str(tmp_path / "coarse"), "--design", str(design),
+                               "--dt", "5e-6"])
+    assert code == 0, stderr
+    assert "coarser than the 2.5e-06 s" in stderr and strict_json(tmp_path / "coarse" / "params.json")["dt"] == 5e-6
+    code, _, stderr = run_cli(["fit", *STEADY, "--out", str(tmp_path / "fine"), "--design", str(design),
+                               "--dt", "1e-6"])
+    assert code == 0 and "coarser" not in stderr
+
+
+@pytest.mark.parametrize("content, message", [
+    (None, "cannot read it"),
+    ("{not json", "not JSON"),
+    ('{"criterion": "E"}', "positive \"fit_dt_s\""),
+    ('{"fit_dt_s": -1}', "positive \"fit_dt_s\""),
+])
+def test_a_bad_design_file_exits_2_naming_it(tmp_path, content, message):
+    design = tmp_path / "design.json"
+    if content is not None:
+        design.write_text(content)
+    out = tmp_path / "out"
+    code, _, stderr = run_cli(["fit", *STEADY, "--out", str(out), "--design", str(design)])
+    assert code == 2 and message in stderr and str(design) in stderr, stderr
+    assert not out.exists()
