@@ -136,9 +136,12 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
         --start``); the names not given keep their base values.
       shooting_segment_s: segment length of the multiple-shooting first fit [s]
         (`shooting`); 0 starts single shooting from the start points directly; None
-        (default): `shooting.DEFAULT_SEGMENT_S` with fitted initial states, else 0 (a
-        trace that starts at rest has a known first state, single shooting from the
-        defaults reaches data/'s optimum, and its optimum stays exactly what it was).
+        (default): `shooting.DEFAULT_SEGMENT_S` with fitted initial states; else single
+        shooting first (a trace that starts at rest has a known first state, and single
+        shooting from the defaults reaches data/'s optimum in seconds), and multiple
+        shooting from the same start only where that fit ends in a wrong basin
+        (`wrong_basin`: not converged, or a transient channel's residuals far above its
+        model-free noise level), the better of the two kept (`first_fit`).
     """
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
@@ -152,18 +155,21 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
                         sensor_lags=sensor_lags, phase=phase)
     compiled = compile_residuals(setup, compile_cache, say)
     t_f = time.perf_counter()
+    fallback_s = 0.0
     if shooting_segment_s is None:
         shooting_segment_s = DEFAULT_SEGMENT_S if setup.problem.fitted_states else 0.0
+        fallback_s = 0.0 if setup.problem.fitted_states else DEFAULT_SEGMENT_S
     optimise = functools.partial(run_optimiser, setup, compiled, on_iteration)
     if setup.model.active or setup.problem.initial or setup.problem.lags:
         # The first fit is least squares (from the defaults a robust loss sits in its
         # linear arms: slow steps); the rounds then fit the loss itself.
         first = first_fit(setup, functools.partial(optimise, model=setup.model.first_fit_model()), starts=starts,
                           seed=seed, say=say, start=start, shooting_segment_s=shooting_segment_s,
-                          on_iteration=on_iteration, compiled=compiled)
+                          on_iteration=on_iteration, compiled=compiled, fallback_segment_s=fallback_s)
         return _fit_with_model(setup, compiled, first, model_rounds(setup, optimise, first, say), t_f)
     first = first_fit(setup, optimise, starts=starts, seed=seed, say=say, executor=executor,
-                      on_iteration=on_iteration, start=start, shooting_segment_s=shooting_segment_s, compiled=compiled)
+                      on_iteration=on_iteration, start=start, shooting_segment_s=shooting_segment_s, compiled=compiled,
+                      fallback_segment_s=fallback_s)
     rounds = noise_rounds(setup, compiled, optimise, first, say)
     r_final, J_final, n_jac_final = linearise_at_optimum(setup, compiled, rounds)
     unc = uncertainty_at_optimum(setup, rounds, J_final)
@@ -190,12 +196,45 @@ def start_points(problem: FitProblem, starts: int, seed: int, start: dict[str, f
     return points
 
 
+BASIN_SCALE = 3.0
+"""A first fit whose residuals on a transient channel of a trace have a robust scale
+(1.4826 x the median absolute residual, in units of the channel's model-free noise
+level, `objective.initial_sigma`) above this is in a wrong basin (`wrong_basin`). At the
+optimum the scale is ~1 (data/: 0.98-1.05); in a wrong basin it is tens to hundreds (a
+designed test fitted from the defaults: 40 on p_bar). The median keeps spikes out."""
+
+
+def wrong_basin(setup: FitSetup, compiled: CompiledResiduals, result: OptimResult) -> str | None:
+    """Why a single-shooting first fit is not at the optimum's basin (None: no sign of it):
+    not converged, or a transient trace's channel fitted far worse than its noise
+    (`BASIN_SCALE`)."""
+    if not result.converged:
+        return f"it did not converge ({result.status})"
+    r = result.r if result.r is not None else np.asarray(
+        compiled.residuals(jnp.asarray(result.u), setup.sigma_vector(setup.sigma_start)))
+    worst = None
+    for i, c, sl in setup.problem.blocks():
+        if setup.problem.experiments[i].simulation is None or c == "flow_lpm" or sl.stop <= sl.start:
+            continue
+        scale = 1.4826 * float(np.median(np.abs(r[sl])))
+        if scale > BASIN_SCALE and (worst is None or scale > worst[0]):
+            worst = (scale, Path(setup.problem.experiments[i].name).name, c)
+    if worst is None:
+        return None
+    return f"{worst[1]}'s {worst[2]} is fitted at {worst[0]:.3g} times its noise level"
+
+
 def first_fit(setup: FitSetup, optimise: Callable, *, starts: int, seed: int, say: Say, executor=None,
               on_iteration: Callable[[int, IterationInfo], None] | None = None, start: dict | None = None,
-              shooting_segment_s: float = DEFAULT_SEGMENT_S, compiled: CompiledResiduals | None = None) -> FirstFit:
+              shooting_segment_s: float = DEFAULT_SEGMENT_S, compiled: CompiledResiduals | None = None,
+              fallback_segment_s: float = 0.0) -> FirstFit:
     """From every start, the multiple-shooting fit (`shooting_starts`) and then the
     optimiser (single shooting) from its solution, with the starting noise levels;
     `FitError` when every start ends in NaN/inf.
+
+    With ``fallback_segment_s`` > 0 (and ``shooting_segment_s`` 0), a start whose single
+    shooting ends in a wrong basin (`wrong_basin`) is fitted again, by multiple shooting
+    of that segment length and then single shooting, and the lower cost is kept.
 
     With an ``executor`` and starts > 1, the single-shooting runs are its tasks
     (`tasks.run_start`: the `run_optimiser` run on the worker's compile of the problem)
@@ -216,12 +255,34 @@ def first_fit(setup: FitSetup, optimise: Callable, *, starts: int, seed: int, sa
             if starts > 1:
                 say(f"start {k + 1}/{starts}")
             results.append(optimise(us, setup.sigma_start, k, tol=setup.tol_first))
+    if fallback_segment_s > 0 and compiled is not None and setup.method == "lm":
+        results = [_shooting_fallback(setup, compiled, optimise, k, points[k], r, fallback_segment_s, say)
+                   for k, r in enumerate(results)]
     reports = [StartReport(k, _values(problem, us), r.cost, r.converged, r.iterations, r.status,
                            _values(problem, r.u)) for k, (us, r) in enumerate(zip(points, results))]
     finite = [i for i, r in enumerate(results) if math.isfinite(r.cost) and r.status != "nan"]
     if not finite:
         raise FitError("every start ended in NaN/inf: " + "; ".join(r.message for r in results))
     return FirstFit(tuple(results), tuple(reports), min(finite, key=lambda i: results[i].cost))
+
+
+def _shooting_fallback(setup: FitSetup, compiled: CompiledResiduals, optimise: Callable, k: int,
+                       point: np.ndarray, result: OptimResult, segment_s: float, say: Say) -> OptimResult:
+    """`first_fit`'s fallback: multiple shooting then single shooting from ``point`` when
+    ``result`` (single shooting from it) is in a wrong basin; the lower cost of the two."""
+    if not any(e.simulation is not None for e in setup.problem.experiments) or not math.isfinite(result.cost):
+        return result
+    why = wrong_basin(setup, compiled, result)
+    if why is None:
+        return result
+    say(f"single shooting ended in a wrong basin ({why}, cost {result.cost:.6g}): multiple shooting from the "
+        f"same start, {1e3 * segment_s:g} ms segments")
+    entered = shooting_starts(setup, [point], segment_s, say, compiled)[0]
+    again = optimise(entered, setup.sigma_start, k, tol=setup.tol_first)
+    better = again if math.isfinite(again.cost) and again.cost < result.cost else result
+    say(f"after multiple shooting: cost {again.cost:.6g}, {again.status}; kept the "
+        + ("multiple-shooting start's fit" if better is again else "single-shooting fit"))
+    return better
 
 
 def shooting_starts(setup: FitSetup, points: list[np.ndarray], segment_s: float, say: Say,
