@@ -1,0 +1,55 @@
+"""The wrong-basin test of a plain fit's single-shooting first fit, which sends it to
+multiple shooting (`identification.fit.stages.wrong_basin`, issue 25 item 4)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax.numpy as jnp
+import numpy as np
+
+from ieha_jax import Params
+from identification.data.csv_files import load_datasets
+from identification.data.synthetic import NOISE, TRUE_VALUES, add_noise, trace_columns, write_csv
+from identification.fit.optimize import FIT_TOLERANCES, OptimResult
+from identification.fit.setup import build_setup, compile_residuals
+from identification.fit.stages import BASIN_SCALE, wrong_basin
+
+
+def _setup(tmp_path):
+    t = np.arange(201) / 10_000.0  # 20 ms at 10 kHz
+    truth = Params().replace(**TRUE_VALUES)
+    cols = trace_columns(t, np.where(t >= 0.003, 0.3, 0.0), 100.0 + 0 * t, 3000.0, truth, dt=1e-5)
+    cols = add_noise(cols, {c: NOISE[c] for c in ("y_mm", "p_bar", "e_mm")}, np.random.default_rng(2))
+    path = write_csv(tmp_path / "step.csv", cols)
+    setup = build_setup(load_datasets([str(path)]), free=None, fixed=None, sigma=None, method="lm", dt=1e-5,
+                        base=None, tol=FIT_TOLERANCES, phase="zero")
+    return setup, compile_residuals(setup, None, lambda s: None)
+
+
+def _result(setup, compiled, values, converged=True):
+    u = setup.problem.start_coords(values)
+    r = np.asarray(compiled.residuals(jnp.asarray(u), setup.sigma_vector(setup.sigma_start)))
+    return OptimResult(u, 0.5 * float(r @ r), converged, "converged" if converged else "max_iter", "", 1, 1, 1, [],
+                       r=r)
+
+
+def test_the_optimum_passes_and_a_wrong_basin_or_an_unconverged_fit_does_not(tmp_path):
+    setup, compiled = _setup(tmp_path)
+    assert wrong_basin(setup, compiled, _result(setup, compiled, TRUE_VALUES)) is None
+    far = {**TRUE_VALUES, "b_e": 50 * TRUE_VALUES["b_e"], "C_d": 0.4}
+    why = wrong_basin(setup, compiled, _result(setup, compiled, far))
+    assert why is not None and "step.csv" in why and "times its noise level" in why
+    scale = float(why.split(" is fitted at ")[1].split(" times")[0])
+    assert scale > BASIN_SCALE
+    why = wrong_basin(setup, compiled, _result(setup, compiled, TRUE_VALUES, converged=False))
+    assert why is not None and "did not converge" in why
+
+
+def test_spikes_alone_do_not_make_a_wrong_basin(tmp_path):
+    """The residual scale is the median's: a few % of wild samples leave it near 1."""
+    setup, compiled = _setup(tmp_path)
+    res = _result(setup, compiled, TRUE_VALUES)
+    r = res.r.copy()
+    r[::25] += 200.0  # 4 % of the samples, 200 noise levels off
+    assert wrong_basin(setup, compiled, dataclasses.replace(res, r=r)) is None
