@@ -23,6 +23,18 @@ from .common import (EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, fail, positive_int, p
                      whole_number)
 
 PROG = "ieha design"
+DESCENT_DEFAULTS = {"iterations": 30, "learning_rate": 0.01, "warm_starts": 0, "screen": 200, "screen_draws": 8,
+                    "descent_draws": 3, "screen_references": True}
+"""The defaults of the descent's options (`identification.design.DescentSettings`' fields),
+chosen by measurement for ``ieha design`` (docs/design.md; the library's own defaults are
+plainer); kept here for the help text without importing JAX."""
+E_MAX_FRACTION = 0.96
+"""The default limit on |E| along a designed test, as a fraction of the prior's E_max (the
+end stops): 20 um inside them at E_max = 0.5 mm, where the stops' spring (MODEL.md's
+softplus_k, k = 1e6 1/m) exerts e^-20 of its force, while a test that reaches them needs
+a far finer fit step (docs/design.md). Measured at 260 ms (prior fitted on data/, 0.45 mm
+on X): 90 % left the descent no room (E overshoots X by ~25 %; criterion E -4.3 against
+the chirp's -7.7)."""
 
 
 def _non_negative_int(text: str) -> int:
@@ -50,6 +62,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="limit on the spool command |X| (default 0.45)")
     p.add_argument("--fc-max-N", metavar="F", dest="fc_max_N", type=positive_number, default=150.0,
                    help="limit on the load force |F_c| the bench can apply (default 150)")
+    p.add_argument("--e-max-mm", metavar="E", type=_non_negative_number, default=None,
+                   help="limit on the barrel's eccentricity |E| along the test, kept by a smooth penalty, so the "
+                        "test stays off the end stops that the fit's step does not resolve (default: 96 %% of the "
+                        "prior's E_max; 0: no limit)")
     p.add_argument("--bandwidth-hz", metavar="B", type=positive_number, default=300.0,
                    help="the valve drive's bandwidth: the signals carry no content much above it (default 300)")
     p.add_argument("--channels", metavar="y_mm,p_bar,e_mm", default="y_mm,p_bar,e_mm", help="the sensors available")
@@ -60,31 +76,39 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="experiments already measured whose information the design adds to (e.g. the steady "
                         "flow curves)")
     p.add_argument("--target", metavar="all|NAME,...", default="all", help="which parameters to pin down")
-    p.add_argument("--criterion", choices=("D", "A", "E"), default="D",
-                   help="D: log det of the targeted relative covariance; A: its trace; E: its largest eigenvalue")
+    p.add_argument("--criterion", choices=("D", "A", "E"), default="E",
+                   help="E (default): the log of the largest eigenvalue of the targeted relative covariance, which "
+                        "bounds every relative variance (the largest relative standard error); D: its log det; "
+                        "A: its trace")
     p.add_argument("--phase", choices=("fit", "zero"), default="fit",
                    help="fit (default): the predictions are those of a fit that fits the test's shaft angle at "
                         "its first sample (ieha fit's default without an encoder column); zero: a fit that knows "
                         "it (an encoder, or ieha fit --phase zero)")
+    p.add_argument("--descent-draws", metavar="N", type=_non_negative_int, default=argparse.SUPPRESS,
+                   help="the descent minimises the mean criterion over the prior and N parameter sets drawn from "
+                        "its covariance (needs a params.json with a covariance; default %s; 0: the prior alone)"
+                        % DESCENT_DEFAULTS["descent_draws"])
     p.add_argument("--starts", metavar="N", type=positive_int, default=1,
                    help="multi-start: from the N best references (then random starts); default 1")
     p.add_argument("--workers", metavar="N", type=positive_int, default=1,
                    help="local processes for the starts (default 1: in this process)")
     p.add_argument("--scheduler", metavar="ADDR", default=None,
                    help="run the starts on a Dask cluster at this scheduler address (or $IEHA_SCHEDULER)")
-    p.add_argument("--iterations", metavar="N", type=positive_int, default=100,
-                   help="gradient steps per start (default 100)")
-    p.add_argument("--learning-rate", metavar="S", type=positive_number, default=0.05,
-                   help="the descent's initial step in coefficient units (halved on overshoot; default 0.05)")
-    p.add_argument("--warm-starts", metavar="N", type=_non_negative_int, default=None,
-                   help="how many of the starts begin on the best references (default: all of them, up to "
-                        "--starts; 0: none)")
-    p.add_argument("--screen", metavar="N", type=_non_negative_int, default=0,
+    p.add_argument("--iterations", metavar="N", type=positive_int, default=argparse.SUPPRESS,
+                   help="gradient steps per start (default %s)" % DESCENT_DEFAULTS["iterations"])
+    p.add_argument("--learning-rate", metavar="S", type=positive_number, default=argparse.SUPPRESS,
+                   help="the descent's initial step in coefficient units (halved on overshoot; default %s)"
+                        % DESCENT_DEFAULTS["learning_rate"])
+    p.add_argument("--warm-starts", metavar="N", type=_non_negative_int, default=argparse.SUPPRESS,
+                   help="how many of the starts begin on the best references (default %s; 0: none, every start "
+                        "is screened or random)" % DESCENT_DEFAULTS["warm_starts"])
+    p.add_argument("--screen", metavar="N", type=_non_negative_int, default=argparse.SUPPRESS,
                    help="random candidates scored by forward mode alone; the random starts are the best of "
-                        "them (default 0: plain random starts)")
-    p.add_argument("--screen-draws", metavar="N", type=_non_negative_int, default=0,
+                        "them (default %s; 0: plain random starts)" % DESCENT_DEFAULTS["screen"])
+    p.add_argument("--screen-draws", metavar="N", type=_non_negative_int, default=argparse.SUPPRESS,
                    help="rank the best screened candidates on their mean criterion over N parameter sets drawn "
-                        "from the prior's covariance as well (needs a params.json with a covariance; default 0)")
+                        "from the prior's covariance as well (needs a params.json with a covariance; default %s)"
+                        % DESCENT_DEFAULTS["screen_draws"])
     p.add_argument("--fit-dt", metavar="S", type=positive_number, default=None,
                    help="the step of the fit that will analyse the test (ieha fit --dt): the information, the "
                         "descent and the predictions are computed at it (default: the fit's default step)")
@@ -94,6 +118,16 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--seed", metavar="N", type=whole_number, default=0, help="random seed (default 0)")
     p.add_argument("--overwrite", action="store_true", help="write into an existing non-empty --out")
     return p
+
+
+def _non_negative_number(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(value) or value < 0:
+        raise argparse.ArgumentTypeError(f"expected 0 or a positive number, got {text!r}")
+    return value
 
 
 class _InputError(ValueError):
@@ -190,8 +224,10 @@ def build_problem(args):
     except DataError as exc:
         raise _InputError(f"--with: {exc}") from None
     info, _ = with_information(datasets, prior, free, sigma)
+    e_max = E_MAX_FRACTION * float(prior.E_max) if args.e_max_mm is None else args.e_max_mm * 1e-3
     problem = DesignProblem(prior, free, target, channels, {c: sigma[c] for c in channels}, limits.times(),
-                            limits.omega, info, args.criterion, fit_phase=getattr(args, "phase", "fit") == "fit")
+                            limits.omega, info, args.criterion, fit_phase=getattr(args, "phase", "fit") == "fit",
+                            e_max=e_max if e_max > 0 else None)
     cov = None
     if doc is not None and args.robust > 0 and isinstance(doc.get("covariance"), dict):
         try:
@@ -224,8 +260,17 @@ def command_line(args) -> list[str]:
     return ["ieha", "design"] + sys.argv[2:] if sys.argv[1:2] == ["design"] else ["ieha", "design", "--out", args.out]
 
 
+def descent_settings(args):
+    """The descent's settings: the options given, else `DESCENT_DEFAULTS`."""
+    from ..design import DescentSettings
+
+    chosen = {k: getattr(args, k, v) for k, v in DESCENT_DEFAULTS.items()}
+    return DescentSettings(starts=args.starts, seed=args.seed, **chosen,
+                           **({} if args.fit_dt is None else {"dt": args.fit_dt}))
+
+
 def run(args: argparse.Namespace) -> int:
-    from ..design import DescentSettings, run_design
+    from ..design import run_design
     from ..report.design import write_design
 
     out = Path(args.out)
@@ -246,9 +291,7 @@ def run(args: argparse.Namespace) -> int:
             status(PROG, f"start {rec.start + 1} iter {rec.iteration:4d}: criterion {rec.criterion:.5g}  "
                          f"|grad| {rec.grad_norm:.3g}  ({rec.elapsed_s:.0f} s)")
 
-    settings = DescentSettings(iterations=args.iterations, starts=args.starts, seed=args.seed,
-                               learning_rate=args.learning_rate, warm_starts=args.warm_starts, screen=args.screen,
-                               screen_draws=args.screen_draws, **({} if args.fit_dt is None else {"dt": args.fit_dt}))
+    settings = descent_settings(args)
     executor = _executor(args)
     try:
         study = run_design(problem, limits, settings, covariance=cov, robustness_draws=args.robust if cov else 0,
@@ -272,3 +315,8 @@ def _print_table(study) -> None:
     for n in names:
         print(f"{n:<26}" + "".join(f"{100 * p.rel_stderr[n]:>12.3g}" for p in tests.values()))
     print(f"{'criterion ' + study.problem.criterion:<26}" + "".join(f"{p.criterion:>12.4g}" for p in tests.values()))
+    print(f"{'largest |E| [mm]':<26}" + "".join(f"{1e3 * p.e_peak:>12.3g}" for p in tests.values()))
+    if study.over_phases:
+        worst = [p.worst_rel_stderr[1] for p in study.over_phases]
+        print(f"the design over the shaft angle at the first sample ({len(worst)} angles): largest rel. stderr "
+              f"{100 * min(worst):.3g} .. {100 * max(worst):.3g} %")

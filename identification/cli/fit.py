@@ -261,7 +261,10 @@ def command_line(args: argparse.Namespace) -> list[str]:
         cmd += ["--fix", item]
     for item in args.sigma:
         cmd += ["--sigma", item]
-    cmd += ["--starts", str(args.starts), "--method", args.method, "--dt", f"{args.dt:g}", "--seed", str(args.seed)]
+    from ..data.experiments import FIT_DT
+
+    dt = FIT_DT if args.dt is None else args.dt  # None: not given (run() resolves it first)
+    cmd += ["--starts", str(args.starts), "--method", args.method, "--dt", f"{dt:g}", "--seed", str(args.seed)]
     if getattr(args, "design", None) is not None:
         cmd += ["--design", str(args.design)]
     # The options of issue 13 only when given, so that a plain fit records the command as before.

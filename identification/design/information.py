@@ -75,6 +75,10 @@ class DesignProblem:
     """Whether the fit will fit the test's shaft angle at its first sample (``ieha fit``'s
     default without an encoder, MODEL.md section 5): then the test's information is
     marginalised over it (`trace_information`), as the fit's covariance is."""
+    e_max: float | None = None
+    """The limit on the barrel's eccentricity |E| along the test [m] (``ieha design
+    --e-max-mm``), kept by a smooth penalty added to the criterion (`stop_penalty`); None:
+    no limit (the end stops at E_max then bound E, stiffly)."""
 
     def __post_init__(self):
         if self.criterion not in CRITERIA:
@@ -112,6 +116,41 @@ class DesignProblem:
         return np.array([self.free.index(n) for n in self.target])
 
 
+STOP_SHARPNESS = 0.01
+"""Width of the smooth corner of `stop_penalty`, as a fraction of the limit on |E|."""
+STOP_WEIGHT = 1.0e5
+"""Weight of `stop_penalty`: a test whose |E| is 1 % over the limit on 1 % of its samples
+pays about 0.17 in the criterion, one 5 % over on 5 % about 12 (the criteria are
+logarithms; the descent's steps change them by ~0.01-0.1). Measured at 260 ms (prior
+fitted on data/, criterion E): with 1e4 the descent kept driving the barrel into the end
+stops (|E| up to 0.57 mm against a limit of 0.45 mm, penalties 0.6-4.5 over the shaft
+angle), the information gained there outweighing the penalty; with 1e6 and a limit of
+0.45 mm the penalty left it no room (criterion -4.3 against the chirp's -7.7)."""
+
+
+def stop_penalty(E, e_max: float):
+    """The smooth penalty on an eccentricity trajectory E [m] beyond the limit e_max [m]:
+    ``STOP_WEIGHT`` times the mean squared excess of |E| / e_max over 1, the excess a
+    softplus of width ``STOP_SHARPNESS`` (zero to 1e-7 at 90 % of the limit; NaN-free:
+    |E| is sqrt(E^2 + eps^2)) (traceable)."""
+    a = jnp.sqrt(E * E + (1e-3 * e_max) ** 2) / e_max
+    excess = STOP_SHARPNESS * jax.nn.softplus((a - 1.0) / STOP_SHARPNESS)
+    return STOP_WEIGHT * jnp.mean(excess * excess)
+
+
+def simulated_channels(problem: DesignProblem, u, x, fc, sigma, *, dt: float = INNER_DT,
+                       checkpoint: bool = False, theta0=0.0):
+    """(the measured channels divided by their noise levels, stacked; the eccentricity E
+    [m] at the samples) of the simulated test (traceable); arguments as `weighted_channels`."""
+    t = jnp.asarray(problem.times)
+    inputs = PiecewiseLinearInputs.open_loop(t, x, fc, problem.omega + 0.0 * t).with_initial_angle(theta0)
+    traj = simulate(inputs, problem.params_of(u), dt=dt, checkpoint=checkpoint,
+                    n_substeps=substeps_for(problem.times, dt))
+    weighted = jnp.concatenate([getattr(traj.state, _STATE_OF_CHANNEL[c]) / sigma[k]
+                                for k, c in enumerate(problem.channels)])
+    return weighted, traj.state.E
+
+
 def weighted_channels(problem: DesignProblem, u, x, fc, sigma, *, dt: float = INNER_DT,
                       checkpoint: bool = False, theta0=0.0):
     """The simulated channels of a test divided by their noise levels, stacked (traceable).
@@ -119,31 +158,37 @@ def weighted_channels(problem: DesignProblem, u, x, fc, sigma, *, dt: float = IN
     u: coordinates of the free parameters; x [m], fc [N]: the input samples on
     ``problem.times``; sigma: noise levels in ``problem.channels`` order [SI]; theta0: the
     shaft angle at the first sample [rad]."""
-    t = jnp.asarray(problem.times)
-    inputs = PiecewiseLinearInputs.open_loop(t, x, fc, problem.omega + 0.0 * t).with_initial_angle(theta0)
-    traj = simulate(inputs, problem.params_of(u), dt=dt, checkpoint=checkpoint,
-                    n_substeps=substeps_for(problem.times, dt))
-    return jnp.concatenate([getattr(traj.state, _STATE_OF_CHANNEL[c]) / sigma[k]
-                            for k, c in enumerate(problem.channels)])
+    return simulated_channels(problem, u, x, fc, sigma, dt=dt, checkpoint=checkpoint, theta0=theta0)[0]
 
 
 def trace_information(problem: DesignProblem, u, x, fc, sigma, *, dt: float = INNER_DT,
-                     checkpoint: bool = False):
+                     checkpoint: bool = False, theta0=0.0):
     """J^T J of the weighted channels over u: the trace's own information (traceable).
 
     With ``problem.fit_phase``, the information left for u once the shaft angle at the
     first sample is fitted too (at 0): the Schur complement J^T J - J^T j j^T J / j^T j,
     j the angle's column, which is the inverse of u's block of the joint covariance (the
-    fit's marginal covariance, `identification.fit.nuisance`)."""
+    fit's marginal covariance, `identification.fit.nuisance`). theta0: the shaft angle at
+    the first sample [rad] the test is run at (unknown on a bench without an encoder
+    index, so the descent and the robustness draws vary it)."""
+    return information_and_eccentricity(problem, u, x, fc, sigma, dt=dt, checkpoint=checkpoint, theta0=theta0)[0]
+
+
+def information_and_eccentricity(problem: DesignProblem, u, x, fc, sigma, *, dt: float = INNER_DT,
+                                 checkpoint: bool = False, theta0=0.0):
+    """(`trace_information`, the simulated E [m] at the samples), from one forward-mode
+    pass, the test run at the shaft angle theta0 [rad] (traceable)."""
     if not problem.fit_phase:
-        J = jax.jacfwd(lambda v: weighted_channels(problem, v, x, fc, sigma, dt=dt, checkpoint=checkpoint))(u)
-        return J.T @ J
+        J, E = jax.jacfwd(lambda v: simulated_channels(problem, v, x, fc, sigma, dt=dt, checkpoint=checkpoint,
+                                                       theta0=theta0), has_aux=True)(u)
+        return J.T @ J, E
     n = u.shape[0]
-    J = jax.jacfwd(lambda v: weighted_channels(problem, v[:n], x, fc, sigma, dt=dt, checkpoint=checkpoint,
-                                               theta0=v[n]))(jnp.concatenate([u, jnp.zeros(1, u.dtype)]))
+    J, E = jax.jacfwd(lambda v: simulated_channels(problem, v[:n], x, fc, sigma, dt=dt, checkpoint=checkpoint,
+                                                   theta0=theta0 + v[n]), has_aux=True)(
+        jnp.concatenate([u, jnp.zeros(1, u.dtype)]))
     Jp, j = J[:, :n], J[:, n]
     g = Jp.T @ j
-    return Jp.T @ Jp - jnp.outer(g, g) / (j @ j)
+    return Jp.T @ Jp - jnp.outer(g, g) / (j @ j), E
 
 
 def relative_scale(problem: DesignProblem, u):
@@ -176,10 +221,14 @@ def criterion_value(criterion: str, rel_cov):
 
 
 def design_criterion(problem: DesignProblem, u, x, fc, sigma, prior_information, *,
-                     dt: float = INNER_DT, checkpoint: bool = False):
-    """The criterion of a test with inputs (x, fc), its --with information added (traceable)."""
-    info = trace_information(problem, u, x, fc, sigma, dt=dt, checkpoint=checkpoint) + prior_information
-    return criterion_value(problem.criterion, targeted_relative_covariance(problem, info, u))
+                     dt: float = INNER_DT, checkpoint: bool = False, theta0=0.0):
+    """The criterion of a test with inputs (x, fc), its --with information added, plus the
+    `stop_penalty` of its eccentricity when ``problem.e_max`` is set (traceable)."""
+    info, E = information_and_eccentricity(problem, u, x, fc, sigma, dt=dt, checkpoint=checkpoint, theta0=theta0)
+    value = criterion_value(problem.criterion, targeted_relative_covariance(problem, info + prior_information, u))
+    if problem.e_max is not None:
+        value = value + stop_penalty(E, problem.e_max)
+    return value
 
 
 @dataclasses.dataclass(frozen=True)
@@ -192,6 +241,16 @@ class Prediction:
     """Predicted standard error of every free parameter [SI], delta method as in
     `identification.fit.covariance`."""
     rel_stderr: dict[str, float]
+    e_peak: float = float("nan")
+    """The largest |E| along the test at these parameters [m] (nan: not simulated)."""
+    penalty: float = 0.0
+    """`stop_penalty` of the test's E (0 without a limit on |E|): what ranks the tests is
+    ``score``, the criterion plus it."""
+
+    @property
+    def score(self) -> float:
+        """The criterion plus the eccentricity penalty: what the descent minimises."""
+        return self.criterion + self.penalty
 
     @property
     def worst_rel_stderr(self) -> tuple[str, float]:
@@ -200,8 +259,9 @@ class Prediction:
         return name, self.rel_stderr[name]
 
 
-def prediction_of(problem: DesignProblem, information, u=None) -> Prediction:
-    """Standard errors and criterion from an information matrix (numpy)."""
+def prediction_of(problem: DesignProblem, information, u=None, E=None) -> Prediction:
+    """Standard errors and criterion from an information matrix (numpy); E: the test's
+    simulated eccentricity [m], for its peak and penalty."""
     u = problem.prior_coords() if u is None else np.asarray(u, float)
     info = np.asarray(information, float)
     cov = np.linalg.inv(info)
@@ -211,25 +271,32 @@ def prediction_of(problem: DesignProblem, information, u=None) -> Prediction:
     rel = scale * se_u
     crit = float(criterion_value(problem.criterion, targeted_relative_covariance(problem, jnp.asarray(info),
                                                                                   jnp.asarray(u))))
+    e_peak, penalty = float("nan"), 0.0
+    if E is not None:
+        e_peak = float(np.max(np.abs(np.asarray(E))))
+        if problem.e_max is not None:
+            penalty = float(stop_penalty(jnp.asarray(E), problem.e_max))
     return Prediction(info, crit, {n: float(rel[i] * abs(values[i])) for i, n in enumerate(problem.free)},
-                      {n: float(rel[i]) for i, n in enumerate(problem.free)})
+                      {n: float(rel[i]) for i, n in enumerate(problem.free)}, e_peak, penalty)
 
 
 def make_information_function(problem: DesignProblem, *, dt: float = FIT_DT):
-    """A compiled ``(u, x, fc, sigma) -> I_test`` (forward-mode only: cheap to compile),
-    for the reported predictions, the references and the robustness draws."""
-    fn = jax.jit(lambda u, x, fc, sigma: trace_information(problem, u, x, fc, sigma, dt=dt))
+    """A compiled ``(u, x, fc, sigma, theta0) -> (I_test, E)`` (forward-mode only: cheap to
+    compile; `information_and_eccentricity`), for the reported predictions, the
+    references, the screening and the robustness draws."""
+    fn = jax.jit(lambda u, x, fc, sigma, theta0: information_and_eccentricity(problem, u, x, fc, sigma, dt=dt,
+                                                                             theta0=theta0))
     return fn
 
 
-def predict(problem: DesignProblem, x, fc, *, info_fn=None, u=None) -> Prediction:
+def predict(problem: DesignProblem, x, fc, *, info_fn=None, u=None, theta0: float = 0.0) -> Prediction:
     """The predicted uncertainty of a test (x [m], fc [N] on ``problem.times``) with the
-    --with information, at u (default: the prior)."""
+    --with information, at u (default: the prior), run at the shaft angle theta0 [rad]."""
     info_fn = make_information_function(problem) if info_fn is None else info_fn
     u = problem.prior_coords() if u is None else np.asarray(u, float)
-    info = np.asarray(info_fn(jnp.asarray(u), jnp.asarray(x), jnp.asarray(fc),
-                              jnp.asarray(problem.sigma_vector()))) + problem.prior_information
-    return prediction_of(problem, info, u)
+    info, E = info_fn(jnp.asarray(u), jnp.asarray(x), jnp.asarray(fc), jnp.asarray(problem.sigma_vector()),
+                      jnp.asarray(float(theta0)))
+    return prediction_of(problem, np.asarray(info) + problem.prior_information, u, np.asarray(E))
 
 
 def with_information(datasets: Sequence, prior: Params, free: Sequence[str],

@@ -48,7 +48,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from .information import INNER_DT, DesignProblem, design_criterion
+from .information import INNER_DT, DesignProblem, design_criterion, make_information_function, predict
 from .signals import DesignSignals
 
 COMPILER_OPTIONS = {"xla_backend_optimization_level": 0}
@@ -91,6 +91,19 @@ class DescentSettings:
     the best of 300 draws at the prior (-12.76) ranged over -10.6 .. -12.3 at 8 draws, and
     its fit on the truth had a largest rel. stderr 2.7x its prediction."""
     screen_rescored: int = 16
+    screen_references: bool = False
+    """Whether the best reference competes with the screened draws for the screened starts
+    (ranked with them, on the same mean over the prior's draws): the design then starts
+    from the better of the two. Measured at 260 ms with a limit on |E| of 0.48 mm: the best
+    of 200 screened draws scored -6.6 against the chirp's -7.7."""
+    descent_draws: int = 0
+    """Parameter sets drawn from the prior's covariance that the descent averages over, with
+    the prior: it minimises the mean criterion over them (a Bayesian criterion) rather than
+    the prior's point value. Each is run at its own shaft angle at the first sample, spread
+    evenly over the turn (a bench without an encoder index cannot choose it, and the
+    pistons' forcing, and so E and the information, depend on it). Each step takes the gradient at one of them in turn (a
+    gradient costs ~17 forward-mode evaluations, measured at 260 ms) and keeps or rejects
+    the step on the mean over all of them by forward mode (`_descend`). 0: the prior alone."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -139,6 +152,10 @@ class StartTask:
     """(2, n_samples): the squashed-domain offset of X and F_c (`DesignSignals.offset_of`)."""
     index: int
     origin: str
+    draws: np.ndarray | None = None
+    """(K, n_free + 1): the coordinates of the parameter sets the descent averages over
+    besides the prior's, each with the shaft angle at the first sample [rad] in the last
+    column (``DescentSettings.descent_draws``); None: the prior alone, at angle 0."""
 
 
 _COMPILED: dict = {}
@@ -149,39 +166,63 @@ values are pure functions of their keys)."""
 def _fingerprint(problem: DesignProblem, signals: DesignSignals, settings: DescentSettings) -> str:
     """What the compiled gradient depends on (not the arguments: u, sigma, --with information)."""
     key = (problem.prior, problem.free, problem.target, problem.channels, problem.criterion,
-           np.asarray(problem.times).tobytes(), problem.omega, signals.limits, settings.dt, settings.checkpoint)
+           np.asarray(problem.times).tobytes(), problem.omega, problem.fit_phase, problem.e_max, signals.limits,
+           settings.dt, settings.checkpoint)
     return hashlib.sha256(pickle.dumps(key)).hexdigest()
 
 
 def make_criterion_gradient(problem: DesignProblem, signals: DesignSignals, settings: DescentSettings):
-    """The compiled ``(coefficients, offset, u, sigma, prior_information) -> (criterion, gradient)``
+    """The compiled ``(coefficients, offset, u, theta0, sigma, prior_information) -> (criterion, gradient)``
     (gradient over the coefficients; ``offset``: `signals.DesignSignals.signals`')
     (kept in this process's cache, so a later start or task of the same problem reuses it)."""
     key = _fingerprint(problem, signals, settings)
     if key in _COMPILED:
         return _COMPILED[key]
 
-    def crit(c, offset, u, sigma, prior_info):
+    def crit(c, offset, u, theta0, sigma, prior_info):
         x, fc = signals.signals(c, offset)
         return design_criterion(problem, u, x, fc, sigma, prior_info, dt=settings.dt,
-                                checkpoint=settings.checkpoint)
+                                checkpoint=settings.checkpoint, theta0=theta0)
 
     fn = jax.jit(jax.value_and_grad(crit))
     args = (jnp.zeros(signals.n_coefficients), jnp.zeros((2, len(problem.times))), jnp.asarray(problem.prior_coords()),
-            jnp.asarray(problem.sigma_vector()), jnp.asarray(problem.prior_information))
+            jnp.asarray(0.0), jnp.asarray(problem.sigma_vector()), jnp.asarray(problem.prior_information))
     _COMPILED[key] = fn.lower(*args).compile(compiler_options=COMPILER_OPTIONS)
     return _COMPILED[key]
 
 
 def _fixed_arguments(problem: DesignProblem):
-    return (jnp.asarray(problem.prior_coords()), jnp.asarray(problem.sigma_vector()),
-            jnp.asarray(problem.prior_information))
+    return (jnp.asarray(problem.sigma_vector()), jnp.asarray(problem.prior_information))
+
+
+def mean_score_function(problem: DesignProblem, signals: DesignSignals, settings: DescentSettings,
+                        draws: np.ndarray | None, info_fn=None) -> Callable:
+    """``(coefficients, offset) -> mean criterion`` (plus the eccentricity penalty) over the
+    prior at shaft angle 0 and the ``draws`` (coordinates, then the angle; `StartTask.draws`),
+    by forward mode (`information.predict`)."""
+    info_fn = make_information_function(problem, dt=settings.dt) if info_fn is None else info_fn
+    points = _points(problem, draws)
+
+    def mean_score(c, offset) -> float:
+        x, fc = (np.asarray(a) for a in signals.signals(jnp.asarray(c), jnp.asarray(offset)))
+        return float(np.mean([predict(problem, x, fc, info_fn=info_fn, u=u, theta0=float(th)).score
+                              for u, th in points]))
+
+    return mean_score
+
+
+def _points(problem: DesignProblem, draws) -> list[tuple[np.ndarray, float]]:
+    """(coordinates, shaft angle) of the prior at angle 0, then of each draw."""
+    rows = [] if draws is None else [np.asarray(d, float) for d in draws]
+    return [(problem.prior_coords(), 0.0)] + [(r[:-1], float(r[-1])) for r in rows]
 
 
 def run_start(task: StartTask) -> StartResult:
     """One start of the descent (an executor's task; module level, so processes can run it)."""
     vg = make_criterion_gradient(task.problem, task.signals, task.settings)
-    return _descend(vg, _fixed_arguments(task.problem), task, None, time.perf_counter())
+    mean = (mean_score_function(task.problem, task.signals, task.settings, task.draws)
+            if task.draws is not None and len(task.draws) else None)
+    return _descend(vg, _fixed_arguments(task.problem), task, None, time.perf_counter(), mean)
 
 
 def start_points(signals: DesignSignals, settings: DescentSettings,
@@ -205,14 +246,18 @@ def start_points(signals: DesignSignals, settings: DescentSettings,
 def design_signals(problem: DesignProblem, signals: DesignSignals, settings: DescentSettings = DescentSettings(),
                    *, warm: Sequence[tuple] = (), executor=None,
                    on_iteration: Callable[[IterationRecord], None] | None = None,
-                   progress: Callable[[str], None] | None = None, value_and_grad=None) -> DesignResult:
+                   progress: Callable[[str], None] | None = None, value_and_grad=None,
+                   draws: np.ndarray | None = None, info_fn=None) -> DesignResult:
     """Gradient descent on the criterion from `start_points` (module docstring).
 
     ``warm``: (label, offset) or (label, coefficients, offset) starts, best first
     (`signals.DesignSignals.offset_of` the references, screened draws); ``executor``: runs the starts as tasks (`identification.engine`);
     None: here, one after the other, with ``on_iteration`` at every evaluation (with an
     executor it is called from the returned histories). ``value_and_grad`` may be a
-    function from `make_criterion_gradient` compiled earlier for the same problem."""
+    function from `make_criterion_gradient` compiled earlier for the same problem; ``draws``:
+    (K, n_free) coordinates of parameter sets whose mean criterion, with the prior's, the
+    descent minimises (``DescentSettings.descent_draws``); ``info_fn``: the forward-mode
+    information function (`information.make_information_function`) to evaluate that mean."""
     say = progress or (lambda s: None)
     t0 = time.perf_counter()
     if value_and_grad is None:
@@ -222,14 +267,18 @@ def design_signals(problem: DesignProblem, signals: DesignSignals, settings: Des
         _COMPILED[_fingerprint(problem, signals, settings)] = value_and_grad
     compile_s = time.perf_counter() - t0
     say(f"compiled in {compile_s:.1f} s")
-    tasks = [StartTask(problem, signals, settings, np.asarray(c, float), offset, k, origin)
+    draws = None if draws is None or not len(draws) else np.asarray(draws, float)
+    tasks = [StartTask(problem, signals, settings, np.asarray(c, float), offset, k, origin, draws)
              for k, (origin, c, offset) in enumerate(start_points(signals, settings, warm))]
+    mean = None if draws is None else mean_score_function(problem, signals, settings, draws, info_fn)
+    what = ("criterion" if draws is None
+            else f"mean criterion (plus the penalty on |E|) over the prior and {len(draws)} draws")
     t1 = time.perf_counter()
     if executor is None:
         results = []
         for task in tasks:
-            results.append(_descend(value_and_grad, _fixed_arguments(problem), task, on_iteration, t1))
-            say(f"start {task.index + 1}/{len(tasks)} (from {task.origin}): criterion {results[-1].criterion:.5g}")
+            results.append(_descend(value_and_grad, _fixed_arguments(problem), task, on_iteration, t1, mean))
+            say(f"start {task.index + 1}/{len(tasks)} (from {task.origin}): {what} {results[-1].criterion:.5g}")
     else:
         say(f"{len(tasks)} starts on {getattr(executor, 'name', 'an executor')} "
             f"({getattr(executor, 'workers', 1)} worker(s)) ...")
@@ -238,7 +287,7 @@ def design_signals(problem: DesignProblem, signals: DesignSignals, settings: Des
             for it, v in enumerate(r.history):
                 if on_iteration is not None:
                     on_iteration(IterationRecord(r.index, it, v, float("nan"), time.perf_counter() - t1))
-            say(f"start {r.index + 1}/{len(tasks)} (from {r.origin}): criterion {r.criterion:.5g}")
+            say(f"start {r.index + 1}/{len(tasks)} (from {r.origin}): {what} {r.criterion:.5g}")
     finite = [r for r in results if np.isfinite(r.criterion)]
     if not finite:
         raise FloatingPointError("every start's criterion became NaN/inf (the simulation failed)")
@@ -248,20 +297,28 @@ def design_signals(problem: DesignProblem, signals: DesignSignals, settings: Des
                         time.perf_counter() - t1)
 
 
-def _descend(value_and_grad, fixed, task: StartTask, on_iteration, t_start) -> StartResult:
+def _descend(value_and_grad, fixed, task: StartTask, on_iteration, t_start, mean_score=None) -> StartResult:
     """One start: Adam's moments, a step halved with a reset to the best point whenever
-    the criterion overshoots (module docstring); keeps the best point seen."""
+    the criterion overshoots (module docstring); keeps the best point seen.
+
+    With draws (``task.draws``, ``mean_score``), the objective is the mean criterion over
+    the prior and the draws: step k takes the gradient at parameter set k modulo their
+    number (a stochastic gradient of the mean, cycled so that each set weighs alike), and
+    the point is judged on the mean itself (``mean_score``, forward mode): the history,
+    the best point and the backtracking are the mean's."""
     settings = task.settings
     adam = optax.scale_by_adam()
     c = jnp.asarray(task.coefficients)
-    fixed = (jnp.asarray(task.offset),) + tuple(fixed)
+    offset = jnp.asarray(task.offset)
+    points = [(jnp.asarray(u), jnp.asarray(th))
+              for u, th in _points(task.problem, task.draws if mean_score is not None else None)]
     state = adam.init(c)
     step = settings.learning_rate
     history = []
     best_c, best_v, best_g = np.asarray(c), np.inf, None
     for it in range(settings.iterations):
-        v, g = value_and_grad(c, *fixed)
-        v = float(v)
+        v, g = value_and_grad(c, offset, *points[it % len(points)], *fixed)
+        v = float(v) if len(points) == 1 else mean_score(c, offset)
         history.append(v)
         finite = np.isfinite(v) and bool(jnp.all(jnp.isfinite(g)))
         if on_iteration is not None:

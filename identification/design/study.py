@@ -22,12 +22,16 @@ from .optimize import DescentSettings, DesignResult, IterationRecord, design_sig
 from .signals import DesignSignals, Reference, SignalLimits, reference_signals
 
 
+PHASES_REPORTED = 8
+"""Shaft angles at which the design's prediction is reported (`DesignStudy.over_phases`)."""
+
+
 @dataclasses.dataclass(frozen=True)
 class ScoredReference:
     reference: Reference
     prediction: Prediction
     sweep: tuple[tuple[dict, float], ...]
-    """(setting, criterion) of every setting tried."""
+    """(setting, criterion plus eccentricity penalty) of every setting tried."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -36,7 +40,7 @@ class Robustness:
 
     n_draws: int
     criterion: dict[str, list[float]]
-    """{test label: criterion at each draw}."""
+    """{test label: criterion (plus the eccentricity penalty) at each draw}."""
     worst_rel_stderr: dict[str, list[float]]
 
 
@@ -52,6 +56,10 @@ class DesignStudy:
     """The simulation step of the information and predictions [s]: the fit of the test's
     data should use it (``ieha fit --dt``), its integrator error being part of what was
     predicted."""
+    over_phases: tuple[Prediction, ...] = ()
+    """The design's prediction at the prior with the test run at `PHASES_REPORTED` shaft
+    angles spread over the turn (`spread_phases`): a bench without an encoder index does not
+    choose the angle, and the standard errors depend on it."""
 
 
 def score_references(problem: DesignProblem, limits: SignalLimits, info_fn) -> dict[str, ScoredReference]:
@@ -59,12 +67,12 @@ def score_references(problem: DesignProblem, limits: SignalLimits, info_fn) -> d
     out = {}
     for family, refs in reference_signals(limits).items():
         preds = [predict(problem, r.x, r.fc, info_fn=info_fn) for r in refs]
-        finite = [i for i, p in enumerate(preds) if np.isfinite(p.criterion)]
+        finite = [i for i, p in enumerate(preds) if np.isfinite(p.score)]
         if not finite:
             continue
-        best = min(finite, key=lambda i: preds[i].criterion)
+        best = min(finite, key=lambda i: preds[i].score)
         out[family] = ScoredReference(refs[best], preds[best],
-                                      tuple((r.setting, p.criterion) for r, p in zip(refs, preds)))
+                                      tuple((r.setting, p.score) for r, p in zip(refs, preds)))
     return out
 
 
@@ -84,7 +92,7 @@ def screen_random_starts(problem: DesignProblem, signals: DesignSignals, setting
         kind = "noise" if k % 2 == 0 else "tones"
         c = signals.random_coefficients(rng, settings.start_scale) if kind == "noise" else signals.tone_coefficients(rng)
         x, fc = (np.asarray(a) for a in signals.signals(c))
-        crit = predict(problem, x, fc, info_fn=info_fn).criterion
+        crit = predict(problem, x, fc, info_fn=info_fn).score
         if np.isfinite(crit):
             scored.append((f"screened draw {k} ({kind})", c, zero, float(crit)))
     return sorted(scored, key=lambda e: e[3])
@@ -103,20 +111,34 @@ def rerank_robustly(problem: DesignProblem, signals: DesignSignals, settings: De
     return sorted(((label, c, offset, means[label]) for label, c, offset, _ in top), key=lambda e: e[3])
 
 
+def draw_coordinates(problem: DesignProblem, cov: Covariance, n_draws: int, *, seed: int) -> np.ndarray:
+    """(n_draws, n_free): the fit's coordinates of parameter sets drawn from the prior's
+    covariance (`identification.uncertainty.sampling.sample_params`)."""
+    draws = sample_params(problem.prior, cov, n_draws, seed=seed)
+    return np.array([[float(problem.transforms[n].to_coord(float(getattr(member(draws, i), n))))
+                      for n in problem.free] for i in range(n_draws)]).reshape(n_draws, len(problem.free))
+
+
+def spread_phases(n: int, first: float = 0.0) -> np.ndarray:
+    """n shaft angles at the first sample [rad], evenly over the turn from ``first``: the
+    angles of the draws (stratified rather than random, so few draws cover the turn)."""
+    return (first + 2.0 * np.pi * np.arange(n) / max(n, 1)) % (2.0 * np.pi)
+
+
 def robustness(problem: DesignProblem, tests: dict[str, tuple[np.ndarray, np.ndarray]], cov: Covariance,
                n_draws: int, info_fn, *, seed: int = 0) -> Robustness:
     """Criterion and largest relative stderr of each test at ``n_draws`` parameter sets
-    drawn from the prior's covariance (the same draws for every test)."""
+    drawn from the prior's covariance, each run at its own shaft angle (`spread_phases`,
+    half a spacing from 0, so none is the prior's angle), the same draws for every test."""
     draws = sample_params(problem.prior, cov, n_draws, seed=seed)
     crit: dict[str, list[float]] = {k: [] for k in tests}
     worst: dict[str, list[float]] = {k: [] for k in tests}
-    for i in range(n_draws):
-        p_i = member(draws, i)
-        u_i = np.array([float(problem.transforms[n].to_coord(float(getattr(p_i, n)))) for n in problem.free])
-        local = dataclasses.replace(problem, prior=p_i)
+    phases = spread_phases(n_draws, first=np.pi / max(n_draws, 1))
+    for i, u_i in enumerate(draw_coordinates(problem, cov, n_draws, seed=seed)):
+        local = dataclasses.replace(problem, prior=member(draws, i))
         for label, (x, fc) in tests.items():
-            pred = predict(local, x, fc, info_fn=info_fn, u=u_i)
-            crit[label].append(pred.criterion)
+            pred = predict(local, x, fc, info_fn=info_fn, u=u_i, theta0=float(phases[i]))
+            crit[label].append(pred.score)
             worst[label].append(pred.worst_rel_stderr[1])
     return Robustness(n_draws, crit, worst)
 
@@ -140,7 +162,7 @@ def run_design(problem: DesignProblem, limits: SignalLimits, settings: DescentSe
         say(f"reference {r.reference.label}: criterion {r.prediction.criterion:.4g}, largest rel. stderr "
             f"{100 * r.prediction.worst_rel_stderr[1]:.3g} % ({r.prediction.worst_rel_stderr[0]})")
     signals = DesignSignals.build(limits)
-    ranked = sorted(refs.values(), key=lambda r: r.prediction.criterion)
+    ranked = sorted(refs.values(), key=lambda r: r.prediction.score)
     n_warm = settings.starts if settings.warm_starts is None else min(settings.warm_starts, settings.starts)
     warm = [(r.reference.label, signals.offset_of(r.reference)) for r in ranked[:n_warm]]
     if warm:
@@ -148,6 +170,12 @@ def run_design(problem: DesignProblem, limits: SignalLimits, settings: DescentSe
     if settings.screen > 0 and len(warm) < settings.starts:
         say(f"screening {settings.screen} random starts on the criterion (forward mode only) ...")
         screened = screen_random_starts(problem, signals, settings, info_fn)
+        if ranked and settings.screen_references:
+            # the best reference competes with the draws for the start, on the same ranking
+            best = ranked[0]
+            screened = sorted(screened + [(best.reference.label, np.zeros(signals.n_coefficients),
+                                           signals.offset_of(best.reference), best.prediction.score)],
+                              key=lambda e: e[3])
         if covariance is not None and settings.screen_draws > 0:
             say(f"re-scoring the best {settings.screen_rescored} at {settings.screen_draws} parameter sets drawn "
                 f"from the prior's covariance ...")
@@ -159,15 +187,26 @@ def run_design(problem: DesignProblem, limits: SignalLimits, settings: DescentSe
             say(f"start from {label}: criterion {crit:.4g}")
         warm += [e[:3] for e in screened[:settings.starts - len(warm)]]
         settings = dataclasses.replace(settings, warm_starts=len(warm))
+    draws = None
+    if settings.descent_draws > 0:
+        n = settings.descent_draws
+        coords = (np.tile(problem.prior_coords(), (n, 1)) if covariance is None
+                  else draw_coordinates(problem, covariance, n, seed=settings.seed + 2))
+        draws = np.column_stack([coords, spread_phases(n + 1)[1:]])
+        say(f"the descent minimises the mean criterion over the prior and {n} "
+            + ("more shaft angles (no covariance to draw parameter sets from)" if covariance is None
+               else "parameter sets drawn from its covariance") + ", at shaft angles spread over the turn")
     design = design_signals(problem, signals, settings, warm=warm, executor=executor, on_iteration=on_iteration,
-                            progress=say, value_and_grad=value_and_grad)
+                            progress=say, value_and_grad=value_and_grad, draws=draws, info_fn=info_fn)
     pred = predict(problem, design.x, design.fc, info_fn=info_fn)
+    phased = tuple(predict(problem, design.x, design.fc, info_fn=info_fn, theta0=float(th))
+                   for th in spread_phases(PHASES_REPORTED))
     rob = None
     if covariance is not None and robustness_draws > 0:
         say(f"robustness: the criterion at {robustness_draws} parameter sets drawn from the prior's covariance ...")
         tests = {"design": (design.x, design.fc)}
         tests.update({r.reference.label: (r.reference.x, r.reference.fc) for r in refs.values()})
         rob = robustness(problem, tests, covariance, robustness_draws, info_fn, seed=settings.seed)
-    return DesignStudy(problem, limits, design, pred, refs, rob, settings.dt)
+    return DesignStudy(problem, limits, design, pred, refs, rob, settings.dt, phased)
 
 

@@ -38,6 +38,8 @@ def design_document(study, *, command=None, with_files=(), sigma_source=None) ->
     refs = {fam: {"setting": r.reference.setting, "label": r.reference.label,
                   "criterion": r.prediction.criterion, "predicted_stderr": r.prediction.stderr,
                   "predicted_rel_stderr": r.prediction.rel_stderr,
+                  "peak_abs_e_mm": 1e3 * r.prediction.e_peak, "eccentricity_penalty": r.prediction.penalty,
+                  "score": r.prediction.score,
                   "sweep": [{"setting": s, "criterion": c} for s, c in r.sweep]}
             for fam, r in study.references.items()}
     doc = {
@@ -54,12 +56,20 @@ def design_document(study, *, command=None, with_files=(), sigma_source=None) ->
         "sigma": sigma_to_file_units(p.sigma),
         "sigma_source": sigma_source or {},
         "with": [str(f) for f in with_files],
-        "limits": study.limits.as_dict(),
+        "limits": {**study.limits.as_dict(),
+                   "e_max_mm": None if p.e_max is None else 1e3 * p.e_max},
+        "peak_abs_e_mm": 1e3 * study.prediction.e_peak,
+        "eccentricity_penalty": study.prediction.penalty,
+        "predicted_score": study.prediction.score,
+        "score_definition": "the criterion plus the eccentricity penalty (0 without a limit on |E|): what the "
+                            "descent minimises and the references are ranked on",
+        "end_stops_mm": 1e3 * float(p.prior.E_max),
         "prior": {n: float(getattr(p.prior, n)) for n in p.free},
         "predicted_criterion": study.prediction.criterion,
         "predicted_stderr": study.prediction.stderr,
         "predicted_rel_stderr": study.prediction.rel_stderr,
         "references": refs,
+        "predicted_rel_stderr_over_phase": _over_phases(study),
         "fit_dt_s": getattr(study, "dt", None),
         "criterion_history": {"best_start": d.best_start,
                               "starts": [list(s.history) for s in d.starts],
@@ -76,6 +86,21 @@ def design_document(study, *, command=None, with_files=(), sigma_source=None) ->
                           "criterion_mean": float(np.mean(v)), "criterion_max": float(np.max(v))}
                       for k, v in rob.criterion.items()}}
     return json_safe(doc)
+
+
+def _over_phases(study) -> dict | None:
+    """The design's predicted relative standard errors over the shaft angle at the first
+    sample (min, median, max over `DesignStudy.over_phases`)."""
+    preds = getattr(study, "over_phases", ())
+    if not preds:
+        return None
+    out = {"n_angles": len(preds),
+           "description": "the design's predicted relative standard errors with the test run at shaft angles "
+                          "spread over the turn (the bench does not choose it): a fit realises one of them"}
+    for n in study.problem.free:
+        v = np.array([p.rel_stderr[n] for p in preds])
+        out[n] = {"min": float(v.min()), "median": float(np.median(v)), "max": float(v.max())}
+    return out
 
 
 def _signals_plot(study) -> Plot:
@@ -147,19 +172,37 @@ def report_markdown(doc: dict, plots) -> str:
     refs = doc["references"]
     lines = ["# Experiment design (`ieha design`)", ""]
     lim = doc["limits"]
+    e_limit = f", |E| <= {lim['e_max_mm']:g} mm" if lim.get("e_max_mm") else ""
     lines.append(f"Test of {lim['duration_s']:g} s at {lim['speed_rpm']:g} rpm, |X| <= {lim['x_max_mm']:g} mm, "
-                 f"|F_c| <= {lim['fc_max_N']:g} N, bandwidth {lim['bandwidth_hz']:g} Hz; channels "
+                 f"|F_c| <= {lim['fc_max_N']:g} N{e_limit}, bandwidth {lim['bandwidth_hz']:g} Hz; channels "
                  f"{', '.join(doc['channels'])}; criterion {doc['criterion']} ({doc['criterion_definition']}); "
                  f"targets {', '.join(doc['target'])}; with {', '.join(doc['with']) or 'no other files'}.")
     if doc.get("fit_dt_s"):
         lines += ["", f"Predicted at the simulation step {doc['fit_dt_s']:g} s: fit this test's data at that step "
-                      f"or a finer one (`ieha fit --dt {doc['fit_dt_s']:g}`)."]
+                      f"or a finer one (`ieha fit --design design.json` takes it, or `ieha fit --dt "
+                      f"{doc['fit_dt_s']:g}`)."]
+    if doc.get("peak_abs_e_mm") is not None and doc.get("end_stops_mm"):
+        lines += ["", f"The barrel's largest |E| along the designed test, at the prior: {doc['peak_abs_e_mm']:.3f} mm "
+                      f"(end stops at {doc['end_stops_mm']:g} mm)."]
     lines += ["", "## Predicted relative standard errors [%]", ""]
     header = ["parameter", "design"] + [refs[r]["label"] for r in refs]
     rows = [[n, fmt(100 * doc["predicted_rel_stderr"][n], 3)]
             + [fmt(100 * refs[r]["predicted_rel_stderr"][n], 3) for r in refs] for n in names]
     rows.append(["criterion", fmt(doc["predicted_criterion"], 4)] + [fmt(refs[r]["criterion"], 4) for r in refs])
+    if doc.get("peak_abs_e_mm") is not None:
+        rows.append(["largest abs(E) [mm]", fmt(doc["peak_abs_e_mm"], 3)]
+                    + [fmt(refs[r].get("peak_abs_e_mm"), 3) for r in refs])
     lines += [md_table(header, rows), ""]
+    phases = doc.get("predicted_rel_stderr_over_phase")
+    if phases:
+        lines += [f"## The design's predicted relative standard errors over the shaft angle [%] "
+                  f"({phases['n_angles']} angles over the turn)", "",
+                  "The bench does not choose the angle of the shaft at the first sample; a fit realises the "
+                  "error bars of its own angle.", ""]
+        lines.append(md_table(["parameter", "min", "median", "max"],
+                              [[n, fmt(100 * phases[n]["min"], 3), fmt(100 * phases[n]["median"], 3),
+                                fmt(100 * phases[n]["max"], 3)] for n in names]))
+        lines.append("")
     if "robustness" in doc:
         rob = doc["robustness"]
         lines += [f"## Robustness ({rob['n_draws']} draws from the prior's covariance)", ""]

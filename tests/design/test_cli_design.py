@@ -79,7 +79,8 @@ def test_non_empty_out_is_refused(tmp_path, capsys):
 def test_tiny_run_writes_the_design(prior_file, tmp_path, capsys):
     out = tmp_path / "design"
     code = cli_design.run(parse(["--out", str(out), "--params", str(prior_file), "--duration-s", "0.04",
-                                 "--criterion", "E", "--iterations", "3", "--robust", "0", "--with", *STEADY]))
+                                 "--criterion", "E", "--iterations", "3", "--robust", "0", "--screen", "0",
+                                 "--warm-starts", "1", "--descent-draws", "0", "--with", *STEADY]))
     assert code == 0, capsys.readouterr().err
     with open(out / "design.csv") as fh:
         rows = list(csv.DictReader(line for line in fh if not line.startswith("#")))
@@ -99,9 +100,13 @@ def test_tiny_run_writes_the_design(prior_file, tmp_path, capsys):
     assert len(doc["criterion_history"]["starts"][0]) == 3
     assert doc["fit_dt_s"] == pytest.approx(5e-6)  # the fit's default step: fit the test's data at it
     assert doc["limits"]["x_max_mm"] == pytest.approx(0.45) and doc["limits"]["duration_s"] == pytest.approx(0.04)
+    # the default limit on |E|: 96 % of the end stops; the design's and each reference's peak |E|
+    assert doc["limits"]["e_max_mm"] == pytest.approx(cli_design.E_MAX_FRACTION * 0.5)
+    assert doc["end_stops_mm"] == pytest.approx(0.5) and 0 < doc["peak_abs_e_mm"] < 1.0
+    assert all(0 < r["peak_abs_e_mm"] < 1.0 for r in doc["references"].values())
     # the design starts from the best reference at 99 % of its amplitude (which costs up to ~0.06 at
     # 40 ms); 3 steps need not win that back
-    best_ref = min(r["criterion"] for r in doc["references"].values())
-    assert doc["predicted_criterion"] <= best_ref + 0.1
+    best_ref = min(r["score"] for r in doc["references"].values())
+    assert doc["predicted_score"] <= best_ref + 0.1
     assert (out / "report.md").read_text().startswith("# Experiment design")
     assert "predicted rel. stderr" in capsys.readouterr().out

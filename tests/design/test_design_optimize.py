@@ -19,9 +19,10 @@ from identification.fit import fit
 from identification.design import (DescentSettings, DesignProblem, DesignSignals, SignalLimits, default_free,
                                    design_signals, make_criterion_gradient, make_information_function,
                                    predict, run_design, with_information)
+from identification.cli.design import E_MAX_FRACTION
 from identification.design.information import channel_sigma_si
 from identification.design.signals import chirp
-from identification.data.synthetic import NOISE, TRUE_VALUES, add_noise, trace_columns, write_csv
+from identification.data.synthetic import NOISE, TRUE_VALUES, add_noise, write_csv
 
 ROOT = Path(__file__).resolve().parents[2]
 STEADY = [ROOT / "data" / "flow_vs_speed.csv", ROOT / "data" / "flow_vs_pressure.csv"]
@@ -40,8 +41,9 @@ def problem():
     sigma = channel_sigma_si(NOISE)
     free = default_free()
     info, _ = with_information(load_datasets([str(p) for p in STEADY]), prior, free, sigma)
+    # the CLI's default limit on |E|, so that test_cli_design.py's tiny run shares the compile
     return DesignProblem(prior, free, free, ("y_mm", "p_bar", "e_mm"), {c: sigma[c] for c in ("y_mm", "p_bar", "e_mm")},
-                         LIMITS.times(), LIMITS.omega, info, "E")
+                         LIMITS.times(), LIMITS.omega, info, "E", e_max=E_MAX_FRACTION * prior.E_max)
 
 
 @pytest.fixture(scope="module")
@@ -58,7 +60,8 @@ def study(problem, compiled):
 @pytest.mark.slow
 def test_criterion_gradient_matches_central_differences(problem, compiled):
     signals, vg = compiled
-    args = (jnp.zeros((2, len(problem.times))), jnp.asarray(problem.prior_coords()),
+    # at a shaft angle of 0.7 rad: the angle is an argument of the compiled gradient
+    args = (jnp.zeros((2, len(problem.times))), jnp.asarray(problem.prior_coords()), jnp.asarray(0.7),
             jnp.asarray(problem.sigma_vector()), jnp.asarray(problem.prior_information))
     rng = np.random.default_rng(4)
     c = jnp.asarray(signals.random_coefficients(rng, 1.5))
@@ -76,18 +79,21 @@ def test_criterion_gradient_matches_central_differences(problem, compiled):
 
 
 @pytest.mark.slow
-def test_design_respects_limits(study):
+def test_design_respects_limits(study, problem):
     assert np.max(np.abs(study.design.x)) <= LIMITS.x_max * (1 + 1e-12)
     assert np.max(np.abs(study.design.fc)) <= LIMITS.fc_max * (1 + 1e-12)
+    # |E| by the smooth penalty: within a few % of its limit, and off the end stops
+    assert study.prediction.e_peak < min(1.03 * problem.e_max, problem.prior.E_max)
 
 
 @pytest.mark.slow
 def test_design_beats_every_reference(study):
+    """On the score (the criterion plus the penalty on |E| beyond its limit) that ranks them."""
     assert study.references, "no reference was scored"
     for fam, r in study.references.items():
-        assert study.prediction.criterion < r.prediction.criterion, (fam, r.reference.label)
+        assert study.prediction.score < r.prediction.score, (fam, r.reference.label)
     # it started from the best reference (at 99 % of its amplitude) and improved on it
-    best = min(study.references.values(), key=lambda r: r.prediction.criterion)
+    best = min(study.references.values(), key=lambda r: r.prediction.score)
     assert study.design.starts[0].origin == best.reference.label
     hist = study.design.starts[0].history
     assert min(hist) < hist[0] and study.design.criterion == min(hist)
@@ -115,9 +121,12 @@ def test_multi_start_through_a_serial_executor(problem, compiled):
     assert [s.origin for s in result.starts] == [ref.label, "random"]
     assert all(len(s.history) == 2 for s in result.starts) and len(seen) == 4
     assert result.criterion == min(s.criterion for s in result.starts)
-    # zero coefficients on the reference's offset: 99 % of the chirp, so nearly its criterion
-    chirp_crit = predict(problem, ref.x, ref.fc).criterion
-    assert abs(result.starts[0].history[0] - chirp_crit) < 0.1
+    # zero coefficients on the reference's offset: 99 % of the chirp, and its score (the
+    # criterion plus the penalty on |E| beyond its limit: what the descent minimises)
+    x99, fc99 = (np.asarray(a) for a in signals.signals(jnp.zeros(signals.n_coefficients),
+                                                         jnp.asarray(signals.offset_of(ref))))
+    assert result.starts[0].history[0] == pytest.approx(predict(problem, x99, fc99).score, abs=1e-6)
+    assert abs(predict(problem, x99, fc99).criterion - predict(problem, ref.x, ref.fc).criterion) < 0.1
 
 
 def test_robustness_draws(problem):
@@ -135,19 +144,34 @@ def test_robustness_draws(problem):
 
 
 @pytest.mark.slow
-def test_fit_of_synthetic_design_data_meets_predicted_stderr(study, problem, tmp_path):
-    """Synthetic data from the designed inputs (truth + data/'s noise, made at a finer step),
-    fitted with the two steady curves: standard errors within 10 % of the prediction, and
-    every estimate within 3 of its standard errors of the truth."""
+def test_designed_test_fits_from_the_defaults_and_meets_its_predicted_stderr(study, problem, tmp_path):
+    """Issue 25, item 4, end to end: design, simulate, fit. Synthetic data from the designed
+    inputs (truth + data/'s noise, made at a quarter of the design's step, the shaft at
+    1 rad at the first sample: the bench does not choose it), fitted as `ieha fit` does by
+    default (from MODEL.md's defaults, the phase fitted, the design's step) with the two
+    steady curves: converged, standard errors within 10 % of the prediction at the bench's
+    angle, and every estimate within 3 of its standard errors of the truth."""
+    import jax.numpy as jnp
+
+    from ieha_jax import PiecewiseLinearInputs, simulate
+
     truth = Params().replace(**TRUE_VALUES)
     t = LIMITS.times()
-    cols = trace_columns(t, study.design.x * 1e3, study.design.fc, 3000.0, truth)
+    theta0 = 1.0
+    u = PiecewiseLinearInputs.open_loop(jnp.asarray(t), jnp.asarray(study.design.x), jnp.asarray(study.design.fc),
+                                        LIMITS.omega + 0.0 * jnp.asarray(t)).with_initial_angle(theta0)
+    traj = simulate(u, truth, dt=study.dt / 4).check_finite()
+    cols = {"time_s": t, "x_mm": study.design.x * 1e3, "fc_N": study.design.fc, "speed_rpm": np.full_like(t, 3000.0),
+            "y_mm": np.asarray(traj.state.Y) * 1e3, "p_bar": np.asarray(traj.state.P_v) / 1e5,
+            "e_mm": np.asarray(traj.state.E) * 1e3}
     cols = add_noise(cols, {c: NOISE[c] for c in ("y_mm", "p_bar", "e_mm")}, np.random.default_rng(11))
     path = write_csv(tmp_path / "designed.csv", cols)
-    result = fit(load_datasets([str(path)] + [str(p) for p in STEADY]), base=problem.prior)
+    result = fit(load_datasets([str(path)] + [str(p) for p in STEADY]), dt=study.dt)
+    assert result.converged, result.message
+    at_bench = predict(problem, study.design.x, study.design.fc, theta0=theta0)
     unc = result.uncertainty
     for i, n in enumerate(unc.names):
-        pred = study.prediction.stderr[n]
+        pred = at_bench.stderr[n]
         # 10 %: the issue's tolerance; the fit's own noise estimates (a few % from 1200
         # samples a channel) and the estimate's distance from the prior shift it by less.
         assert abs(unc.stderr[i] / pred - 1.0) < 0.10, (n, unc.stderr[i], pred)
