@@ -255,7 +255,10 @@ def first_fit(setup: FitSetup, optimise: Callable, *, starts: int, seed: int, sa
             if starts > 1:
                 say(f"start {k + 1}/{starts}")
             results.append(optimise(us, setup.sigma_start, k, tol=setup.tol_first))
-    if fallback_segment_s > 0 and compiled is not None and setup.method == "lm":
+    # Not with fitted sensor lags or a residual model (offsets, robust loss): multiple
+    # shooting holds those coordinates out of its vector.
+    if (fallback_segment_s > 0 and compiled is not None and setup.method == "lm" and not setup.problem.lags
+            and not setup.model.active):
         results = [_shooting_fallback(setup, compiled, optimise, k, points[k], r, fallback_segment_s, say)
                    for k, r in enumerate(results)]
     reports = [StartReport(k, _values(problem, us), r.cost, r.converged, r.iterations, r.status,
