@@ -24,7 +24,7 @@ from .common import (EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, fail, positive_int, p
 
 PROG = "ieha design"
 DESCENT_DEFAULTS = {"iterations": 30, "learning_rate": 0.01, "warm_starts": 0, "screen": 200, "screen_draws": 8,
-                    "descent_draws": 3, "screen_references": True}
+                    "descent_draws": 7, "screen_references": True}
 """The defaults of the descent's options (`identification.design.DescentSettings`' fields),
 chosen by measurement for ``ieha design`` (docs/design.md; the library's own defaults are
 plainer); kept here for the help text without importing JAX."""

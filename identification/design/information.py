@@ -122,10 +122,11 @@ STOP_WEIGHT = 1.0e5
 """Weight of `stop_penalty`: a test whose |E| is 1 % over the limit on 1 % of its samples
 pays about 0.17 in the criterion, one 5 % over on 5 % about 12 (the criteria are
 logarithms; the descent's steps change them by ~0.01-0.1). Measured at 260 ms (prior
-fitted on data/, criterion E): with 1e4 the descent kept driving the barrel into the end
-stops (|E| up to 0.57 mm against a limit of 0.45 mm, penalties 0.6-4.5 over the shaft
-angle), the information gained there outweighing the penalty; with 1e6 and a limit of
-0.45 mm the penalty left it no room (criterion -4.3 against the chirp's -7.7)."""
+fitted on data/, criterion E, the defaults of ``ieha design``): with 1e4 the descent
+kept driving the barrel into the end stops (|E| up to 0.57 mm against a limit of 0.45 mm);
+with 1e6 (limit 0.48 mm) it kept |E| within 0.478 mm at the prior but ended worse than the
+references (criterion -6.15, b_e 4.6 % against the chirp's 4.3 %); 1e5 ended at -7.81
+(b_e 2.0 %), with brief excursions to 0.51-0.53 mm at some shaft angles (docs/design.md)."""
 
 
 def stop_penalty(E, e_max: float):

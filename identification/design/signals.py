@@ -242,12 +242,24 @@ def multisine(limits: SignalLimits, n_tones: int, f_min_hz: float = 5.0) -> Refe
     return _finish(limits, "multisine", {"tones": n_tones}, tones(f[0::2]), tones(f[1::2]))
 
 
-def reference_signals(limits: SignalLimits) -> dict[str, list[Reference]]:
-    """Every family's sweep of settings ({family: [Reference, ...]})."""
+def with_x_level(limits: SignalLimits, reference: Reference, level: float) -> Reference:
+    """The reference with its X scaled to ``level`` of the limit (its setting gains
+    ``x_level``): a standard excitation at a smaller amplitude, which keeps the barrel off
+    its end stops where the full one does not (the barrel overshoots X by ~25 %)."""
+    if level == 1.0:
+        return reference
+    return _finish(limits, reference.family, {**reference.setting, "x_level": level}, level * reference.x_unit,
+                   reference.fc_unit)
+
+
+def reference_signals(limits: SignalLimits, x_levels=(1.0,)) -> dict[str, list[Reference]]:
+    """Every family's sweep of settings ({family: [Reference, ...]}), each at the X levels
+    ``x_levels`` (`with_x_level`)."""
     b = limits.bandwidth
-    return {
+    families = {
         "step+sine": [step_sine(limits, f) for f in (10.0, 20.0, 40.0)],
         "chirp": [chirp(limits, fe, fl) for fe in (0.5 * b, b) for fl in (10.0, 25.0)],
         "prbs": [prbs(limits, h, seed) for h in (1.0 / b, 3.0 / b) for seed in (0, 1)],
         "multisine": [multisine(limits, n) for n in (8, 16, 32)],
     }
+    return {fam: [with_x_level(limits, r, lv) for r in refs for lv in x_levels] for fam, refs in families.items()}

@@ -62,10 +62,20 @@ class DesignStudy:
     choose the angle, and the standard errors depend on it."""
 
 
+REFERENCE_X_LEVELS = (1.0, 0.8, 0.65)
+"""The X levels of the references' sweep when |E| is limited (`signals.with_x_level`): at
+the full level every reference but the step + sine and the multisine drove the barrel past
+0.5 mm at 260 ms (0.51-0.59 mm), so the best reference within the limit is among the
+smaller ones."""
+
+
 def score_references(problem: DesignProblem, limits: SignalLimits, info_fn) -> dict[str, ScoredReference]:
-    """Each family's best setting on the criterion, with its prediction."""
+    """Each family's best setting on the score (the criterion plus the penalty on |E|),
+    with its prediction; with a limit on |E|, the sweep includes smaller X levels
+    (`REFERENCE_X_LEVELS`)."""
     out = {}
-    for family, refs in reference_signals(limits).items():
+    levels = (1.0,) if problem.e_max is None else REFERENCE_X_LEVELS
+    for family, refs in reference_signals(limits, levels).items():
         preds = [predict(problem, r.x, r.fc, info_fn=info_fn) for r in refs]
         finite = [i for i, p in enumerate(preds) if np.isfinite(p.score)]
         if not finite:
@@ -76,11 +86,18 @@ def score_references(problem: DesignProblem, limits: SignalLimits, info_fn) -> d
     return out
 
 
+SCREEN_KINDS = ("noise", "tones", "soft tones")
+"""The screened draws' kinds, in turn: band-limited noise, squashed tones (near-square waves
+at the limit) and soft tones (`SOFT_TONE_GAINS`: near-sines below the limit, which a limit on
+|E| leaves room for: the barrel overshoots a square wave of X by ~25 %)."""
+SOFT_TONE_GAINS = (0.6, 2.0)
+
+
 def screen_random_starts(problem: DesignProblem, signals: DesignSignals, settings: DescentSettings,
                          info_fn) -> list[tuple[str, np.ndarray, np.ndarray, float]]:
-    """``settings.screen`` random draws, alternately band-limited noise
-    (`DesignSignals.random_coefficients`, scale ``settings.start_scale``) and squashed
-    tones (`DesignSignals.tone_coefficients`), seed ``settings.seed``, scored on the
+    """``settings.screen`` random draws, in turn band-limited noise
+    (`DesignSignals.random_coefficients`, scale ``settings.start_scale``), squashed tones
+    and soft tones (`DesignSignals.tone_coefficients`, `SCREEN_KINDS`), seed ``settings.seed``, scored on the
     criterion by forward mode alone, best first: (label, coefficients, zero offset,
     criterion). The draws' criteria spread over several units at 260 ms
     (`DescentSettings.screen`) and a gradient costs ~25 forward evaluations, so the
@@ -89,8 +106,11 @@ def screen_random_starts(problem: DesignProblem, signals: DesignSignals, setting
     zero = np.zeros((2, len(problem.times)))
     scored = []
     for k in range(settings.screen):
-        kind = "noise" if k % 2 == 0 else "tones"
-        c = signals.random_coefficients(rng, settings.start_scale) if kind == "noise" else signals.tone_coefficients(rng)
+        kind = SCREEN_KINDS[k % len(SCREEN_KINDS)]
+        if kind == "noise":
+            c = signals.random_coefficients(rng, settings.start_scale)
+        else:
+            c = signals.tone_coefficients(rng, SOFT_TONE_GAINS if kind == "soft tones" else (2.0, 6.0))
         x, fc = (np.asarray(a) for a in signals.signals(c))
         crit = predict(problem, x, fc, info_fn=info_fn).score
         if np.isfinite(crit):
