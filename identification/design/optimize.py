@@ -197,16 +197,18 @@ def _fixed_arguments(problem: DesignProblem):
 
 def mean_score_function(problem: DesignProblem, signals: DesignSignals, settings: DescentSettings,
                         draws: np.ndarray | None, info_fn=None) -> Callable:
-    """``(coefficients, offset) -> mean criterion`` (plus the eccentricity penalty) over the
-    prior at shaft angle 0 and the ``draws`` (coordinates, then the angle; `StartTask.draws`),
-    by forward mode (`information.predict`)."""
+    """``(coefficients, offset, known) -> mean criterion`` (plus the eccentricity penalty)
+    over the prior at shaft angle 0 and the ``draws`` (coordinates, then the angle;
+    `StartTask.draws`), by forward mode (`information.predict`); ``known``: (index, value)
+    of a point whose score is known already (the gradient's own value), not evaluated again."""
     info_fn = make_information_function(problem, dt=settings.dt) if info_fn is None else info_fn
     points = _points(problem, draws)
 
-    def mean_score(c, offset) -> float:
+    def mean_score(c, offset, known=(None, None)) -> float:
         x, fc = (np.asarray(a) for a in signals.signals(jnp.asarray(c), jnp.asarray(offset)))
-        return float(np.mean([predict(problem, x, fc, info_fn=info_fn, u=u, theta0=float(th)).score
-                              for u, th in points]))
+        return float(np.mean([known[1] if k == known[0] else
+                              predict(problem, x, fc, info_fn=info_fn, u=u, theta0=float(th)).score
+                              for k, (u, th) in enumerate(points)]))
 
     return mean_score
 
@@ -255,8 +257,9 @@ def design_signals(problem: DesignProblem, signals: DesignSignals, settings: Des
     None: here, one after the other, with ``on_iteration`` at every evaluation (with an
     executor it is called from the returned histories). ``value_and_grad`` may be a
     function from `make_criterion_gradient` compiled earlier for the same problem; ``draws``:
-    (K, n_free) coordinates of parameter sets whose mean criterion, with the prior's, the
-    descent minimises (``DescentSettings.descent_draws``); ``info_fn``: the forward-mode
+    (K, n_free + 1) coordinates of parameter sets, each with its shaft angle [rad] last
+    (`StartTask.draws`), whose mean criterion, with the prior's at angle 0, the descent
+    minimises (``DescentSettings.descent_draws``); ``info_fn``: the forward-mode
     information function (`information.make_information_function`) to evaluate that mean."""
     say = progress or (lambda s: None)
     t0 = time.perf_counter()
@@ -317,8 +320,9 @@ def _descend(value_and_grad, fixed, task: StartTask, on_iteration, t_start, mean
     history = []
     best_c, best_v, best_g = np.asarray(c), np.inf, None
     for it in range(settings.iterations):
-        v, g = value_and_grad(c, offset, *points[it % len(points)], *fixed)
-        v = float(v) if len(points) == 1 else mean_score(c, offset)
+        k = it % len(points)
+        v, g = value_and_grad(c, offset, *points[k], *fixed)
+        v = float(v) if len(points) == 1 else mean_score(c, offset, (k, float(v)))
         history.append(v)
         finite = np.isfinite(v) and bool(jnp.all(jnp.isfinite(g)))
         if on_iteration is not None:

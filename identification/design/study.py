@@ -134,7 +134,11 @@ def rerank_robustly(problem: DesignProblem, signals: DesignSignals, settings: De
 def draw_coordinates(problem: DesignProblem, cov: Covariance, n_draws: int, *, seed: int) -> np.ndarray:
     """(n_draws, n_free): the fit's coordinates of parameter sets drawn from the prior's
     covariance (`identification.uncertainty.sampling.sample_params`)."""
-    draws = sample_params(problem.prior, cov, n_draws, seed=seed)
+    return _coordinates_of(problem, sample_params(problem.prior, cov, n_draws, seed=seed), n_draws)
+
+
+def _coordinates_of(problem: DesignProblem, draws, n_draws: int) -> np.ndarray:
+    """(n_draws, n_free): the fit's coordinates of a batch of parameter sets."""
     return np.array([[float(problem.transforms[n].to_coord(float(getattr(member(draws, i), n))))
                       for n in problem.free] for i in range(n_draws)]).reshape(n_draws, len(problem.free))
 
@@ -154,7 +158,7 @@ def robustness(problem: DesignProblem, tests: dict[str, tuple[np.ndarray, np.nda
     crit: dict[str, list[float]] = {k: [] for k in tests}
     worst: dict[str, list[float]] = {k: [] for k in tests}
     phases = spread_phases(n_draws, first=np.pi / max(n_draws, 1))
-    for i, u_i in enumerate(draw_coordinates(problem, cov, n_draws, seed=seed)):
+    for i, u_i in enumerate(_coordinates_of(problem, draws, n_draws)):
         local = dataclasses.replace(problem, prior=member(draws, i))
         for label, (x, fc) in tests.items():
             pred = predict(local, x, fc, info_fn=info_fn, u=u_i, theta0=float(phases[i]))
@@ -219,8 +223,9 @@ def run_design(problem: DesignProblem, limits: SignalLimits, settings: DescentSe
     design = design_signals(problem, signals, settings, warm=warm, executor=executor, on_iteration=on_iteration,
                             progress=say, value_and_grad=value_and_grad, draws=draws, info_fn=info_fn)
     pred = predict(problem, design.x, design.fc, info_fn=info_fn)
-    phased = tuple(predict(problem, design.x, design.fc, info_fn=info_fn, theta0=float(th))
-                   for th in spread_phases(PHASES_REPORTED))
+    # the first angle is 0, the prediction's own
+    phased = (pred,) + tuple(predict(problem, design.x, design.fc, info_fn=info_fn, theta0=float(th))
+                             for th in spread_phases(PHASES_REPORTED)[1:])
     rob = None
     if covariance is not None and robustness_draws > 0:
         say(f"robustness: the criterion at {robustness_draws} parameter sets drawn from the prior's covariance ...")
