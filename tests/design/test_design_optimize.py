@@ -244,3 +244,26 @@ def test_the_information_is_marginal_over_the_fitted_phase(problem):
     np.testing.assert_allclose(np.linalg.inv(marginal), np.linalg.inv(joint)[:n, :n], rtol=1e-6)
     np.testing.assert_allclose(joint[:n, :n], known, rtol=1e-9, atol=1e-9 * np.max(np.abs(known)))
     assert np.min(np.linalg.eigvalsh(known - marginal)) > -1e-9 * np.max(np.abs(known))
+
+
+@pytest.mark.slow
+def test_the_descent_over_draws_judges_each_step_on_the_mean(problem, compiled):
+    """DescentSettings.descent_draws: with draws (coordinates and a shaft angle each), every
+    recorded value is the mean score over the prior at angle 0 and the draws, by forward
+    mode, and the best point kept is the one of lowest mean."""
+    signals, vg = compiled
+    ref = chirp(LIMITS, 300.0, 25.0)
+    u0 = problem.prior_coords()
+    draws = np.array([np.r_[u0 + 0.01, 2.0]])
+    settings = dataclasses.replace(SETTINGS, iterations=3, starts=1)
+    result = design_signals(problem, signals, settings, warm=[(ref.label, signals.offset_of(ref))],
+                            value_and_grad=vg, draws=draws)
+    start = result.starts[0]
+    x0, fc0 = (np.asarray(a) for a in signals.signals(jnp.zeros(signals.n_coefficients),
+                                                       jnp.asarray(signals.offset_of(ref))))
+    mean0 = np.mean([predict(problem, x0, fc0).score,
+                     predict(problem, x0, fc0, u=draws[0, :-1], theta0=2.0).score])
+    assert start.history[0] == pytest.approx(mean0, rel=1e-9, abs=1e-9)
+    xb, fcb = (np.asarray(a) for a in signals.signals(jnp.asarray(start.coefficients), jnp.asarray(start.offset)))
+    best = np.mean([predict(problem, xb, fcb).score, predict(problem, xb, fcb, u=draws[0, :-1], theta0=2.0).score])
+    assert start.criterion == pytest.approx(best, rel=1e-9, abs=1e-9) and start.criterion == min(start.history)
