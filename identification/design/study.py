@@ -56,6 +56,9 @@ class DesignStudy:
     """The simulation step of the information and predictions [s]: the fit of the test's
     data should use it (``ieha fit --dt``), its integrator error being part of what was
     predicted."""
+    descent_draws: int = 0
+    """How many parameter sets besides the prior's the descent averaged over (its history
+    is their mean score)."""
     over_phases: tuple[Prediction, ...] = ()
     """The design's prediction at the prior with the test run at `PHASES_REPORTED` shaft
     angles spread over the turn (`spread_phases`): a bench without an encoder index does not
@@ -232,6 +235,7 @@ def run_design(problem: DesignProblem, limits: SignalLimits, settings: DescentSe
         tests = {"design": (design.x, design.fc)}
         tests.update({r.reference.label: (r.reference.x, r.reference.fc) for r in refs.values()})
         rob = robustness(problem, tests, covariance, robustness_draws, info_fn, seed=settings.seed)
-    return DesignStudy(problem, limits, design, pred, refs, rob, settings.dt, phased)
+    return DesignStudy(problem, limits, design, pred, refs, rob, settings.dt, 0 if draws is None else len(draws),
+                       phased)
 
 

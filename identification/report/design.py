@@ -157,13 +157,18 @@ def _history_plot(study) -> Plot:
     for s in study.design.starts:
         ax.plot(s.history, lw=1.2 if s.index == study.design.best_start else 0.7, label=f"start {s.index + 1}")
     for r in study.references.values():
-        ax.axhline(r.prediction.criterion, ls=":", lw=0.8, color="gray")
+        ax.axhline(r.prediction.score, ls=":", lw=0.8, color="gray")
+    ax.axhline(study.prediction.score, ls="--", lw=0.8, color="k", label="design, at the prior")
     ax.set_xlabel("iteration")
-    ax.set_ylabel(f"criterion {study.problem.criterion}")
+    ax.set_ylabel(f"score (criterion {study.problem.criterion} + |E| penalty)")
     ax.legend(fontsize=7)
     style_axes(ax)
-    cap = ("The criterion during the descent (inner-loop step), each start; dotted: the references' best "
-           "settings.")
+    k = getattr(study, "descent_draws", 0)
+    over = (f"the mean over the prior and {k} parameter sets drawn from its covariance, each at its own shaft "
+            f"angle" if k else "at the prior")
+    cap = (f"The score (the criterion plus the penalty on |E| beyond its limit) during the descent, each start: "
+           f"{over}. Dashed: the design's score at the prior, shaft angle 0; dotted: the references' best "
+           f"settings, likewise at the prior and angle 0.")
     return Plot("design_history.png", "Criterion history", cap, None, png_bytes(fig))
 
 
