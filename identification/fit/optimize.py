@@ -242,12 +242,30 @@ sensitivity at an earlier iterate and lost it (a plateau, as BoxBOD thrown to b2
 where exp(-b2 x) underflows) is no minimum: the fit is never "converged" there."""
 
 
+def _svd_and_projection(A: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(S, Vt, U^T r) of the thin SVD A = U S Vt.
+
+    A tall A (a fit: thousands of rows, a few to ~150 columns) is first reduced by one
+    Householder QR of [A | r]: its triangle R holds A's R and, in its last column, Q^T r,
+    so the SVD is that of the small R (A = Q R, R = U_R S Vt: the same S and Vt, and
+    U^T r = U_R^T Q^T r). LAPACK's SVD does the same reduction inside, but then forms U
+    (rows x columns); measured on the multiple-shooting fit of data/realistic
+    (7650 x 146) on the 2-core machine: 0.12-0.28 s per iteration for the SVD, 0.05 s
+    for the QR."""
+    m, n = A.shape
+    if m <= 2 * (n + 1):
+        U, S, Vt = np.linalg.svd(A, full_matrices=False)
+        return S, Vt, U.T @ r
+    R = np.linalg.qr(np.column_stack([A, r]), mode="r")
+    U, S, Vt = np.linalg.svd(R[:n, :n])
+    return S, Vt, U.T @ R[:n, n]
+
+
 def _gn_model(state: LMState, col: np.ndarray) -> LMModel:
     """The model at ``state``; ``col``: the norms of its Jacobian's columns."""
     negligible = col <= NEGLIGIBLE_COLUMN * float(np.max(col, initial=0.0))
     J = np.where(negligible[None, :], 0.0, state.J) if np.any(negligible) else state.J
-    U, S, Vt = np.linalg.svd(J / state.scaling, full_matrices=False)
-    c = U.T @ state.r
+    S, Vt, c = _svd_and_projection(J / state.scaling, state.r)
     # Singular values below round-off of the largest are unresolved: the minimum-norm
     # Gauss-Newton step leaves those directions alone.
     # Singular values whose square underflows (a channel at rest, J ~ 1e-239) are none.
