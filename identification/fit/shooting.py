@@ -62,12 +62,18 @@ STATE_FIELDS = ("E", "dE", "Y", "dY", "P_v", "z")
 """A segment's initial state in the order of the defects (phi is not a coordinate)."""
 SEGMENT_SCALES = {**COORD_SCALES, "Y": 1e-3}
 """A segment coordinate is its field divided by this (SI): O(1) steps."""
-PENALTIES = (1e1, 1e2, 1e3, 1e4)
-"""The continuity penalty of each round (defect rows = penalty * defect / range)."""
-DEFECT_TOL = 1e-3
-"""The segments have joined when no defect exceeds this fraction of its state's range."""
-ROUND_TOL = Tolerances(xtol=1e-8, ftol=1e-4, gtol=1e-8, decrement=1e-2, max_iter=30, max_step=3.0)
-"""Each penalty round's tolerances: a start for single shooting, not an estimate."""
+PENALTIES = (1e1, 1e3, 1e4)
+"""The continuity penalty of each round (defect rows = penalty * defect / range).
+Measured on data/realistic (docs/multiple-shooting.md): 10, 100, 1000, 10000 took 73
+iterations to the same single-shooting optimum that 10, 1000 reach in 15."""
+DEFECT_TOL = 2e-3
+"""The segments have joined when no defect exceeds this fraction of its state's range
+(single shooting from defects of 2e-3 converges in 16 iterations on data/realistic,
+from 3e-4 in 13, from 9e-3 in 20)."""
+ROUND_TOL = Tolerances(xtol=1e-8, ftol=1e-4, gtol=1e-8, decrement=1.0, max_iter=30, max_step=3.0)
+"""Each penalty round's tolerances: a start for single shooting, not an estimate (a
+Gauss-Newton step below 1.4 of the shooting problem's standard errors ends a round;
+0.14, decrement 1e-2, cost twice the iterations for the same start)."""
 _CHANNEL_STATE = {"y_mm": "Y", "p_bar": "P_v", "e_mm": "E"}
 
 
