@@ -50,13 +50,16 @@ def trace_columns(t, x_mm, fc_N, speed_rpm, params: Params, *, dt: float = GENER
 
 
 def _simulated_trace(t, x_mm, fc_N, speed_rpm, params: Params, *, dt: float, closed_loop: bool = False,
-                     rest_position: float | None = None):
+                     rest_position: float | None = None, theta0: float = 0.0):
     """(noise-free columns, the `Trajectory`) of a trace simulated from rest at ``t[0]``
-    (MODEL.md section 5; with ``rest_position``, at rest at Y = rest_position [m])."""
+    (MODEL.md section 5; with ``rest_position``, at rest at Y = rest_position [m]), the
+    shaft at ``theta0`` [rad] there."""
     t = np.asarray(t, float)
     x_mm, fc_N, speed_rpm = (np.broadcast_to(np.asarray(a, float), t.shape) for a in (x_mm, fc_N, speed_rpm))
     maker = PiecewiseLinearInputs.closed_loop if closed_loop else PiecewiseLinearInputs.open_loop
     u = maker(jnp.asarray(t), jnp.asarray(x_mm) * 1e-3, jnp.asarray(fc_N), jnp.asarray(speed_rpm) * RPM)
+    if theta0:
+        u = u.with_initial_angle(theta0)
     start = None
     if rest_position is not None:
         rest = rest_state(jax.tree_util.tree_map(lambda a: a[0], u.values_at_samples()), params,
@@ -129,6 +132,18 @@ def sine_force_signal(t):
 
 TRACE_SIGNALS = {"valve_step.csv": (valve_step_signal, 0.05), "sine_force.csv": (sine_force_signal, 0.2)}
 """The transient experiments: file name -> (input signal of time, duration [s])."""
+
+
+def position_step_signal(t):
+    """Closed-loop inputs (yref_mm, fc_N, speed_rpm): Y_ref steps 0 -> 1 mm at 10 ms and
+    back to 0.4 mm at 50 ms against a constant 50 N load, 3000 rpm (the PI loop of
+    MODEL.md section 4 with its default gains)."""
+    return np.where(t >= 0.05, 0.4, np.where(t >= 0.01, 1.0, 0.0)), 50.0, 3000.0
+
+
+CLOSED_LOOP_SIGNALS = {"position_step.csv": (position_step_signal, 0.08)}
+"""Closed-loop traces that `realistic_datasets` adds with ``closed_loop`` (stress sets,
+issue 24): file name -> (Y_ref, F_c and speed of time, duration [s])."""
 
 
 def valve_step_columns(params: Params, *, duration=0.05, rate=10_000.0, dt=GENERATION_DT):
@@ -214,7 +229,8 @@ REALISTIC_LATE_START_S = {"sine_force.csv": 0.025}
 
 def late_start_columns(signal, duration: float, late_start_s: float, params: Params, *,
                        rate: float = 10_000.0, dt: float = GENERATION_DT,
-                       centring_passes: int = 2) -> tuple[dict, LateStart]:
+                       centring_passes: int = 2, closed_loop: bool = False,
+                       theta0: float = 0.0) -> tuple[dict, LateStart]:
     """Noise-free columns of a trace recorded from ``late_start_s`` into its test.
 
     The test (``signal`` of time, as `valve_step_signal`) is simulated from rest at
@@ -227,18 +243,23 @@ def late_start_columns(signal, duration: float, late_start_s: float, params: Par
     MODEL.md's Y = 0 at the first sample then means the same volume in the file as in
     the simulation that made it. Y(0) moves with the rest position almost one to one
     (the volume changes the pressure's stiffness by ~1 % per 0.6 mm), so each pass
-    shrinks the miss ~100x; the miss left is ``LateStart.y_shift_mm``.
+    shrinks the miss ~100x; the miss left is ``LateStart.y_shift_mm``. ``closed_loop``:
+    ``signal``'s first column is Y_ref, re-referenced with y_mm (the loop's error is
+    unchanged). ``theta0``: the shaft angle at the test's start [rad].
     """
     t = np.asarray(sample_times(duration, rate, start=late_start_s))
     n_dropped = int(np.flatnonzero(t == 0.0)[0])
     rest_position, miss = 0.0, 0.0
     for _ in range(centring_passes + 1):
         rest_position -= miss
-        cols, traj = _simulated_trace(t, *signal(t), params, dt=dt, rest_position=rest_position)
+        cols, traj = _simulated_trace(t, *signal(t), params, dt=dt, rest_position=rest_position,
+                                      closed_loop=closed_loop, theta0=theta0)
         miss = float(traj.state.Y[n_dropped])
     cols = {c: np.array(v[n_dropped:]) for c, v in cols.items()}
     y_shift = float(cols["y_mm"][0])
     cols["y_mm"] = cols["y_mm"] - y_shift
+    if closed_loop:
+        cols["yref_mm"] = cols["yref_mm"] - y_shift
     state = jax.tree_util.tree_map(lambda a: np.asarray(a[n_dropped]), traj.state)
     theta0 = float(traj.inputs.theta[n_dropped])
     return cols, LateStart(late_start_s, n_dropped, state, theta0, y_shift, rest_position)
@@ -271,7 +292,8 @@ def realistic_datasets(seed: int = 2026, *, params: Params | None = None,
                        spikes: Mapping[str, Spikes] = REALISTIC_SPIKES,
                        late_start_s: Mapping[str, float] = REALISTIC_LATE_START_S,
                        noise: Mapping[str, float] = NOISE, durations: Mapping[str, float] | None = None,
-                       dt: float = GENERATION_DT, rates: Mapping[str, float] | None = None) -> RealisticDatasets:
+                       dt: float = GENERATION_DT, rates: Mapping[str, float] | None = None,
+                       phases: Mapping[str, float] | None = None, closed_loop: bool = False) -> RealisticDatasets:
     """The four experiments of `SCENARIOS` as a real bench records them (issue 13).
 
     Each file is made as `SCENARIOS` makes it (true values `TRUE_VALUES` unless
@@ -287,30 +309,37 @@ def realistic_datasets(seed: int = 2026, *, params: Params | None = None,
         default `TRACE_SIGNALS`'s.
       dt: integration step of the generation [s].
       rates: trace file name -> sampling rate [Hz] (stress sets, issue 24); default 10 kHz.
+      phases: trace file name -> the shaft angle at the test's start [rad] (default 0; a
+        bench without an encoder index: unknown to the fit, MODEL.md section 5).
+      closed_loop: add the closed-loop traces of `CLOSED_LOOP_SIGNALS` (after the others,
+        so the others' noise is unchanged); the mappings above may name them.
 
     Returns:
       A `RealisticDatasets`: the columns and the record of every defect.
     """
     params = Params().replace(**TRUE_VALUES) if params is None else params
+    traces = {**TRACE_SIGNALS, **(CLOSED_LOOP_SIGNALS if closed_loop else {})}
     unknown = (set(offsets) | set(spikes) | set(late_start_s) | set(durations or {})
-               | set(rates or {})) - set(TRACE_SIGNALS)
+               | set(rates or {}) | set(phases or {})) - set(traces)
     if unknown:
-        raise ValueError(f"defects are for the trace files {sorted(TRACE_SIGNALS)}; got {sorted(unknown)}")
+        raise ValueError(f"defects are for the trace files {sorted(traces)}; got {sorted(unknown)}")
     noise_rng, defect_rng = np.random.default_rng(seed), np.random.default_rng([seed, 13])
     columns, late, spiked = {}, {}, {}
-    for name, make in SCENARIOS.items():
-        if name not in TRACE_SIGNALS:
+    makers = {**SCENARIOS, **{name: None for name in traces if name not in SCENARIOS}}
+    for name, make in makers.items():
+        if name not in traces:
             cols = make(params)
         else:
-            signal, duration = TRACE_SIGNALS[name]
+            signal, duration = traces[name]
             duration = (durations or {}).get(name, duration)
             rate = (rates or {}).get(name, 10_000.0)
+            loop, theta0 = name in CLOSED_LOOP_SIGNALS, float((phases or {}).get(name, 0.0))
             if late_start_s.get(name, 0.0) > 0.0:
                 cols, late[name] = late_start_columns(signal, duration, late_start_s[name], params, dt=dt,
-                                                      rate=rate)
+                                                      rate=rate, closed_loop=loop, theta0=theta0)
             else:
                 t = sample_times(duration, rate)
-                cols = trace_columns(t, *signal(t), params, dt=dt)
+                cols = _simulated_trace(t, *signal(t), params, dt=dt, closed_loop=loop, theta0=theta0)[0]
         cols = add_offsets(add_noise(cols, dict(noise), noise_rng), offsets.get(name, {}))
         if name in spikes:
             cols, where, added = add_spikes(cols, spikes[name], defect_rng)

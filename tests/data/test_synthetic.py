@@ -142,3 +142,31 @@ def test_late_start_resimulates_from_its_record(short_variants):
 def test_defects_for_unknown_files_are_refused():
     with pytest.raises(ValueError, match="trace files"):
         realistic_datasets(1, offsets={"flow_vs_speed.csv": {"flow_lpm": 0.1}})
+
+
+@pytest.mark.slow
+def test_phase_and_closed_loop_options_resimulate_from_their_record():
+    """Stress-set options (issue 24): a closed-loop trace (`CLOSED_LOOP_SIGNALS`) recorded
+    5 ms late with its shaft at 2 rad at the test's start. Noise-free, it is reproduced
+    from its recorded state and shaft angle on the file's own (re-referenced) Y_ref, and
+    the angle recorded at the first kept sample is 2 rad plus the turn made in 5 ms; the
+    other files keep their noise draws (the added file comes last)."""
+    name = "position_step.csv"
+    data = realistic_datasets(7, noise={}, offsets={}, spikes={}, late_start_s={name: 0.005},
+                              durations={**SHORT, name: 0.02}, dt=1e-5, phases={name: 2.0}, closed_loop=True)
+    assert list(data.columns)[-1] == name
+    late = data.late_starts[name]
+    np.testing.assert_allclose(late.theta0, 2.0 + 3000.0 * RPM * 0.005, rtol=1e-12)
+    cols = data.columns[name]
+    assert "yref_mm" in cols and "x_mm" not in cols and cols["y_mm"][0] == 0.0
+    u = PiecewiseLinearInputs.closed_loop(cols["time_s"], cols["yref_mm"] * 1e-3, cols["fc_N"],
+                                          cols["speed_rpm"] * RPM).with_initial_angle(late.theta0)
+    traj = simulate(u, Params().replace(**TRUE_VALUES), dt=1e-5, initial_state=late.state)
+    assert relative_error(np.asarray(traj.state.Y) - float(late.state.Y), cols["y_mm"] * 1e-3) < 1e-8
+    assert relative_error(traj.state.P_v, cols["p_bar"] * 1e5) < 1e-8
+    on_time = realistic_datasets(7, durations=SHORT, dt=1e-5, late_start_s={})
+    with_loop = realistic_datasets(7, durations={**SHORT, name: 0.02}, dt=1e-5, late_start_s={}, closed_loop=True)
+    np.testing.assert_array_equal(on_time.columns["sine_force.csv"]["p_bar"],
+                                  with_loop.columns["sine_force.csv"]["p_bar"])
+    with pytest.raises(ValueError, match="trace files"):
+        realistic_datasets(1, phases={name: 1.0})
