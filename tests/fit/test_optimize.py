@@ -76,3 +76,24 @@ def test_the_iteration_budget_ends_with_max_iter(problem):
     out = levenberg_marquardt(None, res_jac_fn, START, SIGMA, tol=Tolerances(max_iter=2), callback=seen.append)
     assert out.status == "max_iter" and out.iterations == 2 and not out.converged
     assert seen == out.history
+
+
+def test_the_svd_of_a_tall_jacobian_by_qr_first_matches_the_direct_svd():
+    """`_svd_and_projection` (QR of [J | r], then the SVD of the triangle) gives the
+    singular values, the right singular vectors (up to sign) and U^T r of the direct thin
+    SVD, for a full-rank and a rank-deficient tall matrix (a zero column, a repeated one)."""
+    from identification.fit.optimize import _svd_and_projection
+
+    rng = np.random.default_rng(3)
+    A = rng.normal(size=(400, 12)) * np.logspace(0, 6, 12)
+    deficient = A.copy()
+    deficient[:, 3], deficient[:, 7] = 0.0, deficient[:, 5]
+    for M in (A, deficient):
+        r = rng.normal(size=400)
+        S, Vt, c = _svd_and_projection(M, r)
+        U0, S0, Vt0 = np.linalg.svd(M, full_matrices=False)
+        np.testing.assert_allclose(S, S0, rtol=1e-12, atol=1e-9 * S0[0])
+        k = int(np.sum(S0 > 1e-10 * S0[0]))
+        signs = np.sign(np.sum(Vt[:k] * Vt0[:k], axis=1))
+        np.testing.assert_allclose(Vt[:k] * signs[:, None], Vt0[:k], atol=1e-10)
+        np.testing.assert_allclose(c[:k] * signs, (U0.T @ r)[:k], rtol=1e-10, atol=1e-12)
