@@ -258,6 +258,9 @@ class ShootingProblem:
     evaluate: Callable
     """Compiled: (u_phys, X0s, inputs) -> per trace the outputs of `_trace_evaluation`, and
     the steady curves' predictions with their Jacobian."""
+    compile_s: float = 0.0
+    """Seconds to trace and compile ``evaluate`` (ahead of its first call; loaded from the
+    persistent compilation cache where one is set and holds it)."""
 
     @property
     def n_single(self) -> int:
@@ -306,10 +309,15 @@ def build(problem, segment_s: float = DEFAULT_SEGMENT_S) -> ShootingProblem:
         J_flows = jax.jacfwd(steady_rows)(up, steady_inputs) if steady else []
         return outs, flows, J_flows
 
-    compiled = jax.jit(evaluate)
     steady_inputs = tuple(e.inputs for _, e in steady)
     cat = lambda *a: jnp.concatenate(a)  # noqa: E731
     group_inputs = tuple(jax.tree_util.tree_map(cat, *[traces[k].inputs for k in ks]) for ks in members)
+    # Compiled ahead of the first call, so that its time is told apart from the fit's
+    # (the same argument types as `residuals_and_jacobian` passes: float64 arrays).
+    t0 = time.perf_counter()
+    example = (jnp.zeros(problem.n_free), tuple(jnp.zeros((s.n_segments, 7)) for s in traces))
+    compiled = jax.jit(evaluate).lower(*example, group_inputs, steady_inputs).compile()
+    compile_s = time.perf_counter() - t0
 
     def run(up, X0s):
         outs, flows, J_flows = compiled(up, X0s, group_inputs, steady_inputs)
@@ -321,7 +329,7 @@ def build(problem, segment_s: float = DEFAULT_SEGMENT_S) -> ShootingProblem:
                 per_trace[k] = tuple(np.asarray(a)[first:first + n] for a in out)
                 first += n
         return per_trace, flows, J_flows
-    return ShootingProblem(problem, traces, run)
+    return ShootingProblem(problem, traces, run, compile_s)
 
 
 # --- residuals, Jacobian and the penalty rounds -------------------------------------

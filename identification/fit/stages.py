@@ -68,6 +68,8 @@ class FirstFit:
     results: tuple[OptimResult, ...]
     reports: tuple[StartReport, ...]
     best_index: int
+    compile_s: float = 0.0
+    """Seconds spent compiling the multiple-shooting segments' program (a compile, not the fit's work)."""
 
     @property
     def best(self) -> OptimResult:
@@ -174,7 +176,8 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
     r_final, J_final, n_jac_final = linearise_at_optimum(setup, compiled, rounds)
     unc = uncertainty_at_optimum(setup, rounds, J_final)
     return assemble_result(setup, first, rounds, unc, r_final, n_jacobians_final=n_jac_final,
-                           compile_s=compiled.compile_s, fit_s=time.perf_counter() - t_f)
+                           compile_s=compiled.compile_s + first.compile_s,
+                           fit_s=time.perf_counter() - t_f - first.compile_s)
 
 
 # --- 3. the first fit ---------------------------------------------------------------
@@ -241,7 +244,7 @@ def first_fit(setup: FitSetup, optimise: Callable, *, starts: int, seed: int, sa
     and ``on_iteration`` gets each start's history afterwards, in start order."""
     problem = setup.problem
     points = start_points(problem, starts, seed, start)
-    entered = shooting_starts(setup, points, shooting_segment_s, say, compiled)
+    entered, compile_s = shooting_starts(setup, points, shooting_segment_s, say, compiled)
     if executor is not None and starts > 1:
         say(f"{starts} starts on {executor.name} ({executor.workers} worker(s))")
         results = list(executor.map(tasks.run_start, tasks.start_tasks(setup, entered)))
@@ -259,54 +262,59 @@ def first_fit(setup: FitSetup, optimise: Callable, *, starts: int, seed: int, sa
     # shooting holds those coordinates out of its vector.
     if (fallback_segment_s > 0 and compiled is not None and setup.method == "lm" and not setup.problem.lags
             and not setup.model.active):
-        results = [_shooting_fallback(setup, compiled, optimise, k, points[k], r, fallback_segment_s, say)
-                   for k, r in enumerate(results)]
+        fallen = [_shooting_fallback(setup, compiled, optimise, k, points[k], r, fallback_segment_s, say)
+                  for k, r in enumerate(results)]
+        results = [r for r, _ in fallen]
+        compile_s += sum(c for _, c in fallen)
     reports = [StartReport(k, _values(problem, us), r.cost, r.converged, r.iterations, r.status,
                            _values(problem, r.u)) for k, (us, r) in enumerate(zip(points, results))]
     finite = [i for i, r in enumerate(results) if math.isfinite(r.cost) and r.status != "nan"]
     if not finite:
         raise FitError("every start ended in NaN/inf: " + "; ".join(r.message for r in results))
-    return FirstFit(tuple(results), tuple(reports), min(finite, key=lambda i: results[i].cost))
+    return FirstFit(tuple(results), tuple(reports), min(finite, key=lambda i: results[i].cost), compile_s)
 
 
 def _shooting_fallback(setup: FitSetup, compiled: CompiledResiduals, optimise: Callable, k: int,
-                       point: np.ndarray, result: OptimResult, segment_s: float, say: Say) -> OptimResult:
+                       point: np.ndarray, result: OptimResult, segment_s: float,
+                       say: Say) -> tuple[OptimResult, float]:
     """`first_fit`'s fallback: multiple shooting then single shooting from ``point`` when
-    ``result`` (single shooting from it) is in a wrong basin; the lower cost of the two."""
+    ``result`` (single shooting from it) is in a wrong basin; the lower cost of the two,
+    and the seconds spent compiling the segments."""
     if not any(e.simulation is not None for e in setup.problem.experiments) or not math.isfinite(result.cost):
-        return result
+        return result, 0.0
     why = wrong_basin(setup, compiled, result)
     if why is None:
-        return result
+        return result, 0.0
     say(f"single shooting ended in a wrong basin ({why}, cost {result.cost:.6g}): multiple shooting from the "
         f"same start, {1e3 * segment_s:g} ms segments")
-    entered = shooting_starts(setup, [point], segment_s, say, compiled)[0]
-    again = optimise(entered, setup.sigma_start, k, tol=setup.tol_first)
+    entered, compile_s = shooting_starts(setup, [point], segment_s, say, compiled)
+    again = optimise(entered[0], setup.sigma_start, k, tol=setup.tol_first)
     better = again if math.isfinite(again.cost) and again.cost < result.cost else result
     say(f"after multiple shooting: cost {again.cost:.6g}, {again.status}; kept the "
         + ("multiple-shooting start's fit" if better is again else "single-shooting fit"))
-    return better
+    return better, compile_s
 
 
 def shooting_starts(setup: FitSetup, points: list[np.ndarray], segment_s: float, say: Say,
-                    compiled: CompiledResiduals | None = None) -> list[np.ndarray]:
+                    compiled: CompiledResiduals | None = None) -> tuple[list[np.ndarray], float]:
     """Each start point moved to the multiple-shooting solution (`shooting.shooting_fit`,
-    least squares with the offsets): the start of single shooting. The points as they are
-    where no transient trace is fitted, with ``segment_s`` 0, or with a first-order
-    method (then, with fitted initial states, each trace's shaft angle is scanned on the
-    single-shooting residuals: `nuisance.scan_initial_angles`)."""
+    least squares with the offsets): the start of single shooting; and the seconds spent
+    compiling the segments' program. The points as they are where no transient trace is
+    fitted, with ``segment_s`` 0, or with a first-order method (then, with fitted initial
+    states, each trace's shaft angle is scanned on the single-shooting residuals:
+    `nuisance.scan_initial_angles`)."""
     problem = setup.problem
     if not any(e.simulation is not None for e in problem.experiments) or segment_s <= 0 or setup.method != "lm":
         if problem.initial and compiled is not None:
             scanned = scan_initial_angles(setup, compiled, say).problem
             n = problem.n_free
-            return [np.concatenate([p[:n], scanned.start_coords()[n:]]) for p in points]
-        return points
+            return [np.concatenate([p[:n], scanned.start_coords()[n:]]) for p in points], 0.0
+        return points, 0.0
     t0 = time.perf_counter()
     sp = shooting.build(problem, segment_s)
     say("multiple shooting: " + ", ".join(
         f"{Path(problem.experiments[s.experiment].name).name} {s.n_segments} segments of {s.length} samples"
-        for s in sp.traces))
+        for s in sp.traces) + f"; compiled in {sp.compile_s:.1f} s")
     out = []
     for k, point in enumerate(points):
         if len(points) > 1:
@@ -315,8 +323,9 @@ def shooting_starts(setup: FitSetup, points: list[np.ndarray], segment_s: float,
         u, _, worst = shooting.shooting_fit(sp, point, setup.sigma_start, model=setup.model.first_fit_model(),
                                             say=say)
         out.append(u if np.all(np.isfinite(u)) else point)
-    say(f"multiple shooting done in {time.perf_counter() - t0:.1f} s")
-    return out
+    say(f"multiple shooting done in {time.perf_counter() - t0 - sp.compile_s:.1f} s (and {sp.compile_s:.1f} s "
+        "of compile)")
+    return out, sp.compile_s
 
 
 # --- 4. the noise rounds ------------------------------------------------------------
@@ -457,8 +466,9 @@ def _fit_with_model(setup: FitSetup, compiled: CompiledResiduals, first: FirstFi
     found = offset_estimates(r_raw, J_raw, model.offsets, unit, cov_all, w,
                              robust_variance_factor(z, model.loss, model.scale, n_fitted))
     offsets = tuple(OffsetEstimate(b.experiment, b.channel, v, se) for b, (v, se) in zip(model.offsets, found))
-    result = assemble_result(setup, first, rounds, unc, z, n_jacobians_final=1, compile_s=compiled.compile_s,
-                             fit_s=time.perf_counter() - t_f)
+    result = assemble_result(setup, first, rounds, unc, z, n_jacobians_final=1,
+                             compile_s=compiled.compile_s + first.compile_s,
+                             fit_s=time.perf_counter() - t_f - first.compile_s)
     initial = initial_estimates(problem, rounds.fitted.u, cov_all)
     return dataclasses.replace(result, cost=float(np.sum(rho(z, model.loss, model.scale))), loss=model.loss,
                                initial_state="fit" if problem.fitted_states else "rest", initial_states=initial,

@@ -81,7 +81,12 @@ def test_huber_ignores_spikes_and_estimates_the_noise_robustly(tmp_path, columns
 @pytest.mark.slow
 def test_initial_state_fit_finds_the_rest_state(tmp_path, columns):
     ds = _datasets(tmp_path, columns, 3)
-    r = fit(ds, dt=DT, initial_state="fit")
+    lines = []
+    r = fit(ds, dt=DT, initial_state="fit", progress=lines.append)
+    # The segments' compile is counted as compile, not as the fit's work (issue 24).
+    said = [float(line.rsplit("compiled in ", 1)[1].split(" s")[0]) for line in lines
+            if line.startswith("multiple shooting:") and "compiled in" in line]
+    assert len(said) == 1 and r.compile_s >= said[0] - 0.05 and r.fit_s > 0
     got = {e.name: e for e in r.initial_states}
     trace = ds[2]
     P_rest = float(trace.F_c[0]) / float(Params().S_v)
