@@ -5,7 +5,8 @@
 * `experiments`: a file as an experiment, its inputs and the model's prediction of it;
 * `params_io`: parameter files (`params.json` of `ieha fit`, or ``{"name": value}``),
   and atomic writes (nothing is ever half-written);
-* `synthetic`: synthetic bench files from stated true values (data/, the stress sets).
+* `synthetic`: synthetic bench files from stated true values (data/, the stress sets);
+* `stress_sets`: issue 24's stress sets (truths, rates, late starts, phases, closed loop).
 """
 
 from .csv_files import CHANNELS, DataError, SteadyCurve, Trace, load_dataset, load_datasets, load_trace
