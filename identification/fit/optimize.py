@@ -2,9 +2,8 @@
 
 * `levenberg_marquardt` (default): Levenberg-Marquardt as a trust region with Moré's
   (1978) scaling and lambda (MINPACK's lmder, on an SVD of the scaled Jacobian) and
-  Nielsen's (1999) factor on the radius after an accepted step, on the
-  exact Jacobian of the residuals from forward-mode differentiation through the
-  simulation (`jax.jvp` under `jax.vmap`, i.e. `jax.jacfwd` with the residuals from the
+  Nielsen's (1999) factor on the radius after an accepted step, on the exact Jacobian
+  of the residuals from forward-mode differentiation through the simulation (`jax.jvp` under `jax.vmap`, i.e. `jax.jacfwd` with the residuals from the
   same pass). It says "converged" only where the undamped Gauss-Newton step is small in
   standard errors, and "stalled" where it can make no progress short of that (issue 23;
   measured on the NIST StRD suite: experiments/benchmarks/bench_optimize.py).
@@ -243,22 +242,14 @@ where exp(-b2 x) underflows) is no minimum: the fit is never "converged" there."
 
 
 def _svd_and_projection(A: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(S, Vt, U^T r) of the thin SVD A = U S Vt.
-
-    A tall A (a fit: thousands of rows, a few to ~150 columns) is first reduced by one
-    Householder QR of [A | r]: its triangle R holds A's R and, in its last column, Q^T r,
-    so the SVD is that of the small R (A = Q R, R = U_R S Vt: the same S and Vt, and
-    U^T r = U_R^T Q^T r). LAPACK's SVD does the same reduction inside, but then forms U
-    (rows x columns); measured on the multiple-shooting fit of data/realistic
-    (7650 x 146) on the 2-core machine: 0.12-0.28 s per iteration for the SVD, 0.05 s
-    for the QR."""
-    m, n = A.shape
-    if m <= 2 * (n + 1):
+    """(S, Vt, U^T r) of A's thin SVD; a tall A by one QR of [A | r] first (numpy's SVD forms
+    U: 0.12-0.28 s an iteration of data/realistic's multiple shooting, 7650 x 146; the QR 0.05 s)."""
+    if A.shape[0] <= 2 * (A.shape[1] + 1):
         U, S, Vt = np.linalg.svd(A, full_matrices=False)
         return S, Vt, U.T @ r
-    R = np.linalg.qr(np.column_stack([A, r]), mode="r")
-    U, S, Vt = np.linalg.svd(R[:n, :n])
-    return S, Vt, U.T @ R[:n, n]
+    R = np.linalg.qr(np.column_stack([A, r]), mode="r")  # R[:-1, -1] is Q^T r
+    U, S, Vt = np.linalg.svd(R[:-1, :-1])
+    return S, Vt, U.T @ R[:-1, -1]
 
 
 def _gn_model(state: LMState, col: np.ndarray) -> LMModel:
