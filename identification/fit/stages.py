@@ -311,6 +311,7 @@ def shooting_starts(setup: FitSetup, points: list[np.ndarray], segment_s: float,
             return [np.concatenate([p[:n], scanned.start_coords()[n:]]) for p in points], 0.0
         return points, 0.0
     t0 = time.perf_counter()
+    say(f"multiple shooting: compiling the segments' program ({1e3 * segment_s:g} ms segments) ...")
     sp = shooting.build(problem, segment_s)
     say("multiple shooting: " + ", ".join(
         f"{Path(problem.experiments[s.experiment].name).name} {s.n_segments} segments of {s.length} samples"
