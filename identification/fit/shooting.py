@@ -447,8 +447,7 @@ def shooting_fit(sp: ShootingProblem, u_single: np.ndarray, sigma_si: dict, *, m
         if worst < DEFECT_TOL:
             break
     else:
-        say(f"multiple shooting: the last penalty left a defect of {worst:.2e} of its range (> {DEFECT_TOL:g}); "
-            "single shooting starts from there")
+        say(f"multiple shooting: the last penalty left a defect of {worst:.2e} of its range (> {DEFECT_TOL:g})")
     return u[:sp.n_single], out, worst
 
 
