@@ -447,7 +447,8 @@ def shooting_fit(sp: ShootingProblem, u_single: np.ndarray, sigma_si: dict, *, m
         if worst < DEFECT_TOL:
             break
     else:
-        say(f"multiple shooting: the last penalty left a defect of {worst:.2e} of its range (> {DEFECT_TOL:g})")
+        say(f"multiple shooting: the last penalty left a defect of {worst:.2e} of its range (> {DEFECT_TOL:g}); "
+            "single shooting starts from there")
     return u[:sp.n_single], out, worst
 
 

@@ -316,39 +316,17 @@ def shooting_starts(setup: FitSetup, points: list[np.ndarray], segment_s: float,
     say("multiple shooting: " + ", ".join(
         f"{Path(problem.experiments[s.experiment].name).name} {s.n_segments} segments of {s.length} samples"
         for s in sp.traces) + f"; compiled in {sp.compile_s:.1f} s")
-    out, compile_s, shorter = [], sp.compile_s, None
+    out = []
     for k, point in enumerate(points):
         if len(points) > 1:
             say(f"multiple shooting from start {k + 1}/{len(points)}")
-        u, worst = _shot(setup, sp, point, say)
-        if not worst < shooting.DEFECT_TOL:
-            # Unjoined segments: the first round ended in a wrong basin of its own problem
-            # (docs/multiple-shooting.md: stress set S6, random starts of data/realistic);
-            # half as long, less error builds up within a segment, and its result is kept
-            # even where its defect is no smaller (data/realistic's first random start:
-            # 5.1e-3 against 4.9e-3, but only the shorter one's leads to the optimum).
-            if shorter is None:
-                say(f"multiple shooting: the segments did not join; again with {0.5e3 * segment_s:g} ms segments, "
-                    "compiling ...")
-                shorter = shooting.build(problem, 0.5 * segment_s)
-                compile_s += shorter.compile_s
-            u2, worst2 = _shot(setup, shorter, point, say)
-            if math.isfinite(worst2):
-                u = u2
-            say(f"multiple shooting: single shooting starts from the {0.5e3 * segment_s:g} ms segments' result"
-                if math.isfinite(worst2) else "multiple shooting: single shooting starts from the first result")
+        point = shooting.best_phases(sp, point, setup.sigma_start)
+        u, _, worst = shooting.shooting_fit(sp, point, setup.sigma_start, model=setup.model.first_fit_model(),
+                                            say=say)
         out.append(u if np.all(np.isfinite(u)) else point)
-    say(f"multiple shooting done in {time.perf_counter() - t0 - compile_s:.1f} s (and {compile_s:.1f} s "
+    say(f"multiple shooting done in {time.perf_counter() - t0 - sp.compile_s:.1f} s (and {sp.compile_s:.1f} s "
         "of compile)")
-    return out, compile_s
-
-
-def _shot(setup: FitSetup, sp, point: np.ndarray, say: Say) -> tuple[np.ndarray, float]:
-    """(single-shooting start, largest defect) of the multiple-shooting fit from ``point``,
-    its phases first scanned (`shooting.best_phases`)."""
-    point = shooting.best_phases(sp, point, setup.sigma_start)
-    u, _, worst = shooting.shooting_fit(sp, point, setup.sigma_start, model=setup.model.first_fit_model(), say=say)
-    return u, (worst if np.all(np.isfinite(u)) else math.inf)
+    return out, sp.compile_s
 
 
 # --- 4. the noise rounds ------------------------------------------------------------

@@ -53,37 +53,3 @@ def test_spikes_alone_do_not_make_a_wrong_basin(tmp_path):
     r = res.r.copy()
     r[::25] += 200.0  # 4 % of the samples, 200 noise levels off
     assert wrong_basin(setup, compiled, dataclasses.replace(res, r=r)) is None
-
-
-def test_unjoined_segments_are_shot_again_at_half_length(monkeypatch):
-    """`stages.shooting_starts`: where the multiple-shooting fit leaves a defect above
-    `shooting.DEFECT_TOL`, it is fitted again from the same start with segments half as
-    long (built once, its compile counted), and that result kept where it is finite, even
-    with a defect no smaller (data/realistic's first random start: only the shorter
-    segments' result leads to the optimum)."""
-    from types import SimpleNamespace
-
-    from identification.fit import shooting, stages
-
-    built = []
-
-    def build(problem, segment_s):
-        built.append(segment_s)
-        trace = SimpleNamespace(experiment=0, n_segments=4, length=10)
-        return SimpleNamespace(segment_s=segment_s, compile_s=1.5, traces=(trace,))
-
-    def shooting_fit(sp, point, sigma, model=None, say=None):
-        worst = 0.05 if sp.segment_s == 0.01 else 0.06
-        return np.full(3, sp.segment_s), None, worst
-
-    monkeypatch.setattr(shooting, "build", build)
-    monkeypatch.setattr(shooting, "shooting_fit", shooting_fit)
-    monkeypatch.setattr(shooting, "best_phases", lambda sp, point, sigma: point)
-    problem = SimpleNamespace(experiments=[SimpleNamespace(simulation=object(), name="a.csv")])
-    setup = SimpleNamespace(problem=problem, method="lm", sigma_start={},
-                            model=SimpleNamespace(first_fit_model=lambda: None))
-    lines = []
-    out, compile_s = stages.shooting_starts(setup, [np.zeros(3), np.ones(3)], 0.01, lines.append)
-    assert built == [0.01, 0.005]  # the shorter problem is built once for both starts
-    assert all(np.all(u == 0.005) for u in out) and compile_s == 3.0
-    assert any("did not join" in line and "5 ms" in line for line in lines)
