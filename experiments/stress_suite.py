@@ -4,11 +4,10 @@ starts, unknown shaft phases and a closed loop, made by
 data/realistic), each fitted the way a user remedies a real bench's files:
 ``ieha fit ... --offsets p_bar,e_mm --loss huber --initial-state fit``.
 
-    PYTHONPATH=. python experiments/stress_suite.py --out results/stress [--sets S1,S2,...]
-        [--dt S] [--markdown]
+    PYTHONPATH=. python experiments/stress_suite.py --out results/stress [--sets S1,S2,...] [--dt S]
 
-The sets are `identification.data.stress_sets.SETS`. Every set's files are written to OUT/SET/ (an existing set directory is read, not
-rewritten: rerunning fits the same files) and its result to OUT/SET/result.json (a new
+The sets are `identification.data.stress_sets.SETS`. Every set's files are written to
+OUT/SET/ (an existing set directory is read, not rewritten: rerunning fits the same files) and its result to OUT/SET/result.json (a new
 name if one exists: nothing is overwritten). Prints, per set, the largest |z| =
 |estimate - truth| / standard error over the six loss parameters (the criterion: at most
 3.5), the parameter where it is, whether the fit says converged, and wall and CPU seconds.
@@ -39,9 +38,6 @@ from identification.data import load_datasets  # noqa: E402
 from identification.data.stress_sets import BY_NAME, SETS, TRUTHS, Z_LIMIT  # noqa: E402
 from identification.fit import fit  # noqa: E402
 
-FREE = ("C_d", "K_leak", "omega_c", "F_C", "b_v", "b_e")
-
-
 def run_set(s, out: Path, dt: float | None, say=print) -> dict:
     files = s.write(out / s.name)
     kw = {} if dt is None else {"dt": dt}
@@ -50,8 +46,8 @@ def run_set(s, out: Path, dt: float | None, say=print) -> dict:
               progress=lambda line: say(f"  {s.name}: {line}") if "iter " not in line else None, **kw)
     wall, cpu = time.perf_counter() - w0, time.process_time() - c0
     unc = res.uncertainty
-    est = {n: (float(v), float(e)) for n, v, e in zip(unc.names, unc.values, unc.stderr) if n in FREE}
-    z = {n: (v - TRUTHS[s.truth][n]) / e for n, (v, e) in est.items()}
+    est = {n: (float(v), float(e)) for n, v, e in zip(unc.names, unc.values, unc.stderr) if n in TRUTHS[s.truth]}
+    z = s.z_scores(unc)
     worst = max(z, key=lambda n: abs(z[n]))
     return {"set": s.name, "what": s.what, "truth": TRUTHS[s.truth], "seed": s.seed, "dt": res.dt,
             "files": [str(f) for f in files], "estimates": est, "z": z, "max_abs_z": abs(z[worst]),
@@ -86,13 +82,12 @@ def main(argv=None) -> int:
     ap.add_argument("--dt", type=float, default=None, help="the fit's step [s] (default: ieha fit's)")
     args = ap.parse_args(argv)
     names = [n.strip() for n in args.sets.split(",") if n.strip()]
-    by_name = BY_NAME
-    unknown = [n for n in names if n not in by_name]
+    unknown = [n for n in names if n not in BY_NAME]
     if unknown:
-        ap.error(f"unknown set(s) {unknown}; the sets are {', '.join(by_name)}")
+        ap.error(f"unknown set(s) {unknown}; the sets are {', '.join(BY_NAME)}")
     rows = []
     for k, n in enumerate(names):
-        s = by_name[n]
+        s = BY_NAME[n]
         print(f"stress suite: set {k + 1}/{len(names)}: {s.name}, {s.what} (truth {s.truth})", flush=True)
         row = run_set(s, args.out, args.dt, say=lambda line: None)
         path = _new_name(args.out / s.name / "result.json")

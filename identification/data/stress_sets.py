@@ -53,6 +53,13 @@ class StressSet:
     def params(self) -> Params:
         return Params().replace(**TRUTHS[self.truth])
 
+    def z_scores(self, uncertainty) -> dict[str, float]:
+        """(estimate - truth) / standard error of each loss parameter of the truth, from a
+        fit's `Uncertainty`."""
+        truth = TRUTHS[self.truth]
+        return {n: (float(v) - truth[n]) / float(e)
+                for n, v, e in zip(uncertainty.names, uncertainty.values, uncertainty.stderr) if n in truth}
+
     def write(self, where: Path) -> list[Path]:
         """The set's CSV files in ``where``: read if there, else made (never overwritten)."""
         where = Path(where)

@@ -14,7 +14,7 @@ from identification.data.stress_sets import BY_NAME, SETS, TRUTHS, Z_LIMIT
 from identification.fit import fit
 
 FREE = ("C_d", "K_leak", "omega_c", "F_C", "b_v", "b_e")
-
+"""MODEL.md's six unknown loss parameters: every set's truth names them all."""
 
 def test_the_suite_spans_what_the_issue_asks_for():
     """At least 10 sets: 2-20 kHz, 5-60 ms late, unknown phases, a set with two late
@@ -37,9 +37,8 @@ def test_a_stress_set_recovers_every_parameter_within_the_limit(name, tmp_path):
     s = BY_NAME[name]
     files = s.write(tmp_path / name)
     res = fit(load_datasets(files), offsets=("p_bar", "e_mm"), loss="huber", initial_state="fit")
-    unc = res.uncertainty
-    z = {n: (v - TRUTHS[s.truth][n]) / e for n, v, e in zip(unc.names, unc.values, unc.stderr) if n in FREE}
-    assert set(z) == set(FREE)
+    z = s.z_scores(res.uncertainty)
+    assert set(z) == set(TRUTHS[s.truth]) == set(FREE)
     assert res.converged, res.message
     assert max(abs(v) for v in z.values()) <= Z_LIMIT, z
     assert all(np.isfinite(list(z.values())))
