@@ -244,7 +244,8 @@ def first_fit(setup: FitSetup, optimise: Callable, *, starts: int, seed: int, sa
     and ``on_iteration`` gets each start's history afterwards, in start order."""
     problem = setup.problem
     points = start_points(problem, starts, seed, start)
-    entered, compile_s = shooting_starts(setup, points, shooting_segment_s, say, compiled)
+    built: dict[float, shooting.ShootingProblem] = {}
+    entered, compile_s = shooting_starts(setup, points, shooting_segment_s, say, compiled, built)
     if executor is not None and starts > 1:
         say(f"{starts} starts on {executor.name} ({executor.workers} worker(s))")
         results = list(executor.map(tasks.run_start, tasks.start_tasks(setup, entered)))
@@ -258,11 +259,21 @@ def first_fit(setup: FitSetup, optimise: Callable, *, starts: int, seed: int, sa
             if starts > 1:
                 say(f"start {k + 1}/{starts}")
             results.append(optimise(us, setup.sigma_start, k, tol=setup.tol_first))
+    if built and compiled is not None:
+        # Multiple shooting led this start to a wrong basin: its first penalty round ended
+        # in a local minimum of the segments' problem (docs/multiple-shooting.md: stress
+        # set S6, random starts of data/realistic). Half as long, less error builds up
+        # within a segment; the lower single-shooting cost of the two is kept, so a start
+        # that reached the optimum is never worse off.
+        fallen = [_shooting_fallback(setup, compiled, optimise, k, points[k], r, 0.5 * shooting_segment_s, say,
+                                     built) for k, r in enumerate(results)]
+        results = [r for r, _ in fallen]
+        compile_s += sum(c for _, c in fallen)
     # Not with fitted sensor lags or a residual model (offsets, robust loss): multiple
     # shooting holds those coordinates out of its vector.
-    if (fallback_segment_s > 0 and compiled is not None and setup.method == "lm" and not setup.problem.lags
+    elif (fallback_segment_s > 0 and compiled is not None and setup.method == "lm" and not setup.problem.lags
             and not setup.model.active):
-        fallen = [_shooting_fallback(setup, compiled, optimise, k, points[k], r, fallback_segment_s, say)
+        fallen = [_shooting_fallback(setup, compiled, optimise, k, points[k], r, fallback_segment_s, say, built)
                   for k, r in enumerate(results)]
         results = [r for r, _ in fallen]
         compile_s += sum(c for _, c in fallen)
@@ -276,10 +287,11 @@ def first_fit(setup: FitSetup, optimise: Callable, *, starts: int, seed: int, sa
 
 def _shooting_fallback(setup: FitSetup, compiled: CompiledResiduals, optimise: Callable, k: int,
                        point: np.ndarray, result: OptimResult, segment_s: float,
-                       say: Say) -> tuple[OptimResult, float]:
+                       say: Say, built: dict | None = None) -> tuple[OptimResult, float]:
     """`first_fit`'s fallback: multiple shooting then single shooting from ``point`` when
-    ``result`` (single shooting from it) is in a wrong basin; the lower cost of the two,
-    and the seconds spent compiling the segments."""
+    ``result`` (single shooting, from it or from its multiple-shooting fit) is in a wrong
+    basin; the lower cost of the two, and the seconds spent compiling the segments
+    (``built``: the segments' programs by length, built once for all starts)."""
     if not any(e.simulation is not None for e in setup.problem.experiments) or not math.isfinite(result.cost):
         return result, 0.0
     why = wrong_basin(setup, compiled, result)
@@ -287,19 +299,21 @@ def _shooting_fallback(setup: FitSetup, compiled: CompiledResiduals, optimise: C
         return result, 0.0
     say(f"single shooting ended in a wrong basin ({why}, cost {result.cost:.6g}): multiple shooting from the "
         f"same start, {1e3 * segment_s:g} ms segments")
-    entered, compile_s = shooting_starts(setup, [point], segment_s, say, compiled)
+    entered, compile_s = shooting_starts(setup, [point], segment_s, say, compiled, built)
     again = optimise(entered[0], setup.sigma_start, k, tol=setup.tol_first)
     better = again if math.isfinite(again.cost) and again.cost < result.cost else result
     say(f"after multiple shooting: cost {again.cost:.6g}, {again.status}; kept the "
-        + ("multiple-shooting start's fit" if better is again else "single-shooting fit"))
+        + (f"fit from the {1e3 * segment_s:g} ms segments" if better is again else "first fit"))
     return better, compile_s
 
 
 def shooting_starts(setup: FitSetup, points: list[np.ndarray], segment_s: float, say: Say,
-                    compiled: CompiledResiduals | None = None) -> tuple[list[np.ndarray], float]:
+                    compiled: CompiledResiduals | None = None,
+                    built: dict | None = None) -> tuple[list[np.ndarray], float]:
     """Each start point moved to the multiple-shooting solution (`shooting.shooting_fit`,
     least squares with the offsets): the start of single shooting; and the seconds spent
-    compiling the segments' program. The points as they are where no transient trace is
+    compiling the segments' program (none where ``built``, {segment_s: ShootingProblem},
+    holds it already; a new one is added to it). The points as they are where no transient trace is
     fitted, with ``segment_s`` 0, or with a first-order method (then, with fitted initial
     states, each trace's shaft angle is scanned on the single-shooting residuals:
     `nuisance.scan_initial_angles`)."""
@@ -311,11 +325,16 @@ def shooting_starts(setup: FitSetup, points: list[np.ndarray], segment_s: float,
             return [np.concatenate([p[:n], scanned.start_coords()[n:]]) for p in points], 0.0
         return points, 0.0
     t0 = time.perf_counter()
-    say(f"multiple shooting: compiling the segments' program ({1e3 * segment_s:g} ms segments) ...")
-    sp = shooting.build(problem, segment_s)
+    built = {} if built is None else built
+    compile_s = 0.0
+    if segment_s not in built:
+        say(f"multiple shooting: compiling the segments' program ({1e3 * segment_s:g} ms segments) ...")
+        built[segment_s] = shooting.build(problem, segment_s)
+        compile_s = built[segment_s].compile_s
+    sp = built[segment_s]
     say("multiple shooting: " + ", ".join(
         f"{Path(problem.experiments[s.experiment].name).name} {s.n_segments} segments of {s.length} samples"
-        for s in sp.traces) + f"; compiled in {sp.compile_s:.1f} s")
+        for s in sp.traces) + (f"; compiled in {compile_s:.1f} s" if compile_s else ""))
     out = []
     for k, point in enumerate(points):
         if len(points) > 1:
@@ -324,9 +343,9 @@ def shooting_starts(setup: FitSetup, points: list[np.ndarray], segment_s: float,
         u, _, worst = shooting.shooting_fit(sp, point, setup.sigma_start, model=setup.model.first_fit_model(),
                                             say=say)
         out.append(u if np.all(np.isfinite(u)) else point)
-    say(f"multiple shooting done in {time.perf_counter() - t0 - sp.compile_s:.1f} s (and {sp.compile_s:.1f} s "
+    say(f"multiple shooting done in {time.perf_counter() - t0 - compile_s:.1f} s (and {compile_s:.1f} s "
         "of compile)")
-    return out, sp.compile_s
+    return out, compile_s
 
 
 # --- 4. the noise rounds ------------------------------------------------------------

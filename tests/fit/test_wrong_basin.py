@@ -53,3 +53,50 @@ def test_spikes_alone_do_not_make_a_wrong_basin(tmp_path):
     r = res.r.copy()
     r[::25] += 200.0  # 4 % of the samples, 200 noise levels off
     assert wrong_basin(setup, compiled, dataclasses.replace(res, r=r)) is None
+
+
+def test_a_wrong_basin_after_multiple_shooting_is_shot_again_at_half_length(monkeypatch):
+    """`stages.first_fit` on the multiple-shooting path: a start whose single-shooting fit
+    ends in a wrong basin is fitted again from the same start by multiple shooting of
+    half the segment length (its program built once for every start, its compile
+    counted), and the lower cost of the two kept; a start at the optimum is left alone."""
+    from types import SimpleNamespace
+
+    from identification.fit import shooting, stages
+
+    built = []
+
+    def build(problem, segment_s):
+        built.append(segment_s)
+        trace = SimpleNamespace(experiment=0, n_segments=4, length=10)
+        return SimpleNamespace(segment_s=segment_s, compile_s=1.5, traces=(trace,))
+
+    def shooting_fit(sp, point, sigma, model=None, say=None):
+        return point + sp.segment_s, None, 0.0  # the start marked by its segment length
+
+    # start 0 reaches the optimum; start 1 ends in a wrong basin from the 10 ms segments,
+    # start 2 too, and its retry at 5 ms is worse still (the first fit kept)
+    costs = {(0, 0.01): 1.0, (1, 0.01): 50.0, (1, 0.005): 1.0, (2, 0.01): 50.0, (2, 0.005): 80.0}
+
+    def optimise(u, sigma, k, tol=None):
+        cost = costs[(k, round(float(u[0]) - k, 6))]
+        return OptimResult(u, cost, True, "converged", "", 1, 1, 1, [])
+
+    monkeypatch.setattr(shooting, "build", build)
+    monkeypatch.setattr(shooting, "shooting_fit", shooting_fit)
+    monkeypatch.setattr(shooting, "best_phases", lambda sp, point, sigma: point)
+    monkeypatch.setattr(stages, "wrong_basin", lambda setup, compiled, r: "far" if r.cost > 10 else None)
+    monkeypatch.setattr(stages, "start_points", lambda problem, starts, seed, start: [np.full(2, float(k))
+                                                                                       for k in range(starts)])
+    monkeypatch.setattr(stages, "_values", lambda problem, u: {})
+    experiment = SimpleNamespace(simulation=object(), name="a.csv")
+    problem = SimpleNamespace(experiments=[experiment], lags=(), initial=True)
+    setup = SimpleNamespace(problem=problem, method="lm", sigma_start={}, tol_first=None,
+                            model=SimpleNamespace(first_fit_model=lambda: None, active=False))
+    lines = []
+    first = stages.first_fit(setup, optimise, starts=3, seed=0, say=lines.append, shooting_segment_s=0.01,
+                             compiled=object())
+    assert built == [0.01, 0.005]  # the shorter program built once, for starts 1 and 2
+    assert [r.cost for r in first.results] == [1.0, 1.0, 50.0]
+    assert first.compile_s == 3.0
+    assert sum("wrong basin" in line and "5 ms segments" in line for line in lines) == 2
