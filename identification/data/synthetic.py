@@ -227,9 +227,13 @@ REALISTIC_LATE_START_S = {"sine_force.csv": 0.025}
 """The sine-force trace is recorded from 25 ms into the test."""
 
 
+CENTRING_TOL_M = 1e-10
+"""A late trace's Y at its first kept sample is 0 to within this [m] (`late_start_columns`)."""
+
+
 def late_start_columns(signal, duration: float, late_start_s: float, params: Params, *,
                        rate: float = 10_000.0, dt: float = GENERATION_DT,
-                       centring_passes: int = 2, closed_loop: bool = False,
+                       centring_passes: int = 8, closed_loop: bool = False,
                        theta0: float = 0.0) -> tuple[dict, LateStart]:
     """Noise-free columns of a trace recorded from ``late_start_s`` into its test.
 
@@ -238,23 +242,34 @@ def late_start_columns(signal, duration: float, late_start_s: float, params: Par
     of the on-time file, exactly) and y_mm is re-referenced to its value at t = 0.
 
     The rest position is chosen so that the payload is at Y = 0 at the first kept
-    sample (``centring_passes`` fixed-point passes, each a simulation; 0: rest at Y = 0):
-    Y enters the model through the chamber volume V_v(Y) = V0 + S_v (L0/2 + Y), and
-    MODEL.md's Y = 0 at the first sample then means the same volume in the file as in
-    the simulation that made it. Y(0) moves with the rest position almost one to one
-    (the volume changes the pressure's stiffness by ~1 % per 0.6 mm), so each pass
-    shrinks the miss ~100x; the miss left is ``LateStart.y_shift_mm``. ``closed_loop``:
+    sample (at most ``centring_passes`` secant passes, each a simulation, until the miss
+    is below `CENTRING_TOL_M`; 0: rest at Y = 0): Y enters the model through the chamber
+    volume V_v(Y) = V0 + S_v (L0/2 + Y), and MODEL.md's Y = 0 at the first sample then
+    means the same volume in the file as in the simulation that made it. That matters
+    more than the volume's size suggests: through the friction at the payload's velocity
+    reversals a 1 um shift of Y(0) moves p_bar by 0.17 noise levels rms (data/'s truth,
+    sine 30 ms late), and a 3.2 um miss biased K_leak by 4 standard errors on noise-free
+    files (stress set S11). Y(0) moves with the rest position with a slope of 0.95-1.13
+    (not 1: the payload's history depends on where it started), hence secant steps, not
+    fixed-point ones; the miss left is ``LateStart.y_shift_mm``. ``closed_loop``:
     ``signal``'s first column is Y_ref, re-referenced with y_mm (the loop's error is
     unchanged). ``theta0``: the shaft angle at the test's start [rad].
     """
     t = np.asarray(sample_times(duration, rate, start=late_start_s))
     n_dropped = int(np.flatnonzero(t == 0.0)[0])
-    rest_position, miss = 0.0, 0.0
-    for _ in range(centring_passes + 1):
-        rest_position -= miss
+    rest_position, previous = 0.0, None
+    for k in range(centring_passes + 1):
         cols, traj = _simulated_trace(t, *signal(t), params, dt=dt, rest_position=rest_position,
                                       closed_loop=closed_loop, theta0=theta0)
         miss = float(traj.state.Y[n_dropped])
+        if k == centring_passes or abs(miss) <= CENTRING_TOL_M:
+            break
+        slope = 1.0
+        if previous is not None and previous[0] != rest_position:
+            slope = (miss - previous[1]) / (rest_position - previous[0])
+            slope = slope if 0.5 <= slope <= 2.0 else 1.0  # a secant gone wild: a plain step
+        previous = (rest_position, miss)
+        rest_position -= miss / slope
     cols = {c: np.array(v[n_dropped:]) for c, v in cols.items()}
     y_shift = float(cols["y_mm"][0])
     cols["y_mm"] = cols["y_mm"] - y_shift

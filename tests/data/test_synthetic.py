@@ -13,7 +13,7 @@ import pytest
 
 from ieha_jax import RPM, Params, PiecewiseLinearInputs, simulate
 from identification.data.csv_files import load_datasets
-from identification.data.synthetic import (NOISE, REALISTIC_OFFSETS, SCENARIOS, TRUE_VALUES, add_noise,
+from identification.data.synthetic import (CENTRING_TOL_M, NOISE, REALISTIC_OFFSETS, SCENARIOS, TRUE_VALUES, add_noise,
                                            realistic_datasets, realistic_readme, sample_times,
                                            sine_force_columns, valve_step_columns, write_csv)
 from scenarios import relative_error
@@ -121,12 +121,12 @@ def test_late_start_resimulates_from_its_record(short_variants):
     file's own inputs, it reproduces its noise-free columns (less the stated offsets and
     spikes) within the Newton tolerance's reach, 1e-8 of range (measured ~1e-11: the
     restart changes only the first step's predictor), and starts at Y = 0 but for the
-    centring's miss (< 1e-9 m after two passes)."""
+    centring's miss (`CENTRING_TOL_M`)."""
     _, defects = short_variants
     late = defects.late_starts["sine_force.csv"]
     cols = {k: np.array(v) for k, v in defects.columns["sine_force.csv"].items()}
     np.testing.assert_array_equal(cols["time_s"], sample_times(0.01, 10_000.0))
-    assert late.n_dropped == 50 and abs(float(late.state.Y)) < 1e-9 and cols["y_mm"][0] == 0.0
+    assert late.n_dropped == 50 and abs(float(late.state.Y)) <= CENTRING_TOL_M and cols["y_mm"][0] == 0.0
     where, added = defects.spikes["sine_force.csv"]
     cols["p_bar"][where] -= added
     for column, offset in REALISTIC_OFFSETS["sine_force.csv"].items():
@@ -170,3 +170,17 @@ def test_phase_and_closed_loop_options_resimulate_from_their_record():
                                   with_loop.columns["sine_force.csv"]["p_bar"])
     with pytest.raises(ValueError, match="trace files"):
         realistic_datasets(1, phases={name: 1.0})
+
+
+def test_a_late_start_is_centred_where_fixed_point_passes_fall_short():
+    """30 ms late on data/'s truth, Y at the first kept sample moves with the rest position
+    at a slope of ~1.12, so plain fixed-point passes shrink the miss only ~8x each (two left
+    3.2 um, which biased K_leak by 4 standard errors on noise-free files); the secant passes
+    reach `CENTRING_TOL_M`, and the recorded state is that of the kept first sample."""
+    from identification.data.synthetic import late_start_columns, sine_force_signal
+
+    cols, late = late_start_columns(sine_force_signal, 0.004, 0.03, Params().replace(**TRUE_VALUES), dt=1e-5)
+    assert abs(late.y_shift_mm) * 1e-3 <= CENTRING_TOL_M and abs(float(late.state.Y)) <= CENTRING_TOL_M
+    _, two = late_start_columns(sine_force_signal, 0.004, 0.03, Params().replace(**TRUE_VALUES), dt=1e-5,
+                                centring_passes=1)
+    assert abs(two.y_shift_mm) * 1e-3 > 100 * CENTRING_TOL_M  # what the secant passes are for
