@@ -4,7 +4,7 @@ reach the best optimum?
 
     PYTHONPATH=. python experiments/basin_test.py --files data/*.csv [--starts 20] [--seed 0]
         [--dt S] [--paths single,default] [--out results/basin.json]
-        [--offsets CH,...] [--loss l2|huber|cauchy] [--initial-state rest|fit]
+        [--offsets CH,...] [--loss l2|huber|cauchy] [--initial-state rest|fit] [--only K1-K2]
 
 Two paths side by side on the same starts: "single", single shooting from the start alone
 (``shooting_segment_s=0``: the path before the wrong-basin fallback), and "default", what
@@ -74,6 +74,9 @@ def main(argv=None) -> int:
     ap.add_argument("--offsets", default="", help="channels with fitted offsets (ieha fit --offsets)")
     ap.add_argument("--loss", default="l2")
     ap.add_argument("--initial-state", default="rest")
+    ap.add_argument("--only", default=None, metavar="K1-K2",
+                    help="run starts K1 to K2 only (1-based, of the same --starts draws): one slice of a long "
+                         "test per process; the slices' --out files together make the whole")
     args = ap.parse_args(argv)
     options = {"offsets": tuple(c for c in args.offsets.split(",") if c), "loss": args.loss,
                "initial_state": args.initial_state}
@@ -82,10 +85,20 @@ def main(argv=None) -> int:
     datasets = load_datasets(args.files)
     rng = np.random.default_rng(args.seed)
     starts = [random_start(rng) for _ in range(args.starts)]
+    first, last = 1, len(starts)
+    if args.only:
+        try:
+            first, last = (int(v) for v in args.only.split("-"))
+        except ValueError:
+            raise SystemExit(f"--only {args.only!r}: expected K1-K2, e.g. 7-13") from None
+        if not 1 <= first <= last <= len(starts):
+            raise SystemExit(f"--only {args.only}: the starts are numbered 1 to {len(starts)}")
     paths = {"single": 0.0, "default": None}
     runs = []
     for path in args.paths.split(","):
         for k, start in enumerate(starts):
+            if not first <= k + 1 <= last:
+                continue
             t0 = time.perf_counter()
             try:
                 r = fit(datasets, start=start, dt=args.dt, shooting_segment_s=paths[path], **options)
