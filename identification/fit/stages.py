@@ -7,7 +7,8 @@
 2. `setup.compile_residuals`: the residual function with its exact Jacobian, compiled once;
 3. `first_fit`: from every start (`start_points`), the multiple-shooting fit of every
    transient trace (`shooting`: a wide basin of attraction, Bock 1981), then single
-   shooting from its solution; the best one is kept;
+   shooting from its solution (where that ends in a wrong basin, once more with segments
+   half as long, the lower cost kept); the best start is kept;
 4. `noise_rounds`: unless given, the noise levels, by alternating the fit with the
    maximum-likelihood update sigma_c^2 = RSS_c / N_c until they settle; each re-fit
    starts from the last residuals and Jacobian reweighted (`reweighted`): no simulation;
@@ -138,7 +139,9 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
         --start``); the names not given keep their base values.
       shooting_segment_s: segment length of the multiple-shooting first fit [s]
         (`shooting`); 0 starts single shooting from the start points directly; None
-        (default): `shooting.DEFAULT_SEGMENT_S` with fitted initial states; else single
+        (default): `shooting.DEFAULT_SEGMENT_S` with fitted initial states (a start
+        whose first fit then ends in a wrong basin is shot again with segments half as
+        long, the lower cost kept: `first_fit`); else single
         shooting first (a trace that starts at rest has a known first state, and single
         shooting from the defaults reaches data/'s optimum in seconds), and multiple
         shooting from the same start only where that fit ends in a wrong basin
@@ -234,6 +237,10 @@ def first_fit(setup: FitSetup, optimise: Callable, *, starts: int, seed: int, sa
     """From every start, the multiple-shooting fit (`shooting_starts`) and then the
     optimiser (single shooting) from its solution, with the starting noise levels;
     `FitError` when every start ends in NaN/inf.
+
+    After multiple shooting (``shooting_segment_s`` > 0), a start whose single shooting
+    ends in a wrong basin (`wrong_basin`) is fitted again by multiple shooting with
+    segments half as long, then single shooting, and the lower cost of the two is kept.
 
     With ``fallback_segment_s`` > 0 (and ``shooting_segment_s`` 0), a start whose single
     shooting ends in a wrong basin (`wrong_basin`) is fitted again, by multiple shooting
