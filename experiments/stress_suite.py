@@ -7,8 +7,9 @@ data/realistic), each fitted the way a user remedies a real bench's files:
     PYTHONPATH=. python experiments/stress_suite.py --out results/stress [--sets S1,S2,...] [--dt S]
 
 The sets are `identification.data.stress_sets.SETS`. Every set's files are written to
-OUT/SET/ (an existing set directory is read, not rewritten: rerunning fits the same files) and its result to OUT/SET/result.json (a new
-name if one exists: nothing is overwritten). Prints, per set, the largest |z| =
+OUT/SET/ (an existing set directory is read, not rewritten: rerunning fits the same
+files) and its result to OUT/SET/result.json (a new name if one exists: nothing is
+overwritten). Prints, per set, the largest |z| =
 |estimate - truth| / standard error over the six loss parameters (the criterion: at most
 3.5), the parameter where it is, whether the fit says converged, and wall and CPU seconds.
 The tests run two of these sets (tests/fit/test_stress_sets.py); docs/multiple-shooting.md

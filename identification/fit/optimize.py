@@ -1,12 +1,12 @@
 """Optimisers of the least-squares objective (issue 3, item 3).
 
-* `levenberg_marquardt` (default): Levenberg-Marquardt as a trust region with Moré's
-  (1978) scaling and lambda (MINPACK's lmder, on an SVD of the scaled Jacobian) and
-  Nielsen's (1999) factor on the radius after an accepted step, on the exact Jacobian
-  of the residuals from forward-mode differentiation through the simulation (`jax.jvp`
-  under `jax.vmap`, i.e. `jax.jacfwd` with the residuals from the same pass). It says "converged" only where the undamped Gauss-Newton step is small in
-  standard errors, and "stalled" where it can make no progress short of that (issue 23;
-  measured on the NIST StRD suite: experiments/benchmarks/bench_optimize.py).
+* `levenberg_marquardt` (default): Levenberg-Marquardt as a trust region with Moré's (1978)
+  scaling and lambda (MINPACK's lmder, on an SVD of the scaled Jacobian) and Nielsen's (1999)
+  factor on the radius after an accepted step, on the exact Jacobian of the residuals from
+  forward-mode differentiation through the simulation (`jax.jvp` under `jax.vmap`, i.e.
+  `jax.jacfwd` with the residuals from the same pass). It says "converged" only where the undamped
+  Gauss-Newton step is small in standard errors, and "stalled" where it can make no progress short
+  of that (issue 23; measured on the NIST StRD suite: experiments/benchmarks/bench_optimize.py).
 * `adam`, `lbfgs`: optax's Adam and L-BFGS on the cost 0.5 ||r||^2 (reverse mode).
 
 All return an `OptimResult`; a progress callback receives one `IterationInfo` per
