@@ -266,21 +266,21 @@ def first_fit(setup: FitSetup, optimise: Callable, *, starts: int, seed: int, sa
             if starts > 1:
                 say(f"start {k + 1}/{starts}")
             results.append(optimise(us, setup.sigma_start, k, tol=setup.tol_first))
-    if built and compiled is not None:
-        # Multiple shooting led this start to a wrong basin: its first penalty round ended
-        # in a local minimum of the segments' problem (docs/multiple-shooting.md: stress
-        # set S6, random starts of data/realistic). Half as long, less error builds up
-        # within a segment; the lower single-shooting cost of the two is kept, so a start
-        # that reached the optimum is never worse off.
-        fallen = [_shooting_fallback(setup, compiled, optimise, k, points[k], r, 0.5 * shooting_segment_s, say,
-                                     built) for k, r in enumerate(results)]
-        results = [r for r, _ in fallen]
-        compile_s += sum(c for _, c in fallen)
-    # Not with fitted sensor lags or a residual model (offsets, robust loss): multiple
-    # shooting holds those coordinates out of its vector.
-    elif (fallback_segment_s > 0 and compiled is not None and setup.method == "lm" and not setup.problem.lags
-            and not setup.model.active):
-        fallen = [_shooting_fallback(setup, compiled, optimise, k, points[k], r, fallback_segment_s, say, built)
+    if built:
+        # Multiple shooting led a start to a wrong basin: its first penalty round ended in
+        # a local minimum of the segments' problem (docs/multiple-shooting.md: stress set
+        # S6, random starts of data/realistic). Half as long, less error builds up within
+        # a segment; the lower single-shooting cost of the two is kept, so a start that
+        # reached the optimum is never worse off.
+        retry_s = 0.5 * shooting_segment_s
+    elif setup.method == "lm" and not setup.problem.lags and not setup.model.active:
+        # Not with fitted sensor lags or a residual model (offsets, robust loss): multiple
+        # shooting holds those coordinates out of its vector.
+        retry_s = fallback_segment_s
+    else:
+        retry_s = 0.0
+    if retry_s > 0 and compiled is not None:
+        fallen = [_shooting_fallback(setup, compiled, optimise, k, points[k], r, retry_s, say, built)
                   for k, r in enumerate(results)]
         results = [r for r, _ in fallen]
         compile_s += sum(c for _, c in fallen)
