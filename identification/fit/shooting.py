@@ -18,7 +18,12 @@ as coordinates of the fit:
 * the continuity defects (a segment's end state minus the next one's start, each state
   scaled by its range over the trace) are residual rows, weighted by a penalty raised
   round by round (`PENALTIES`) until they vanish (`DEFECT_TOL`): at the end the segments
-  join into one trajectory, i.e. a single-shooting solution.
+  join into one trajectory, i.e. a single-shooting solution;
+* a round from parameters far off can leave segments in a local minimum of their own
+  (a segment's state walked off the data: `stuck_segments`), or walk a parameter down a
+  flat direction of its log coordinate (`ran_off`): the stuck segments are restarted from
+  their predecessors' ends (Bock's forward initialisation) and the round run again, and a
+  run-off parameter is put back at its plausible range's end.
 
 phi is not a segment coordinate: the valve chamber forgets it within microseconds, so it
 is set from the barrel's force balance (`initial_state.quasi_static_phi`), as for a
@@ -46,6 +51,7 @@ import numpy as np
 from ieha_jax import PiecewiseLinearInputs, State, simulate
 from ieha_jax.dynamics import rest_state
 
+from .objective import SEARCH_BOUNDS
 from .initial_state import COORD_SCALES, initial_state_guess, quasi_static_phi, scan_angles
 from .optimize import OptimResult, Tolerances, levenberg_marquardt
 
@@ -74,6 +80,18 @@ ROUND_TOL = Tolerances(xtol=1e-8, ftol=1e-4, gtol=1e-8, decrement=1.0, max_iter=
 """Each penalty round's tolerances: a start for single shooting, not an estimate (a
 Gauss-Newton step below 1.4 of the shooting problem's standard errors ends a round;
 0.14, decrement 1e-2, cost twice the iterations for the same start)."""
+STUCK_SCALE = 3.0
+"""A segment is stuck after a round when one of its channels' residual scale (1.4826 times
+the median absolute residual over the segment's rows, in noise levels) exceeds this, the
+threshold of `stages.wrong_basin`: its own state wandered off the data while the parameters
+were far off, into a local minimum of the segments' problem (data/realistic from starts with
+C_d at a bound: one segment of 20 at 30 noise levels on e_mm, the others near 1). The
+median, not the mean: a pressure spike does not make a segment stuck."""
+MAX_RESETS = 3
+"""Rounds of resetting stuck segments at one penalty (`reset_stuck_segments`)."""
+RUNAWAY_FACTOR = 10.0
+"""A loss parameter more than this factor beyond its plausible range after a round has run
+off (`into_search_bounds`)."""
 _CHANNEL_STATE = {"y_mm": "Y", "p_bar": "P_v", "e_mm": "E"}
 
 
@@ -416,12 +434,101 @@ def residuals_and_jacobian(sp: ShootingProblem, u, sigma_si: dict, penalty: floa
     return r, J, worst
 
 
+def _measurement_rows(sp: ShootingProblem, u, sigma_si: dict, penalty: float, model) -> np.ndarray:
+    """The measurement rows in noise levels as the round's optimiser saw them (offsets
+    eliminated by ``model``), before the robust loss's transform."""
+    r, J, _ = residuals_and_jacobian(sp, u, sigma_si, penalty)
+    n_rows = sum(sl.stop - sl.start for _, _, sl in sp.problem.blocks())
+    r = r[:n_rows]
+    if model is not None and model.active:
+        r = model.residuals_of(model.apply(r, J[:n_rows])[0])
+    return r
+
+
+def stuck_segments(sp: ShootingProblem, r: np.ndarray) -> list[tuple[int, int]]:
+    """(trace, segment) of each segment after the first whose residual scale on some
+    channel exceeds `STUCK_SCALE` (``r``: `_measurement_rows`)."""
+    of_trace = {s.experiment: k for k, s in enumerate(sp.traces)}
+    out = set()
+    for e, _, sl in sp.problem.blocks():
+        if e not in of_trace:
+            continue
+        s = sp.traces[of_trace[e]]
+        kk, _ = s.row_index()
+        rr = np.abs(r[sl])
+        for k in range(1, s.n_segments):
+            part = rr[kk == k]
+            if part.size and 1.4826 * float(np.median(part)) > STUCK_SCALE:
+                out.add((of_trace[e], k))
+    return sorted(out)
+
+
+def reset_stuck_segments(sp: ShootingProblem, u: np.ndarray, stuck: list[tuple[int, int]]) -> np.ndarray:
+    """u with each stuck segment's state set to its predecessor's end state (the defect
+    between them closed by shooting forward: Bock's initialisation), earliest first, so a
+    run of stuck segments is shot through from the last good one."""
+    u = np.asarray(u, dtype=float).copy()
+    todo = sorted(stuck)
+    while todo:
+        maps = [_column_maps(sp, s, c) for s, c in zip(sp.traces, sp.segment_columns())]
+        X0s = tuple(jnp.asarray(_x0(u, c, sc)) for c, sc in maps)
+        per_trace = sp.evaluate(jnp.asarray(u[:sp.problem.n_free]), X0s)[0]
+        later = []
+        for t, k in todo:
+            if (t, k - 1) in todo:  # its predecessor's end moves with the predecessor's reset
+                later.append((t, k))
+                continue
+            end = np.asarray(per_trace[t][1])[k - 1]
+            cols, scales = maps[t]
+            for i in range(6):
+                if cols[k, i] >= 0:
+                    u[cols[k, i]] = end[i] / scales[k, i]
+        if len(later) == len(todo):
+            break
+        todo = later
+    return u
+
+
+def ran_off(problem, u: np.ndarray) -> dict[str, float]:
+    """{name: value} of the loss parameters more than `RUNAWAY_FACTOR` beyond their
+    plausible ranges (`objective.SEARCH_BOUNDS`) at u.
+
+    In log coordinates a parameter whose effect vanishes as it shrinks (b_e -> 0) has a
+    flat direction to -inf: from starts far off (data/realistic with C_d at 0.3) a
+    penalty round walks b_e down to 1e-4 .. 1e-7 at its iteration cap, and single
+    shooting from there stops on the flat, "converged" with an infinite standard error."""
+    out = {}
+    for i, n in enumerate(problem.free):
+        if n in SEARCH_BOUNDS:
+            lo, hi = SEARCH_BOUNDS[n]
+            v = float(problem.transforms[n].to_value(u[i]))
+            if not lo / RUNAWAY_FACTOR <= v <= hi * RUNAWAY_FACTOR:
+                out[n] = v
+    return out
+
+
+def into_search_bounds(problem, u: np.ndarray, say: Callable[[str], None]) -> np.ndarray:
+    """u with each parameter that ran off (`ran_off`) put back at its plausible range's
+    nearer end, from where the next round returns to the data's value. Single shooting is
+    not held: a true value beyond the range is still reached."""
+    u = np.asarray(u, dtype=float).copy()
+    for n, v in ran_off(problem, u).items():
+        lo, hi = SEARCH_BOUNDS[n]
+        w = min(max(v, lo), hi)
+        say(f"multiple shooting: {n} ran off to {v:.3g}, beyond its plausible range [{lo:g}, {hi:g}]; back at {w:g}")
+        u[problem.free.index(n)] = float(problem.transforms[n].to_coord(w))
+    return u
+
+
 def shooting_fit(sp: ShootingProblem, u_single: np.ndarray, sigma_si: dict, *, model=None,
                  say: Callable[[str], None] = lambda s: None,
                  on_iteration: Callable | None = None) -> tuple[np.ndarray, OptimResult, float]:
     """The multiple-shooting fit from a single-shooting start: least squares (``model``: a
     `residual_model.ResidualModel` of offsets, applied to the measurement rows) at each
-    penalty of `PENALTIES` in turn, until the largest defect is below `DEFECT_TOL`.
+    penalty of `PENALTIES` in turn, until the largest defect is below `DEFECT_TOL`. After
+    each round's least squares, segments off the data (`stuck_segments`) are restarted from
+    their predecessors' ends and the round run again, kept where it lowers the cost (at most
+    `MAX_RESETS` times), and parameters that ran off (`ran_off`) are put back in range.
 
     Returns (u of the single-shooting problem, the last round's result, the largest defect)."""
     u = sp.start(u_single)
@@ -440,7 +547,19 @@ def shooting_fit(sp: ShootingProblem, u_single: np.ndarray, sigma_si: dict, *, m
         out = levenberg_marquardt(None, res_jac, u, sigma_vec, tol=ROUND_TOL, callback=on_iteration)
         if not math.isfinite(out.cost):
             break
-        u = out.u
+        for _ in range(MAX_RESETS):
+            stuck = stuck_segments(sp, _measurement_rows(sp, out.u, sigma_si, penalty, model))
+            if not stuck:
+                break
+            again = levenberg_marquardt(None, res_jac, reset_stuck_segments(sp, out.u, stuck), sigma_vec,
+                                        tol=ROUND_TOL, callback=on_iteration)
+            say(f"multiple shooting, penalty {penalty:g}: {len(stuck)} segment(s) off the data (residual scale "
+                f"> {STUCK_SCALE:g} noise levels) restarted from their predecessors' ends: cost {out.cost:.6g} -> "
+                f"{again.cost:.6g}" + ("" if again.cost < out.cost else ", not kept"))
+            if not again.cost < out.cost:
+                break
+            out = again
+        u = into_search_bounds(sp.problem, out.u, say)
         worst = residuals_and_jacobian(sp, u, sigma_si, penalty)[2]
         say(f"multiple shooting, penalty {penalty:g}: cost {out.cost:.6g}, {out.iterations} iterations, "
             f"largest defect {worst:.2e} of its range ({time.perf_counter() - t0:.1f} s)")

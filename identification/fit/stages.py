@@ -212,10 +212,13 @@ designed test fitted from the defaults: 40 on p_bar). The median keeps spikes ou
 
 def wrong_basin(setup: FitSetup, compiled: CompiledResiduals, result: OptimResult) -> str | None:
     """Why a single-shooting first fit is not at the optimum's basin (None: no sign of it):
-    not converged, or a transient trace's channel fitted far worse than its noise
-    (`BASIN_SCALE`)."""
+    not converged, a loss parameter run off along a flat direction (`shooting.ran_off`),
+    or a transient trace's channel fitted far worse than its noise (`BASIN_SCALE`)."""
     if not result.converged:
         return f"it did not converge ({result.status})"
+    off = shooting.ran_off(setup.problem, result.u)
+    if off:
+        return ", ".join(f"{n} ran off to {v:.3g}" for n, v in off.items())
     r = result.r if result.r is not None else np.asarray(
         compiled.residuals(jnp.asarray(result.u), setup.sigma_vector(setup.sigma_start)))
     worst = None

@@ -15,6 +15,7 @@ from identification.data.csv_files import load_datasets
 from identification.data.synthetic import NOISE, add_noise, steady_columns, trace_columns, write_csv
 from identification.fit import shooting
 from identification.fit.initial_state import quasi_static_phi
+from identification.fit.objective import SEARCH_BOUNDS
 from identification.fit.optimize import FIT_TOLERANCES
 from identification.fit.setup import build_setup
 
@@ -95,6 +96,60 @@ def test_rows_and_defects_jacobian_against_central_differences(problem):
         fd = (shooting.residuals_and_jacobian(sp, v + e, setup.sigma_start, 10.0)[0]
               - shooting.residuals_and_jacobian(sp, v - e, setup.sigma_start, 10.0)[0]) / (2 * h)
         assert np.max(np.abs(J[:, k] - fd)) < 1e-4 * max(np.max(np.abs(fd)), 1e-9), k
+
+
+def _joined_at_truth(setup, sp):
+    u = setup.problem.start_coords().copy()
+    for i, n in enumerate(setup.problem.free):
+        u[i] = setup.problem.transforms[n].to_coord(TRUE[n])
+    x = _joined_states(setup, sp, u)
+    (s,) = sp.traces
+    cols = [shooting.STATE_FIELDS.index(f) for f in s.fields]
+    return np.concatenate([u, (x[1:, cols] / [shooting.SEGMENT_SCALES[f] for f in s.fields]).ravel()])
+
+
+@pytest.mark.parametrize("moved", [(3,), (2, 3)])
+def test_a_segment_off_the_data_is_found_and_restarted_from_its_predecessors_end(problem, moved):
+    """Segments whose own state was knocked off the data (E by 20 % of its range, a
+    local minimum of the segments' problem) are found by their residual scale, alone or
+    in a run, and restarting each from its predecessor's end puts them back on the data;
+    the segments left alone are not touched."""
+    setup, sp = problem
+    (s,) = sp.traces
+    v = _joined_at_truth(setup, sp)
+    rows = lambda u: shooting._measurement_rows(sp, u, setup.sigma_start, 10.0, setup.model.first_fit_model())  # noqa: E731
+    assert shooting.stuck_segments(sp, rows(v)) == []
+    col = lambda k: sp.segment_columns()[0] + (k - 1) * len(s.fields) + s.fields.index("E")  # noqa: E731
+    bad = v.copy()
+    for k in moved:
+        bad[col(k)] += 0.2 * s.ranges[0] / shooting.SEGMENT_SCALES["E"]
+    stuck = shooting.stuck_segments(sp, rows(bad))
+    assert stuck == [(0, k) for k in moved]
+    fixed = shooting.reset_stuck_segments(sp, bad, stuck)
+    assert shooting.stuck_segments(sp, rows(fixed)) == []
+    changed = np.flatnonzero(fixed != bad)
+    starts = {sp.segment_columns()[0] + (k - 1) * len(s.fields) for k in moved}
+    assert {c - (c - sp.segment_columns()[0]) % len(s.fields) for c in changed} <= starts
+    for k in moved:  # back on the trajectory it was knocked off, to the defect phi leaves
+        assert abs(fixed[col(k)] - v[col(k)]) * shooting.SEGMENT_SCALES["E"] < 1e-2 * s.ranges[0]
+
+
+def test_a_parameter_run_off_along_its_log_coordinate_is_put_back_in_its_range(problem):
+    """b_e walked to 1e-6 (a flat direction of its log coordinate) is run off and put back
+    at its plausible range's end; a value twice beyond the range is a value, not run off."""
+    setup, _ = problem
+    P = setup.problem
+    lo, hi = SEARCH_BOUNDS["b_e"]
+    u = P.start_coords().copy()
+    i = P.free.index("b_e")
+    u[i] = np.log(1e-6)
+    assert shooting.ran_off(P, u) == pytest.approx({"b_e": 1e-6})
+    said = []
+    back = shooting.into_search_bounds(P, u, said.append)
+    assert np.exp(back[i]) == pytest.approx(lo) and "b_e ran off" in said[0]
+    assert np.array_equal(np.delete(back, i), np.delete(u, i))
+    u[i] = np.log(2 * hi)
+    assert shooting.ran_off(P, u) == {} and np.array_equal(shooting.into_search_bounds(P, u, said.append), u)
 
 
 def test_the_penalty_rounds_join_the_segments_near_the_truth(problem):

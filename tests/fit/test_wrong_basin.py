@@ -46,6 +46,14 @@ def test_the_optimum_passes_and_a_wrong_basin_or_an_unconverged_fit_does_not(tmp
     assert why is not None and "did not converge" in why
 
 
+def test_a_converged_fit_with_a_parameter_run_off_is_a_wrong_basin(tmp_path):
+    """b_e at 1e-8 (a stationary point at the end of its log coordinate's flat direction)
+    with the step still fitted: the fit says converged, but not at the optimum."""
+    setup, compiled = _setup(tmp_path)
+    why = wrong_basin(setup, compiled, _result(setup, compiled, {**TRUE_VALUES, "b_e": 1e-8}))
+    assert why is not None and "b_e ran off to 1e-08" in why
+
+
 def test_spikes_alone_do_not_make_a_wrong_basin(tmp_path):
     """The residual scale is the median's: a few % of wild samples leave it near 1."""
     setup, compiled = _setup(tmp_path)
