@@ -86,7 +86,7 @@ the median absolute residual over the segment's rows, in noise levels) exceeds t
 threshold of `stages.wrong_basin`: its own state wandered off the data while the parameters
 were far off, into a local minimum of the segments' problem (data/realistic from starts with
 C_d at a bound: one segment of 20 at 30 noise levels on e_mm, the others near 1). The
-median, not the mean: a pressure spike does not make a segment stuck."""
+median: a spike does not make a segment stuck; nor is a padded last one of < 4 samples."""
 MAX_RESETS = 3
 """Rounds of resetting stuck segments at one penalty (`reset_stuck_segments`)."""
 RUNAWAY_FACTOR = 10.0
@@ -458,7 +458,7 @@ def stuck_segments(sp: ShootingProblem, r: np.ndarray) -> list[tuple[int, int]]:
         rr = np.abs(r[sl])
         for k in range(1, s.n_segments):
             part = rr[kk == k]
-            if part.size and 1.4826 * float(np.median(part)) > STUCK_SCALE:
+            if part.size >= MIN_SEGMENT_SAMPLES // 2 and 1.4826 * float(np.median(part)) > STUCK_SCALE:
                 out.add((of_trace[e], k))
     return sorted(out)
 
