@@ -54,6 +54,7 @@ from ieha_jax.dynamics import rest_state
 from .objective import SEARCH_BOUNDS
 from .initial_state import COORD_SCALES, initial_state_guess, quasi_static_phi, scan_angles
 from .optimize import OptimResult, Tolerances, levenberg_marquardt
+from .robust import mad_sigma
 
 DEFAULT_SEGMENT_S = 10e-3
 """Segment length [s]. Long enough that each segment's data determine its state (the
@@ -434,15 +435,11 @@ def residuals_and_jacobian(sp: ShootingProblem, u, sigma_si: dict, penalty: floa
     return r, J, worst
 
 
-def _measurement_rows(sp: ShootingProblem, u, sigma_si: dict, penalty: float, model) -> np.ndarray:
-    """The measurement rows in noise levels as the round's optimiser saw them (offsets
-    eliminated by ``model``), before the robust loss's transform."""
-    r, J, _ = residuals_and_jacobian(sp, u, sigma_si, penalty)
-    n_rows = sum(sl.stop - sl.start for _, _, sl in sp.problem.blocks())
-    r = r[:n_rows]
-    if model is not None and model.active:
-        r = model.residuals_of(model.apply(r, J[:n_rows])[0])
-    return r
+def _measurement_rows(out: OptimResult, n_rows: int, model) -> np.ndarray:
+    """The measurement rows in noise levels at a round's result (offsets eliminated by
+    ``model``), before the robust loss's transform: from the rows the optimiser saw."""
+    r = np.asarray(out.r)[:n_rows]
+    return model.residuals_of(r) if model is not None and model.active else r
 
 
 def stuck_segments(sp: ShootingProblem, r: np.ndarray) -> list[tuple[int, int]]:
@@ -455,10 +452,9 @@ def stuck_segments(sp: ShootingProblem, r: np.ndarray) -> list[tuple[int, int]]:
             continue
         s = sp.traces[of_trace[e]]
         kk, _ = s.row_index()
-        rr = np.abs(r[sl])
         for k in range(1, s.n_segments):
-            part = rr[kk == k]
-            if part.size >= MIN_SEGMENT_SAMPLES // 2 and 1.4826 * float(np.median(part)) > STUCK_SCALE:
+            part = r[sl][kk == k]
+            if part.size >= MIN_SEGMENT_SAMPLES // 2 and mad_sigma(part) > STUCK_SCALE:
                 out.add((of_trace[e], k))
     return sorted(out)
 
@@ -468,9 +464,9 @@ def reset_stuck_segments(sp: ShootingProblem, u: np.ndarray, stuck: list[tuple[i
     between them closed by shooting forward: Bock's initialisation), earliest first, so a
     run of stuck segments is shot through from the last good one."""
     u = np.asarray(u, dtype=float).copy()
+    maps = [_column_maps(sp, s, c) for s, c in zip(sp.traces, sp.segment_columns())]
     todo = sorted(stuck)
-    while todo:
-        maps = [_column_maps(sp, s, c) for s, c in zip(sp.traces, sp.segment_columns())]
+    while todo:  # each pass resets at least each trace's earliest stuck segment
         X0s = tuple(jnp.asarray(_x0(u, c, sc)) for c, sc in maps)
         per_trace = sp.evaluate(jnp.asarray(u[:sp.problem.n_free]), X0s)[0]
         later = []
@@ -483,8 +479,6 @@ def reset_stuck_segments(sp: ShootingProblem, u: np.ndarray, stuck: list[tuple[i
             for i in range(6):
                 if cols[k, i] >= 0:
                     u[cols[k, i]] = end[i] / scales[k, i]
-        if len(later) == len(todo):
-            break
         todo = later
     return u
 
@@ -548,7 +542,7 @@ def shooting_fit(sp: ShootingProblem, u_single: np.ndarray, sigma_si: dict, *, m
         if not math.isfinite(out.cost):
             break
         for _ in range(MAX_RESETS):
-            stuck = stuck_segments(sp, _measurement_rows(sp, out.u, sigma_si, penalty, model))
+            stuck = stuck_segments(sp, _measurement_rows(out, n_rows, model))
             if not stuck:
                 break
             again = levenberg_marquardt(None, res_jac, reset_stuck_segments(sp, out.u, stuck), sigma_vec,

@@ -225,7 +225,7 @@ def wrong_basin(setup: FitSetup, compiled: CompiledResiduals, result: OptimResul
     for i, c, sl in setup.problem.blocks():
         if setup.problem.experiments[i].simulation is None or c == "flow_lpm" or sl.stop <= sl.start:
             continue
-        scale = 1.4826 * float(np.median(np.abs(r[sl])))
+        scale = mad_sigma(r[sl])
         if scale > BASIN_SCALE and (worst is None or scale > worst[0]):
             worst = (scale, Path(setup.problem.experiments[i].name).name, c)
     if worst is None:

@@ -117,7 +117,9 @@ def test_a_segment_off_the_data_is_found_and_restarted_from_its_predecessors_end
     setup, sp = problem
     (s,) = sp.traces
     v = _joined_at_truth(setup, sp)
-    rows = lambda u: shooting._measurement_rows(sp, u, setup.sigma_start, 10.0, setup.model.first_fit_model())  # noqa: E731
+    assert not setup.model.first_fit_model().active  # no offsets: the rows as simulated
+    n_rows = sum(sl.stop - sl.start for _, _, sl in setup.problem.blocks())
+    rows = lambda u: shooting.residuals_and_jacobian(sp, u, setup.sigma_start, 10.0)[0][:n_rows]  # noqa: E731
     assert shooting.stuck_segments(sp, rows(v)) == []
     col = lambda k: sp.segment_columns()[0] + (k - 1) * len(s.fields) + s.fields.index("E")  # noqa: E731
     bad = v.copy()
