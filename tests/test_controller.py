@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import inspect
 
@@ -134,8 +135,18 @@ def test_feedforward_law_with_k_ff_zero_is_the_pi_law_bit_for_bit():
     np.testing.assert_allclose(X, np.clip(p.k_p * e + p.k_i * z + 8e-3 * v * 1e-4, -p.X_max, p.X_max), rtol=1e-14)
 
 
+@dataclasses.dataclass(frozen=True)
 class _WrongSlopes(PiecewiseLinearInputs):
-    """A reference whose slope is replaced by a large wrong one."""
+    """A reference whose slope is replaced by a large wrong one.
+
+    ``tag`` is a static field only so that this class's tree structure differs from
+    `PiecewiseLinearInputs`': jaxlib 0.10's PyTreeDef equality ignores which
+    `register_dataclass` type a node is (tree_structure of the two compares equal while
+    their hashes differ), so the shared `jax.jit` of `scenarios.run` could, on a hash
+    collision, run this call with the program traced for the parent class and its true
+    slopes (CI saw it once: both trajectories equal)."""
+
+    tag: str = "wrong slopes"
 
     def reference_slopes(self):
         return 1e3 + 0.0 * self.Y_ref
@@ -144,7 +155,14 @@ class _WrongSlopes(PiecewiseLinearInputs):
 import jax as _jax  # noqa: E402
 
 _jax.tree_util.register_dataclass(_WrongSlopes, data_fields=["t", "X", "F_c", "omega", "Y_ref", "theta"],
-                                  meta_fields=["closed_loop", "measured_angle"])
+                                  meta_fields=["closed_loop", "measured_angle", "tag"])
+
+
+def test_the_wrong_slope_inputs_have_a_tree_structure_of_their_own():
+    """The guard of `_WrongSlopes.tag`: without it the two structures compare equal."""
+    u = _ramp_inputs()
+    wrong = _WrongSlopes(**{f.name: getattr(u, f.name) for f in dataclasses.fields(u)})
+    assert _jax.tree_util.tree_structure(u) != _jax.tree_util.tree_structure(wrong)
 
 
 def test_simulation_with_k_ff_zero_ignores_the_reference_slope():
