@@ -316,6 +316,11 @@ def _print_table(study) -> None:
         print(f"{n:<26}" + "".join(f"{100 * p.rel_stderr[n]:>12.3g}" for p in tests.values()))
     print(f"{'criterion ' + study.problem.criterion:<26}" + "".join(f"{p.criterion:>12.4g}" for p in tests.values()))
     print(f"{'largest |E| [mm]':<26}" + "".join(f"{1e3 * p.e_peak:>12.3g}" for p in tests.values()))
+    stops = float(study.problem.prior.E_max)
+    if study.prediction.e_peak > stops:
+        print(f"note: at the prior the designed test drives the barrel {1e6 * (study.prediction.e_peak - stops):.0f} um "
+              f"into its end stops (|E| up to {1e3 * study.prediction.e_peak:.3g} mm; the limit on |E| is a penalty, "
+              f"not a bound): fit its data at design.json's fit_dt_s")
     if study.over_phases:
         worst = [p.worst_rel_stderr[1] for p in study.over_phases]
         print(f"the design over the shaft angle at the first sample ({len(worst)} angles): largest rel. stderr "

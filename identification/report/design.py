@@ -172,12 +172,24 @@ def _history_plot(study) -> Plot:
     return Plot("design_history.png", "Criterion history", cap, None, png_bytes(fig))
 
 
+def _peak_warning(doc: dict) -> str:
+    """What the design's peak |E| passed: the end stops, or the limit (a penalty, not a bound)."""
+    peak, stops, limit = doc["peak_abs_e_mm"], doc["end_stops_mm"], doc["limits"].get("e_max_mm")
+    if peak > stops:
+        return (f": **the test reaches the end stops**, {1e3 * (peak - stops):.0f} um into them, so the fit "
+                f"needs the step above and part of its information comes from the stops' model")
+    if limit and peak > limit:
+        return f": past the limit of {limit:g} mm, short of the stops"
+    return ""
+
+
 def report_markdown(doc: dict, plots) -> str:
     names = doc["free"]
     refs = doc["references"]
     lines = ["# Experiment design (`ieha design`)", ""]
     lim = doc["limits"]
-    e_limit = f", |E| <= {lim['e_max_mm']:g} mm" if lim.get("e_max_mm") else ""
+    # The limit on |E| is a smooth penalty on the criterion, not a bound: the design may pass it.
+    e_limit = f", |E| limited to {lim['e_max_mm']:g} mm by a penalty" if lim.get("e_max_mm") else ""
     lines.append(f"Test of {lim['duration_s']:g} s at {lim['speed_rpm']:g} rpm, |X| <= {lim['x_max_mm']:g} mm, "
                  f"|F_c| <= {lim['fc_max_N']:g} N{e_limit}, bandwidth {lim['bandwidth_hz']:g} Hz; channels "
                  f"{', '.join(doc['channels'])}; criterion {doc['criterion']} ({doc['criterion_definition']}); "
@@ -188,7 +200,7 @@ def report_markdown(doc: dict, plots) -> str:
                       f"{doc['fit_dt_s']:g}`)."]
     if doc.get("peak_abs_e_mm") is not None and doc.get("end_stops_mm"):
         lines += ["", f"The barrel's largest |E| along the designed test, at the prior: {doc['peak_abs_e_mm']:.3f} mm "
-                      f"(end stops at {doc['end_stops_mm']:g} mm)."]
+                      f"(end stops at {doc['end_stops_mm']:g} mm){_peak_warning(doc)}."]
     lines += ["", "## Predicted relative standard errors [%]", ""]
     header = ["parameter", "design"] + [refs[r]["label"] for r in refs]
     rows = [[n, fmt(100 * doc["predicted_rel_stderr"][n], 3)]
