@@ -100,6 +100,9 @@ def _over_phases(study) -> dict | None:
     for n in study.problem.free:
         v = np.array([p.rel_stderr[n] for p in preds])
         out[n] = {"min": float(v.min()), "median": float(np.median(v)), "max": float(v.max())}
+    # Where the test touches the stops depends on the angle too: angle 0 alone can miss it.
+    peaks = 1e3 * np.array([p.e_peak for p in preds])
+    out["peak_abs_e_mm"] = {"min": float(peaks.min()), "median": float(np.median(peaks)), "max": float(peaks.max())}
     return out
 
 
@@ -172,11 +175,19 @@ def _history_plot(study) -> Plot:
     return Plot("design_history.png", "Criterion history", cap, None, png_bytes(fig))
 
 
-def _peak_warning(doc: dict) -> str:
-    """What the design's peak |E| passed: the end stops, or the limit (a penalty, not a bound)."""
-    peak, stops, limit = doc["peak_abs_e_mm"], doc["end_stops_mm"], doc["limits"].get("e_max_mm")
+def _depth_um(excess_mm: float) -> str:
+    """A depth past a bound in um, with a decimal below 1 um (not '0 um into them')."""
+    um = 1e3 * excess_mm
+    return f"{um:.0f}" if um >= 1.0 else f"{um:.1f}"
+
+
+def _peak_warning(doc: dict, peak: float | None = None) -> str:
+    """What the design's peak |E| [mm] (default: at the prior, angle 0) passed: the end stops,
+    or the limit (a penalty, not a bound); empty when it passed neither."""
+    stops, limit = doc["end_stops_mm"], doc["limits"].get("e_max_mm")
+    peak = doc["peak_abs_e_mm"] if peak is None else peak
     if peak > stops:
-        return (f": **the test reaches the end stops**, {1e3 * (peak - stops):.0f} um into them, so the fit "
+        return (f": **the test reaches the end stops**, {_depth_um(peak - stops)} um into them, so the fit "
                 f"needs the step above and part of its information comes from the stops' model")
     if limit and peak > limit:
         return f": past the limit of {limit:g} mm, short of the stops"
@@ -201,6 +212,10 @@ def report_markdown(doc: dict, plots) -> str:
     if doc.get("peak_abs_e_mm") is not None and doc.get("end_stops_mm"):
         lines += ["", f"The barrel's largest |E| along the designed test, at the prior: {doc['peak_abs_e_mm']:.3f} mm "
                       f"(end stops at {doc['end_stops_mm']:g} mm){_peak_warning(doc)}."]
+        over = (doc.get("predicted_rel_stderr_over_phase") or {}).get("peak_abs_e_mm")
+        if over and over["min"] is not None and over["max"] is not None:
+            lines[-1] += (f" Over the shaft angle at the first sample: {over['min']:.3f} .. {over['max']:.3f} mm"
+                          f"{_peak_warning(doc, over['max'])}.")
     lines += ["", "## Predicted relative standard errors [%]", ""]
     header = ["parameter", "design"] + [refs[r]["label"] for r in refs]
     rows = [[n, fmt(100 * doc["predicted_rel_stderr"][n], 3)]

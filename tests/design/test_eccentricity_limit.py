@@ -84,3 +84,40 @@ def test_the_cli_defaults_are_the_settings_it_runs_with():
     given = cli_design.descent_settings(_parse(["--screen", "7", "--descent-draws", "1"]))
     assert (given.screen, given.descent_draws) == (7, 1)
     assert dataclasses.replace(given, screen=settings.screen, descent_draws=settings.descent_draws) == settings
+
+
+def _study(peak_m, phase_peaks_m, e_max_m=0.48e-3):
+    from types import SimpleNamespace as NS
+
+    def pred(e):
+        return NS(rel_stderr={"b_e": 0.02}, criterion=-7.8, e_peak=e, worst_rel_stderr=("b_e", 0.02))
+
+    problem = NS(free=("b_e",), criterion="E", prior=NS(E_max=0.5e-3), e_max=e_max_m)
+    return NS(problem=problem, prediction=pred(peak_m), references={},
+              over_phases=tuple(pred(e) for e in phase_peaks_m))
+
+
+@pytest.mark.parametrize("peak_mm, limit_mm, expected", [
+    (0.532, 0.48, "32.0 um into its end stops"),
+    (0.49, 0.48, "passes the limit on |E| (0.48 mm) by 10.0 um"),
+    (0.47, 0.48, None),
+    (0.49, None, None),
+])
+def test_the_table_says_when_the_design_passes_the_limit_or_the_stops(peak_mm, limit_mm, expected, capsys):
+    from identification.cli.design import _print_table
+
+    _print_table(_study(peak_mm * 1e-3, [0.4e-3, 0.45e-3], None if limit_mm is None else limit_mm * 1e-3))
+    out = capsys.readouterr().out
+    if expected is None:
+        assert "note:" not in out
+    else:
+        assert expected in out
+    assert "largest |E| 0.4 .. 0.45 mm" in out and "in the end stops at some angles" not in out
+
+
+def test_the_table_says_when_another_shaft_angle_reaches_the_stops(capsys):
+    from identification.cli.design import _print_table
+
+    _print_table(_study(0.47e-3, [0.37e-3, 0.53e-3]))
+    out = capsys.readouterr().out
+    assert "note:" not in out and "0.37 .. 0.53 mm (in the end stops at some angles)" in out
