@@ -194,6 +194,16 @@ def _peak_warning(doc: dict, peak: float | None = None) -> str:
     return ""
 
 
+def _angles_warning(doc: dict, peak: float) -> str:
+    """`_peak_warning`'s verdict on the largest peak |E| [mm] over the shaft angles, short."""
+    stops, limit = doc["end_stops_mm"], doc["limits"].get("e_max_mm")
+    if peak > stops:
+        return f" (**up to {_depth_um(peak - stops)} um into the end stops** at some angles)"
+    if limit and peak > limit:
+        return f" (past the limit of {limit:g} mm at some angles, short of the stops)"
+    return ""
+
+
 def report_markdown(doc: dict, plots) -> str:
     names = doc["free"]
     refs = doc["references"]
@@ -215,7 +225,7 @@ def report_markdown(doc: dict, plots) -> str:
         over = (doc.get("predicted_rel_stderr_over_phase") or {}).get("peak_abs_e_mm")
         if over and over["min"] is not None and over["max"] is not None:
             lines[-1] += (f" Over the shaft angle at the first sample: {over['min']:.3f} .. {over['max']:.3f} mm"
-                          f"{_peak_warning(doc, over['max'])}.")
+                          f"{_angles_warning(doc, over['max'])}.")
     lines += ["", "## Predicted relative standard errors [%]", ""]
     header = ["parameter", "design"] + [refs[r]["label"] for r in refs]
     rows = [[n, fmt(100 * doc["predicted_rel_stderr"][n], 3)]

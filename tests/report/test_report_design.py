@@ -54,7 +54,7 @@ def test_the_peak_over_the_shaft_angle_is_judged_too():
     first = next(line for line in text.splitlines() if line.startswith("The barrel's largest |E|"))
     head, _, over = first.partition("Over the shaft angle")
     assert "end stops**" not in head and "past the limit" not in head
-    assert "0.370 .. 0.530 mm" in over and "reaches the end stops**, 30 um" in over
+    assert "0.370 .. 0.530 mm" in over and "up to 30 um into the end stops** at some angles" in over
     # without the angles' peaks (a design.json of an earlier version) the sentence is the prior's alone
     del doc["predicted_rel_stderr_over_phase"]["peak_abs_e_mm"]
     assert "Over the shaft angle" not in report_markdown(doc, [])
