@@ -316,16 +316,19 @@ def _print_table(study) -> None:
         print(f"{n:<26}" + "".join(f"{100 * p.rel_stderr[n]:>12.3g}" for p in tests.values()))
     print(f"{'criterion ' + study.problem.criterion:<26}" + "".join(f"{p.criterion:>12.4g}" for p in tests.values()))
     print(f"{'largest |E| [mm]':<26}" + "".join(f"{1e3 * p.e_peak:>12.3g}" for p in tests.values()))
+    from ..report.design import bound_passed
+
     stops, limit = float(study.problem.prior.E_max), study.problem.e_max
     peak = study.prediction.e_peak
     # The limit is a penalty on the criterion, not a bound: say when the design passed it.
-    if peak > stops:
-        print(f"note: at the prior the designed test drives the barrel {1e6 * (peak - stops):.1f} um into its "
+    passed = bound_passed(peak, stops, limit)
+    if passed is not None and passed[0] == "stops":
+        print(f"note: at the prior the designed test drives the barrel {1e6 * passed[1]:.1f} um into its "
               f"end stops (|E| up to {1e3 * peak:.3g} mm; the limit on |E| is a penalty, not a bound): fit its "
               f"data at design.json's fit_dt_s")
-    elif limit is not None and peak > limit:
+    elif passed is not None:
         print(f"note: at the prior the designed test passes the limit on |E| ({1e3 * limit:.3g} mm) by "
-              f"{1e6 * (peak - limit):.1f} um, short of the end stops (the limit is a penalty, not a bound)")
+              f"{1e6 * passed[1]:.1f} um, short of the end stops (the limit is a penalty, not a bound)")
     if study.over_phases:
         worst = [p.worst_rel_stderr[1] for p in study.over_phases]
         peaks = [p.e_peak for p in study.over_phases]

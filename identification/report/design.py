@@ -181,27 +181,40 @@ def _depth_um(excess_mm: float) -> str:
     return f"{um:.0f}" if um >= 1.0 else f"{um:.1f}"
 
 
+def bound_passed(peak: float, stops: float, limit: float | None) -> tuple[str, float] | None:
+    """Which bound a peak |E| passed, and by how much (all three in one unit): ``("stops",
+    peak - stops)``, else ``("limit", peak - limit)`` where a limit is set (None or 0: no
+    limit; the limit is a penalty, not a bound), else None. The report's sentences and
+    ``ieha design``'s table judge by this one rule."""
+    if peak > stops:
+        return "stops", peak - stops
+    if limit and peak > limit:
+        return "limit", peak - limit
+    return None
+
+
 def _peak_warning(doc: dict, peak: float | None = None) -> str:
     """What the design's peak |E| [mm] (default: at the prior, angle 0) passed: the end stops,
     or the limit (a penalty, not a bound); empty when it passed neither."""
     stops, limit = doc["end_stops_mm"], doc["limits"].get("e_max_mm")
-    peak = doc["peak_abs_e_mm"] if peak is None else peak
-    if peak > stops:
-        return (f": **the test reaches the end stops**, {_depth_um(peak - stops)} um into them, so the fit "
+    passed = bound_passed(doc["peak_abs_e_mm"] if peak is None else peak, stops, limit)
+    if passed is None:
+        return ""
+    if passed[0] == "stops":
+        return (f": **the test reaches the end stops**, {_depth_um(passed[1])} um into them, so the fit "
                 f"needs the step above and part of its information comes from the stops' model")
-    if limit and peak > limit:
-        return f": past the limit of {limit:g} mm, short of the stops"
-    return ""
+    return f": past the limit of {limit:g} mm, short of the stops"
 
 
 def _angles_warning(doc: dict, peak: float) -> str:
     """`_peak_warning`'s verdict on the largest peak |E| [mm] over the shaft angles, short."""
     stops, limit = doc["end_stops_mm"], doc["limits"].get("e_max_mm")
-    if peak > stops:
-        return f" (**up to {_depth_um(peak - stops)} um into the end stops** at some angles)"
-    if limit and peak > limit:
-        return f" (past the limit of {limit:g} mm at some angles, short of the stops)"
-    return ""
+    passed = bound_passed(peak, stops, limit)
+    if passed is None:
+        return ""
+    if passed[0] == "stops":
+        return f" (**up to {_depth_um(passed[1])} um into the end stops** at some angles)"
+    return f" (past the limit of {limit:g} mm at some angles, short of the stops)"
 
 
 def report_markdown(doc: dict, plots) -> str:
