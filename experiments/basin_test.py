@@ -9,7 +9,7 @@ reach the best optimum?
 Two paths side by side on the same starts: "single", single shooting from the start alone
 (``shooting_segment_s=0``: the path before the wrong-basin fallback), and "default", what
 ``ieha fit`` does (single shooting, then multiple shooting where single shooting ends in a
-wrong basin, `identification.fit.stages.wrong_basin`). The best optimum is the run of
+wrong basin, `identification.fit.first_fit.wrong_basin`). The best optimum is the run of
 highest Gaussian log-likelihood, -sum_c n_c/2 log(mean r_c^2) (the cost itself is not
 comparable: each fit estimates its own noise levels); a run reaches it when every
 parameter is within 0.1 of its standard errors of the best run's value. Prints a table

@@ -155,9 +155,11 @@ class PiecewiseLinearInputs:
 
     def reference_slopes(self):
         """dY_ref/dt at the samples [m/s] (MODEL.md section 3, v1.1): the slope of the
-        segment that starts at each sample, 0 at the last sample (after it)."""
-        d = (self.Y_ref[1:] - self.Y_ref[:-1]) / (self.t[1:] - self.t[:-1])
-        return jnp.concatenate([d, jnp.zeros_like(d[:1])])
+        segment that starts at each sample, 0 at the last sample (after it). Along the
+        last axis, so that a batch of signals (multiple shooting's segments, leading axis
+        the segment) gets each signal's own slopes."""
+        d = (self.Y_ref[..., 1:] - self.Y_ref[..., :-1]) / (self.t[..., 1:] - self.t[..., :-1])
+        return jnp.concatenate([d, jnp.zeros_like(d[..., :1])], axis=-1)
 
     def _values_at_index(self, idx) -> InputValues:
         return InputValues(self.X[idx], self.F_c[idx], self.omega[idx], self.theta[idx], self.Y_ref[idx],

@@ -236,3 +236,24 @@ def test_gradient_with_respect_to_k_ff():
     h = 6e-3 * 1e-5
     fd = (f(6e-3 + h) - f(6e-3 - h)) / (2 * h)
     assert float(g) == pytest.approx(float(fd), rel=1e-5)
+
+
+def test_a_batch_of_signals_gets_each_signals_own_reference_slopes():
+    """Multiple shooting batches a trace's segments (leading axis the segment): each row's
+    dY_ref/dt is its own signal's, and a batch of one keeps its shape (issue 35: a
+    one-segment trace crashed the wrong-basin fallback)."""
+    import jax
+    import numpy as np
+
+    from ieha_jax import PiecewiseLinearInputs
+
+    t = np.arange(5) * 1e-3
+    y = np.array([0.0, 1e-4, 3e-4, 3e-4, 2e-4])
+    full = PiecewiseLinearInputs.closed_loop(t, y, 0.0 * t, 300.0 + 0.0 * t)
+    idx = np.array([[0, 1, 2], [2, 3, 4]])  # two segments of 2 intervals, as `shooting` cuts them
+    batch = jax.tree_util.tree_map(lambda a: a[idx], full)
+    slopes = np.asarray(batch.values_at_samples().dY_ref)
+    assert slopes.shape == idx.shape
+    np.testing.assert_allclose(slopes, [[0.1, 0.2, 0.0], [0.0, -0.1, 0.0]], atol=1e-12)
+    one = jax.tree_util.tree_map(lambda a: a[idx[:1]], full)
+    assert np.asarray(one.values_at_samples().dY_ref).shape == (1, 3)

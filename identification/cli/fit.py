@@ -127,6 +127,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="segment length of the multiple-shooting first fit of the transient traces [ms] "
                         f"(default {SEGMENT_MS:g} with --initial-state fit; else single shooting from the "
                         "start, 0)")
+    p.add_argument("--fallback-budget-s", metavar="S", type=positive_number, default=None,
+                   help="time budget of the multiple-shooting fallback of a plain fit whose first fit ends in a "
+                        "wrong basin [s] (default: the larger of 60 s and 3x the first fit's time)")
     p.add_argument("--overwrite", action="store_true",
                    help="write into an existing non-empty --out directory (replaces params.json, report.md and "
                         "the plots of the same names; other files are left alone)")
@@ -284,6 +287,8 @@ def command_line(args: argparse.Namespace) -> list[str]:
         cmd += ["--start", str(args.start)]
     if getattr(args, "shooting_segment_ms", None) is not None:
         cmd += ["--shooting-segment-ms", f"{args.shooting_segment_ms:g}"]
+    if getattr(args, "fallback_budget_s", None) is not None:
+        cmd += ["--fallback-budget-s", f"{args.fallback_budget_s:g}"]
     cmd += fit_extras.command_args(args)
     if args.overwrite:
         cmd.append("--overwrite")
@@ -474,7 +479,7 @@ def _nuisance_options(fit_function, args: argparse.Namespace, offsets: tuple[str
            "phase": getattr(args, "phase", "fit"),
            "sensor_lags": parse_sensor_lags(getattr(args, "sensor_lag", None)),
            "shooting_segment_s": None if getattr(args, "shooting_segment_ms", None) is None
-           else args.shooting_segment_ms * 1e-3}
+           else args.shooting_segment_ms * 1e-3, "fallback_budget_s": getattr(args, "fallback_budget_s", None)}
     if getattr(args, "start", None) is not None:
         from ..data.params_io import read_param_overrides
         try:

@@ -44,7 +44,7 @@ class OptimResult:
     converged: bool
     status: str
     """"converged", "stalled" (no progress possible, no minimum certified: see
-    `levenberg_marquardt`), "max_iter" or "nan"."""
+    `levenberg_marquardt`), "max_iter", "budget" (a time budget ran out) or "nan"."""
     message: str
     iterations: int
     n_evaluations: int
@@ -85,14 +85,12 @@ class Tolerances:
     from the nominal start (with `fit`'s looser first round): 12 Jacobians instead of 13
     at 1e-3 standard errors, the estimates moving by at most 0.003 standard errors."""
     max_iter: int = 1000
-    """MINPACK's budget for the harder StRD problems (Bennett5 from its first start takes
-    613 iterations; MINPACK's default 100 (n + 1) evaluations would stop it at 400). The
-    fit, whose iterations each cost a simulation and its Jacobian, uses `FIT_TOLERANCES`."""
+    """MINPACK's budget for the harder StRD problems (Bennett5 from its first start takes 613
+    iterations; MINPACK's 100 (n + 1) evaluations would stop it at 400). The fit: `FIT_TOLERANCES`."""
     max_step: float = math.inf
-    """Largest change of any coordinate in one step: none by default, since a bound in
-    absolute units means nothing for parameters of arbitrary scale (MGH10's b2 starts at
-    4e5 and must move by 3.9e5). The fit, whose coordinates are logs, bounds it
-    (`FIT_TOLERANCES`)."""
+    """Largest change of any coordinate in one step: none by default, since a bound in absolute
+    units means nothing for parameters of arbitrary scale (MGH10's b2 starts at 4e5 and must
+    move by 3.9e5). The fit, whose coordinates are logs, bounds it (`FIT_TOLERANCES`)."""
 
     @classmethod
     def precise(cls, max_iter: int = 1000) -> "Tolerances":
@@ -108,12 +106,11 @@ FIT_TOLERANCES = Tolerances(max_iter=60, max_step=3.0)
 logit-scaled coordinates.
 
 * ``max_step`` 3.0: a factor e^3 ~ 20 at most per step for a log-fitted parameter, so that
-  a weakly determined one is not thrown far away, where its log-space gradient vanishes
-  and the search would stall. Measured on data/ from the nominal start: 1.0 takes 21
-  iterations (27 Jacobians), 3.0 takes 14 (16), 10 takes 15 (16), all to the same cost.
-* ``max_iter`` 60: each iteration is a simulation of every trace and its Jacobian; the
-  fits of data/ converge in 7-9 iterations, those of data/realistic2 in 19-25; a fit that
-  reaches the cap says so ("max_iter"), never "converged"."""
+  a weakly determined one is not thrown far away, where its log-space gradient vanishes and
+  the search would stall. Measured on data/ from the nominal start: 1.0 takes 21 iterations
+  (27 Jacobians), 3.0 takes 14 (16), 10 takes 15 (16), all to the same cost.
+* ``max_iter`` 60: each iteration is a simulation of every trace and its Jacobian; data/
+  converges in 7-9 iterations, data/realistic2 in 19-25; at the cap: "max_iter"."""
 
 
 def make_residual_functions(residuals: Callable):
@@ -466,7 +463,7 @@ def _stalled(state: LMState, model: LMModel, step, tol: Tolerances, accepted: bo
 
 def levenberg_marquardt(res_fn, res_jac_fn, u0, sigma, *, tol: Tolerances = Tolerances(),
                         callback: Callable[[IterationInfo], None] | None = None,
-                        initial: tuple | None = None) -> OptimResult:
+                        initial: tuple | None = None, deadline: float | None = None) -> OptimResult:
     """Minimise 0.5 ||r(u)||^2 by Levenberg-Marquardt with exact Jacobians, as a trust
     region with Moré's (1978) scaling and lambda (MINPACK's lmder, on an SVD), the radius
     updated by Nielsen's factor after an accepted step (`_update`).
@@ -481,7 +478,7 @@ def levenberg_marquardt(res_fn, res_jac_fn, u0, sigma, *, tol: Tolerances = Tole
     ``initial``: the residuals and Jacobian at ``u0`` when the caller has them (a re-fit
     after new noise levels rescales the last ones), saving their evaluation.
     ``res_fn`` None: every trial point is evaluated by ``res_jac_fn`` (one compiled
-    function instead of two).
+    function instead of two). ``deadline``: a `time.perf_counter` time; past it, status "budget".
     """
     t0 = time.perf_counter()
     state = _lm_start(res_jac_fn, u0, sigma, initial)
@@ -523,6 +520,9 @@ def levenberg_marquardt(res_fn, res_jac_fn, u0, sigma, *, tol: Tolerances = Tole
         reason = _stalled(state, model, step, tol, accepted)
         if reason is not None:
             status, message = "stalled", reason
+            break
+        if deadline is not None and time.perf_counter() > deadline:
+            status, message = "budget", f"stopped at its time budget after {it} iterations"
             break
     return OptimResult(state.u, state.cost, status == "converged", status, message, it, state.n_evaluations,
                        state.n_jacobians, history, state.r, state.J)

@@ -79,6 +79,10 @@ class FitResult:
     initial_states: tuple[InitialStateEstimate, ...] = ()
     sensor_lags: tuple = ()
     """`sensor_lag.LagEstimate` of every lagged channel (fitted or held), MODEL.md section 5."""
+    log_likelihood: float = float("nan")
+    """The log-likelihood at the optimum, each estimated channel's noise profiled out
+    (`likelihood.log_likelihood`, up to a constant of the sample counts and the loss):
+    what every choice between candidate fits compares."""
 
     @property
     def warnings(self) -> list[str]:

@@ -84,7 +84,7 @@ Gauss-Newton step below 1.4 of the shooting problem's standard errors ends a rou
 STUCK_SCALE = 3.0
 """A segment is stuck after a round when one of its channels' residual scale (1.4826 times
 the median absolute residual over the segment's rows, in noise levels) exceeds this, the
-threshold of `stages.wrong_basin`: its own state wandered off the data while the parameters
+threshold of `first_fit.wrong_basin`: its own state wandered off the data while the parameters
 were far off, into a local minimum of the segments' problem (data/realistic from starts with
 C_d at a bound: one segment of 20 at 30 noise levels on e_mm, the others near 1). The
 median: a spike does not make a segment stuck; nor is a padded last one of < 4 samples."""
@@ -516,7 +516,8 @@ def into_search_bounds(problem, u: np.ndarray, say: Callable[[str], None]) -> np
 
 def shooting_fit(sp: ShootingProblem, u_single: np.ndarray, sigma_si: dict, *, model=None,
                  say: Callable[[str], None] = lambda s: None,
-                 on_iteration: Callable | None = None) -> tuple[np.ndarray, OptimResult, float]:
+                 on_iteration: Callable | None = None,
+                 deadline: float | None = None) -> tuple[np.ndarray, OptimResult, float]:
     """The multiple-shooting fit from a single-shooting start: least squares (``model``: a
     `residual_model.ResidualModel` of offsets, applied to the measurement rows) at each
     penalty of `PENALTIES` in turn, until the largest defect is below `DEFECT_TOL`. After
@@ -524,6 +525,7 @@ def shooting_fit(sp: ShootingProblem, u_single: np.ndarray, sigma_si: dict, *, m
     their predecessors' ends and the round run again, kept where it lowers the cost (at most
     `MAX_RESETS` times), and parameters that ran off (`ran_off`) are put back in range.
 
+    ``deadline`` (a `time.perf_counter` time): no round starts after it, and a run stops at it.
     Returns (u of the single-shooting problem, the last round's result, the largest defect)."""
     u = sp.start(u_single)
     n_rows = sum(sl.stop - sl.start for _, _, sl in sp.problem.blocks())
@@ -538,15 +540,16 @@ def shooting_fit(sp: ShootingProblem, u_single: np.ndarray, sigma_si: dict, *, m
                 r[:n_rows], J[:n_rows] = model.apply(r[:n_rows], J[:n_rows])
             return r, J
 
-        out = levenberg_marquardt(None, res_jac, u, sigma_vec, tol=ROUND_TOL, callback=on_iteration)
+        out = levenberg_marquardt(None, res_jac, u, sigma_vec, tol=ROUND_TOL, callback=on_iteration,
+                                  deadline=deadline)
         if not math.isfinite(out.cost):
             break
-        for _ in range(MAX_RESETS):
+        for _ in range(MAX_RESETS if out.status != "budget" else 0):
             stuck = stuck_segments(sp, _measurement_rows(out, n_rows, model))
             if not stuck:
                 break
             again = levenberg_marquardt(None, res_jac, reset_stuck_segments(sp, out.u, stuck), sigma_vec,
-                                        tol=ROUND_TOL, callback=on_iteration)
+                                        tol=ROUND_TOL, callback=on_iteration, deadline=deadline)
             say(f"multiple shooting, penalty {penalty:g}: {len(stuck)} segment(s) off the data (residual scale "
                 f"> {STUCK_SCALE:g} noise levels) restarted from their predecessors' ends: cost {out.cost:.6g} -> "
                 f"{again.cost:.6g}" + ("" if again.cost < out.cost else ", not kept"))
@@ -558,6 +561,9 @@ def shooting_fit(sp: ShootingProblem, u_single: np.ndarray, sigma_si: dict, *, m
         say(f"multiple shooting, penalty {penalty:g}: cost {out.cost:.6g}, {out.iterations} iterations, "
             f"largest defect {worst:.2e} of its range ({time.perf_counter() - t0:.1f} s)")
         if worst < DEFECT_TOL:
+            break
+        if deadline is not None and time.perf_counter() > deadline:
+            say("multiple shooting: cut short at its time budget; single shooting starts from there")
             break
     else:
         say(f"multiple shooting: the last penalty left a defect of {worst:.2e} of its range (> {DEFECT_TOL:g}); "

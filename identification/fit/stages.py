@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import math
 import time
 from pathlib import Path
 from typing import Callable, Sequence
@@ -36,20 +35,20 @@ from typing import Callable, Sequence
 import jax.numpy as jnp
 import numpy as np
 
-from ieha_jax import PARAM_NAMES, Params
+from ieha_jax import Params
 
 from ..data.csv_files import CHANNEL_UNIT_LABELS
 from ..data.experiments import CHANNEL_SI, FIT_DT
-from . import tasks
 from .covariance import Uncertainty, analyse
-from . import shooting
-from .nuisance import full_covariance, initial_estimates, marginal_jacobian, scan_initial_angles
-from .objective import (FitProblem, noise_floor, noise_floor_warnings, search_bounds, sigma_from_residuals,
+from .first_fit import FirstFit, first_fit
+from .likelihood import log_likelihood
+from .nuisance import full_covariance, initial_estimates, marginal_jacobian
+from .objective import (FitProblem, noise_floor, noise_floor_warnings, sigma_from_residuals,
                         sigma_to_file_units)
 from .offsets import offset_estimates
 from .optimize import FIT_TOLERANCES, IterationInfo, OptimResult, Tolerances
 from .residual_model import DOWN_WEIGHTED, ResidualModel, next_round
-from .result import FitError, FitResult, OffsetEstimate, StartReport
+from .result import FitError, FitResult, OffsetEstimate
 from .robust import mad_sigma, rho, variance_factor as robust_variance_factor
 from .sensor_lag import lag_estimates
 from .shooting import DEFAULT_SEGMENT_S
@@ -60,21 +59,6 @@ SIGMA_RTOL = 0.01
 MAX_SIGMA_ROUNDS = 6
 MAX_ROBUST_ROUNDS = 15
 """Rounds of noise levels and weights with a robust loss (IRLS converges linearly)."""
-
-
-@dataclasses.dataclass(frozen=True)
-class FirstFit:
-    """The optimiser's results from every start, and which is best."""
-
-    results: tuple[OptimResult, ...]
-    reports: tuple[StartReport, ...]
-    best_index: int
-    compile_s: float = 0.0
-    """Seconds spent compiling the multiple-shooting segments' program (a compile, not the fit's work)."""
-
-    @property
-    def best(self) -> OptimResult:
-        return self.results[self.best_index]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -102,7 +86,8 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
         compile_cache: dict | None = None, offsets: Sequence[str] = (), loss: str = "l2",
         loss_scale: float | None = None, initial_state: str = "rest", sensor_lags: Sequence = (),
         executor=None, start: dict[str, float] | None = None,
-        shooting_segment_s: float | None = None, phase: str = "fit") -> FitResult:
+        shooting_segment_s: float | None = None, phase: str = "fit",
+        fallback_budget_s: float | None = None) -> FitResult:
     """Fit the free parameters to the datasets by weighted least squares.
 
     Args:
@@ -146,7 +131,10 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
         shooting from the defaults reaches data/'s optimum in seconds), and multiple
         shooting from the same start only where that fit ends in a wrong basin
         (`wrong_basin`: not converged, or a transient channel's residuals far above its
-        model-free noise level), the better of the two kept (`first_fit`).
+        model-free noise level, but not alike everywhere: `first_fit.misfit`), the
+        candidate of the higher likelihood kept (`first_fit`).
+      fallback_budget_s: the time budget of that fallback [s] (None: the larger of 60 s
+        and 3x the first fit's time, `first_fit.fallback_budget_s`).
     """
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
@@ -170,192 +158,18 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
         # linear arms: slow steps); the rounds then fit the loss itself.
         first = first_fit(setup, functools.partial(optimise, model=setup.model.first_fit_model()), starts=starts,
                           seed=seed, say=say, start=start, shooting_segment_s=shooting_segment_s,
-                          on_iteration=on_iteration, compiled=compiled, fallback_segment_s=fallback_s)
+                          on_iteration=on_iteration, compiled=compiled, fallback_segment_s=fallback_s,
+                          fallback_s=fallback_budget_s)
         return _fit_with_model(setup, compiled, first, model_rounds(setup, optimise, first, say), t_f)
     first = first_fit(setup, optimise, starts=starts, seed=seed, say=say, executor=executor,
                       on_iteration=on_iteration, start=start, shooting_segment_s=shooting_segment_s, compiled=compiled,
-                      fallback_segment_s=fallback_s)
+                      fallback_segment_s=fallback_s, fallback_s=fallback_budget_s)
     rounds = noise_rounds(setup, compiled, optimise, first, say)
     r_final, J_final, n_jac_final = linearise_at_optimum(setup, compiled, rounds)
     unc = uncertainty_at_optimum(setup, rounds, J_final)
     return assemble_result(setup, first, rounds, unc, r_final, n_jacobians_final=n_jac_final,
                            compile_s=compiled.compile_s + first.compile_s,
                            fit_s=time.perf_counter() - t_f - first.compile_s)
-
-
-# --- 3. the first fit ---------------------------------------------------------------
-
-def start_points(problem: FitProblem, starts: int, seed: int, start: dict[str, float] | None = None) -> list[np.ndarray]:
-    """The base values (with ``start``'s values where given), then ``starts - 1`` points
-    drawn inside `search_bounds` (log-uniformly for a positive range)."""
-    rng = np.random.default_rng(seed)
-    unknown = sorted(set(start or {}) - set(PARAM_NAMES))
-    if unknown:
-        raise ValueError(f"the start names unknown parameter(s) {unknown}")
-    points = [problem.start_coords({n: v for n, v in (start or {}).items() if n in problem.free})]
-    for _ in range(starts - 1):
-        vals = {}
-        for n in problem.free:
-            lo, hi = search_bounds(n)
-            vals[n] = float(np.exp(rng.uniform(np.log(lo), np.log(hi)))) if lo > 0 else float(rng.uniform(lo, hi))
-        points.append(problem.start_coords(vals))
-    return points
-
-
-BASIN_SCALE = 3.0
-"""A first fit whose residuals on a transient channel of a trace have a robust scale
-(1.4826 x the median absolute residual, in units of the channel's model-free noise
-level, `objective.initial_sigma`) above this is in a wrong basin (`wrong_basin`). At the
-optimum the scale is ~1 (data/: 0.98-1.05); in a wrong basin it is tens to hundreds (a
-designed test fitted from the defaults: 40 on p_bar). The median keeps spikes out."""
-
-
-def wrong_basin(setup: FitSetup, compiled: CompiledResiduals, result: OptimResult) -> str | None:
-    """Why a single-shooting first fit is not at the optimum's basin (None: no sign of it):
-    not converged, a loss parameter run off along a flat direction (`shooting.ran_off`),
-    or a transient trace's channel fitted far worse than its noise (`BASIN_SCALE`)."""
-    if not result.converged:
-        return f"it did not converge ({result.status})"
-    off = shooting.ran_off(setup.problem, result.u)
-    if off:
-        return ", ".join(f"{n} ran off to {v:.3g}" for n, v in off.items())
-    r = result.r if result.r is not None else np.asarray(
-        compiled.residuals(jnp.asarray(result.u), setup.sigma_vector(setup.sigma_start)))
-    worst = None
-    for i, c, sl in setup.problem.blocks():
-        if setup.problem.experiments[i].simulation is None or c == "flow_lpm" or sl.stop <= sl.start:
-            continue
-        scale = mad_sigma(r[sl])
-        if scale > BASIN_SCALE and (worst is None or scale > worst[0]):
-            worst = (scale, Path(setup.problem.experiments[i].name).name, c)
-    if worst is None:
-        return None
-    return f"{worst[1]}'s {worst[2]} is fitted at {worst[0]:.3g} times its noise level"
-
-
-def first_fit(setup: FitSetup, optimise: Callable, *, starts: int, seed: int, say: Say, executor=None,
-              on_iteration: Callable[[int, IterationInfo], None] | None = None, start: dict | None = None,
-              shooting_segment_s: float = DEFAULT_SEGMENT_S, compiled: CompiledResiduals | None = None,
-              fallback_segment_s: float = 0.0) -> FirstFit:
-    """From every start, the multiple-shooting fit (`shooting_starts`) and then the
-    optimiser (single shooting) from its solution, with the starting noise levels;
-    `FitError` when every start ends in NaN/inf.
-
-    After multiple shooting (``shooting_segment_s`` > 0), a start whose single shooting
-    ends in a wrong basin (`wrong_basin`) is fitted again by multiple shooting with
-    segments half as long, then single shooting, and the lower cost of the two is kept.
-
-    With ``fallback_segment_s`` > 0 (and ``shooting_segment_s`` 0), a start whose single
-    shooting ends in a wrong basin (`wrong_basin`) is fitted again, by multiple shooting
-    of that segment length and then single shooting, and the lower cost is kept.
-
-    With an ``executor`` and starts > 1, the single-shooting runs are its tasks
-    (`tasks.run_start`: the `run_optimiser` run on the worker's compile of the problem)
-    and ``on_iteration`` gets each start's history afterwards, in start order."""
-    problem = setup.problem
-    points = start_points(problem, starts, seed, start)
-    built: dict[float, shooting.ShootingProblem] = {}
-    entered, compile_s = shooting_starts(setup, points, shooting_segment_s, say, compiled, built)
-    if executor is not None and starts > 1:
-        say(f"{starts} starts on {executor.name} ({executor.workers} worker(s))")
-        results = list(executor.map(tasks.run_start, tasks.start_tasks(setup, entered)))
-        for k, r in enumerate(results):
-            say(f"start {k + 1}/{starts} (on {executor.name}): cost {r.cost:.6g}, {r.status}")
-            for info in r.history if on_iteration else ():
-                on_iteration(k, info)
-    else:
-        results = []
-        for k, us in enumerate(entered):
-            if starts > 1:
-                say(f"start {k + 1}/{starts}")
-            results.append(optimise(us, setup.sigma_start, k, tol=setup.tol_first))
-    if built:
-        # Multiple shooting led a start to a wrong basin: its first penalty round ended in
-        # a local minimum of the segments' problem (docs/multiple-shooting.md: stress set
-        # S6, random starts of data/realistic). Half as long, less error builds up within
-        # a segment; the lower single-shooting cost of the two is kept, so a start that
-        # reached the optimum is never worse off.
-        retry_s = 0.5 * shooting_segment_s
-    elif setup.method == "lm" and not setup.problem.lags and not setup.model.active:
-        # Not with fitted sensor lags or a residual model (offsets, robust loss): multiple
-        # shooting holds those coordinates out of its vector.
-        retry_s = fallback_segment_s
-    else:
-        retry_s = 0.0
-    if retry_s > 0 and compiled is not None:
-        fallen = [_shooting_fallback(setup, compiled, optimise, k, points[k], r, retry_s, say, built)
-                  for k, r in enumerate(results)]
-        results = [r for r, _ in fallen]
-        compile_s += sum(c for _, c in fallen)
-    reports = [StartReport(k, _values(problem, us), r.cost, r.converged, r.iterations, r.status,
-                           _values(problem, r.u)) for k, (us, r) in enumerate(zip(points, results))]
-    finite = [i for i, r in enumerate(results) if math.isfinite(r.cost) and r.status != "nan"]
-    if not finite:
-        raise FitError("every start ended in NaN/inf: " + "; ".join(r.message for r in results))
-    return FirstFit(tuple(results), tuple(reports), min(finite, key=lambda i: results[i].cost), compile_s)
-
-
-def _shooting_fallback(setup: FitSetup, compiled: CompiledResiduals, optimise: Callable, k: int,
-                       point: np.ndarray, result: OptimResult, segment_s: float,
-                       say: Say, built: dict | None = None) -> tuple[OptimResult, float]:
-    """`first_fit`'s fallback: multiple shooting then single shooting from ``point`` when
-    ``result`` (single shooting, from it or from its multiple-shooting fit) is in a wrong
-    basin; the lower cost of the two, and the seconds spent compiling the segments
-    (``built``: the segments' programs by length, built once for all starts)."""
-    if not any(e.simulation is not None for e in setup.problem.experiments) or not math.isfinite(result.cost):
-        return result, 0.0
-    why = wrong_basin(setup, compiled, result)
-    if why is None:
-        return result, 0.0
-    say(f"single shooting ended in a wrong basin ({why}, cost {result.cost:.6g}): multiple shooting from the "
-        f"same start, {1e3 * segment_s:g} ms segments")
-    entered, compile_s = shooting_starts(setup, [point], segment_s, say, compiled, built)
-    again = optimise(entered[0], setup.sigma_start, k, tol=setup.tol_first)
-    better = again if math.isfinite(again.cost) and again.cost < result.cost else result
-    say(f"after multiple shooting: cost {again.cost:.6g}, {again.status}; kept the "
-        + (f"fit from the {1e3 * segment_s:g} ms segments" if better is again else "first fit"))
-    return better, compile_s
-
-
-def shooting_starts(setup: FitSetup, points: list[np.ndarray], segment_s: float, say: Say,
-                    compiled: CompiledResiduals | None = None,
-                    built: dict | None = None) -> tuple[list[np.ndarray], float]:
-    """Each start point moved to the multiple-shooting solution (`shooting.shooting_fit`,
-    least squares with the offsets): the start of single shooting; and the seconds spent
-    compiling the segments' program (none where ``built``, {segment_s: ShootingProblem},
-    holds it already; a new one is added to it). The points as they are where no transient trace is
-    fitted, with ``segment_s`` 0, or with a first-order method (then, with fitted initial
-    states, each trace's shaft angle is scanned on the single-shooting residuals:
-    `nuisance.scan_initial_angles`)."""
-    problem = setup.problem
-    if not any(e.simulation is not None for e in problem.experiments) or segment_s <= 0 or setup.method != "lm":
-        if problem.initial and compiled is not None:
-            scanned = scan_initial_angles(setup, compiled, say).problem
-            n = problem.n_free
-            return [np.concatenate([p[:n], scanned.start_coords()[n:]]) for p in points], 0.0
-        return points, 0.0
-    t0 = time.perf_counter()
-    built = {} if built is None else built
-    compile_s = 0.0
-    if segment_s not in built:
-        say(f"multiple shooting: compiling the segments' program ({1e3 * segment_s:g} ms segments) ...")
-        built[segment_s] = shooting.build(problem, segment_s)
-        compile_s = built[segment_s].compile_s
-    sp = built[segment_s]
-    say("multiple shooting: " + ", ".join(
-        f"{Path(problem.experiments[s.experiment].name).name} {s.n_segments} segments of {s.length} samples"
-        for s in sp.traces) + (f"; compiled in {compile_s:.1f} s" if compile_s else ""))
-    out = []
-    for k, point in enumerate(points):
-        if len(points) > 1:
-            say(f"multiple shooting from start {k + 1}/{len(points)}")
-        point = shooting.best_phases(sp, point, setup.sigma_start)
-        u, _, worst = shooting.shooting_fit(sp, point, setup.sigma_start, model=setup.model.first_fit_model(),
-                                            say=say)
-        out.append(u if np.all(np.isfinite(u)) else point)
-    say(f"multiple shooting done in {time.perf_counter() - t0 - compile_s:.1f} s (and {compile_s:.1f} s "
-        "of compile)")
-    return out, compile_s
 
 
 # --- 4. the noise rounds ------------------------------------------------------------
@@ -445,7 +259,7 @@ def model_rounds(setup: FitSetup, optimise: Callable, first: FirstFit, say: Say)
             break
         ratio = setup.problem.residual_scale(sigma_of_fit) / setup.problem.residual_scale(sigma)
         fitted = optimise(fitted.u, sigma, first.best_index, tol=setup.tol,
-                          initial=model.carry(fitted.r, fitted.J, ratio) if refits else None)
+                          initial=model.carry(fitted.r, fitted.J, ratio) if refits or not model.robust else None)
         sigma_of_fit, fitted_by = sigma, model
         refits.append(fitted)
         if fitted.status == "nan":
@@ -545,6 +359,9 @@ def uncertainty_at_optimum(setup: FitSetup, rounds: NoiseRounds, J: np.ndarray) 
 def assemble_result(setup: FitSetup, first: FirstFit, rounds: NoiseRounds, unc: Uncertainty,
                     r_final: np.ndarray, *, n_jacobians_final: int, compile_s: float, fit_s: float) -> FitResult:
     problem, fitted = setup.problem, rounds.fitted
+    misfits = [n for n in first.notes if n.startswith("the model misfits")]
+    if misfits:  # a warning, not a note: the error bars assume a model that fits
+        unc = dataclasses.replace(unc, warnings=[*misfits, *unc.warnings])
     runs = (*first.results, *rounds.refits)
     history = [*first.best.history, *(info for r in rounds.refits for info in r.history)]
     return FitResult(problem=problem, u=np.asarray(fitted.u), params=problem.params_of(jnp.asarray(fitted.u)),
@@ -553,9 +370,19 @@ def assemble_result(setup: FitSetup, first: FirstFit, rounds: NoiseRounds, unc: 
                      message=fitted.message, iterations=sum(r.iterations for r in first.results),
                      n_simulations=sum(r.n_evaluations for r in runs),
                      n_jacobians=sum(r.n_jacobians for r in runs) + n_jacobians_final, history=history,
-                     starts=list(first.reports), method=setup.method, notes=[*setup.notes, *_cap_notes(rounds)],
+                     starts=list(first.reports), method=setup.method,
+                     notes=[*setup.notes, *(n for n in first.notes if n not in misfits), *_cap_notes(rounds)],
                      compile_s=compile_s, fit_s=fit_s, dt=setup.dt,
-                     residuals_si=_raw_by_channel(problem, r_final, rounds.sigma))
+                     residuals_si=_raw_by_channel(problem, r_final, rounds.sigma),
+                     log_likelihood=final_log_likelihood(setup, r_final, rounds.sigma, rounds.model))
+
+
+def final_log_likelihood(setup: FitSetup, z: np.ndarray, sigma: dict[str, float], model: ResidualModel) -> float:
+    """The fit's log-likelihood (`likelihood.log_likelihood`) from its standardised
+    residuals ``z`` at the final noise levels (offsets removed), under its loss."""
+    raw = _raw_by_channel(setup.problem, np.asarray(z, dtype=float), sigma)
+    floors = {c: noise_floor(setup.problem, c) for c in setup.problem.channels}
+    return log_likelihood(raw, sigma, setup.estimated, model.loss, model.scale, floors)
 
 
 def _cap_notes(rounds: NoiseRounds) -> list[str]:

@@ -267,6 +267,10 @@ def params_document(result, *, fixed: dict[str, float] | None = None,
         "samples_per_channel": counts,
         "cost": result.cost,
         "cost_definition": _cost_definition(result.loss),
+        "log_likelihood": result.log_likelihood,
+        "log_likelihood_definition": "sum over channels of the log-likelihood, each estimated channel's noise level "
+                                     "profiled out (-N_c/2 log(RSS_c/N_c) - N_c/2 under l2), up to a constant of the "
+                                     "sample counts and the loss: what the fit's choices between candidates compare",
         "converged": bool(result.converged),
         "status": result.status,
         "message": result.message,

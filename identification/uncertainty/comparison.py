@@ -39,6 +39,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..engine import Executor, SerialExecutor
+from ..fit.likelihood import log_likelihood
 from ..fit.objective import sigma_from_residuals
 from ..fit.tasks import FitSpec, prepared, refit_holding
 
@@ -72,19 +73,13 @@ def boundary_p_value(lr: float) -> float:
 
 def minus_two_log_l(raw_residuals: dict[str, np.ndarray], sigma: dict[str, float],
                     estimated: tuple[str, ...]) -> float:
-    """-2 log L up to a constant common to nested models (module docstring).
+    """-2 log L up to a constant common to nested models (module docstring): minus twice
+    the fit's own `fit.likelihood.log_likelihood` (one function for both).
 
     ``raw_residuals``: per channel, unweighted (SI); ``estimated``: channels whose noise
     level is profiled out (the others use ``sigma``, SI).
     """
-    total = 0.0
-    for c, r in raw_residuals.items():
-        r = np.asarray(r, dtype=float)
-        if c in estimated:
-            total += r.size * math.log(max(float(np.mean(r ** 2)), 1e-300))
-        else:
-            total += float(np.sum((r / sigma[c]) ** 2))
-    return total
+    return -2.0 * log_likelihood(raw_residuals, sigma, estimated)
 
 
 def compare(name: str, m2ll_full: float, m2ll_reduced: float, n_samples: int,

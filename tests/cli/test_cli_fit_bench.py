@@ -71,7 +71,7 @@ def test_the_bench_options_reach_fit():
     args = argparse.Namespace(loss="huber", loss_scale=2.0, initial_state="fit")
     assert cli_fit._nuisance_options(None, args, ("p_bar",)) == {
         "offsets": ("p_bar",), "loss": "huber", "loss_scale": 2.0, "initial_state": "fit", "phase": "fit",
-        "sensor_lags": (), "shooting_segment_s": None}  # issue 24: None is the fit's default (segments with fitted states)
+        "sensor_lags": (), "shooting_segment_s": None, "fallback_budget_s": None}  # issue 24: None is the fit's default (segments with fitted states)
     args.shooting_segment_ms = 5.0
     assert cli_fit._nuisance_options(None, args, ())["shooting_segment_s"] == pytest.approx(5e-3)
 

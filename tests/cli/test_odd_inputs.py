@@ -42,6 +42,8 @@ REFUSED_CSV = {  # file -> words of the reason
     "steady_flow_against_eccentricity.csv": "direction of E",
 }
 VALID_STEADY_CSV = ("bom_crlf_steady.csv", "latin1_extra_column_steady.csv")
+SHORT_TRACES = ("short_step_row_dropped.csv", "short_step_time_gap.csv")
+"""40-row traces that misfit (issue 35): a fit or a refusal, never a traceback."""
 BAD_PARAMS = {
     "params_empty.json": "not valid JSON",
     "params_not_json.json": "not valid JSON",
@@ -66,7 +68,8 @@ def check_refused(argv, named: str, words: str, out: Path) -> str:
 
 
 def test_the_corpus_is_complete():
-    listed = set(REFUSED_CSV) | set(VALID_STEADY_CSV) | set(BAD_PARAMS) | {"closed_loop_noise_free.csv", "README.md"}
+    listed = (set(REFUSED_CSV) | set(VALID_STEADY_CSV) | set(BAD_PARAMS) | set(SHORT_TRACES)
+              | {"closed_loop_noise_free.csv", "README.md"})
     assert {p.name for p in ODD.iterdir()} == listed
 
 
@@ -142,6 +145,20 @@ def test_fit_of_a_noise_free_closed_loop_trace_ends_cleanly(tmp_path):
     if code == 2:
         assert str(ODD / "closed_loop_noise_free.csv") in err or "noise" in err, err
         assert not out.exists() or not any(out.iterdir())
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", SHORT_TRACES)
+def test_fit_of_a_short_misfit_trace_ends_cleanly(tmp_path, name):
+    """Issue 35: these traces sent the plain fit's wrong-basin fallback into multiple
+    shooting of one segment, which crashed (a batch of one segment's inputs lost its
+    reference slopes' shape). Now a fit (exit 0) or a refusal (exit 2), no traceback,
+    within the fallback's budget."""
+    out = tmp_path / "out"
+    code, _, err = run_cli(["fit", ODD / name, "--out", out, "--fallback-budget-s", "20"])
+    assert code in (0, 2) and "Traceback" not in err, err
+    if code == 0:
+        assert (out / "params.json").is_file()
 
 
 def test_tune_robust_names_a_params_file_without_covariance(tmp_path):

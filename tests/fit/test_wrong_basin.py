@@ -1,5 +1,6 @@
 """The wrong-basin test of a plain fit's single-shooting first fit, which sends it to
-multiple shooting (`identification.fit.stages.wrong_basin`, issue 25 item 4)."""
+multiple shooting (`identification.fit.first_fit.wrong_basin`, issue 25 item 4), and the
+misfit test that keeps a model misfit from it (`first_fit.misfit`, issue 35 item 3)."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ from identification.data.csv_files import load_datasets
 from identification.data.synthetic import NOISE, TRUE_VALUES, add_noise, trace_columns, write_csv
 from identification.fit.optimize import FIT_TOLERANCES, OptimResult
 from identification.fit.setup import build_setup, compile_residuals
-from identification.fit.stages import BASIN_SCALE, wrong_basin
+from identification.fit.first_fit import BASIN_SCALE, misfit, wrong_basin
 
 
 def _setup(tmp_path):
@@ -64,13 +65,14 @@ def test_spikes_alone_do_not_make_a_wrong_basin(tmp_path):
 
 
 def test_a_wrong_basin_after_multiple_shooting_is_shot_again_at_half_length(monkeypatch):
-    """`stages.first_fit` on the multiple-shooting path: a start whose single-shooting fit
+    """`first_fit.first_fit` on the multiple-shooting path: a start whose single-shooting fit
     ends in a wrong basin is fitted again from the same start by multiple shooting of
     half the segment length (its program built once for every start, its compile
     counted), and the lower cost of the two kept; a start at the optimum is left alone."""
     from types import SimpleNamespace
 
-    from identification.fit import shooting, stages
+    from identification.fit import first_fit as stages
+    from identification.fit import shooting
 
     built = []
 
@@ -79,14 +81,14 @@ def test_a_wrong_basin_after_multiple_shooting_is_shot_again_at_half_length(monk
         trace = SimpleNamespace(experiment=0, n_segments=4, length=10)
         return SimpleNamespace(segment_s=segment_s, compile_s=1.5, traces=(trace,))
 
-    def shooting_fit(sp, point, sigma, model=None, say=None):
+    def shooting_fit(sp, point, sigma, model=None, say=None, deadline=None):
         return point + sp.segment_s, None, 0.0  # the start marked by its segment length
 
     # start 0 reaches the optimum; start 1 ends in a wrong basin from the 10 ms segments,
     # start 2 too, and its retry at 5 ms is worse still (the first fit kept)
     costs = {(0, 0.01): 1.0, (1, 0.01): 50.0, (1, 0.005): 1.0, (2, 0.01): 50.0, (2, 0.005): 80.0}
 
-    def optimise(u, sigma, k, tol=None):
+    def optimise(u, sigma, k, tol=None, deadline=None):
         cost = costs[(k, round(float(u[0]) - k, 6))]
         return OptimResult(u, cost, True, "converged", "", 1, 1, 1, [])
 
@@ -97,14 +99,27 @@ def test_a_wrong_basin_after_multiple_shooting_is_shot_again_at_half_length(monk
     monkeypatch.setattr(stages, "start_points", lambda problem, starts, seed, start: [np.full(2, float(k))
                                                                                        for k in range(starts)])
     monkeypatch.setattr(stages, "_values", lambda problem, u: {})
+    monkeypatch.setattr(stages, "misfit_everywhere", lambda setup, compiled, r: [])
+    monkeypatch.setattr(stages, "log_likelihood_of", lambda setup, compiled, r: -r.cost)
     experiment = SimpleNamespace(simulation=object(), name="a.csv")
     problem = SimpleNamespace(experiments=[experiment], lags=(), initial=True)
     setup = SimpleNamespace(problem=problem, method="lm", sigma_start={}, tol_first=None,
                             model=SimpleNamespace(first_fit_model=lambda: None, active=False))
     lines = []
     first = stages.first_fit(setup, optimise, starts=3, seed=0, say=lines.append, shooting_segment_s=0.01,
-                             compiled=object())
+                             compiled=SimpleNamespace(residuals_and_jacobian=None))
     assert built == [0.01, 0.005]  # the shorter program built once, for starts 1 and 2
     assert [r.cost for r in first.results] == [1.0, 1.0, 50.0]
     assert first.compile_s == 3.0
     assert sum("wrong basin" in line and "5 ms segments" in line for line in lines) == 2
+
+
+def test_a_misfit_alike_over_the_trace_is_not_a_wrong_basin():
+    """Residuals 5 noise levels wide over the whole trace (a structure the model lacks)
+    misfit; a trace fitted in its first half and off the data in its second (a wrong
+    basin: segments differ) does not."""
+    rng = np.random.default_rng(3)
+    everywhere = 5.0 * rng.normal(size=800) + 4.0 * np.sin(np.arange(800) / 30.0)
+    assert misfit(everywhere)
+    half = np.concatenate([rng.normal(size=400), 40.0 * rng.normal(size=400)])
+    assert not misfit(half)

@@ -115,4 +115,6 @@ def test_comparison_statistics():
     assert c.supported and c.delta_aic == pytest.approx(c.lr_statistic - 2)
     assert c.delta_bic == pytest.approx(c.lr_statistic - math.log(1000))
     given = C.minus_two_log_l(full, {"p_bar": 0.05}, ())
-    assert given == pytest.approx(float(np.sum((full["p_bar"] / 0.05) ** 2)))
+    # the Gaussian term with its normaliser N log sigma (`fit.likelihood`), so that a given
+    # and a profiled channel share one convention
+    assert given == pytest.approx(float(np.sum((full["p_bar"] / 0.05) ** 2)) + 2 * 1000 * math.log(0.05))

@@ -1,0 +1,365 @@
+"""Stage 3 of `stages.fit`: the first fit from every start, each choice between
+candidates made by likelihood (issue 35).
+
+For each start point, in order:
+
+1. *enter*: with fitted initial states, multiple shooting (`shooting_starts`, Bock 1981:
+   a wide basin); with fitted shaft phases alone, the angle scan
+   (`phase_scan.scanned_start`);
+2. *fit*: single shooting (Levenberg-Marquardt) from there;
+3. *angle candidates* (fitted phases, plain path): each trace whose angle the scan left
+   open (`phase_scan.TracePeaks.weak`) is scanned again at the fitted parameters, and its
+   other peak, where that is close, fitted as a second candidate (`phase_scan.alternative_start`);
+4. *fallback*: where the fit ends in a wrong basin (`wrong_basin`) and not in a model
+   misfit (`misfit`), multiple shooting from the same start (half-length segments after
+   multiple shooting) under a time budget (`fallback_budget_s`).
+
+Every choice between two candidates, and between starts, is the higher
+`likelihood.fit_log_likelihood` (the noise levels profiled out), never the lower
+weighted cost.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from pathlib import Path
+from typing import Callable
+
+import jax.numpy as jnp
+import numpy as np
+
+from ieha_jax import PARAM_NAMES
+
+from . import phase_scan, shooting, tasks
+from .likelihood import fit_log_likelihood
+from .nuisance import scan_initial_angles
+from .objective import FitProblem, search_bounds
+from .optimize import IterationInfo, OptimResult
+from .result import FitError, StartReport
+from .robust import mad_sigma
+from .setup import CompiledResiduals, FitSetup, Say
+
+FALLBACK_MIN_S = 60.0
+FALLBACK_FACTOR = 3.0
+"""The fallback's default time budget: the larger of `FALLBACK_MIN_S` and this times the
+first fit's own time (issue 35, item 3)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class FirstFit:
+    """The optimiser's results from every start, and which is best."""
+
+    results: tuple[OptimResult, ...]
+    reports: tuple[StartReport, ...]
+    best_index: int
+    compile_s: float = 0.0
+    """Seconds spent compiling the multiple-shooting segments' program (a compile, not the fit's work)."""
+    log_likelihoods: tuple[float, ...] = ()
+    notes: tuple[str, ...] = ()
+    """What the user should know of this stage: a fallback skipped or cut short, a misfit."""
+
+    @property
+    def best(self) -> OptimResult:
+        return self.results[self.best_index]
+
+
+def start_points(problem: FitProblem, starts: int, seed: int, start: dict[str, float] | None = None) -> list[np.ndarray]:
+    """The base values (with ``start``'s values where given), then ``starts - 1`` points
+    drawn inside `search_bounds` (log-uniformly for a positive range)."""
+    rng = np.random.default_rng(seed)
+    unknown = sorted(set(start or {}) - set(PARAM_NAMES))
+    if unknown:
+        raise ValueError(f"the start names unknown parameter(s) {unknown}")
+    points = [problem.start_coords({n: v for n, v in (start or {}).items() if n in problem.free})]
+    for _ in range(starts - 1):
+        vals = {}
+        for n in problem.free:
+            lo, hi = search_bounds(n)
+            vals[n] = float(np.exp(rng.uniform(np.log(lo), np.log(hi)))) if lo > 0 else float(rng.uniform(lo, hi))
+        points.append(problem.start_coords(vals))
+    return points
+
+
+BASIN_SCALE = 3.0
+"""A first fit whose residuals on a transient channel of a trace have a robust scale
+(1.4826 x the median absolute residual, in units of the channel's model-free noise
+level, `objective.initial_sigma`) above this is off the data (`wrong_basin`). At the
+optimum the scale is ~1 (data/: 0.98-1.05); in a wrong basin it is tens to hundreds (a
+designed test fitted from the defaults: 40 on p_bar). The median keeps spikes out."""
+MISFIT_WINDOWS = 8
+"""`misfit` judges a channel's residual scale in this many windows of its trace."""
+MISFIT_SPREAD = 3.0
+"""A channel off the data whose windows' residual scales all lie within this factor of
+each other misfits everywhere alike: a model misfit, not a wrong basin (whose residuals
+differ between windows: some fitted, some not)."""
+
+
+def _off_data(setup: FitSetup, r: np.ndarray) -> list[tuple[float, str, str, slice]]:
+    """(scale, file, channel, rows) of every transient channel fitted above `BASIN_SCALE`."""
+    out = []
+    for i, c, sl in setup.problem.blocks():
+        if setup.problem.experiments[i].simulation is None or c == "flow_lpm" or sl.stop <= sl.start:
+            continue
+        scale = mad_sigma(r[sl])
+        if scale > BASIN_SCALE:
+            out.append((scale, Path(setup.problem.experiments[i].name).name, c, sl))
+    return sorted(out, key=lambda w: -w[0])
+
+
+def window_scales(r: np.ndarray, windows: int = MISFIT_WINDOWS) -> np.ndarray:
+    """The robust residual scale in each of ``windows`` consecutive windows (at least 8
+    samples each)."""
+    r = np.asarray(r, float)
+    k = max(1, min(windows, r.size // 8))
+    return np.array([mad_sigma(part) for part in np.array_split(r, k)])
+
+
+def misfit(r_block: np.ndarray) -> bool:
+    """Whether a channel off the data misfits alike in every window (`MISFIT_SPREAD`)."""
+    s = window_scales(r_block)
+    return s.size >= 2 and float(np.min(s)) > 0 and float(np.max(s) / np.min(s)) <= MISFIT_SPREAD
+
+
+def wrong_basin(setup: FitSetup, compiled: CompiledResiduals, result: OptimResult) -> str | None:
+    """Why a single-shooting first fit is not at the optimum's basin (None: no sign of it):
+    not converged, a loss parameter run off along a flat direction (`shooting.ran_off`),
+    or a transient trace's channel fitted far worse than its noise (`BASIN_SCALE`)."""
+    if not result.converged:
+        return f"it did not converge ({result.status})"
+    off = shooting.ran_off(setup.problem, result.u)
+    if off:
+        return ", ".join(f"{n} ran off to {v:.3g}" for n, v in off.items())
+    worst = _off_data(setup, _rows(setup, compiled, result))
+    if not worst:
+        return None
+    return f"{worst[0][1]}'s {worst[0][2]} is fitted at {worst[0][0]:.3g} times its noise level"
+
+
+def misfit_everywhere(setup: FitSetup, compiled: CompiledResiduals, result: OptimResult) -> list[str]:
+    """The channels (``file's channel``) off the data that misfit alike in every window
+    (`misfit`); empty where the fit is on the data or its misfit differs between windows."""
+    r = _rows(setup, compiled, result)
+    return [f"{f}'s {c}" for _, f, c, sl in _off_data(setup, r) if misfit(r[sl])]
+
+
+def _rows(setup: FitSetup, compiled: CompiledResiduals, result: OptimResult) -> np.ndarray:
+    if result.r is not None:
+        return np.asarray(result.r)
+    return np.asarray(compiled.residuals(jnp.asarray(result.u), setup.sigma_vector(setup.sigma_start)))
+
+
+def log_likelihood_of(setup: FitSetup, compiled: CompiledResiduals | None, result: OptimResult) -> float:
+    """The first fit's candidate's log-likelihood at the starting noise levels (its
+    weights; the estimated channels' noise profiled out, `likelihood`)."""
+    if not math.isfinite(result.cost) or result.status == "nan":
+        return -math.inf
+    if result.r is None:
+        if compiled is None:
+            return -result.cost  # a mocked or foreign optimiser: its cost is all there is
+        r = np.asarray(compiled.residuals(jnp.asarray(result.u), setup.sigma_vector(setup.sigma_start)))
+        result = dataclasses.replace(result, r=setup.model.first_fit_model().apply(r)[0])
+    ll = fit_log_likelihood(setup.problem, setup.model.first_fit_model(), result.r, setup.sigma_start,
+                            setup.estimated)
+    return ll if math.isfinite(ll) else -math.inf
+
+
+def fallback_budget_s(first_fit_s: float, budget_s: float | None) -> float:
+    """The fallback's time budget [s]: ``budget_s`` where given, else the larger of
+    `FALLBACK_MIN_S` and `FALLBACK_FACTOR` times the first fit's time."""
+    return float(budget_s) if budget_s is not None else max(FALLBACK_MIN_S, FALLBACK_FACTOR * first_fit_s)
+
+
+def first_fit(setup: FitSetup, optimise: Callable, *, starts: int, seed: int, say: Say, executor=None,
+              on_iteration: Callable[[int, IterationInfo], None] | None = None, start: dict | None = None,
+              shooting_segment_s: float = shooting.DEFAULT_SEGMENT_S, compiled: CompiledResiduals | None = None,
+              fallback_segment_s: float = 0.0, fallback_s: float | None = None) -> FirstFit:
+    """From every start, the steps of the module docstring; `FitError` when every start
+    ends in NaN/inf. ``fallback_segment_s``: the plain fit's fallback segments (0: none);
+    ``fallback_s``: the fallback's time budget [s] (None: `fallback_budget_s`'s default).
+
+    With an ``executor`` and starts > 1, the single-shooting runs are its tasks
+    (`tasks.run_start`) and ``on_iteration`` gets each start's history afterwards."""
+    problem = setup.problem
+    points = start_points(problem, starts, seed, start)
+    built: dict[float, shooting.ShootingProblem] = {}
+    peaks: list = []
+    entered, compile_s = shooting_starts(setup, points, shooting_segment_s, say, compiled, built, peaks)
+    t0 = time.perf_counter()
+    if executor is not None and starts > 1:
+        say(f"{starts} starts on {executor.name} ({executor.workers} worker(s))")
+        results = list(executor.map(tasks.run_start, tasks.start_tasks(setup, entered)))
+        for k, r in enumerate(results):
+            say(f"start {k + 1}/{starts} (on {executor.name}): cost {r.cost:.6g}, {r.status}")
+            for info in r.history if on_iteration else ():
+                on_iteration(k, info)
+    else:
+        results = []
+        for k, us in enumerate(entered):
+            if starts > 1:
+                say(f"start {k + 1}/{starts}")
+            results.append(optimise(us, setup.sigma_start, k, tol=setup.tol_first))
+    weak = [p.block for p in peaks if p.weak]
+    if peaks and compiled is not None:
+        results = [_angle_candidate(setup, compiled, optimise, k, r, weak, say) for k, r in enumerate(results)]
+    first_s = (time.perf_counter() - t0) / max(len(results), 1)
+    notes: list[str] = []
+    retry_s = _retry_segment(setup, built, shooting_segment_s, fallback_segment_s)
+    if retry_s > 0 and compiled is not None:
+        budget = fallback_budget_s(first_s, fallback_s)
+        fallen = [_shooting_fallback(setup, compiled, optimise, k, points[k], r, retry_s, say, built, budget, notes)
+                  for k, r in enumerate(results)]
+        results = [r for r, _ in fallen]
+        compile_s += sum(c for _, c in fallen)
+    lls = tuple(log_likelihood_of(setup, compiled, r) for r in results)
+    reports = [StartReport(k, _values(problem, us), r.cost, r.converged, r.iterations, r.status,
+                           _values(problem, r.u)) for k, (us, r) in enumerate(zip(points, results))]
+    finite = [i for i, r in enumerate(results) if math.isfinite(r.cost) and r.status != "nan"]
+    if not finite:
+        raise FitError("every start ended in NaN/inf: " + "; ".join(r.message for r in results))
+    best = max(finite, key=lambda i: (lls[i], -results[i].cost))
+    return FirstFit(tuple(results), tuple(reports), best, compile_s, lls, tuple(dict.fromkeys(notes)))
+
+
+def _retry_segment(setup: FitSetup, built: dict, shooting_segment_s: float, fallback_segment_s: float) -> float:
+    """The fallback's segment length [s]: half the first multiple shooting's (a start it led
+    to a wrong basin: its first penalty round ended in a local minimum of the segments'
+    problem, docs/multiple-shooting.md: stress set S6); the plain fit's fallback segments;
+    0 (none) with fitted sensor lags or a residual model (multiple shooting holds those
+    coordinates out of its vector) or a first-order method."""
+    if built:
+        return 0.5 * shooting_segment_s
+    if setup.method == "lm" and not setup.problem.lags and not setup.model.active:
+        return fallback_segment_s
+    return 0.0
+
+
+def _angle_candidate(setup: FitSetup, compiled: CompiledResiduals, optimise: Callable, k: int,
+                     result: OptimResult, weak: list[int], say: Say) -> OptimResult:
+    """Step 3 of the module docstring: the weak traces' angles (every trace's where the
+    fit is in a wrong basin) scanned again at the fit, and another angle that is close
+    (or better) fitted too; the candidate of the higher likelihood."""
+    if not math.isfinite(result.cost):
+        return result
+    why = wrong_basin(setup, compiled, result)
+    traces = list(range(len(setup.problem.initial))) if why is not None else weak
+    u_alt, gaps = phase_scan.alternative_start(setup, compiled, result.u, traces)
+    names = {j: Path(setup.problem.experiments[setup.problem.initial[j].experiment].name).name for j in traces}
+    if u_alt is None:
+        if gaps:
+            say("shaft angles at the first fit: " + ", ".join(
+                f"{names[j]}'s other angles are {g:.3g} log-likelihood units worse" for j, g in gaps.items()))
+        return result
+    cols = phase_scan.theta_columns(setup.problem)
+    moved = [j for j in traces if u_alt[cols[j]] != result.u[cols[j]]]
+    say("shaft angles at the first fit" + (f" ({why})" if why else "") + ": " + ", ".join(
+        f"{names[j]} also from {u_alt[cols[j]] % (2 * math.pi):.2f} rad ({-gaps[j]:.3g} log-likelihood units "
+        "against the fitted angle)" for j in moved))
+    again = optimise(u_alt, setup.sigma_start, k, tol=setup.tol_first)
+    ll0, ll1 = log_likelihood_of(setup, compiled, result), log_likelihood_of(setup, compiled, again)
+    say(f"shaft angles: log-likelihood {ll0:.6g} (first fit) against {ll1:.6g} (other angles): kept the "
+        + ("other angles" if ll1 > ll0 else "first fit"))
+    return _merged(again if ll1 > ll0 else result, result, again)
+
+
+def _merged(kept: OptimResult, *runs: OptimResult) -> OptimResult:
+    """``kept`` with the work of every run counted (its iterations and evaluations)."""
+    others = [r for r in runs if r is not kept]
+    return dataclasses.replace(kept, n_evaluations=kept.n_evaluations + sum(r.n_evaluations for r in others),
+                               n_jacobians=kept.n_jacobians + sum(r.n_jacobians for r in others))
+
+
+def _shooting_fallback(setup: FitSetup, compiled: CompiledResiduals, optimise: Callable, k: int,
+                       point: np.ndarray, result: OptimResult, segment_s: float, say: Say, built: dict,
+                       budget_s: float, notes: list[str]) -> tuple[OptimResult, float]:
+    """Step 4 of the module docstring: multiple shooting then single shooting from
+    ``point`` when ``result`` is in a wrong basin that is not a misfit everywhere; the
+    candidate of the higher likelihood, and the seconds spent compiling the segments
+    (``built``: the segments' programs by length, built once for all starts)."""
+    if not any(e.simulation is not None for e in setup.problem.experiments) or not math.isfinite(result.cost):
+        return result, 0.0
+    why = wrong_basin(setup, compiled, result)
+    if why is None:
+        return result, 0.0
+    mis = misfit_everywhere(setup, compiled, result)
+    if mis:
+        note = (f"the model misfits {', '.join(mis)} alike over the whole trace (the residuals are "
+                f"{MISFIT_SPREAD:g}x as large in every part of it or more): a structure of the model that "
+                "the data do not follow, not a wrong start, so multiple shooting was not tried")
+        say(note)
+        notes.append(note)
+        return result, 0.0
+    say(f"single shooting ended in a wrong basin ({why}, cost {result.cost:.6g}): multiple shooting from the "
+        f"same start, {1e3 * segment_s:g} ms segments, within {budget_s:.0f} s")
+    t0 = time.perf_counter()
+    entered, compile_s = shooting_starts(setup, [point], segment_s, say, compiled, built,
+                                         deadline=t0 + budget_s)
+    again = optimise(entered[0], setup.sigma_start, k, tol=setup.tol_first,
+                     deadline=t0 + budget_s + compile_s)
+    if time.perf_counter() - t0 - compile_s > budget_s:
+        notes.append(f"the multiple-shooting fallback was cut short at its time budget of {budget_s:.0f} s "
+                     "(--fallback-budget-s)")
+    ll0, ll1 = log_likelihood_of(setup, compiled, result), log_likelihood_of(setup, compiled, again)
+    better = again if ll1 > ll0 else result
+    say(f"after multiple shooting: cost {again.cost:.6g}, {again.status}, log-likelihood {ll1:.6g} against the "
+        f"first fit's {ll0:.6g}; kept the "
+        + (f"fit from the {1e3 * segment_s:g} ms segments" if better is again else "first fit"))
+    return _merged(better, result, again), compile_s
+
+
+def shooting_starts(setup: FitSetup, points: list[np.ndarray], segment_s: float, say: Say,
+                    compiled: CompiledResiduals | None = None, built: dict | None = None,
+                    peaks: list | None = None, deadline: float | None = None) -> tuple[list[np.ndarray], float]:
+    """Each start point moved to the multiple-shooting solution (`shooting.shooting_fit`,
+    least squares with the offsets): the start of single shooting; and the seconds spent
+    compiling the segments' program (none where ``built``, {segment_s: ShootingProblem},
+    holds it already; a new one is added to it). Where no transient trace is fitted, with
+    ``segment_s`` 0, or with a first-order method: the points with each trace's shaft
+    angle from the scan (`phase_scan.scanned_start`, its peaks appended to ``peaks``, for
+    Levenberg-Marquardt; `nuisance.scan_initial_angles` with fitted initial states)."""
+    problem = setup.problem
+    if not any(e.simulation is not None for e in problem.experiments) or segment_s <= 0 or setup.method != "lm":
+        if problem.initial and compiled is not None:
+            if problem.fitted_states or compiled.residuals_and_jacobian is None:
+                scanned = scan_initial_angles(setup, compiled, say).problem
+                n = problem.n_free
+                return [np.concatenate([p[:n], scanned.start_coords()[n:]]) for p in points], 0.0
+            out = []
+            for p in points:
+                u, found = phase_scan.scanned_start(setup, compiled, p)
+                out.append(u)
+                if peaks is not None and not peaks:
+                    peaks.extend(found)
+            say(f"initial shaft angles (best of {phase_scan.SCAN_ANGLES} around the turn): "
+                + ", ".join(f"{Path(problem.experiments[problem.initial[p.block].experiment].name).name} "
+                            f"{p.angles[0]:.2f} rad" + (f" (or {p.angles[1]:.2f}: weakly determined)" if p.weak else "")
+                            for p in found))
+            return out, 0.0
+        return points, 0.0
+    t0 = time.perf_counter()
+    built = {} if built is None else built
+    compile_s = 0.0
+    if segment_s not in built:
+        say(f"multiple shooting: compiling the segments' program ({1e3 * segment_s:g} ms segments) ...")
+        built[segment_s] = shooting.build(problem, segment_s)
+        compile_s = built[segment_s].compile_s
+    sp = built[segment_s]
+    say("multiple shooting: " + ", ".join(
+        f"{Path(problem.experiments[s.experiment].name).name} {s.n_segments} segments of {s.length} samples"
+        for s in sp.traces) + (f"; compiled in {compile_s:.1f} s" if compile_s else ""))
+    out = []
+    for k, point in enumerate(points):
+        if len(points) > 1:
+            say(f"multiple shooting from start {k + 1}/{len(points)}")
+        point = shooting.best_phases(sp, point, setup.sigma_start)
+        u, _, worst = shooting.shooting_fit(sp, point, setup.sigma_start, model=setup.model.first_fit_model(),
+                                            say=say, deadline=None if deadline is None else deadline + compile_s)
+        out.append(u if np.all(np.isfinite(u)) else point)
+    say(f"multiple shooting done in {time.perf_counter() - t0 - compile_s:.1f} s (and {compile_s:.1f} s "
+        "of compile)")
+    return out, compile_s
+
+
+def _values(problem: FitProblem, u) -> dict[str, float]:
+    return {n: float(problem.transforms[n].to_value(u[i])) for i, n in enumerate(problem.free)}
