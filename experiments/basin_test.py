@@ -10,8 +10,9 @@ Two paths side by side on the same starts: "single", single shooting from the st
 (``shooting_segment_s=0``: the path before the wrong-basin fallback), and "default", what
 ``ieha fit`` does (single shooting, then multiple shooting where single shooting ends in a
 wrong basin, `identification.fit.first_fit.wrong_basin`). The best optimum is the run of
-highest Gaussian log-likelihood, -sum_c n_c/2 log(mean r_c^2) (the cost itself is not
-comparable: each fit estimates its own noise levels); a run reaches it when every
+highest log-likelihood (`FitResult.log_likelihood`, each channel's noise profiled out, under
+the fit's loss; the cost itself is not comparable: each fit estimates its own noise
+levels); a run reaches it when every
 parameter is within 0.1 of its standard errors of the best run's value. Prints a table
 per path and writes every run to --out (a new file: an existing one is not overwritten).
 """
@@ -58,11 +59,6 @@ def random_start(rng: np.random.Generator) -> dict[str, float]:
     return out
 
 
-def log_likelihood(result) -> float:
-    return -sum(0.5 * len(r) * math.log(float(np.mean(np.asarray(r) ** 2))) for r in result.residuals_si.values()
-                if len(r))
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--files", nargs="+", required=True)
@@ -107,7 +103,7 @@ def main(argv=None) -> int:
                 runs.append({"path": path, "start": k, "failed": str(exc)})
                 continue
             wall = time.perf_counter() - t0
-            rec = {"path": path, "start": k, "ll": log_likelihood(r), "converged": bool(r.converged),
+            rec = {"path": path, "start": k, "ll": r.log_likelihood, "converged": bool(r.converged),
                    "values": dict(zip(r.uncertainty.names, map(float, r.uncertainty.values))),
                    "stderr": dict(zip(r.uncertainty.names, map(float, r.uncertainty.stderr))), "wall_s": wall}
             runs.append(rec)

@@ -35,6 +35,7 @@ jax.config.update("jax_enable_x64", True)
 from identification.data import load_datasets  # noqa: E402
 from identification.data.phase_sets import BY_NAME, SETS, Z_LIMIT  # noqa: E402
 from identification.fit import fit  # noqa: E402
+from stress_suite import new_name  # noqa: E402 (experiments/ is the script's own folder on sys.path)
 
 
 def run_set(s, out: Path, phase: str = "fit", say=None) -> dict:
@@ -53,14 +54,6 @@ def run_set(s, out: Path, phase: str = "fit", say=None) -> dict:
             "log_likelihood": getattr(res, "log_likelihood", None), "warnings": list(res.warnings),
             "wall_s": wall, "cpu_s": cpu, "fit_s": float(res.fit_s), "compile_s": float(res.compile_s),
             "passes": bool(abs(z[worst]) <= Z_LIMIT and angles_ok and res.converged)}
-
-
-def _new_name(path: Path) -> Path:
-    k = 1
-    while path.exists():
-        path = path.with_name(f"{path.stem.split('.')[0]}.{k}{path.suffix}")
-        k += 1
-    return path
 
 
 def table(rows: list[dict], zero: dict[str, dict]) -> str:
@@ -94,7 +87,7 @@ def main(argv=None) -> int:
         s = BY_NAME[n]
         print(f"phase suite: set {k + 1}/{len(names)}: {s.name}, {s.what} (truth {s.truth})", flush=True)
         row = run_set(s, args.out, say=say)
-        path = _new_name(args.out / s.name / "result.json")
+        path = new_name(args.out / s.name / "result.json")
         path.write_text(json.dumps(row, indent=1))
         print(f"phase suite: {s.name}: max |z| {row['max_abs_z']:.2f} ({row['worst']}), angles "
               + ", ".join(f"{f} {a['error_rad']:.3g}/{a['allowed_rad']:.3g}" for f, a in row["angles"].items())

@@ -57,7 +57,8 @@ def run_set(s, out: Path, dt: float | None, say=print) -> dict:
             "passes": bool(abs(z[worst]) <= Z_LIMIT)}
 
 
-def _new_name(path: Path) -> Path:
+def new_name(path: Path) -> Path:
+    """``path``, or the first free name.1, name.2, ...: nothing is overwritten."""
     k = 1
     while path.exists():
         path = path.with_name(f"{path.stem.split('.')[0]}.{k}{path.suffix}")
@@ -91,7 +92,7 @@ def main(argv=None) -> int:
         s = BY_NAME[n]
         print(f"stress suite: set {k + 1}/{len(names)}: {s.name}, {s.what} (truth {s.truth})", flush=True)
         row = run_set(s, args.out, args.dt, say=lambda line: None)
-        path = _new_name(args.out / s.name / "result.json")
+        path = new_name(args.out / s.name / "result.json")
         path.write_text(json.dumps(row, indent=1))
         print(f"stress suite: {s.name}: max |z| {row['max_abs_z']:.2f} ({row['worst']}), {row['status']}, "
               f"wall {row['wall_s']:.0f} s, CPU {row['cpu_s']:.0f} s; wrote {path}", flush=True)

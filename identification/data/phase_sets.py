@@ -18,8 +18,8 @@ from pathlib import Path
 
 from ieha_jax import Params
 
-from .stress_sets import SINE, STEP, TRUTHS as STRESS_TRUTHS, Z_LIMIT
-from .synthetic import realistic_datasets, write_csv
+from .stress_sets import SINE, STEP, TRUTHS as STRESS_TRUTHS, Z_LIMIT, set_files, z_scores
+from .synthetic import realistic_datasets
 
 ANGLE_TOL = 0.05
 """An angle is recovered within max(this [rad], `Z_LIMIT` standard errors)."""
@@ -73,10 +73,8 @@ class PhaseSet:
         return "; ".join(parts)
 
     def z_scores(self, uncertainty) -> dict[str, float]:
-        """(estimate - truth) / standard error of each loss parameter of the truth."""
-        truth = TRUTHS[self.truth]
-        return {n: (float(v) - truth[n]) / float(e)
-                for n, v, e in zip(uncertainty.names, uncertainty.values, uncertainty.stderr) if n in truth}
+        """`stress_sets.z_scores` of this set's truth."""
+        return z_scores(TRUTHS[self.truth], uncertainty)
 
     def angle_errors(self, result) -> dict[str, tuple[float, float]]:
         """{trace file: (distance around the circle from its true angle [rad], the
@@ -92,23 +90,16 @@ class PhaseSet:
         return out
 
     def write(self, where: Path) -> list[Path]:
-        """The set's CSV files in ``where``: read if there, else made (never overwritten)."""
-        where = Path(where)
-        where.mkdir(parents=True, exist_ok=True)
-        existing = sorted(where.glob("*.csv"))
-        if existing:
-            return existing
-        data = realistic_datasets(self.seed, params=self.params, offsets={}, spikes={}, late_start_s={},
-                                  durations={STEP: STEP_S}, rates=self.rates or None,
-                                  phases=self.phases or None)
+        """The set's CSV files in ``where`` (`stress_sets.set_files`)."""
         comment = (f"SYNTHETIC phase set {self.name} (issue 35): {self.what}; truth {self.truth} "
                    f"{TRUTHS[self.truth]}; seed {self.seed}")
-        paths = []
-        for name, cols in data.columns.items():
-            if name in self.without_e:
-                cols = {c: v for c, v in cols.items() if c != "e_mm"}
-            paths.append(write_csv(where / name, cols, comment=comment))
-        return paths
+        return set_files(where, self._columns, comment)
+
+    def _columns(self) -> dict[str, dict]:
+        data = realistic_datasets(self.seed, params=self.params, offsets={}, spikes={}, late_start_s={},
+                                  durations={STEP: STEP_S}, rates=self.rates or None, phases=self.phases or None)
+        return {name: {c: v for c, v in cols.items() if not (c == "e_mm" and name in self.without_e)}
+                for name, cols in data.columns.items()}
 
 
 SETS = (

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
+from typing import Callable
 
 from ieha_jax import Params
 
@@ -29,6 +30,24 @@ TRUTHS = {
 """True values of the loss parameters (SI): data/'s (T0) and three others."""
 
 SINE, STEP, LOOP = "sine_force.csv", "valve_step.csv", "position_step.csv"
+
+
+def set_files(where: Path, make: Callable[[], dict[str, dict]], comment: str) -> list[Path]:
+    """A set's CSV files in ``where``: read if there, else ``make()``'s {file name: columns}
+    written with ``comment`` (never overwritten)."""
+    where = Path(where)
+    where.mkdir(parents=True, exist_ok=True)
+    existing = sorted(where.glob("*.csv"))
+    if existing:
+        return existing
+    return [write_csv(where / name, cols, comment=comment) for name, cols in make().items()]
+
+
+def z_scores(truth: dict[str, float], uncertainty) -> dict[str, float]:
+    """(estimate - truth) / standard error of each loss parameter of ``truth`` (SI), from
+    a fit's `Uncertainty`."""
+    return {n: (float(v) - truth[n]) / float(e)
+            for n, v, e in zip(uncertainty.names, uncertainty.values, uncertainty.stderr) if n in truth}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,24 +73,16 @@ class StressSet:
         return Params().replace(**TRUTHS[self.truth])
 
     def z_scores(self, uncertainty) -> dict[str, float]:
-        """(estimate - truth) / standard error of each loss parameter of the truth, from a
-        fit's `Uncertainty`."""
-        truth = TRUTHS[self.truth]
-        return {n: (float(v) - truth[n]) / float(e)
-                for n, v, e in zip(uncertainty.names, uncertainty.values, uncertainty.stderr) if n in truth}
+        """`z_scores` of this set's truth."""
+        return z_scores(TRUTHS[self.truth], uncertainty)
 
     def write(self, where: Path) -> list[Path]:
-        """The set's CSV files in ``where``: read if there, else made (never overwritten)."""
-        where = Path(where)
-        where.mkdir(parents=True, exist_ok=True)
-        existing = sorted(where.glob("*.csv"))
-        if existing:
-            return existing
-        data = realistic_datasets(self.seed, params=self.params, late_start_s=self.late, rates=self.rates or None,
-                                  phases=self.phases or None, closed_loop=self.closed_loop)
+        """The set's CSV files in ``where`` (`set_files`)."""
         comment = (f"SYNTHETIC stress set {self.name} (issue 24): {self.what}; truth {self.truth} "
                    f"{TRUTHS[self.truth]}; seed {self.seed}")
-        return [write_csv(where / name, cols, comment=comment) for name, cols in data.columns.items()]
+        return set_files(where, lambda: realistic_datasets(
+            self.seed, params=self.params, late_start_s=self.late, rates=self.rates or None,
+            phases=self.phases or None, closed_loop=self.closed_loop).columns, comment)
 
 
 SETS = (

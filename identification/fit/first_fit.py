@@ -34,7 +34,7 @@ from ieha_jax import PARAM_NAMES
 
 from . import phase_scan, shooting, tasks
 from .likelihood import fit_log_likelihood
-from .nuisance import scan_initial_angles
+from .initial_state import THETA_SCAN
 from .objective import FitProblem, search_bounds
 from .optimize import IterationInfo, OptimResult
 from .result import FitError, StartReport
@@ -56,9 +56,10 @@ class FirstFit:
     best_index: int
     compile_s: float = 0.0
     """Seconds spent compiling the multiple-shooting segments' program (a compile, not the fit's work)."""
-    log_likelihoods: tuple[float, ...] = ()
     notes: tuple[str, ...] = ()
-    """What the user should know of this stage: a fallback skipped or cut short, a misfit."""
+    """What the user should know of this stage: a fallback cut short at its budget."""
+    warnings: tuple[str, ...] = ()
+    """What qualifies the result: a model misfit over a whole trace (`misfit`)."""
 
     @property
     def best(self) -> OptimResult:
@@ -150,14 +151,12 @@ def _rows(setup: FitSetup, compiled: CompiledResiduals, result: OptimResult) -> 
     return np.asarray(compiled.residuals(jnp.asarray(result.u), setup.sigma_vector(setup.sigma_start)))
 
 
-def log_likelihood_of(setup: FitSetup, compiled: CompiledResiduals | None, result: OptimResult) -> float:
+def log_likelihood_of(setup: FitSetup, compiled: CompiledResiduals, result: OptimResult) -> float:
     """The first fit's candidate's log-likelihood at the starting noise levels (its
     weights; the estimated channels' noise profiled out, `likelihood`)."""
     if not math.isfinite(result.cost) or result.status == "nan":
         return -math.inf
-    if result.r is None:
-        if compiled is None:
-            return -result.cost  # a mocked or foreign optimiser: its cost is all there is
+    if result.r is None:  # a first-order method's run
         r = np.asarray(compiled.residuals(jnp.asarray(result.u), setup.sigma_vector(setup.sigma_start)))
         result = dataclasses.replace(result, r=setup.model.first_fit_model().apply(r)[0])
     ll = fit_log_likelihood(setup.problem, setup.model.first_fit_model(), result.r, setup.sigma_start,
@@ -173,7 +172,7 @@ def fallback_budget_s(first_fit_s: float, budget_s: float | None) -> float:
 
 def first_fit(setup: FitSetup, optimise: Callable, *, starts: int, seed: int, say: Say, executor=None,
               on_iteration: Callable[[int, IterationInfo], None] | None = None, start: dict | None = None,
-              shooting_segment_s: float = shooting.DEFAULT_SEGMENT_S, compiled: CompiledResiduals | None = None,
+              shooting_segment_s: float = shooting.DEFAULT_SEGMENT_S, compiled: CompiledResiduals,
               fallback_segment_s: float = 0.0, fallback_s: float | None = None) -> FirstFit:
     """From every start, the steps of the module docstring; `FitError` when every start
     ends in NaN/inf. ``fallback_segment_s``: the plain fit's fallback segments (0: none);
@@ -184,7 +183,7 @@ def first_fit(setup: FitSetup, optimise: Callable, *, starts: int, seed: int, sa
     problem = setup.problem
     points = start_points(problem, starts, seed, start)
     built: dict[float, shooting.ShootingProblem] = {}
-    peaks: list = []
+    peaks: list[list[phase_scan.TracePeaks]] = []  # per start, where its angles were scanned
     entered, compile_s = shooting_starts(setup, points, shooting_segment_s, say, compiled, built, peaks)
     t0 = time.perf_counter()
     if executor is not None and starts > 1:
@@ -200,26 +199,28 @@ def first_fit(setup: FitSetup, optimise: Callable, *, starts: int, seed: int, sa
             if starts > 1:
                 say(f"start {k + 1}/{starts}")
             results.append(optimise(us, setup.sigma_start, k, tol=setup.tol_first))
-    weak = [p.block for p in peaks if p.weak]
-    if peaks and compiled is not None:
-        results = [_angle_candidate(setup, compiled, optimise, k, r, weak, say) for k, r in enumerate(results)]
+    if peaks:
+        results = [_angle_candidate(setup, compiled, optimise, k, r, [p.block for p in found if p.weak], say)
+                   for k, (r, found) in enumerate(zip(results, peaks))]
     first_s = (time.perf_counter() - t0) / max(len(results), 1)
     notes: list[str] = []
+    warnings: list[str] = []
     retry_s = _retry_segment(setup, built, shooting_segment_s, fallback_segment_s)
-    if retry_s > 0 and compiled is not None:
+    if retry_s > 0:
         budget = fallback_budget_s(first_s, fallback_s)
-        fallen = [_shooting_fallback(setup, compiled, optimise, k, points[k], r, retry_s, say, built, budget, notes)
-                  for k, r in enumerate(results)]
+        fallen = [_shooting_fallback(setup, compiled, optimise, k, points[k], r, retry_s, say, built, budget,
+                                     notes, warnings) for k, r in enumerate(results)]
         results = [r for r, _ in fallen]
         compile_s += sum(c for _, c in fallen)
-    lls = tuple(log_likelihood_of(setup, compiled, r) for r in results)
+    lls = [log_likelihood_of(setup, compiled, r) for r in results]
     reports = [StartReport(k, _values(problem, us), r.cost, r.converged, r.iterations, r.status,
                            _values(problem, r.u)) for k, (us, r) in enumerate(zip(points, results))]
     finite = [i for i, r in enumerate(results) if math.isfinite(r.cost) and r.status != "nan"]
     if not finite:
         raise FitError("every start ended in NaN/inf: " + "; ".join(r.message for r in results))
     best = max(finite, key=lambda i: (lls[i], -results[i].cost))
-    return FirstFit(tuple(results), tuple(reports), best, compile_s, lls, tuple(dict.fromkeys(notes)))
+    return FirstFit(tuple(results), tuple(reports), best, compile_s, tuple(dict.fromkeys(notes)),
+                    tuple(dict.fromkeys(warnings)))
 
 
 def _retry_segment(setup: FitSetup, built: dict, shooting_segment_s: float, fallback_segment_s: float) -> float:
@@ -272,7 +273,7 @@ def _merged(kept: OptimResult, *runs: OptimResult) -> OptimResult:
 
 def _shooting_fallback(setup: FitSetup, compiled: CompiledResiduals, optimise: Callable, k: int,
                        point: np.ndarray, result: OptimResult, segment_s: float, say: Say, built: dict,
-                       budget_s: float, notes: list[str]) -> tuple[OptimResult, float]:
+                       budget_s: float, notes: list[str], warnings: list[str]) -> tuple[OptimResult, float]:
     """Step 4 of the module docstring: multiple shooting then single shooting from
     ``point`` when ``result`` is in a wrong basin that is not a misfit everywhere; the
     candidate of the higher likelihood, and the seconds spent compiling the segments
@@ -288,7 +289,7 @@ def _shooting_fallback(setup: FitSetup, compiled: CompiledResiduals, optimise: C
                 f"{MISFIT_SPREAD:g}x as large in every part of it or more): a structure of the model that "
                 "the data do not follow, not a wrong start, so multiple shooting was not tried")
         say(note)
-        notes.append(note)
+        warnings.append(note)
         return result, 0.0
     say(f"single shooting ended in a wrong basin ({why}, cost {result.cost:.6g}): multiple shooting from the "
         f"same start, {1e3 * segment_s:g} ms segments, within {budget_s:.0f} s")
@@ -309,34 +310,30 @@ def _shooting_fallback(setup: FitSetup, compiled: CompiledResiduals, optimise: C
 
 
 def shooting_starts(setup: FitSetup, points: list[np.ndarray], segment_s: float, say: Say,
-                    compiled: CompiledResiduals | None = None, built: dict | None = None,
+                    compiled: CompiledResiduals, built: dict | None = None,
                     peaks: list | None = None, deadline: float | None = None) -> tuple[list[np.ndarray], float]:
     """Each start point moved to the multiple-shooting solution (`shooting.shooting_fit`,
     least squares with the offsets): the start of single shooting; and the seconds spent
     compiling the segments' program (none where ``built``, {segment_s: ShootingProblem},
     holds it already; a new one is added to it). Where no transient trace is fitted, with
     ``segment_s`` 0, or with a first-order method: the points with each trace's shaft
-    angle from the scan (`phase_scan.scanned_start`, its peaks appended to ``peaks``, for
-    Levenberg-Marquardt; `nuisance.scan_initial_angles` with fitted initial states)."""
+    angle from the scan (`phase_scan.scanned_start`; each point's peaks appended to
+    ``peaks``)."""
     problem = setup.problem
     if not any(e.simulation is not None for e in problem.experiments) or segment_s <= 0 or setup.method != "lm":
-        if problem.initial and compiled is not None:
-            if problem.fitted_states or compiled.residuals_and_jacobian is None:
-                scanned = scan_initial_angles(setup, compiled, say).problem
-                n = problem.n_free
-                return [np.concatenate([p[:n], scanned.start_coords()[n:]]) for p in points], 0.0
-            out = []
-            for p in points:
-                u, found = phase_scan.scanned_start(setup, compiled, p)
-                out.append(u)
-                if peaks is not None and not peaks:
-                    peaks.extend(found)
-            say(f"initial shaft angles (best of {phase_scan.SCAN_ANGLES} around the turn): "
-                + ", ".join(f"{Path(problem.experiments[problem.initial[p.block].experiment].name).name} "
-                            f"{p.angles[0]:.2f} rad" + (f" (or {p.angles[1]:.2f}: weakly determined)" if p.weak else "")
-                            for p in found))
-            return out, 0.0
-        return points, 0.0
+        if not problem.initial:
+            return points, 0.0
+        out = []
+        for k, p in enumerate(points):
+            u, found = phase_scan.scanned_start(setup, compiled, p)
+            out.append(u)
+            if peaks is not None:
+                peaks.append(found)
+            say(f"initial shaft angles{f' of start {k + 1}' if len(points) > 1 else ''} (best of {THETA_SCAN} "
+                "around the turn): " + ", ".join(
+                    f"{Path(problem.experiments[problem.initial[t.block].experiment].name).name} {t.angles[0]:.2f} rad"
+                    + (f" (or {t.angles[1]:.2f}: weakly determined)" if t.weak else "") for t in found))
+        return out, 0.0
     t0 = time.perf_counter()
     built = {} if built is None else built
     compile_s = 0.0

@@ -15,8 +15,8 @@ the number of samples and do not tell them apart. The log-likelihood does:
   absolute residual for an estimated channel, the given one otherwise).
 
 The constants dropped (N_c/2 log 2 pi, the robust density's normaliser) depend only on
-the sample counts and the loss, the same for every candidate of one fit. `uncertainty.comparison` uses the same function for its likelihood
-ratios.
+the sample counts and the loss, the same for every candidate of one fit.
+`uncertainty.comparison` uses the same function for its likelihood ratios.
 """
 
 from __future__ import annotations
@@ -69,15 +69,27 @@ def log_likelihood(raw_by_channel: Mapping[str, np.ndarray], sigma: Mapping[str,
                                             floors.get(c, 0.0)) for c, r in raw_by_channel.items()))
 
 
-def fit_log_likelihood(problem, model, r_seen: np.ndarray, sigma: Mapping[str, float], estimated) -> float:
-    """`log_likelihood` of a fit from what its optimiser saw: ``r_seen`` the rows of a
-    run under ``model`` (a `residual_model.ResidualModel`: offsets removed, a robust
-    loss's sqrt(2 rho) rows turned back into residuals) weighted by ``sigma`` (SI, per
-    channel of ``problem``: `objective.FitProblem`)."""
-    z = model.residuals_of(np.asarray(r_seen, dtype=float))
-    raw: dict[str, list] = {c: [] for c in problem.channels}
+def raw_by_channel(problem, z: np.ndarray, sigma: Mapping[str, float]) -> dict[str, np.ndarray]:
+    """Unweighted residuals per channel of ``problem`` (`objective.FitProblem`), SI: the
+    standardised residuals ``z`` (rows in `FitProblem.blocks` order) times each channel's
+    noise level ``sigma``."""
+    acc: dict[str, list] = {c: [] for c in problem.channels}
     for _, c, sl in problem.blocks():
-        raw[c].append(z[sl] * sigma[c])
-    raw = {c: np.concatenate(v) if v else np.zeros(0) for c, v in raw.items()}
+        acc[c].append(np.asarray(z[sl]) * sigma[c])
+    return {c: np.concatenate(v) if v else np.zeros(0) for c, v in acc.items()}
+
+
+def problem_log_likelihood(problem, z: np.ndarray, sigma: Mapping[str, float], estimated, loss: str = "l2",
+                           scale: float = float("inf")) -> float:
+    """`log_likelihood` of ``problem``'s standardised residuals ``z`` (offsets removed)
+    weighted by ``sigma``, each channel's estimate floored at its `objective.noise_floor`."""
     floors = {c: noise_floor(problem, c) for c in problem.channels}
-    return log_likelihood(raw, sigma, estimated, model.loss, model.scale, floors)
+    return log_likelihood(raw_by_channel(problem, z, sigma), sigma, estimated, loss, scale, floors)
+
+
+def fit_log_likelihood(problem, model, r_seen: np.ndarray, sigma: Mapping[str, float], estimated) -> float:
+    """`problem_log_likelihood` of a fit from what its optimiser saw: ``r_seen`` the rows
+    of a run under ``model`` (a `residual_model.ResidualModel`: offsets removed, a robust
+    loss's sqrt(2 rho) rows turned back into residuals) weighted by ``sigma``."""
+    z = model.residuals_of(np.asarray(r_seen, dtype=float))
+    return problem_log_likelihood(problem, z, sigma, estimated, model.loss, model.scale)

@@ -11,14 +11,10 @@ include the nuisance's correlation.
 
 from __future__ import annotations
 
-import dataclasses
-import math
-from pathlib import Path
-
 import numpy as np
 
 from .result import InitialStateEstimate
-from .initial_state import COORD_SCALES, THETA_SCAN, UNITS, quasi_static_phi, scan_angles
+from .initial_state import COORD_SCALES, UNITS, quasi_static_phi
 
 RANK_RTOL = 1e-10
 """Columns of J_n below this fraction of the largest singular value span nothing."""
@@ -67,51 +63,3 @@ def initial_estimates(problem, u: np.ndarray, cov: np.ndarray) -> tuple[InitialS
         phi = quasi_static_phi(vals["E"], vals["dE"], vals["P_v"], vals["theta"], params)
         out.append(InitialStateEstimate(b.experiment, "initial_phi", float(phi), float("nan"), UNITS["phi"]))
     return tuple(out)
-
-
-def scan_initial_angles(setup, compiled, say):
-    """`stages`'s stage after compiling, with fitted initial states: the first guess of
-    each fitted trace's shaft angle: the best of `THETA_SCAN`
-    angles around the turn by that trace's own residuals (the cost is periodic in the
-    angle, and a step from the wrong half-turn would climb the wrong side)."""
-    import jax.numpy as jax_numpy
-
-    problem = setup.problem
-    u0 = problem.start_coords()
-    theta_at = [sl.start + b.fields.index("theta") for b, sl in zip(problem.initial, _block_slices(problem).values())]
-    angles = scan_angles()
-    costs = []  # per angle: {index in problem.initial: the trace's cost}
-    for a in angles:
-        u = u0.copy()
-        u[theta_at] = a
-        r, _ = setup.model.apply(np.asarray(compiled.residuals(jax_numpy.asarray(u),
-                                                              setup.sigma_vector(setup.sigma_start))))
-        costs.append(_trace_costs(problem, r))
-    initial = []
-    for j, b in enumerate(problem.initial):
-        start = b.start.copy()
-        start[b.fields.index("theta")] = angles[int(np.argmin([c[j] for c in costs]))]
-        initial.append(dataclasses.replace(b, start=start))
-    say(f"initial shaft angles (first guess of {THETA_SCAN} tried): "
-        + ", ".join(f"{Path(problem.experiments[b.experiment].name).name} {b.start[b.fields.index('theta')]:.2f} rad"
-                    for b in initial))
-    return dataclasses.replace(setup, problem=problem.with_initial(initial))
-
-
-def _block_slices(problem) -> dict[int, slice]:
-    """{index in ``problem.initial``: slice of u} of the nuisance blocks."""
-    out, k = {}, problem.n_free
-    for j, b in enumerate(problem.initial):
-        out[j] = slice(k, k + b.size)
-        k += b.size
-    return out
-
-
-def _trace_costs(problem, r) -> dict[int, float]:
-    """{index in ``problem.initial``: sum of squared residuals of its trace}."""
-    index = {b.experiment: j for j, b in enumerate(problem.initial)}
-    costs = {j: 0.0 for j in index.values()}
-    for e, _, sl in problem.blocks():
-        if e in index:
-            costs[index[e]] += float(r[sl] @ r[sl])
-    return {j: (c if math.isfinite(c) else math.inf) for j, c in costs.items()}

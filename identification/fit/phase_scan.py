@@ -6,7 +6,7 @@ per half-turn or so, and a Gauss-Newton step from the wrong side climbs the wron
 so the angle needs a first guess from around the turn.
 
 * `scan`: each trace's log-likelihood (`likelihood`, its own channels, their noise
-  profiled out) at `SCAN_ANGLES` angles around the turn (one evaluation an angle; every
+  profiled out) at `initial_state.THETA_SCAN` angles around the turn (one evaluation an angle; every
   trace's angle moves together, since each trace's residuals depend on its own angle
   alone). Its peaks are the angles better than both neighbours. The peak of a trace
   that the data inform is sharp (data/'s sine trace at MODEL.md's defaults: 9,300
@@ -32,8 +32,9 @@ import math
 import jax.numpy as jnp
 import numpy as np
 
-SCAN_ANGLES = 8
-"""Angles evaluated around the turn, evenly (as the first guess has been since issue 26)."""
+from .initial_state import scan_angles
+from .likelihood import channel_log_likelihood
+
 WEAK_GAP = 50.0
 """Log-likelihood units: a trace whose two best peaks are closer than this has its angle
 chosen between them by fitting both (`alternative_start`)."""
@@ -71,7 +72,8 @@ def theta_columns(problem) -> list[int]:
 
 def trace_log_likelihoods(problem, model, r: np.ndarray) -> np.ndarray:
     """The log-likelihood of each block's trace: the sum over its channels of
-    -N/2 log(RSS / N), the noise profiled out; ``r`` the compiled residuals (offsets
+    `likelihood.channel_log_likelihood` with the noise profiled out (within a trace,
+    the same as at any one noise level per channel); ``r`` the compiled residuals (offsets
     removed through ``model`` where it has them); -inf where not finite."""
     z = model.projected(r)[0]
     index = {b.experiment: j for j, b in enumerate(problem.initial)}
@@ -80,9 +82,7 @@ def trace_log_likelihoods(problem, model, r: np.ndarray) -> np.ndarray:
         j = index.get(e)
         if j is None or sl.stop <= sl.start:
             continue
-        rr = z[sl]
-        rss, n = max(float(rr @ rr), 1e-300), sl.stop - sl.start
-        ll[j] += -0.5 * n * math.log(rss / n)
+        ll[j] += channel_log_likelihood(z[sl], math.nan, True)
     ll[~np.isfinite(ll)] = -math.inf
     return ll
 
@@ -121,11 +121,10 @@ def scan(setup, compiled, u: np.ndarray, offsets: np.ndarray, base: np.ndarray |
 
 
 def scanned_start(setup, compiled, u: np.ndarray) -> tuple[np.ndarray, list[TracePeaks]]:
-    """u with each trace's angle at its best peak (`scan` at `SCAN_ANGLES` angles from 0),
+    """u with each trace's angle at its best peak (`scan` at `initial_state.THETA_SCAN` angles from 0),
     and every trace's peaks."""
-    offsets = 2.0 * math.pi * np.arange(SCAN_ANGLES) / SCAN_ANGLES
     cols = theta_columns(setup.problem)
-    tried, lls = scan(setup, compiled, u, offsets, base=np.zeros(len(cols)))
+    tried, lls = scan(setup, compiled, u, scan_angles(), base=np.zeros(len(cols)))
     found = []
     out = np.asarray(u, float).copy()
     for j in range(len(cols)):
@@ -138,15 +137,14 @@ def scanned_start(setup, compiled, u: np.ndarray) -> tuple[np.ndarray, list[Trac
 def alternative_start(setup, compiled, u_fit: np.ndarray,
                       traces: list[int]) -> tuple[np.ndarray | None, dict[int, float]]:
     """For the blocks ``traces``, their angles scanned again at the fitted u (the fit's
-    own angle and `SCAN_ANGLES` - 1 more around the turn): u_fit with each such trace's angle at its
-    best peak away from the fitted one where that peak is within `WEAK_GAP` of the fit's
+    own angle and `initial_state.THETA_SCAN` - 1 more around the turn): u_fit with each
+    such trace's angle at its best peak away from the fitted one where that peak is within `WEAK_GAP` of the fit's
     (or better), else None; and each block's gap (the fit's log-likelihood less the best
     other peak's)."""
     if not traces:
         return None, {}
     cols = theta_columns(setup.problem)
-    offsets = 2.0 * math.pi * np.arange(SCAN_ANGLES) / SCAN_ANGLES
-    tried, lls = scan(setup, compiled, u_fit, offsets)
+    tried, lls = scan(setup, compiled, u_fit, scan_angles())
     out, gaps, changed = np.asarray(u_fit, float).copy(), {}, False
     for j in traces:
         a, v = peaks(tried[:, j], lls[:, j])

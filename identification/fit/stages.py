@@ -5,10 +5,9 @@
 1. `setup.build_setup`: the experiments, the free parameters, the problem
    (`objective.FitProblem`) and the noise levels to start from;
 2. `setup.compile_residuals`: the residual function with its exact Jacobian, compiled once;
-3. `first_fit`: from every start (`start_points`), the multiple-shooting fit of every
-   transient trace (`shooting`: a wide basin of attraction, Bock 1981), then single
-   shooting from its solution (where that ends in a wrong basin, once more with segments
-   half as long, the lower cost kept); the best start is kept;
+3. `first_fit.first_fit`: from every start, the shaft-angle scan or multiple shooting,
+   single shooting, the angle candidates and the fallback (that module's docstring),
+   each choice between candidates, and the best start, by likelihood (`likelihood`);
 4. `noise_rounds`: unless given, the noise levels, by alternating the fit with the
    maximum-likelihood update sigma_c^2 = RSS_c / N_c until they settle; each re-fit
    starts from the last residuals and Jacobian reweighted (`reweighted`): no simulation;
@@ -41,7 +40,7 @@ from ..data.csv_files import CHANNEL_UNIT_LABELS
 from ..data.experiments import CHANNEL_SI, FIT_DT
 from .covariance import Uncertainty, analyse
 from .first_fit import FirstFit, first_fit
-from .likelihood import log_likelihood
+from .likelihood import problem_log_likelihood, raw_by_channel
 from .nuisance import full_covariance, initial_estimates, marginal_jacobian
 from .objective import (FitProblem, noise_floor, noise_floor_warnings, sigma_from_residuals,
                         sigma_to_file_units)
@@ -186,7 +185,7 @@ def noise_rounds(setup: FitSetup, compiled: CompiledResiduals, optimise: Callabl
     for round_no in range(1, MAX_SIGMA_ROUNDS + 1) if setup.estimated else ():
         r = fitted.r if fitted.r is not None else np.asarray(
             compiled.residuals(jnp.asarray(fitted.u), setup.sigma_vector(sigma)))
-        new = sigma_from_residuals(setup.problem, _raw_by_channel(setup.problem, r, sigma), len(setup.problem.free))
+        new = sigma_from_residuals(setup.problem, raw_by_channel(setup.problem, r, sigma), len(setup.problem.free))
         change = max(abs(new[c] / sigma[c] - 1.0) for c in setup.estimated)
         sigma = {**sigma, **{c: new[c] for c in setup.estimated}}
         say(_noise_round_line(round_no, sigma, setup.estimated, change))
@@ -221,14 +220,6 @@ def reweighted(problem: FitProblem, fitted: OptimResult, sigma_from: dict[str, f
         return None
     w = problem.residual_scale(sigma_from) / problem.residual_scale(sigma_to)
     return fitted.r * w, fitted.J * w[:, None]
-
-
-def _raw_by_channel(problem: FitProblem, r: np.ndarray, sigma: dict[str, float]) -> dict[str, np.ndarray]:
-    """Unweighted residuals per channel (SI): r * sigma."""
-    acc: dict[str, list] = {c: [] for c in problem.channels}
-    for _, c, sl in problem.blocks():
-        acc[c].append(r[sl] * sigma[c])
-    return {c: np.concatenate(v) for c, v in acc.items()}
 
 
 def _noise_round_line(round_no: int, sigma: dict[str, float], estimated, change: float) -> str:
@@ -359,9 +350,8 @@ def uncertainty_at_optimum(setup: FitSetup, rounds: NoiseRounds, J: np.ndarray) 
 def assemble_result(setup: FitSetup, first: FirstFit, rounds: NoiseRounds, unc: Uncertainty,
                     r_final: np.ndarray, *, n_jacobians_final: int, compile_s: float, fit_s: float) -> FitResult:
     problem, fitted = setup.problem, rounds.fitted
-    misfits = [n for n in first.notes if n.startswith("the model misfits")]
-    if misfits:  # a warning, not a note: the error bars assume a model that fits
-        unc = dataclasses.replace(unc, warnings=[*misfits, *unc.warnings])
+    if first.warnings:  # a misfit: the error bars assume a model that fits
+        unc = dataclasses.replace(unc, warnings=[*first.warnings, *unc.warnings])
     runs = (*first.results, *rounds.refits)
     history = [*first.best.history, *(info for r in rounds.refits for info in r.history)]
     return FitResult(problem=problem, u=np.asarray(fitted.u), params=problem.params_of(jnp.asarray(fitted.u)),
@@ -371,18 +361,11 @@ def assemble_result(setup: FitSetup, first: FirstFit, rounds: NoiseRounds, unc: 
                      n_simulations=sum(r.n_evaluations for r in runs),
                      n_jacobians=sum(r.n_jacobians for r in runs) + n_jacobians_final, history=history,
                      starts=list(first.reports), method=setup.method,
-                     notes=[*setup.notes, *(n for n in first.notes if n not in misfits), *_cap_notes(rounds)],
+                     notes=[*setup.notes, *first.notes, *_cap_notes(rounds)],
                      compile_s=compile_s, fit_s=fit_s, dt=setup.dt,
-                     residuals_si=_raw_by_channel(problem, r_final, rounds.sigma),
-                     log_likelihood=final_log_likelihood(setup, r_final, rounds.sigma, rounds.model))
-
-
-def final_log_likelihood(setup: FitSetup, z: np.ndarray, sigma: dict[str, float], model: ResidualModel) -> float:
-    """The fit's log-likelihood (`likelihood.log_likelihood`) from its standardised
-    residuals ``z`` at the final noise levels (offsets removed), under its loss."""
-    raw = _raw_by_channel(setup.problem, np.asarray(z, dtype=float), sigma)
-    floors = {c: noise_floor(setup.problem, c) for c in setup.problem.channels}
-    return log_likelihood(raw, sigma, setup.estimated, model.loss, model.scale, floors)
+                     residuals_si=raw_by_channel(problem, r_final, rounds.sigma),
+                     log_likelihood=problem_log_likelihood(problem, r_final, rounds.sigma, setup.estimated,
+                                                           rounds.model.loss, rounds.model.scale))
 
 
 def _cap_notes(rounds: NoiseRounds) -> list[str]:

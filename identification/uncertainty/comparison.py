@@ -39,7 +39,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..engine import Executor, SerialExecutor
-from ..fit.likelihood import log_likelihood
+from ..fit.likelihood import log_likelihood, raw_by_channel
 from ..fit.objective import sigma_from_residuals
 from ..fit.tasks import FitSpec, prepared, refit_holding
 
@@ -130,14 +130,6 @@ def vanishing_coordinate(transform, x_hat: float) -> float:
     raise ValueError(f"a {transform.kind}-fitted parameter has no mechanism to remove")
 
 
-def _raw_residuals(problem, r: np.ndarray, sigma: dict[str, float]) -> dict[str, np.ndarray]:
-    """Unweighted residuals per channel (SI)."""
-    acc: dict[str, list] = {c: [] for c in problem.channels}
-    for _, c, sl in problem.blocks():
-        acc[c].append(np.asarray(r[sl]) * sigma[c])
-    return {c: np.concatenate(v) for c, v in acc.items()}
-
-
 def fit_variant(task: VariantTask) -> VariantFit:
     """An executor task: the reduced model without ``task.name``'s mechanism, with the
     estimated channels' noise re-estimated, and both models' -2 log L."""
@@ -148,14 +140,14 @@ def fit_variant(task: VariantTask) -> VariantFit:
     i = spec.free.index(task.name)
     held = {i: vanishing_coordinate(problem.transforms[task.name], spec.u_hat[i])}
     r_full, _ = p.residuals_and_jacobian(jnp.asarray(spec.u_hat), p.sigma_vector(sigma))
-    m2ll_full = minus_two_log_l(_raw_residuals(problem, np.asarray(r_full), sigma), sigma, spec.estimated)
+    m2ll_full = minus_two_log_l(raw_by_channel(problem, np.asarray(r_full), sigma), sigma, spec.estimated)
     u, initial, rounds, out = np.asarray(spec.u_hat), None, 0, None
     n_fitted = len(spec.u_hat) - 1
     for rounds in range(1, MAX_NOISE_ROUNDS + 1):
         u, out = refit_holding(p.residuals_and_jacobian, p.sigma_vector(sigma), u, held, spec.tol, initial)
         if not spec.estimated or out.status == "nan" or rounds == MAX_NOISE_ROUNDS:
             break
-        new = sigma_from_residuals(problem, _raw_residuals(problem, np.asarray(out.r), sigma), n_fitted)
+        new = sigma_from_residuals(problem, raw_by_channel(problem, np.asarray(out.r), sigma), n_fitted)
         if max(abs(new[c] / sigma[c] - 1.0) for c in spec.estimated) < NOISE_RTOL:
             break
         new = {**sigma, **{c: new[c] for c in spec.estimated}}
@@ -167,7 +159,7 @@ def fit_variant(task: VariantTask) -> VariantFit:
     if out.status == "nan":
         m2ll_red = math.inf
     else:
-        m2ll_red = minus_two_log_l(_raw_residuals(problem, np.asarray(out.r), sigma), sigma, spec.estimated)
+        m2ll_red = minus_two_log_l(raw_by_channel(problem, np.asarray(out.r), sigma), sigma, spec.estimated)
     n = int(np.asarray(r_full).size)
     return VariantFit(task.name, float(m2ll_full), float(m2ll_red), n, u, bool(out.converged), rounds)
 
