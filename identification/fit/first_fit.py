@@ -4,15 +4,16 @@ candidates made by likelihood (issue 35).
 For each start point, in order:
 
 1. *enter*: with fitted initial states, multiple shooting (`shooting_starts`, Bock 1981:
-   a wide basin); with fitted shaft phases alone, the angle scan
+   a wide basin); else, where shaft angles are fitted, the angle scan
    (`phase_scan.scanned_start`);
 2. *fit*: single shooting (Levenberg-Marquardt) from there;
-3. *angle candidates* (fitted phases, plain path): each trace whose angle the scan left
-   open (`phase_scan.TracePeaks.weak`) is scanned again at the fitted parameters, and its
-   other peak, where that is close, fitted as a second candidate (`phase_scan.alternative_start`);
-4. *fallback*: where the fit ends in a wrong basin (`wrong_basin`) and not in a model
-   misfit (`misfit`), multiple shooting from the same start (half-length segments after
-   multiple shooting) under a time budget (`fallback_budget_s`).
+3. *fallback*: where the fit ends in a wrong basin (`wrong_basin`), multiple shooting
+   from the same start (half-length segments after multiple shooting) under a time budget
+   (`fallback_budget_s`). No test here tells a model misfit from a wrong basin: one that
+   called a channel misfit alike in 8 windows of its trace (within a factor 3) a misfit
+   called phase set P16's wrong basin one (a clean set; y_mm and e_mm 70 noise levels off
+   alike over the trace from MODEL.md's defaults), so the budget is what bounds a fallback
+   that cannot help.
 
 Every choice between two candidates, and between starts, is the higher
 `likelihood.fit_log_likelihood` (the noise levels profiled out), never the lower
@@ -58,8 +59,6 @@ class FirstFit:
     """Seconds spent compiling the multiple-shooting segments' program (a compile, not the fit's work)."""
     notes: tuple[str, ...] = ()
     """What the user should know of this stage: a fallback cut short at its budget."""
-    warnings: tuple[str, ...] = ()
-    """What qualifies the result: a model misfit over a whole trace (`misfit`)."""
 
     @property
     def best(self) -> OptimResult:
@@ -89,14 +88,6 @@ BASIN_SCALE = 3.0
 level, `objective.initial_sigma`) above this is off the data (`wrong_basin`). At the
 optimum the scale is ~1 (data/: 0.98-1.05); in a wrong basin it is tens to hundreds (a
 designed test fitted from the defaults: 40 on p_bar). The median keeps spikes out."""
-MISFIT_WINDOWS = 8
-"""`misfit` judges a channel's residual scale in this many windows of its trace."""
-MISFIT_SPREAD = 3.0
-"""A channel off the data whose windows' residual scales all lie within this factor of
-each other misfits everywhere alike: a model misfit, not a wrong basin (whose residuals
-differ between windows: some fitted, some not)."""
-
-
 def _off_data(setup: FitSetup, r: np.ndarray) -> list[tuple[float, str, str, slice]]:
     """(scale, file, channel, rows) of every transient channel fitted above `BASIN_SCALE`."""
     out = []
@@ -107,20 +98,6 @@ def _off_data(setup: FitSetup, r: np.ndarray) -> list[tuple[float, str, str, sli
         if scale > BASIN_SCALE:
             out.append((scale, Path(setup.problem.experiments[i].name).name, c, sl))
     return sorted(out, key=lambda w: -w[0])
-
-
-def window_scales(r: np.ndarray, windows: int = MISFIT_WINDOWS) -> np.ndarray:
-    """The robust residual scale in each of ``windows`` consecutive windows (at least 8
-    samples each)."""
-    r = np.asarray(r, float)
-    k = max(1, min(windows, r.size // 8))
-    return np.array([mad_sigma(part) for part in np.array_split(r, k)])
-
-
-def misfit(r_block: np.ndarray) -> bool:
-    """Whether a channel off the data misfits alike in every window (`MISFIT_SPREAD`)."""
-    s = window_scales(r_block)
-    return s.size >= 2 and float(np.min(s)) > 0 and float(np.max(s) / np.min(s)) <= MISFIT_SPREAD
 
 
 def wrong_basin(setup: FitSetup, compiled: CompiledResiduals, result: OptimResult) -> str | None:
@@ -136,13 +113,6 @@ def wrong_basin(setup: FitSetup, compiled: CompiledResiduals, result: OptimResul
     if not worst:
         return None
     return f"{worst[0][1]}'s {worst[0][2]} is fitted at {worst[0][0]:.3g} times its noise level"
-
-
-def misfit_everywhere(setup: FitSetup, compiled: CompiledResiduals, result: OptimResult) -> list[str]:
-    """The channels (``file's channel``) off the data that misfit alike in every window
-    (`misfit`); empty where the fit is on the data or its misfit differs between windows."""
-    r = _rows(setup, compiled, result)
-    return [f"{f}'s {c}" for _, f, c, sl in _off_data(setup, r) if misfit(r[sl])]
 
 
 def _rows(setup: FitSetup, compiled: CompiledResiduals, result: OptimResult) -> np.ndarray:
@@ -183,8 +153,7 @@ def first_fit(setup: FitSetup, optimise: Callable, *, starts: int, seed: int, sa
     problem = setup.problem
     points = start_points(problem, starts, seed, start)
     built: dict[float, shooting.ShootingProblem] = {}
-    peaks: list[list[phase_scan.TracePeaks]] = []  # per start, where its angles were scanned
-    entered, compile_s = shooting_starts(setup, points, shooting_segment_s, say, compiled, built, peaks)
+    entered, compile_s = shooting_starts(setup, points, shooting_segment_s, say, compiled, built)
     t0 = time.perf_counter()
     if executor is not None and starts > 1:
         say(f"{starts} starts on {executor.name} ({executor.workers} worker(s))")
@@ -199,17 +168,13 @@ def first_fit(setup: FitSetup, optimise: Callable, *, starts: int, seed: int, sa
             if starts > 1:
                 say(f"start {k + 1}/{starts}")
             results.append(optimise(us, setup.sigma_start, k, tol=setup.tol_first))
-    if peaks:
-        results = [_angle_candidate(setup, compiled, optimise, k, r, [p.block for p in found if p.weak], say)
-                   for k, (r, found) in enumerate(zip(results, peaks))]
     first_s = (time.perf_counter() - t0) / max(len(results), 1)
     notes: list[str] = []
-    warnings: list[str] = []
     retry_s = _retry_segment(setup, built, shooting_segment_s, fallback_segment_s)
     if retry_s > 0:
         budget = fallback_budget_s(first_s, fallback_s)
-        fallen = [_shooting_fallback(setup, compiled, optimise, k, points[k], r, retry_s, say, built, budget,
-                                     notes, warnings) for k, r in enumerate(results)]
+        fallen = [_shooting_fallback(setup, compiled, optimise, k, points[k], r, retry_s, say, built, budget, notes)
+                  for k, r in enumerate(results)]
         results = [r for r, _ in fallen]
         compile_s += sum(c for _, c in fallen)
     lls = [log_likelihood_of(setup, compiled, r) for r in results]
@@ -219,8 +184,7 @@ def first_fit(setup: FitSetup, optimise: Callable, *, starts: int, seed: int, sa
     if not finite:
         raise FitError("every start ended in NaN/inf: " + "; ".join(r.message for r in results))
     best = max(finite, key=lambda i: (lls[i], -results[i].cost))
-    return FirstFit(tuple(results), tuple(reports), best, compile_s, tuple(dict.fromkeys(notes)),
-                    tuple(dict.fromkeys(warnings)))
+    return FirstFit(tuple(results), tuple(reports), best, compile_s, tuple(dict.fromkeys(notes)))
 
 
 def _retry_segment(setup: FitSetup, built: dict, shooting_segment_s: float, fallback_segment_s: float) -> float:
@@ -236,36 +200,8 @@ def _retry_segment(setup: FitSetup, built: dict, shooting_segment_s: float, fall
     return 0.0
 
 
-def _angle_candidate(setup: FitSetup, compiled: CompiledResiduals, optimise: Callable, k: int,
-                     result: OptimResult, weak: list[int], say: Say) -> OptimResult:
-    """Step 3 of the module docstring: the weak traces' angles (every trace's where the
-    fit is in a wrong basin) scanned again at the fit, and another angle that is close
-    (or better) fitted too; the candidate of the higher likelihood."""
-    if not math.isfinite(result.cost):
-        return result
-    why = wrong_basin(setup, compiled, result)
-    traces = list(range(len(setup.problem.initial))) if why is not None else weak
-    u_alt, gaps = phase_scan.alternative_start(setup, compiled, result.u, traces)
-    names = {j: Path(setup.problem.experiments[setup.problem.initial[j].experiment].name).name for j in traces}
-    if u_alt is None:
-        if gaps:
-            say("shaft angles at the first fit: " + ", ".join(
-                f"{names[j]}'s other angles are {g:.3g} log-likelihood units worse" for j, g in gaps.items()))
-        return result
-    cols = phase_scan.theta_columns(setup.problem)
-    moved = [j for j in traces if u_alt[cols[j]] != result.u[cols[j]]]
-    say("shaft angles at the first fit" + (f" ({why})" if why else "") + ": " + ", ".join(
-        f"{names[j]} also from {u_alt[cols[j]] % (2 * math.pi):.2f} rad ({-gaps[j]:.3g} log-likelihood units "
-        "against the fitted angle)" for j in moved))
-    again = optimise(u_alt, setup.sigma_start, k, tol=setup.tol_first)
-    ll0, ll1 = log_likelihood_of(setup, compiled, result), log_likelihood_of(setup, compiled, again)
-    say(f"shaft angles: log-likelihood {ll0:.6g} (first fit) against {ll1:.6g} (other angles): kept the "
-        + ("other angles" if ll1 > ll0 else "first fit"))
-    return _merged(again if ll1 > ll0 else result, result, again)
-
-
 def _merged(kept: OptimResult, *runs: OptimResult) -> OptimResult:
-    """``kept`` with the work of every run counted (its iterations and evaluations)."""
+    """``kept`` with the simulations and Jacobians of every run counted."""
     others = [r for r in runs if r is not kept]
     return dataclasses.replace(kept, n_evaluations=kept.n_evaluations + sum(r.n_evaluations for r in others),
                                n_jacobians=kept.n_jacobians + sum(r.n_jacobians for r in others))
@@ -273,23 +209,15 @@ def _merged(kept: OptimResult, *runs: OptimResult) -> OptimResult:
 
 def _shooting_fallback(setup: FitSetup, compiled: CompiledResiduals, optimise: Callable, k: int,
                        point: np.ndarray, result: OptimResult, segment_s: float, say: Say, built: dict,
-                       budget_s: float, notes: list[str], warnings: list[str]) -> tuple[OptimResult, float]:
+                       budget_s: float, notes: list[str]) -> tuple[OptimResult, float]:
     """Step 4 of the module docstring: multiple shooting then single shooting from
-    ``point`` when ``result`` is in a wrong basin that is not a misfit everywhere; the
+    ``point`` when ``result`` is in a wrong basin, within ``budget_s`` seconds; the
     candidate of the higher likelihood, and the seconds spent compiling the segments
     (``built``: the segments' programs by length, built once for all starts)."""
     if not any(e.simulation is not None for e in setup.problem.experiments) or not math.isfinite(result.cost):
         return result, 0.0
     why = wrong_basin(setup, compiled, result)
     if why is None:
-        return result, 0.0
-    mis = misfit_everywhere(setup, compiled, result)
-    if mis:
-        note = (f"the model misfits {', '.join(mis)} alike over the whole trace (the residuals are "
-                f"{MISFIT_SPREAD:g}x as large in every part of it or more): a structure of the model that "
-                "the data do not follow, not a wrong start, so multiple shooting was not tried")
-        say(note)
-        warnings.append(note)
         return result, 0.0
     say(f"single shooting ended in a wrong basin ({why}, cost {result.cost:.6g}): multiple shooting from the "
         f"same start, {1e3 * segment_s:g} ms segments, within {budget_s:.0f} s")
@@ -311,28 +239,25 @@ def _shooting_fallback(setup: FitSetup, compiled: CompiledResiduals, optimise: C
 
 def shooting_starts(setup: FitSetup, points: list[np.ndarray], segment_s: float, say: Say,
                     compiled: CompiledResiduals, built: dict | None = None,
-                    peaks: list | None = None, deadline: float | None = None) -> tuple[list[np.ndarray], float]:
+                    deadline: float | None = None) -> tuple[list[np.ndarray], float]:
     """Each start point moved to the multiple-shooting solution (`shooting.shooting_fit`,
     least squares with the offsets): the start of single shooting; and the seconds spent
     compiling the segments' program (none where ``built``, {segment_s: ShootingProblem},
     holds it already; a new one is added to it). Where no transient trace is fitted, with
     ``segment_s`` 0, or with a first-order method: the points with each trace's shaft
-    angle from the scan (`phase_scan.scanned_start`; each point's peaks appended to
-    ``peaks``)."""
+    angle from the scan (`phase_scan.scanned_start`)."""
     problem = setup.problem
     if not any(e.simulation is not None for e in problem.experiments) or segment_s <= 0 or setup.method != "lm":
         if not problem.initial:
             return points, 0.0
         out = []
         for k, p in enumerate(points):
-            u, found = phase_scan.scanned_start(setup, compiled, p)
+            u, angles = phase_scan.scanned_start(setup, compiled, p)
             out.append(u)
-            if peaks is not None:
-                peaks.append(found)
             say(f"initial shaft angles{f' of start {k + 1}' if len(points) > 1 else ''} (best of {THETA_SCAN} "
                 "around the turn): " + ", ".join(
-                    f"{Path(problem.experiments[problem.initial[t.block].experiment].name).name} {t.angles[0]:.2f} rad"
-                    + (f" (or {t.angles[1]:.2f}: weakly determined)" if t.weak else "") for t in found))
+                    f"{Path(problem.experiments[b.experiment].name).name} {a:.2f} rad"
+                    for b, a in zip(problem.initial, angles)))
         return out, 0.0
     t0 = time.perf_counter()
     built = {} if built is None else built

@@ -6,7 +6,7 @@
    (`objective.FitProblem`) and the noise levels to start from;
 2. `setup.compile_residuals`: the residual function with its exact Jacobian, compiled once;
 3. `first_fit.first_fit`: from every start, the shaft-angle scan or multiple shooting,
-   single shooting, the angle candidates and the fallback (that module's docstring),
+   single shooting and the multiple-shooting fallback (that module's docstring),
    each choice between candidates, and the best start, by likelihood (`likelihood`);
 4. `noise_rounds`: unless given, the noise levels, by alternating the fit with the
    maximum-likelihood update sigma_c^2 = RSS_c / N_c until they settle; each re-fit
@@ -130,8 +130,7 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
         shooting from the defaults reaches data/'s optimum in seconds), and multiple
         shooting from the same start only where that fit ends in a wrong basin
         (`wrong_basin`: not converged, or a transient channel's residuals far above its
-        model-free noise level, but not alike everywhere: `first_fit.misfit`), the
-        candidate of the higher likelihood kept (`first_fit`).
+        model-free noise level), the candidate of the higher likelihood kept (`first_fit`).
       fallback_budget_s: the time budget of that fallback [s] (None: the larger of 60 s
         and 3x the first fit's time, `first_fit.fallback_budget_s`).
     """
@@ -350,8 +349,6 @@ def uncertainty_at_optimum(setup: FitSetup, rounds: NoiseRounds, J: np.ndarray) 
 def assemble_result(setup: FitSetup, first: FirstFit, rounds: NoiseRounds, unc: Uncertainty,
                     r_final: np.ndarray, *, n_jacobians_final: int, compile_s: float, fit_s: float) -> FitResult:
     problem, fitted = setup.problem, rounds.fitted
-    if first.warnings:  # a misfit: the error bars assume a model that fits
-        unc = dataclasses.replace(unc, warnings=[*first.warnings, *unc.warnings])
     runs = (*first.results, *rounds.refits)
     history = [*first.best.history, *(info for r in rounds.refits for info in r.history)]
     return FitResult(problem=problem, u=np.asarray(fitted.u), params=problem.params_of(jnp.asarray(fitted.u)),

@@ -1,6 +1,5 @@
 """The wrong-basin test of a plain fit's single-shooting first fit, which sends it to
-multiple shooting (`identification.fit.first_fit.wrong_basin`, issue 25 item 4), and the
-misfit test that keeps a model misfit from it (`first_fit.misfit`, issue 35 item 3)."""
+multiple shooting (`identification.fit.first_fit.wrong_basin`, issue 25 item 4)."""
 
 from __future__ import annotations
 
@@ -14,7 +13,7 @@ from identification.data.csv_files import load_datasets
 from identification.data.synthetic import NOISE, TRUE_VALUES, add_noise, trace_columns, write_csv
 from identification.fit.optimize import FIT_TOLERANCES, OptimResult
 from identification.fit.setup import build_setup, compile_residuals
-from identification.fit.first_fit import BASIN_SCALE, misfit, wrong_basin
+from identification.fit.first_fit import BASIN_SCALE, wrong_basin
 
 
 def _setup(tmp_path):
@@ -99,7 +98,6 @@ def test_a_wrong_basin_after_multiple_shooting_is_shot_again_at_half_length(monk
     monkeypatch.setattr(stages, "start_points", lambda problem, starts, seed, start: [np.full(2, float(k))
                                                                                        for k in range(starts)])
     monkeypatch.setattr(stages, "_values", lambda problem, u: {})
-    monkeypatch.setattr(stages, "misfit_everywhere", lambda setup, compiled, r: [])
     monkeypatch.setattr(stages, "log_likelihood_of", lambda setup, compiled, r: -r.cost)
     experiment = SimpleNamespace(simulation=object(), name="a.csv")
     problem = SimpleNamespace(experiments=[experiment], lags=(), initial=True)
@@ -113,13 +111,3 @@ def test_a_wrong_basin_after_multiple_shooting_is_shot_again_at_half_length(monk
     assert first.compile_s == 3.0
     assert sum("wrong basin" in line and "5 ms segments" in line for line in lines) == 2
 
-
-def test_a_misfit_alike_over_the_trace_is_not_a_wrong_basin():
-    """Residuals 5 noise levels wide over the whole trace (a structure the model lacks)
-    misfit; a trace fitted in its first half and off the data in its second (a wrong
-    basin: segments differ) does not."""
-    rng = np.random.default_rng(3)
-    everywhere = 5.0 * rng.normal(size=800) + 4.0 * np.sin(np.arange(800) / 30.0)
-    assert misfit(everywhere)
-    half = np.concatenate([rng.normal(size=400), 40.0 * rng.normal(size=400)])
-    assert not misfit(half)
