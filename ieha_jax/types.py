@@ -28,8 +28,31 @@ def _param(default: float, unit: str, doc: str, *, group: str = "known", ideal: 
 
 def _pytree_dataclass(cls):
     cls = dataclasses.dataclass(frozen=True)(cls)
-    names = [f.name for f in dataclasses.fields(cls)]
-    return jax.tree_util.register_dataclass(cls, data_fields=names, meta_fields=[])
+    meta = [f.name for f in dataclasses.fields(cls) if f.metadata.get("static")]
+    names = [f.name for f in dataclasses.fields(cls) if f.name not in meta]
+    return jax.tree_util.register_dataclass(cls, data_fields=names, meta_fields=meta)
+
+
+MECHANISMS: tuple[str, ...] = ("stribeck", "turbulent_leak", "fill_exponent")
+"""The mechanism variants of MODEL.md section 6 (v1.2), in this canonical order."""
+
+VARIANT_PARAMS: dict[str, tuple[str, ...]] = {
+    "stribeck": ("F_S", "v_s"),
+    "turbulent_leak": ("K_t",),
+    "fill_exponent": ("n_fill",),
+}
+"""Each variant's extra parameters (MODEL.md section 6)."""
+
+
+def canonical_mechanisms(names) -> tuple[str, ...]:
+    """The variants named, in `MECHANISMS` order, without repeats; `ValueError` naming an
+    unknown one."""
+    names = tuple(names)
+    unknown = [n for n in names if n not in MECHANISMS]
+    if unknown:
+        raise ValueError(f"unknown mechanism variant(s) {unknown}; the variants (MODEL.md section 6) are "
+                         f"{', '.join(MECHANISMS)}")
+    return tuple(m for m in MECHANISMS if m in names)
 
 
 @_pytree_dataclass
@@ -91,11 +114,29 @@ class Params:
     F_C: Any = _param(5.0, "N", "`F_C`: Coulomb friction of the actuator", group="unknown", ideal=0.0)
     b_v: Any = _param(800.0, "N s/m", "`b_v`: viscous friction of the actuator", group="unknown", ideal=0.0)
     b_e: Any = _param(0.5, "N s/m", "`b_e`: viscous friction of the barrel", group="unknown", ideal=0.0)
+    # --- mechanism variants (MODEL.md section 6, v1.2): used only where active --
+    F_S: Any = _param(10.0, "N", "`F_S`: static (breakaway) friction of the actuator, variant `stribeck`, "
+                      "MODEL.md section 6 (nested value F_S = F_C)", group="variant")
+    v_s: Any = _param(5e-3, "m/s", "`v_s`: Stribeck velocity, variant `stribeck`, MODEL.md section 6 "
+                      "(undetermined at F_S = F_C)", group="variant")
+    K_t: Any = _param(0.0, "m^3/(s Pa^0.5)", "`K_t`: turbulent leakage coefficient of the pump, variant "
+                      "`turbulent_leak`, MODEL.md section 6 (nested value 0)", group="variant", ideal=0.0)
+    n_fill: Any = _param(2.0, "-", "`n_fill`: exponent of the fill efficiency, variant `fill_exponent`, "
+                         "MODEL.md section 6 (nested value 2)", group="variant")
+    mechanisms: tuple = dataclasses.field(default=(), metadata={
+        "static": True, "unit": "", "group": "static",
+        "doc": "the active mechanism variants of MODEL.md section 6 (a static choice: a model without "
+               "them is MODEL.md section 3, compiled to the same program as v1.1)"})
+
+    def __post_init__(self):
+        # A static field: canonical (sorted, checked) so that equal choices hash equal.
+        object.__setattr__(self, "mechanisms", canonical_mechanisms(self.mechanisms))
 
     # ------------------------------------------------------------------------
     def replace(self, **changes) -> "Params":
-        """A copy with some fields changed (unknown names raise ``ValueError``)."""
-        unknown = set(changes) - set(PARAM_NAMES)
+        """A copy with some fields changed (unknown names raise ``ValueError``); ``mechanisms``
+        may be changed too."""
+        unknown = set(changes) - set(PARAM_NAMES) - {"mechanisms"}
         if unknown:
             raise ValueError(
                 f"unknown parameter name(s) {sorted(unknown)}; the parameters are {list(PARAM_NAMES)}"
@@ -103,8 +144,18 @@ class Params:
         return dataclasses.replace(self, **changes)
 
     def as_dict(self) -> dict[str, Any]:
-        """Field name to value, in declaration order."""
+        """Field name to value, in declaration order (every parameter, not ``mechanisms``)."""
         return {name: getattr(self, name) for name in PARAM_NAMES}
+
+    def has(self, mechanism: str) -> bool:
+        """Whether the variant ``mechanism`` of MODEL.md section 6 is active (static)."""
+        return mechanism in self.mechanisms
+
+    @property
+    def active_names(self) -> tuple[str, ...]:
+        """The parameters of this model: PARAM_NAMES less the inactive variants' ones."""
+        inactive = {n for m in MECHANISMS if m not in self.mechanisms for n in VARIANT_PARAMS[m]}
+        return tuple(n for n in PARAM_NAMES if n not in inactive)
 
     @classmethod
     def seed_ideal(cls) -> "Params":
@@ -112,11 +163,12 @@ class Params:
         return cls(**{name: param_info(name)["ideal"] for name in UNKNOWN_PARAMS})
 
 
-PARAM_NAMES: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(Params))
+PARAM_NAMES: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(Params) if not f.metadata.get("static"))
 UNKNOWN_PARAMS: tuple[str, ...] = tuple(
     f.name for f in dataclasses.fields(Params) if f.metadata["group"] == "unknown"
 )
 """The six loss parameters of MODEL.md section 4 that identification estimates."""
+VARIANT_PARAM_NAMES: tuple[str, ...] = tuple(n for m in MECHANISMS for n in VARIANT_PARAMS[m])
 
 
 def param_info(name: str) -> dict[str, Any]:

@@ -17,7 +17,9 @@ NOMINAL = dict(
     rho=840.0, P0=1e5, B=1.6e9, L0=0.1, V0=2e-6, V_e=3.3e-7, p_tr=1e3, x_eps=1e-6, v_eps=1e-3,
     k_stop=1e7, c_stop=200.0, k_p=0.01, k_i=0.3, X_max=1e-3, k_ff=0.0,
     C_d=0.62, K_leak=5e-14, omega_c=30.0, F_C=5.0, b_v=800.0, b_e=0.5,
+    F_S=10.0, v_s=5e-3, K_t=0.0, n_fill=2.0,
 )
+MECHANISMS = ("stribeck", "turbulent_leak", "fill_exponent")  # MODEL.md section 6
 K_STOP = 1e6  # MODEL.md's k of softplus_k / step_k [1/m]
 
 
@@ -34,11 +36,14 @@ class NumpyIEHA:
     """MODEL.md section 3 as a numpy right-hand side; inputs are callables of time.
 
     ``dY_ref``: the reference's slope dY_ref/dt for the velocity feedforward k_ff (MODEL.md
-    section 3, v1.1); default 0. `piecewise_linear` makes both from samples."""
+    section 3, v1.1); default 0. `piecewise_linear` makes both from samples.
+    ``mechanisms``: the active variants of MODEL.md section 6 (v1.2)."""
 
     def __init__(self, params=None, *, X=None, Y_ref=None, F_c=None, omega, theta=None, dY_ref=None,
-                 dF_c=None):
+                 dF_c=None, mechanisms=()):
         self.p = dict(NOMINAL, **(params or {}))
+        self.mechanisms = tuple(mechanisms)
+        assert set(self.mechanisms) <= set(MECHANISMS), mechanisms
         self.X, self.Y_ref = X, Y_ref
         self.dY_ref = dY_ref or (lambda t: 0.0)
         self.F_c = F_c or (lambda t: 0.0)
@@ -66,14 +71,38 @@ class NumpyIEHA:
         F_stop = (-p["k_stop"] * (_softplus(E - p["E_max"]) - _softplus(-p["E_max"] - E))
                   - p["c_stop"] * dE * (_step(E - p["E_max"]) + _step(-p["E_max"] - E)))
         ddE = (2 * p["S_e"] * phi + p["S_p"] * P_v * math.cos(th) - p["b_e"] * dE + F_stop) / p["m_e"]
-        den = om**2 + p["omega_c"] ** 2
-        eta = om**2 / den if den > 0 else 0.0
-        Q = 2 * p["N_p"] * p["S_p"] * om / (2 * math.pi) * E * eta - p["K_leak"] * P_v
+        Q = self.flow(E, P_v, om)
         V_v = p["V0"] + p["S_v"] * (p["L0"] / 2 + Y)
         dP = p["B"] / V_v * (Q - p["S_v"] * dY)
-        F_f = p["F_C"] * math.tanh(dY / p["v_eps"]) + p["b_v"] * dY
+        F_f = self.friction(dY)
         ddY = (p["S_v"] * P_v - self.F_c(t) - F_f) / p["m"]
         return np.array([dE, ddE, dphi, dY, ddY, dP, dz])
+
+    def fill(self, om):
+        """eta_fill, MODEL.md section 3 (n = 2) or section 6 (n = n_fill)."""
+        p = self.p
+        n = p["n_fill"] if "fill_exponent" in self.mechanisms else 2.0
+        a = abs(om)
+        if a == 0.0:
+            return 0.0
+        den = a**n + p["omega_c"] ** n
+        return a**n / den
+
+    def flow(self, E, P_v, om):
+        """Q of MODEL.md section 3, with section 6's turbulent leakage when active."""
+        p = self.p
+        Q = 2 * p["N_p"] * p["S_p"] * om / (2 * math.pi) * E * self.fill(om) - p["K_leak"] * P_v
+        if "turbulent_leak" in self.mechanisms:
+            Q -= p["K_t"] * P_v / (P_v**2 + p["p_tr"] ** 2) ** 0.25
+        return Q
+
+    def friction(self, v):
+        """F_f of MODEL.md section 3, with section 6's Stribeck level when active."""
+        p = self.p
+        level = p["F_C"]
+        if "stribeck" in self.mechanisms:
+            level += (p["F_S"] - p["F_C"]) * math.exp(-((v / p["v_s"]) ** 2))
+        return level * math.tanh(v / p["v_eps"]) + p["b_v"] * v
 
     def jerk(self, t, y):
         """Y''' = d/dt of ddY along the vector field (MODEL.md section 3), analytically:
@@ -81,7 +110,11 @@ class NumpyIEHA:
         p = self.p
         r = self.rhs(t, y)
         dY, ddY, dP = y[4], r[4], r[5]
-        dF_f = p["F_C"] * (1.0 - math.tanh(dY / p["v_eps"]) ** 2) / p["v_eps"] + p["b_v"]
+        if "stribeck" in self.mechanisms:  # F_f'(dY) by a central difference
+            h = 1e-7 * max(abs(dY), p["v_eps"])
+            dF_f = (self.friction(dY + h) - self.friction(dY - h)) / (2 * h)
+        else:
+            dF_f = p["F_C"] * (1.0 - math.tanh(dY / p["v_eps"]) ** 2) / p["v_eps"] + p["b_v"]
         return (p["S_v"] * dP - self.dF_c(t) - dF_f * ddY) / p["m"]
 
     def initial_state(self):

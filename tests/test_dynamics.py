@@ -228,3 +228,41 @@ def test_params_comes_last_everywhere():
                 assert q.kind == q.KEYWORD_ONLY, (name, q.name)
         checked += 1
     assert checked >= 15
+
+
+# --- the mechanism variants of MODEL.md section 6 ----------------------------------------
+
+VARIANT_VALUES = dict(F_S=11.0, v_s=6e-3, K_t=2e-10, n_fill=2.7)
+
+
+@pytest.mark.parametrize("mechanisms", [("stribeck",), ("turbulent_leak",), ("fill_exponent",),
+                                        ("stribeck", "turbulent_leak", "fill_exponent")],
+                         ids=["stribeck", "turbulent_leak", "fill_exponent", "all"])
+def test_variant_rates_match_numpy_reference(mechanisms):
+    """state_rates with MODEL.md section 6's variants against the numpy reference written
+    from MODEL.md separately, at random states (as `test_rates_match_numpy_reference`)."""
+    states, inputs = _random_points(48, seed=7)
+    states[:8, 4] = np.linspace(-0.02, 0.02, 8)  # velocities near v_s, where Stribeck acts
+    p = Params(mechanisms=mechanisms).replace(**VARIANT_VALUES)
+    f = jax.jit(jax.vmap(lambda s, u: state_rates(State.from_array(s), InputValues(*u), p).to_array()))
+    ours = np.asarray(f(jnp.asarray(states), jnp.asarray(inputs)))
+    size = np.asarray(STATE_SCALES) * 1e6
+    for s, ui, r in zip(states, inputs, ours):
+        X, F_c, omega, theta, _ = ui
+        ref = NumpyIEHA(dict(VARIANT_VALUES), X=lambda t: X, F_c=lambda t: F_c, omega=lambda t: omega,
+                        theta=lambda t: theta, mechanisms=mechanisms)
+        expected = ref.rhs(0.0, s)
+        assert np.all(np.abs(r - expected) <= 1e-12 * (np.abs(expected) + size)), (s, ui, r, expected)
+
+
+def test_variants_at_their_nested_values_are_section_3():
+    """At F_S = F_C, K_t = 0, n_fill = 2 every variant is MODEL.md section 3 (to rounding)."""
+    states, inputs = _random_points(32, seed=8)
+    plain = Params()
+    nested = Params(mechanisms=("stribeck", "turbulent_leak", "fill_exponent")).replace(
+        F_S=plain.F_C, K_t=0.0, n_fill=2.0)
+    f = lambda p: jax.vmap(lambda s, u: state_rates(State.from_array(s), InputValues(*u), p).to_array())(  # noqa: E731
+        jnp.asarray(states), jnp.asarray(inputs))
+    a, b = np.asarray(f(plain)), np.asarray(f(nested))
+    size = np.asarray(STATE_SCALES) * 1e6
+    assert np.all(np.abs(a - b) <= 1e-13 * (np.abs(a) + size))

@@ -223,7 +223,8 @@ def make_objective(params: Params, scenario: StepScenario, weights: CostWeights,
         scales = CostScales.for_scenario(p0, scenario)
     if n is None:
         return lambda lg: objective(lg, params, scenario, weights, scales)
-    axes = Params(**{k: (0 if np.ndim(v) > 0 else None) for k, v in params.as_dict().items()})
+    axes = Params(**{k: (0 if np.ndim(v) > 0 else None) for k, v in params.as_dict().items()},
+                  mechanisms=params.mechanisms)
 
     def batched(lg):
         costs = jax.vmap(lambda p: objective(lg, p, scenario, weights, scales), in_axes=(axes,))(params)

@@ -147,7 +147,8 @@ def robust_spread(batch: Params, scenario: StepScenario, weights: CostWeights, s
         J = total_cost(cost_terms(tr, scales), weights)
         return J, tr.state.Y, tr.finite
 
-    axes = type(batch)(**{k: (0 if np.ndim(v) > 0 else None) for k, v in batch.as_dict().items()})
+    axes = type(batch)(**{k: (0 if np.ndim(v) > 0 else None) for k, v in batch.as_dict().items()},
+                       mechanisms=batch.mechanisms)
     f = jax.jit(jax.vmap(one, in_axes=(axes, None)))
     t = scenario.times()
     responses = {}

@@ -209,7 +209,8 @@ def _objective(params, problem, scales, robust, temperature) -> Callable:
         scales = CostScales.for_scenario(p0, problem.scenario)
     if n is None:
         return lambda th, jmax: move_objective(th, params, problem, scales, jmax)
-    axes = Params(**{k: (0 if np.ndim(v) > 0 else None) for k, v in params.as_dict().items()})
+    axes = Params(**{k: (0 if np.ndim(v) > 0 else None) for k, v in params.as_dict().items()},
+                  mechanisms=params.mechanisms)
 
     def batched(th, jmax):
         costs = jax.vmap(lambda p: move_objective(th, p, problem, scales, jmax), in_axes=(axes,))(params)
