@@ -130,6 +130,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--fallback-budget-s", metavar="S", type=positive_number, default=None,
                    help="time budget of the multiple-shooting fallback of a plain fit whose first fit ends in a "
                         "wrong basin [s] (default: the larger of 60 s and 3x the first fit's time)")
+    p.add_argument("--mechanisms", metavar="V[,V...]", default=None,
+                   help="fit these mechanism variants of MODEL.md section 6 as well: stribeck (F_S, v_s), "
+                        "turbulent_leak (K_t), fill_exponent (n_fill); with --compare each is tested against "
+                        "the fit without it (docs/model-structure.md)")
     p.add_argument("--overwrite", action="store_true",
                    help="write into an existing non-empty --out directory (replaces params.json, report.md and "
                         "the plots of the same names; other files are left alone)")
@@ -153,6 +157,16 @@ def parse_free(text: str | None) -> tuple[str, ...] | None:
     if text is None:
         return None
     return _name_list(text, PARAM_NAMES, "--free", "parameter", "--free C_d,K_leak")
+
+
+def parse_mechanisms(text: str | None) -> tuple[str, ...]:
+    """``--mechanisms a,b`` as the variants of MODEL.md section 6 in canonical order."""
+    from ieha_jax import MECHANISMS, canonical_mechanisms
+
+    if text is None:
+        return ()
+    return canonical_mechanisms(_name_list(text, MECHANISMS, "--mechanisms", "mechanism variant",
+                                           "--mechanisms stribeck,turbulent_leak"))
 
 
 def _name_list(text: str, valid, option: str, what: str, example: str) -> tuple[str, ...]:
@@ -289,6 +303,8 @@ def command_line(args: argparse.Namespace) -> list[str]:
         cmd += ["--shooting-segment-ms", f"{args.shooting_segment_ms:g}"]
     if getattr(args, "fallback_budget_s", None) is not None:
         cmd += ["--fallback-budget-s", f"{args.fallback_budget_s:g}"]
+    if getattr(args, "mechanisms", None):
+        cmd += ["--mechanisms", args.mechanisms]
     cmd += fit_extras.command_args(args)
     if args.overwrite:
         cmd.append("--overwrite")
@@ -312,7 +328,7 @@ def run(args: argparse.Namespace) -> int:
         free, fixed, sigma_file, offsets = _options(args)
         datasets = _load_datasets(args.files, sigma_file, offsets)
         experiments = _experiments(datasets, args.dt)
-        chosen = _free_parameters(experiments, free, fixed)
+        chosen = _free_parameters(experiments, free, fixed, args.mechanism_names)
         fit_extras.validate(args, chosen)
         if fixed:
             status(PROG, "fixed: " + ", ".join(f"{n} = {v:g}" for n, v in fixed.items()) + " (SI)")
@@ -396,6 +412,7 @@ def _options(args: argparse.Namespace) -> tuple[tuple[str, ...] | None, dict[str
     in file units, offset channels)."""
     try:
         free = parse_free(args.free)
+        args.mechanism_names = parse_mechanisms(getattr(args, "mechanisms", None))
         fixed = parse_fix(args.fix)
         sigma_file = parse_sigma(args.sigma)
         offsets = parse_offsets(args.offsets)
@@ -451,14 +468,16 @@ def _experiments(datasets, dt: float) -> list:
         raise CommandError(str(exc), EXIT_BAD_INPUT) from None
 
 
-def _free_parameters(experiments, free: tuple[str, ...] | None, fixed: dict[str, float]) -> tuple[str, ...]:
-    """The parameters to fit: ``--free``, or MODEL.md's unknowns that the files inform less the
-    fixed ones (with a note for each one left out)."""
+def _free_parameters(experiments, free: tuple[str, ...] | None, fixed: dict[str, float],
+                     mechanisms: tuple[str, ...] = ()) -> tuple[str, ...]:
+    """The parameters to fit: ``--free``, or MODEL.md's unknowns (and the ``--mechanisms``
+    variants' parameters) that the files inform less the fixed ones (with a note for each
+    one left out)."""
     from ..fit.objective import default_free
 
     if free is not None:
         return free
-    chosen, notes = default_free(experiments)
+    chosen, notes = default_free(experiments, mechanisms)
     chosen = tuple(n for n in chosen if n not in fixed)
     for note in notes:
         status(PROG, f"note: {note}")
@@ -494,6 +513,8 @@ def _fit(experiments, args: argparse.Namespace, *, free, fixed, sigma_file, offs
     result and the (start, iteration) log that the cost history plot draws."""
     import numpy as np
 
+    from ieha_jax import Params
+
     from .. import fit as fitting  # the subpackage: fitting.fit is the whole fit
     from ..fit.objective import sigma_from_file_units
 
@@ -507,6 +528,7 @@ def _fit(experiments, args: argparse.Namespace, *, free, fixed, sigma_file, offs
         result = fitting.fit(experiments, free=free, fixed=fixed or None,
                              sigma=sigma_from_file_units(sigma_file) or None, method=args.method,
                              starts=args.starts, dt=args.dt, seed=args.seed,
+                             base=Params(mechanisms=getattr(args, "mechanism_names", ())),
                              progress=lambda message: status(PROG, message), on_iteration=on_iteration,
                              executor=executor, **_nuisance_options(fitting.fit, args, offsets))
     except fitting.FitError as exc:
@@ -517,6 +539,10 @@ def _fit(experiments, args: argparse.Namespace, *, free, fixed, sigma_file, offs
     if not (math.isfinite(result.cost) and np.all(np.isfinite(result.uncertainty.values))):
         raise CommandError("the fit produced NaN/inf (cost or parameter values); nothing written. Check the data "
                            "and the fixed values, or try other starts (--starts)", EXIT_FAILED)
+    from dataclasses import replace
+
+    from ..uncertainty.variant_tests import variant_tests
+    result = replace(result, variant_tests=variant_tests(result, say=lambda message: status(PROG, message)))
     return result, iteration_log
 
 

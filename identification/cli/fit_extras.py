@@ -35,8 +35,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "an adaptive grid while the others are re-fitted, until -2 log L rises by 3.84; writes "
                         "profile_ci95 and an identifiability verdict per parameter and a plot each")
     g.add_argument("--compare", action="store_true",
-                   help="re-fit without each free loss mechanism (K_leak, omega_c, F_C, b_v, b_e) and compare "
-                        "by likelihood ratio (boundary p-value), delta AIC and delta BIC")
+                   help="re-fit without each free loss mechanism (K_leak, omega_c, F_C, b_v, b_e), and without "
+                        "each --mechanisms variant, and compare by likelihood ratio, delta AIC and delta BIC")
     g.add_argument("--scheduler", metavar="ADDRESS", default=os.environ.get(SCHEDULER_ENV) or None,
                    help=f"run the starts (--starts), profile and comparison fits on the Dask cluster at this "
                         f"scheduler address "
@@ -175,7 +175,7 @@ def run_extras(args, result, datasets=None, *, say=None, executor=None) -> dict 
         return {}
     chosen = None if names in (None, ("all",)) else names
     n_chains = 0 if names is None else 2 * len(check_names(result, chosen))
-    n_tasks = n_chains + (len(mechanisms_of(result)) if args.compare else 0)
+    n_tasks = n_chains + (len(mechanisms_of(result)) + len(result.params.mechanisms) if args.compare else 0)
     started = time.perf_counter()
     ex = executor if executor is not None else _executor(args, n_tasks)
     try:

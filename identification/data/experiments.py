@@ -47,7 +47,9 @@ CHANNEL_SI = {"flow_lpm": 1.0 / 60000.0, "y_mm": 1e-3, "p_bar": 1e5, "e_mm": 1e-
 
 CHANNEL_LABEL = {"flow_lpm": "flow [L/min]", "y_mm": "Y [mm]", "p_bar": "P_v [bar]", "e_mm": "E [mm]"}
 
-STEADY_PARAMS = ("K_leak", "omega_c")
+STEADY_PARAMS = ("K_leak", "omega_c", "K_t", "n_fill")
+"""What a steady flow curve informs: its leakage and fill, and their variants (MODEL.md
+section 6: `turbulent_leak`, `fill_exponent`)."""
 """The unknowns that MODEL.md's steady delivered flow depends on."""
 
 
@@ -142,12 +144,12 @@ def trace_experiment(trace, *, dt: float = FIT_DT, method: str = "sdirk2") -> Ex
     def predict_from(params: Params, signals):
         return sim.predictions(simulate(signals, params, dt=dt, method=method, n_substeps=n_substeps))
 
-    from ieha_jax import UNKNOWN_PARAMS
+    from ieha_jax import UNKNOWN_PARAMS, VARIANT_PARAM_NAMES
 
     return Experiment(
         name=str(trace.path), kind="closed_loop" if trace.closed_loop else "transient",
         measured={c: np.asarray(trace.measured[c]) for c in channels},
-        predict=lambda params: predict_from(params, inputs), informs=tuple(UNKNOWN_PARAMS),
+        predict=lambda params: predict_from(params, inputs), informs=(*UNKNOWN_PARAMS, *VARIANT_PARAM_NAMES),
         x=np.asarray(trace.t), dataset=trace, simulation=sim, inputs=inputs, predict_from=predict_from,
         speed_handling=handling)
 

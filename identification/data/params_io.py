@@ -17,7 +17,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from ieha_jax import PARAM_NAMES, Params
+from ieha_jax import MECHANISMS, PARAM_NAMES, Params, canonical_mechanisms
 
 
 class ParamsFileError(ValueError):
@@ -84,6 +84,8 @@ def _overrides_of(path: Path, doc: Any) -> dict[str, float]:
         raise ParamsFileError(f"{path}: \"parameters\" must be an object of name -> value")
     out: dict[str, float] = {}
     for name, entry in entries.items():
+        if name == "mechanisms" and entries is doc:  # the flat form's list of variants
+            continue
         if name not in PARAM_NAMES:
             raise ParamsFileError(
                 f"{path}: unknown parameter {name!r}; the parameters are {', '.join(PARAM_NAMES)}")
@@ -94,6 +96,28 @@ def _overrides_of(path: Path, doc: Any) -> dict[str, float]:
             raise ParamsFileError(f"{path}: parameter {name!r}: expected a finite number, got {shown}")
         out[name] = number
     return out
+
+
+def _mechanisms_of(path: Path, doc: Any) -> tuple[str, ...] | None:
+    """The file's ``mechanisms`` (MODEL.md section 6 variants), None where it has none (a
+    v1.1 file); `ParamsFileError` for anything but a list of known variant names."""
+    if not isinstance(doc, dict) or "mechanisms" not in doc:
+        return None
+    names = doc["mechanisms"]
+    if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+        raise ParamsFileError(f"{path}: \"mechanisms\" must be a list of variant names "
+                              f"({', '.join(MECHANISMS)}), got {names!r}")
+    try:
+        return canonical_mechanisms(names)
+    except ValueError as exc:
+        raise ParamsFileError(f"{path}: {exc}") from None
+
+
+def read_mechanisms(path: str | os.PathLike) -> tuple[str, ...] | None:
+    """The active mechanism variants a parameter file names (None: the file names none,
+    so it is MODEL.md v1.1's model unless the caller says otherwise)."""
+    path = Path(path)
+    return _mechanisms_of(path, _read_json(path))
 
 
 def read_param_overrides(path: str | os.PathLike) -> dict[str, float]:
@@ -114,7 +138,11 @@ def read_params(path: str | os.PathLike | None, base: Params | None = None) -> P
     base = Params() if base is None else base
     if path is None:
         return base
-    return base.replace(**read_param_overrides(path))
+    path = Path(path)
+    doc = _read_json(path)
+    mechanisms = _mechanisms_of(path, doc)
+    out = base.replace(**_overrides_of(path, doc))
+    return out if mechanisms is None else out.replace(mechanisms=mechanisms)
 
 
 def read_fit_document(path: str | os.PathLike) -> dict[str, Any]:
@@ -123,6 +151,7 @@ def read_fit_document(path: str | os.PathLike) -> dict[str, Any]:
     path = Path(path)
     doc = _read_json(path)
     _overrides_of(path, doc)
+    _mechanisms_of(path, doc)
     return doc
 
 

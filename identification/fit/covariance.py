@@ -95,8 +95,9 @@ def analyse(problem: FitProblem, u: np.ndarray, J: np.ndarray) -> Uncertainty:
         if np.isfinite(se_u[i]):
             lo, hi = (float(t.to_value(u[i] + k * Z95 * se_u[i])) for k in (-1.0, 1.0))
         else:
-            lo, hi = (float(t.to_value(-np.inf)) if t.kind != "identity" else -np.inf,
-                      float(t.to_value(np.inf)) if t.kind != "identity" else np.inf)
+            linear = t.kind in ("identity", "scaled")  # unbounded both ways
+            lo, hi = (float(t.to_value(-np.inf)) if not linear else -np.inf,
+                      float(t.to_value(np.inf)) if not linear else np.inf)
         ci[i] = sorted((lo, hi))
     with np.errstate(invalid="ignore", divide="ignore"):
         d = np.sqrt(np.diag(cov_u))

@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ieha_jax import PARAM_NAMES, UNKNOWN_PARAMS, Params, param_info
+from ieha_jax import PARAM_NAMES, UNKNOWN_PARAMS, VARIANT_PARAMS, Params, canonical_mechanisms, param_info
 
 from .buckets import padding_of
 from ..data.csv_files import CHANNEL_UNIT_LABELS
@@ -34,8 +34,13 @@ SEARCH_BOUNDS = {
     "F_C": (0.1, 100.0),
     "b_v": (10.0, 1e4),
     "b_e": (0.01, 50.0),
+    "F_S": (0.1, 300.0),
+    "v_s": (1e-3, 5e-2),
+    "K_t": (0.0, 1e-9),
+    "n_fill": (1.0, 5.0),
 }
-"""Plausible ranges of the unknowns for a prototype of this size: random starts of
+"""Plausible ranges of the unknowns (and of the variants' parameters, MODEL.md section 6's
+typical magnitudes widened) for a prototype of this size: random starts of
 ``--starts`` are drawn log-uniformly inside them (a freed known parameter gets
 [default / 2, default * 2])."""
 
@@ -50,10 +55,18 @@ exactly when the residuals are round-off, i.e. the file is the model's own outpu
 `noise_guess` uses the same fraction."""
 
 
+SCALED = {"K_t": 1e-10}
+"""Parameters fitted as p = scale * u (`transforms`): K_t of MODEL.md section 6 (typical
+size 1e-10 m^3/(s Pa^0.5)), whose nested value 0 must be reachable."""
+
+
 def default_transform(name: str) -> Transform:
-    """C_d through a logit on (0, 1); positive parameters in log space; others as is."""
+    """C_d through a logit on (0, 1); K_t scaled (`SCALED`); positive parameters in log
+    space; others as is."""
     if name == "C_d":
         return Transform("logit", 0.0, 1.0)
+    if name in SCALED:
+        return Transform("scaled", scale=SCALED[name])
     if param_info(name)["default"] > 0:
         return Transform("log")
     return Transform("identity")
@@ -310,14 +323,16 @@ def noise_floor_warnings(problem: FitProblem, sigma_si: dict[str, float], channe
     return out
 
 
-def default_free(experiments: Sequence[Experiment]) -> tuple[tuple[str, ...], list[str]]:
-    """MODEL.md's six unknowns, less those no experiment's model depends on.
+def default_free(experiments: Sequence[Experiment], mechanisms: Sequence[str] = ()) -> tuple[tuple[str, ...], list[str]]:
+    """MODEL.md's six unknowns and the parameters of the active variants (``mechanisms``,
+    MODEL.md section 6), less those no experiment's model depends on.
 
     Returns (free, notes): the notes say which were dropped and why.
     """
     informed = {n for e in experiments for n in e.informs}
-    free = tuple(n for n in UNKNOWN_PARAMS if n in informed)
-    dropped = [n for n in UNKNOWN_PARAMS if n not in informed]
+    wanted = (*UNKNOWN_PARAMS, *(n for m in canonical_mechanisms(mechanisms) for n in VARIANT_PARAMS[m]))
+    free = tuple(n for n in wanted if n in informed)
+    dropped = [n for n in wanted if n not in informed]
     notes = []
     if dropped:
         kinds = sorted({e.kind for e in experiments})
@@ -350,7 +365,7 @@ def program_fingerprint(problem: FitProblem, method: str, dt: float) -> str:
     has its problem's fingerprint."""
     problem = padding_of(problem).problem
     h = hashlib.sha256()
-    h.update(repr((method, dt, problem.free, problem.channels)).encode())
+    h.update(repr((method, dt, problem.free, problem.channels, problem.base.mechanisms)).encode())
     h.update(repr(tuple((b.experiment, tuple(b.fields)) for b in problem.initial)).encode())
     if problem.lags:  # a held lag's tau is a constant of the program; a fitted one's an argument
         h.update(repr(tuple((g.channel, g.value_s) for g in problem.lags)).encode())

@@ -83,6 +83,12 @@ class FitResult:
     """The log-likelihood at the optimum, each estimated channel's noise profiled out
     (`likelihood.log_likelihood`, up to a constant of the sample counts and the loss):
     what every choice between candidate fits compares."""
+    jacobian: np.ndarray | None = None
+    """The noise-weighted Jacobian of the model's residuals at the optimum, over the whole
+    u (physical and nuisance coordinates), before sensor offsets and robust weights: what
+    the score tests of the mechanism variants project on (`uncertainty.variant_tests`)."""
+    variant_tests: tuple = ()
+    """`uncertainty.variant_tests.VariantTest` of each inactive variant, where they ran."""
 
     @property
     def warnings(self) -> list[str]:

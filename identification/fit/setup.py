@@ -20,7 +20,7 @@ from typing import Callable, Sequence
 
 import jax.numpy as jnp
 
-from ieha_jax import PARAM_NAMES, Params
+from ieha_jax import PARAM_NAMES, VARIANT_PARAM_NAMES, VARIANT_PARAMS, Params
 
 from ..data.experiments import Experiment, make_experiment
 from . import buckets, program_store
@@ -100,7 +100,7 @@ def build_setup(datasets: Sequence, *, free, fixed, sigma, method: str, dt: floa
     experiments = [d if isinstance(d, Experiment) else make_experiment(d, dt=dt) for d in datasets]
     if not experiments:
         raise ValueError("no datasets to fit")
-    free, notes = _free_set(experiments, free, fixed or {})
+    free, notes = _free_set(experiments, free, fixed or {}, base.mechanisms)
     problem = FitProblem.build(experiments, free, base)
     if initial_state not in ("rest", "fit"):
         raise ValueError(f"unknown initial state {initial_state!r}; choose rest or fit")
@@ -177,16 +177,21 @@ def noisy_speed(experiment) -> bool:
     return SPEED_OFFSETS and h is not None and h.action != "as is"
 
 
-def _free_set(experiments, free, fixed: dict) -> tuple[Sequence[str], list[str]]:
-    """The free parameters (given, or MODEL.md's unknowns that the data inform, less the
-    fixed ones) and the notes on those left out."""
+def _free_set(experiments, free, fixed: dict, mechanisms=()) -> tuple[Sequence[str], list[str]]:
+    """The free parameters (given, or MODEL.md's unknowns and the active variants'
+    parameters that the data inform, less the fixed ones) and the notes on those left out."""
     notes: list[str] = []
     if free is None:
-        free, notes = default_free(experiments)
+        free, notes = default_free(experiments, mechanisms)
         free = tuple(n for n in free if n not in fixed)
     bad = [n for n in free if n not in PARAM_NAMES]
     if bad:
         raise ValueError(f"unknown parameter(s) {bad}; the parameters are {', '.join(PARAM_NAMES)}")
+    inactive = [n for n in free if n in VARIANT_PARAM_NAMES and not any(
+        n in VARIANT_PARAMS[m] for m in mechanisms)]
+    if inactive:
+        raise ValueError(f"{', '.join(inactive)} belong to a mechanism variant that is not active; add it with "
+                         f"--mechanisms ({', '.join(m for m, names in VARIANT_PARAMS.items() if set(names) & set(inactive))})")
     clash = sorted(set(free) & set(fixed))
     if clash:
         raise ValueError(f"parameter(s) {clash} are both free and fixed")

@@ -167,7 +167,7 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
     unc = uncertainty_at_optimum(setup, rounds, J_final)
     return assemble_result(setup, first, rounds, unc, r_final, n_jacobians_final=n_jac_final,
                            compile_s=compiled.compile_s + first.compile_s,
-                           fit_s=time.perf_counter() - t_f - first.compile_s)
+                           fit_s=time.perf_counter() - t_f - first.compile_s, jacobian=J_final)
 
 
 # --- 4. the noise rounds ------------------------------------------------------------
@@ -302,7 +302,7 @@ def _fit_with_model(setup: FitSetup, compiled: CompiledResiduals, first: FirstFi
     offsets = tuple(OffsetEstimate(b.experiment, b.channel, v, se) for b, (v, se) in zip(model.offsets, found))
     result = assemble_result(setup, first, rounds, unc, z, n_jacobians_final=1,
                              compile_s=compiled.compile_s + first.compile_s,
-                             fit_s=time.perf_counter() - t_f - first.compile_s)
+                             fit_s=time.perf_counter() - t_f - first.compile_s, jacobian=J_raw)
     initial = initial_estimates(problem, rounds.fitted.u, cov_all)
     return dataclasses.replace(result, cost=float(np.sum(rho(z, model.loss, model.scale))), loss=model.loss,
                                initial_state="fit" if problem.fitted_states else "rest", initial_states=initial,
@@ -347,7 +347,8 @@ def uncertainty_at_optimum(setup: FitSetup, rounds: NoiseRounds, J: np.ndarray) 
 # --- 6. the result ------------------------------------------------------------------
 
 def assemble_result(setup: FitSetup, first: FirstFit, rounds: NoiseRounds, unc: Uncertainty,
-                    r_final: np.ndarray, *, n_jacobians_final: int, compile_s: float, fit_s: float) -> FitResult:
+                    r_final: np.ndarray, *, n_jacobians_final: int, compile_s: float, fit_s: float,
+                    jacobian: np.ndarray | None = None) -> FitResult:
     problem, fitted = setup.problem, rounds.fitted
     runs = (*first.results, *rounds.refits)
     history = [*first.best.history, *(info for r in rounds.refits for info in r.history)]
@@ -362,7 +363,8 @@ def assemble_result(setup: FitSetup, first: FirstFit, rounds: NoiseRounds, unc: 
                      compile_s=compile_s, fit_s=fit_s, dt=setup.dt,
                      residuals_si=raw_by_channel(problem, r_final, rounds.sigma),
                      log_likelihood=problem_log_likelihood(problem, r_final, rounds.sigma, setup.estimated,
-                                                           rounds.model.loss, rounds.model.scale))
+                                                           rounds.model.loss, rounds.model.scale),
+                     jacobian=jacobian)
 
 
 def _cap_notes(rounds: NoiseRounds) -> list[str]:

@@ -48,7 +48,8 @@ class ProblemSpec:
     datasets: tuple
     free: tuple[str, ...]
     base: tuple[tuple[str, float], ...]
-    """Every parameter's value outside the free set (SI), as (name, value) pairs."""
+    """Every parameter's value outside the free set (SI), as (name, value) pairs, and
+    ("mechanisms", the active variants) where any is active."""
     dt: float
     method: str = "lm"
     options: tuple[tuple[str, Any], ...] = ()
@@ -60,6 +61,8 @@ class ProblemSpec:
         """The spec of a `FitProblem` (its experiments' datasets unless given)."""
         data = tuple(datasets) if datasets is not None else tuple(e.dataset for e in problem.experiments)
         base = tuple((k, float(np.asarray(v))) for k, v in problem.base.as_dict().items())
+        if problem.base.mechanisms:  # the static choice of MODEL.md section 6 travels with the values
+            base = (*base, ("mechanisms", problem.base.mechanisms))
         return cls(data, tuple(problem.free), base, float(dt), method, tuple(options))
 
     def build_setup(self):

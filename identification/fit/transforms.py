@@ -4,6 +4,9 @@ A fitted parameter p is represented by an unconstrained coordinate u:
 
 * ``"log"``: p = exp(u), for positive parameters (all six unknowns of MODEL.md);
 * ``"identity"``: p = u;
+* ``"scaled"``: p = scale * u, for a parameter that may be 0 or change sign, of a typical
+  size ``scale`` (K_t of MODEL.md section 6: its nested value 0 is an ordinary point, and
+  the optimiser's step tolerances see a coordinate of order one);
 * ``"logit"``: p = lo + (hi - lo) * sigmoid(u), for a parameter bounded in (lo, hi).
 
 ``params.json`` (written by ``ieha fit``) stores the covariance of the fitted
@@ -33,6 +36,8 @@ class Transform:
     kind: str = "log"
     lo: float | None = None
     hi: float | None = None
+    scale: float | None = None
+    """The typical size of a ``"scaled"`` parameter."""
 
     def to_value(self, u):
         """Parameter value from the fitted coordinate (works on jax and numpy arrays).
@@ -49,6 +54,8 @@ class Transform:
             return xp.exp(u)
         if self.kind == "identity":
             return u
+        if self.kind == "scaled":
+            return self.scale * u
         if self.kind == "logit":
             return self.lo + (self.hi - self.lo) / (1.0 + xp.exp(-u))
         raise ValueError(f"unknown transform kind {self.kind!r}")
@@ -64,6 +71,8 @@ class Transform:
             return np.exp(u)
         if self.kind == "identity":
             return np.ones_like(u)
+        if self.kind == "scaled":
+            return np.full_like(u, self.scale)
         if self.kind == "logit":
             s = 1.0 / (1.0 + np.exp(-u))
             return (self.hi - self.lo) * s * (1.0 - s)
@@ -78,6 +87,8 @@ class Transform:
             return np.log(value)
         if self.kind == "identity":
             return value
+        if self.kind == "scaled":
+            return value / self.scale
         if self.kind == "logit":
             s = (value - self.lo) / (self.hi - self.lo)
             if np.any((s <= 0) | (s >= 1)):
@@ -89,8 +100,10 @@ class Transform:
         out = {"kind": self.kind}
         if self.kind == "logit":
             out.update(lo=self.lo, hi=self.hi)
+        if self.kind == "scaled":
+            out.update(scale=self.scale)
         return out
 
     @classmethod
     def from_json(cls, doc: dict) -> "Transform":
-        return cls(doc.get("kind", "log"), doc.get("lo"), doc.get("hi"))
+        return cls(doc.get("kind", "log"), doc.get("lo"), doc.get("hi"), doc.get("scale"))

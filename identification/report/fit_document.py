@@ -19,7 +19,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from ieha_jax import PARAM_NAMES, param_info
+from ieha_jax import param_info
 
 from ..data.csv_files import CHANNEL_UNIT_LABELS, CHANNEL_UNITS, CHANNELS
 from ..uncertainty.diagnostics import Diagnostics, fit_diagnostics
@@ -201,7 +201,8 @@ def _warnings(result, cov_finite: bool, diagnostics: Diagnostics) -> list[str]:
     if not cov_finite:
         warnings.append("the covariance has undetermined directions (null entries): it cannot be sampled "
                         "by ieha tune --robust; fix the undetermined parameters and fit again")
-    return warnings + list(diagnostics.warnings)
+    found = [t.sentence() for t in getattr(result, "variant_tests", ()) if t.significant]
+    return warnings + found + list(diagnostics.warnings)
 
 
 def params_document(result, *, fixed: dict[str, float] | None = None,
@@ -217,7 +218,7 @@ def params_document(result, *, fixed: dict[str, float] | None = None,
     free = list(unc.names)
     fixed = dict(fixed or {})
     params = {}
-    for name in PARAM_NAMES:
+    for name in result.params.active_names:  # the inactive variants' parameters play no part
         info = param_info(name)
         value = float(np.asarray(getattr(result.params, name)))
         entry = {"value": value, "stderr": None, "ci95": None, "unit": info["unit"], "free": name in free,
@@ -253,6 +254,7 @@ def params_document(result, *, fixed: dict[str, float] | None = None,
         "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "command": list(command) if command is not None else None,
         "parameters": params,
+        "mechanisms": list(result.params.mechanisms),
         "free": free,
         "correlation": {"names": free, "matrix": unc.correlation},
         "covariance": {
@@ -290,6 +292,7 @@ def params_document(result, *, fixed: dict[str, float] | None = None,
         **({"sensor": sensor_document(result)} if getattr(result, "sensor_lags", ()) else {}),
         "loss": loss_document(result),
         "diagnostics": diagnostics.to_json(),
+        "variant_tests": {t.name: t.as_json() for t in getattr(result, "variant_tests", ())},
         "warnings": _warnings(result, cov_finite, diagnostics),
         "notes": list(result.notes),
         "starts": [

@@ -10,7 +10,7 @@ from typing import Sequence
 
 import numpy as np
 
-from ieha_jax import PARAM_NAMES, UNKNOWN_PARAMS, param_info
+from ieha_jax import UNKNOWN_PARAMS, param_info
 
 from ..fit.covariance import SINGULAR_RATIO, WEAK_RELATIVE_SE
 from ..uncertainty.diagnostics import Diagnostics
@@ -209,7 +209,7 @@ def _parameters_not_fitted(result, doc: dict) -> list[str]:
         add(md_table(["parameter", "value", "unit", "status", "default", "meaning"],
                       [_fixed_row(n, P[n]) for n in fixed_unknowns]))
         add("")
-    known = [n for n in PARAM_NAMES if n not in free and n not in UNKNOWN_PARAMS]
+    known = [n for n in P if n not in free and n not in UNKNOWN_PARAMS]
     changed = [n for n in known if P[n]["value"] != P[n]["default"]]
     add("### Known parameters")
     add("")

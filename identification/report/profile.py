@@ -173,10 +173,22 @@ def _profile_table(doc: dict) -> list[str]:
 
 
 def _comparison_table(doc: dict) -> list[str]:
-    rows = [[f"`{n}`", fmt(c["lr_statistic"]), fmt(c["p_value"], 3), fmt(c["delta_aic"]), fmt(c["delta_bic"]),
-             "**yes**" if c["supported"] else "no"] for n, c in doc["model_comparison"].items()]
-    return [md_table(["mechanism removed", "LR statistic", "p-value (boundary mixture)", "delta AIC", "delta BIC",
-                      "supported (p < 0.05)"], rows), ""]
+    rows = [[f"`{n}`", fmt(c["lr_statistic"]), fmt(c["p_value"], 3), c.get("reference", "boundary mixture"),
+             fmt(c["delta_aic"]), fmt(c["delta_bic"]),
+             f"{'**yes**' if c['supported'] else 'no'} (p < {c.get('alpha', 0.05):g})"]
+            for n, c in doc["model_comparison"].items()]
+    lines = [md_table(["mechanism removed", "LR statistic", "p-value", "reference", "delta AIC", "delta BIC",
+                       "supported"], rows), ""]
+    for n, c in doc["model_comparison"].items():
+        if "estimates" not in c:
+            continue
+        values = ", ".join(f"{k} = {fmt(e['value'], 4)} {e['unit']} (95 % [{fmt(e['ci95'][0], 3)}, "
+                           f"{fmt(e['ci95'][1], 3)}])" for k, e in c["estimates"].items())
+        verdict = ("the data support it" if c["supported"] else
+                   "the data do **not** support it: the model without it explains them as well, within the "
+                   "noise")
+        lines += [f"- Variant `{n}` ({values}): {verdict} (p = {fmt(c['p_value'], 3)}).", ""]
+    return lines
 
 
 def markdown_sections(doc: dict, plots: Sequence[Plot] = ()) -> list[str]:
@@ -207,7 +219,10 @@ def markdown_sections(doc: dict, plots: Sequence[Plot] = ()) -> list[str]:
                   "which is 0 to float64 round-off in MODEL.md's equations), the others re-fitted with the "
                   "noise re-estimated. LR = -2 log L(reduced) + 2 log L(full), noise profiled out; its p-value "
                   "is the 50:50 chi2(0):chi2(1) mixture's (the parameter at the edge of its domain). Positive "
-                  "delta AIC / BIC favour keeping the mechanism.", ""]
+                  "delta AIC / BIC favour keeping the mechanism. A mechanism variant of MODEL.md section 6 "
+                  "(`--mechanisms`) is removed exactly (F_S = F_C, K_t = 0, n_fill = 2: the model without it), "
+                  "its reference distribution is in the table, and it is supported at p < 0.001 "
+                  "(docs/model-structure.md).", ""]
         lines += _comparison_table(doc)
     if "waterfall.png" in written:
         lines += ["### Multi-start waterfall", ""]

@@ -8,6 +8,7 @@ from typing import Callable, Sequence
 from ..engine import Executor, SerialExecutor
 from ..fit.tasks import FitSpec
 from .comparison import VariantTask, comparison_line, comparisons, fit_variant, mechanisms_of
+from .variant_comparison import DropTask, drop_tasks, fit_without, variant_comparisons
 from .profile import (ChainTask, ProfileSettings, assemble_profiles, chain_tasks, check_names, profile_line,
                       walk_chain)
 
@@ -25,12 +26,15 @@ def profile_and_compare(result, names: Sequence[str] | None, compare_too: bool, 
     spec = FitSpec.of(result, datasets)
     chains = chain_tasks(spec, names, settings)
     variants = [VariantTask(spec, n) for n in (mechanisms_of(result) if compare_too else ())]
+    drops = drop_tasks(result, spec) if compare_too else []
     ex = executor or SerialExecutor()
     say = progress or (lambda s: None)
-    say(f"{len(chains)} profile chains and {len(variants)} model variants on {ex.name} ({ex.workers} worker(s))")
-    done = ex.map(run_task, [*chains, *variants])
+    say(f"{len(chains)} profile chains, {len(variants)} models without a loss mechanism and {len(drops)} without a "
+        f"mechanism variant on {ex.name} ({ex.workers} worker(s))")
+    done = ex.map(run_task, [*chains, *variants, *drops])
     profiles = assemble_profiles(spec, chains, done[:len(chains)], settings)
-    comps = comparisons(done[len(chains):])
+    k = len(chains) + len(variants)
+    comps = {**comparisons(done[len(chains):k]), **variant_comparisons(done[k:], result)}
     for p in profiles.values():
         say(profile_line(result, p))
     for c in comps.values():
@@ -40,4 +44,6 @@ def profile_and_compare(result, names: Sequence[str] | None, compare_too: bool, 
 
 def run_task(task):
     """An executor task of either kind."""
-    return walk_chain(task) if isinstance(task, ChainTask) else fit_variant(task)
+    if isinstance(task, ChainTask):
+        return walk_chain(task)
+    return fit_without(task) if isinstance(task, DropTask) else fit_variant(task)

@@ -56,10 +56,19 @@ class Comparison:
     delta_aic: float
     delta_bic: float
     supported: bool
+    reference: str = "boundary mixture chi2(0):chi2(1)"
+    """The LR statistic's reference distribution under the reduced model."""
+    alpha: float = ALPHA
+    estimates: tuple = ()
+    """A mechanism variant's parameters in the full fit: (name, value, ci95 low, ci95 high, unit)."""
 
     def as_json(self) -> dict:
-        return {"lr_statistic": self.lr_statistic, "p_value": self.p_value, "delta_aic": self.delta_aic,
-                "delta_bic": self.delta_bic, "supported": self.supported}
+        out = {"lr_statistic": self.lr_statistic, "p_value": self.p_value, "delta_aic": self.delta_aic,
+               "delta_bic": self.delta_bic, "supported": self.supported, "reference": self.reference,
+               "alpha": self.alpha}
+        if self.estimates:
+            out["estimates"] = {n: {"value": v, "ci95": [lo, hi], "unit": u} for n, v, lo, hi, u in self.estimates}
+        return out
 
 
 def boundary_p_value(lr: float) -> float:
@@ -125,7 +134,7 @@ def vanishing_coordinate(transform, x_hat: float) -> float:
     """The coordinate at which a parameter's mechanism vanishes (module docstring)."""
     if transform.kind == "log":
         return x_hat + math.log(VANISHING_FACTOR)
-    if transform.kind == "identity":
+    if transform.kind in ("identity", "scaled"):
         return 0.0
     raise ValueError(f"a {transform.kind}-fitted parameter has no mechanism to remove")
 
@@ -141,8 +150,18 @@ def fit_variant(task: VariantTask) -> VariantFit:
     held = {i: vanishing_coordinate(problem.transforms[task.name], spec.u_hat[i])}
     r_full, _ = p.residuals_and_jacobian(jnp.asarray(spec.u_hat), p.sigma_vector(sigma))
     m2ll_full = minus_two_log_l(raw_by_channel(problem, np.asarray(r_full), sigma), sigma, spec.estimated)
+    u, out, rounds, m2ll_red = refit_with_noise(p, spec, held, len(spec.u_hat) - 1)
+    n = int(np.asarray(r_full).size)
+    return VariantFit(task.name, float(m2ll_full), float(m2ll_red), n, u, bool(out.converged), rounds)
+
+
+def refit_with_noise(p, spec, held: dict, n_fitted: int):
+    """Levenberg-Marquardt from ``spec.u_hat`` with the ``held`` coordinates fixed, the
+    estimated channels' noise re-estimated in rounds (as `fit.stages.noise_rounds`);
+    returns (u, the last optimiser result, rounds, -2 log L of its residuals)."""
+    problem = p.setup.problem
+    sigma = dict(spec.sigma)
     u, initial, rounds, out = np.asarray(spec.u_hat), None, 0, None
-    n_fitted = len(spec.u_hat) - 1
     for rounds in range(1, MAX_NOISE_ROUNDS + 1):
         u, out = refit_holding(p.residuals_and_jacobian, p.sigma_vector(sigma), u, held, spec.tol, initial)
         if not spec.estimated or out.status == "nan" or rounds == MAX_NOISE_ROUNDS:
@@ -157,11 +176,8 @@ def fit_variant(task: VariantTask) -> VariantFit:
         sigma = new
     # -2 log L of the raw residuals: independent of the sigma that weighted the last fit.
     if out.status == "nan":
-        m2ll_red = math.inf
-    else:
-        m2ll_red = minus_two_log_l(raw_by_channel(problem, np.asarray(out.r), sigma), sigma, spec.estimated)
-    n = int(np.asarray(r_full).size)
-    return VariantFit(task.name, float(m2ll_full), float(m2ll_red), n, u, bool(out.converged), rounds)
+        return u, out, rounds, math.inf
+    return u, out, rounds, minus_two_log_l(raw_by_channel(problem, np.asarray(out.r), sigma), sigma, spec.estimated)
 
 
 def mechanisms_of(result, names: Sequence[str] | None = None) -> tuple[str, ...]:

@@ -138,6 +138,11 @@ class Remedies:
     """"rest" | "fit"."""
     sensor_lags: frozenset[str] = frozenset()
     """Channels given ``--sensor-lag`` (their sensor's lag is modelled)."""
+    variants_tested: tuple[str, ...] = ()
+    """The mechanism variants (MODEL.md section 6) whose score test ran (`variant_tests`)."""
+    variants_found: tuple[str, ...] = ()
+    """Those of them found significant: a correlated misfit is then the missing mechanism's,
+    and no offset, start or lag remedy is offered for it."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -382,14 +387,21 @@ def _correlation_sentence(c: ChannelResiduals, e: dict[str, Any], unit: str) -> 
             f"{_where_measured(e, 'where the tail of its start misfit may still reach')}: ")
     if c.time is not None and "lag" in e.get("warned", ()):
         return head + f"a sensor lag misfits the whole trace: try --sensor-lag {c.channel} (see its lag warning)"
+    if e.get("variants_found"):
+        return head + (f"the model lacks a mechanism that the score tests find: try --mechanisms "
+                       f"{','.join(e['variants_found'])} (see its warning)")
     if c.time is not None and (factor is None or factor >= GROSS_MISFIT_FACTOR) and not e.get("initial_state_fitted"):
         # A misfit this gross swamps the start and bias checks (the noise estimate absorbs it):
         # the causes that wreck a whole trace come first.
         return head + (f"the fit does not follow this trace (error bars optimistic by about {factor_text}x): a "
                        f"recording that starts after the test began wrecks the whole trace's fit: try "
                        f"--initial-state fit; a sensor offset can too (--offsets {c.channel})")
+    tested = e.get("variants_tested") or ()
+    covered = (f"; no mechanism variant covers it (the score tests of {', '.join(tested)} find none)" if tested
+               else "")
     return head + (f"the model misses part of this response, and the error bars are optimistic by a factor of "
-                   f"about {factor_text}; no flag fixes this: compare the fitted and measured curves in the report")
+                   f"about {factor_text}{covered}; no flag fixes this: compare the fitted and measured curves in "
+                   f"the report")
 
 
 def _outlier_sentence(c: ChannelResiduals, e: dict[str, Any], unit: str) -> str:
@@ -483,8 +495,13 @@ def diagnose_channel(c: ChannelResiduals, remedies: Remedies = Remedies()) -> tu
     warned = [k for k in fired if k not in remedied]
     entry.update({"fired": fired, "remedied": remedied, "warned": warned})
     entry["initial_state_fitted"] = remedies.initial_state == "fit"
-    sentences = [_SENTENCES[k](c, entry, entry["unit"]) for k in ("lag", "start", "bias", "correlation", "outliers")
-                 if k in warned]
+    if remedies.variants_tested:  # read by the correlation sentence, not written to params.json
+        sentence_entry = {**entry, "variants_tested": remedies.variants_tested,
+                          "variants_found": remedies.variants_found}
+    else:
+        sentence_entry = entry
+    sentences = [_SENTENCES[k](c, sentence_entry, entry["unit"])
+                 for k in ("lag", "start", "bias", "correlation", "outliers") if k in warned]
     return entry, sentences
 
 
@@ -552,9 +569,12 @@ def fit_channels(result) -> list[ChannelResiduals]:
 def fit_remedies(result) -> Remedies:
     """What a fit already does about each defect: the channels with fitted offsets, its loss
     and its initial state."""
+    tests = getattr(result, "variant_tests", ())
     return Remedies(offsets=frozenset(o.channel for o in result.offsets), loss=result.loss,
                     initial_state=getattr(result, "initial_state", "rest"),
-                    sensor_lags=frozenset(g.channel for g in getattr(result, "sensor_lags", ())))
+                    sensor_lags=frozenset(g.channel for g in getattr(result, "sensor_lags", ())),
+                    variants_tested=tuple(t.name for t in tests),
+                    variants_found=tuple(t.name for t in tests if t.significant))
 
 
 def fit_diagnostics(result) -> Diagnostics:

@@ -18,7 +18,7 @@ import pytest
 
 from identification.data import synthetic
 from identification.data.synthetic import TRUE_VALUES
-from ieha_jax import PARAM_NAMES, Params
+from ieha_jax import Params
 from cli_support import run_cli
 
 DATA = Path(__file__).resolve().parents[2] / "data"
@@ -31,9 +31,10 @@ def strict_json(path: Path):
     return json.loads(path.read_text(), parse_constant=reject)
 
 
-def check_document(doc: dict, free: set[str]) -> None:
-    """The params.json structure of issue 3, item 5."""
-    assert list(doc["parameters"]) == list(PARAM_NAMES)
+def check_document(doc: dict, free: set[str], mechanisms: tuple[str, ...] = ()) -> None:
+    """The params.json structure of issue 3, item 5 (and the variants of issue 36)."""
+    assert doc["mechanisms"] == list(mechanisms)
+    assert list(doc["parameters"]) == list(Params(mechanisms=mechanisms).active_names)
     for name, e in doc["parameters"].items():
         assert e["free"] == (name in free), name
         assert isinstance(e["unit"], str) and isinstance(e["value"], float)
@@ -324,3 +325,24 @@ def test_a_bad_design_file_exits_2_naming_it(tmp_path, content, message):
     code, _, stderr = run_cli(["fit", *STEADY, "--out", str(out), "--design", str(design)])
     assert code == 2 and message in stderr and str(design) in stderr, stderr
     assert not out.exists()
+
+
+def test_mechanism_variants_end_to_end(tmp_path):
+    """``--mechanisms`` frees the variants' parameters, params.json names the variants and
+    gives their values, the inactive variant is score-tested, and ``ieha simulate`` loads
+    the file with its variant (issue 36)."""
+    out = tmp_path / "variants"
+    code, stdout, stderr = run_cli(["fit", *STEADY, "--out", str(out), "--mechanisms", "turbulent_leak"])
+    assert code == 0, stderr
+    doc = strict_json(out / "params.json")
+    check_document(doc, {"K_leak", "omega_c", "K_t"}, ("turbulent_leak",))
+    assert doc["covariance"]["transforms"]["K_t"] == {"kind": "scaled", "scale": 1e-10}
+    assert set(doc["variant_tests"]) == {"fill_exponent"}  # stribeck needs a trace
+    assert "--mechanisms" in doc["command"] and "score tests of fill_exponent" in stderr
+    code, _, stderr = run_cli(["fit", *STEADY, "--out", str(tmp_path / "bad"), "--mechanisms", "stiction"])
+    assert code == 2 and "stiction" in stderr and "stribeck" in stderr
+    code, _, stderr = run_cli(["fit", *STEADY, "--out", str(tmp_path / "bad2"), "--free", "K_leak,K_t"])
+    assert code == 2 and "--mechanisms" in stderr
+    from identification.data.params_io import read_params
+    p = read_params(out / "params.json")
+    assert p.mechanisms == ("turbulent_leak",) and p.K_t == doc["parameters"]["K_t"]["value"]
