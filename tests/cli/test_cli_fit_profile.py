@@ -40,7 +40,7 @@ def test_profile_all_and_compare_write_intervals_verdicts_table_and_plots(tmp_pa
     mc = doc["model_comparison"]
     assert set(mc) == {"K_leak", "omega_c"}
     for c in mc.values():
-        assert set(c) == {"lr_statistic", "p_value", "delta_aic", "delta_bic", "supported"}
+        assert set(c) == {"lr_statistic", "p_value", "delta_aic", "delta_bic", "supported", "reference", "alpha"}
         assert c["supported"] is True and c["p_value"] < 0.05
     assert "--profile" in doc["command"] and "--compare" in doc["command"]
     assert (out / "waterfall.png").exists()

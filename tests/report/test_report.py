@@ -21,7 +21,7 @@ from identification.report import fit_plots
 from identification.data.csv_files import CHANNEL_UNITS, load_dataset, load_datasets
 from identification.fit.stages import fit
 from identification.fit.transforms import Transform
-from ieha_jax import PARAM_NAMES, UNKNOWN_PARAMS, Params, delivered_flow, param_info
+from ieha_jax import UNKNOWN_PARAMS, Params, delivered_flow, param_info
 
 DATA = Path(__file__).resolve().parents[2] / "data"
 STEADY = [DATA / "flow_vs_speed.csv", DATA / "flow_vs_pressure.csv"]
@@ -54,7 +54,8 @@ def test_document_lists_every_parameter(steady_result):
     doc = report.params_document(steady_result, fixed={}, command=["ieha", "fit"])
     text = json.dumps(doc, allow_nan=False)  # raises on NaN/inf
     doc = _strict_json(text)
-    assert list(doc["parameters"]) == list(PARAM_NAMES)
+    # every parameter of the model (MODEL.md v1.1: no variant, so none of section 6's)
+    assert list(doc["parameters"]) == list(Params().active_names) and doc["mechanisms"] == []
     for name, e in doc["parameters"].items():
         assert set(e) >= {"value", "stderr", "ci95", "unit", "free"}
         assert e["unit"] == param_info(name)["unit"]

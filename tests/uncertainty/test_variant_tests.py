@@ -119,3 +119,28 @@ def test_dropping_a_variant_is_its_nested_model_exactly(turbulent):
     assert "mechanisms" not in dict(none.base)  # the v1.1 model, as a plain fit builds it
     built = dataclasses.replace(none).problem_spec.build_setup().problem
     assert built.base.mechanisms == ()
+
+
+# --- with traces (slow: a 0.5 s sweep through zero velocity) ------------------------------
+
+def _sweep_set(tmp_path, truth, seed):
+    from identification.data.variant_sets import variant_set
+
+    files = variant_set(truth, seed)
+    keep = ("flow_vs_speed.csv", "flow_vs_pressure.csv", "slow_sweep.csv")
+    return load_datasets([write_csv(tmp_path / n, files[n]) for n in keep])
+
+
+@pytest.mark.slow
+def test_the_score_tests_name_stribeck_and_turbulent_leak_and_only_them(tmp_path):
+    """A truth with breakaway friction and a turbulent leak (MODEL.md section 6): the plain
+    fit's score tests call both significant and not fill_exponent; on the same files
+    made without variants, none (issue 36's done-when, on one draw each; the false-alarm
+    rate over 50 draws is experiments/variant_study.py's)."""
+    found = variant_tests(fit(_sweep_set(tmp_path, variant_truth(("stribeck", "turbulent_leak")), 3),
+                              shooting_segment_s=0.0))
+    assert {t.name for t in found if t.significant} == {"stribeck", "turbulent_leak"}
+    clean = tmp_path / "clean"
+    clean.mkdir()
+    none = variant_tests(fit(_sweep_set(clean, variant_truth(()), 3), shooting_segment_s=0.0))
+    assert len(none) == 3 and not any(t.significant for t in none)
