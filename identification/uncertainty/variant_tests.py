@@ -21,10 +21,10 @@ s = j^T M r and the variance v = j^T M j; z = s / sqrt(v) is N(0, 1) under the n
   the grid. The bound is conservative: it errs toward "not significant".
 
 A variant is called significant at p < `ALPHA` / m, m the number of variants tested
-(Bonferroni). The columns come from one compiled program: a vmapped forward derivative
-(`jax.jvp`) of the residuals of the model with every variant active, one batch member
-per direction (each v_s of the grid for F_S, then K_t and n_fill); at the nested point
-its residuals are the fit's.
+(Bonferroni). The columns come from one compiled program: a forward derivative
+(`jax.jvp`) of the residuals of the model with every variant active, called once per
+direction (each v_s of the grid for F_S, then K_t and n_fill); at the nested point its
+residuals are the fit's.
 
 A robust fit's residuals and columns are weighted by the square roots of its final
 sample weights (the iteratively reweighted least squares that the fit ended with), an
@@ -187,13 +187,22 @@ def _verdicts(z: np.ndarray, labels, threshold: float) -> list[VariantTest]:
     return out
 
 
-def _batched_columns(ext: FitProblem) -> Callable:
-    """(points, tangents, sigma, data) -> (residuals, directional derivatives), one batch
-    member per direction (`jax.jvp` under `jax.vmap`)."""
+def _directional(ext: FitProblem) -> Callable:
+    """(point, tangent, sigma, data) -> (residuals, their derivative along the tangent):
+    one forward derivative (`jax.jvp`). Called once per direction: measured on a set with
+    three traces, this program compiles in 8.8 s and runs in 0.36 s a direction, where one
+    vmapped over the 8 directions took 25.5 s to compile and 3.1 s to run."""
     def one(point, tangent, sigma, data):
         return jax.jvp(lambda u: ext.residuals(u, sigma, data), (point,), (tangent,))
 
-    return jax.vmap(one, in_axes=(0, 0, None, None))
+    return one
+
+
+def _program_key(ext: FitProblem, args, dt: float) -> str:
+    """The data and noise levels are arguments: one program serves every fit of files of
+    these kinds and lengths (a noise study; the program store across sessions)."""
+    shapes = hashlib.sha256(repr([np.shape(a) for a in jax.tree_util.tree_leaves(args)]).encode()).hexdigest()
+    return f"variant_tests:{program_fingerprint(ext, 'lm', float(dt))}:{shapes[:16]}"  # unpadded shapes
 
 
 def variant_tests(result, *, alpha: float = ALPHA, say: Say | None = None,
@@ -209,18 +218,17 @@ def variant_tests(result, *, alpha: float = ALPHA, say: Say | None = None,
     ext = extended_problem(problem, variants)
     points, tangents, labels = _directions(problem, ext, np.asarray(result.u, dtype=float), variants)
     sigma = jnp.asarray([result.sigma[c] for c in problem.channels])
-    args = (jnp.asarray(points), jnp.asarray(tangents), sigma, ext.measured_data())
-    # The data and noise levels are arguments: one program serves every fit of files of
-    # these kinds and lengths (a noise study; the program store across sessions).
-    shapes = hashlib.sha256(repr([np.shape(a) for a in jax.tree_util.tree_leaves(args)]).encode()).hexdigest()
-    key = f"variant_tests:{program_fingerprint(ext, 'lm', float(result.dt))}:{shapes[:16]}"  # unpadded shapes
+    data = ext.measured_data()
+    args = (jnp.asarray(points[0]), jnp.asarray(tangents[0]), sigma, data)
+    key = _program_key(ext, args, result.dt)
     program = (compile_cache or {}).get(key)
     if program is None:
-        program = program_store.load_or_compile(jax.jit(_batched_columns(ext)), key, args)
+        program = program_store.load_or_compile(jax.jit(_directional(ext)), key, args)
         if compile_cache is not None:
             compile_cache[key] = program
-    r_batch, J_cols = (np.asarray(a) for a in program(*args))
-    r = r_batch[0]
+    outs = [program(jnp.asarray(p), jnp.asarray(t), sigma, data) for p, t in zip(points, tangents)]
+    r = np.asarray(outs[0][0])
+    J_cols = np.stack([np.asarray(o[1]) for o in outs])
     A, root_w = _projector_parts(result, r)
     z = score_z(A * root_w[:, None], r * root_w, J_cols.T * root_w[:, None])
     tests = _verdicts(z, labels, alpha / len(variants))
