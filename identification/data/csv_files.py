@@ -18,29 +18,31 @@ rpm -> rad/s; MODEL.md section 5, "Units in files"). Measured channels stay keye
 by their file column names (``flow_lpm``, ``y_mm``, ``p_bar``, ``e_mm``), the keys
 that noise levels and plots use; `CHANNEL_UNITS` converts them back to file units.
 
-Accepted layout: comma-separated, UTF-8 (a byte-order mark is allowed; UTF-16 with
-a byte-order mark and, failing UTF-8, Latin-1 are read too), surrounding whitespace
-in headers and cells, blank lines and lines starting with ``#`` anywhere, line ends
-LF, CRLF or CR. Cells may be quoted (``"..."``), but a record fits on one line: a quoted
-cell that runs over a line break is refused. The header is the first line that is
-neither blank nor a comment. Every problem raises `DataError`, whose message
-names the file, the line ("row": the line number in the file, the first line is 1)
-and the column, and says what was expected. Files are only ever read.
+The reading rules (encodings, separators, comments, quoting) are `csv_table`'s; every
+problem raises `DataError`, whose message names the file, the line ("row": the line
+number in the file, the first line is 1) and the column, and says what was expected.
+
+A measured column (``y_mm``, ``p_bar``, ``e_mm``, ``flow_lpm``) may have missing samples:
+an empty cell, ``NaN`` or ``NA`` (issue 38, `gaps`): it is NaN in ``measured`` (``flow``),
+and the fit and its checks use the samples present. A measured column without any sample
+is treated as absent (``empty_channels``). The inputs may have no gap: the model cannot
+be driven through a hole.
 """
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import difflib
 import os
 from pathlib import Path
-from typing import Any, Iterable, Iterator, Mapping
+from typing import Any, Iterable, Mapping
 
 import numpy as np
 
 from ieha_jax import RPM, PiecewiseLinearInputs
 
+from .csv_table import DataError, Table, check_row_lengths, number_column, read_table
+from .gaps import GAP_COLUMNS, count_present, has_gaps
 from .measured_inputs import DEGREE, ENCODER_TOLERANCE_DEG, unwrap_shaft_angle
 
 # --- columns and units (MODEL.md section 5) ----------------------------------------------
@@ -103,33 +105,6 @@ curve's largest |flow|: a true flow near zero (no speed, no eccentricity) is mea
 with either sign because of noise."""
 
 
-# --- errors ------------------------------------------------------------------------------
-
-class DataError(ValueError):
-    """A measurement file that cannot be used.
-
-    Attributes:
-      path: the file (as given).
-      row: the line number in the file (1 = first line, usually the header), or None
-        when the problem concerns the whole file.
-      column: the column name, or None.
-      reason: what is wrong and what was expected, without the location.
-
-    ``str(error)`` is ``"<path>, row <row>, column '<column>': <reason>"`` with the
-    parts that are None left out.
-    """
-
-    def __init__(self, path: str | os.PathLike, reason: str, *, row: int | None = None,
-                 column: str | None = None):
-        self.path = Path(path)
-        self.row = row
-        self.column = column
-        self.reason = reason
-        where = [str(path), *([f"row {row}"] if row is not None else []),
-                 *([f"column {column!r}"] if column is not None else [])]
-        super().__init__(", ".join(where) + ": " + reason)
-
-
 # --- datasets ----------------------------------------------------------------------------
 
 def _frozen_array(values) -> np.ndarray:
@@ -156,11 +131,15 @@ class SteadyCurve:
     eccentricity: np.ndarray
     """Barrel eccentricity E = X [m] (column ``eccentricity_mm``)."""
     flow: np.ndarray
-    """Measured delivered flow Q [m^3/s] (column ``flow_lpm``)."""
+    """Measured delivered flow Q [m^3/s] (column ``flow_lpm``); NaN at a missing sample
+    (a point whose flow was not logged; `gaps`)."""
     rows: np.ndarray
     """Line number in the file of each point (for messages)."""
     ignored_columns: tuple[str, ...] = ()
     """Columns of the file that this kind does not use."""
+    empty_channels: tuple[str, ...] = ()
+    """Measured columns without any sample; always empty for a steady curve, which is refused
+    without a flow (kept for the interface `Trace` shares)."""
 
     @property
     def kind(self) -> str:
@@ -200,7 +179,8 @@ class Trace:
     """Shaft speed omega [rad/s] (column ``speed_rpm``)."""
     measured: dict[str, np.ndarray]
     """Measured channels present in the file, {column name: SI values}: ``y_mm`` -> Y [m],
-    ``p_bar`` -> P_v [Pa], ``e_mm`` -> E [m]. May be empty only when loaded with
+    ``p_bar`` -> P_v [Pa], ``e_mm`` -> E [m]; NaN at a missing sample (a channel logged at
+    a lower rate, or a dropped sample; `gaps`). May be empty only when loaded with
     ``require_measured=False``."""
     closed_loop: bool
     """True for a closed-loop trace (Y_ref given, X from the PI law)."""
@@ -211,6 +191,9 @@ class Trace:
     theta: np.ndarray | None = None
     """Shaft angle theta [rad] from an encoder (column ``shaft_angle_deg``, unwrapped;
     MODEL.md section 5), or None: theta is then the integral of omega from 0."""
+    empty_channels: tuple[str, ...] = ()
+    """Measured columns of the file without any sample (every cell missing): treated as
+    absent, so not in ``measured`` (`gap_notes` says so)."""
 
     @property
     def kind(self) -> str:
@@ -242,113 +225,18 @@ class Trace:
 Dataset = SteadyCurve | Trace
 
 
-# --- reading the table -------------------------------------------------------------------
-
-@dataclasses.dataclass(frozen=True)
-class _Table:
-    path: str
-    header: list[str]
-    header_line: int
-    rows: list[list[str]]
-    lines: list[int]
-
-
-def _read_text(path: Path, shown: str) -> str:
-    try:
-        raw = path.read_bytes()
-    except FileNotFoundError:
-        raise DataError(shown, "file not found") from None
-    except IsADirectoryError:
-        raise DataError(shown, "is a directory, not a CSV file") from None
-    except OSError as exc:
-        raise DataError(shown, f"cannot read the file ({exc.strerror or exc})") from None
-    except ValueError:  # a path the operating system cannot take (a NUL character)
-        raise DataError(shown, "not a valid file name") from None
-    if raw.startswith((b"\xff\xfe", b"\xfe\xff")):
-        try:
-            return raw.decode("utf-16")
-        except UnicodeDecodeError as exc:
-            raise DataError(shown, f"not valid UTF-16 text ({exc.reason})") from None
-    if b"\x00" in raw:
-        if _looks_like_utf16(raw):
-            raise DataError(shown, "looks like UTF-16 text without a byte-order mark; save it as UTF-8 "
-                                   "(or UTF-16 with a byte-order mark)")
-        raise DataError(shown, "is a binary file, not CSV text (a spreadsheet workbook? "
-                               "export it as comma-separated values)")
-    try:
-        return raw.decode("utf-8-sig")
-    except UnicodeDecodeError:
-        # Windows spreadsheet exports: Latin-1 decodes every byte; the numeric cells
-        # that matter are ASCII anyway, and anything else fails as a non-number below.
-        return raw.decode("latin-1")
-
-
-def _looks_like_utf16(raw: bytes) -> bool:
-    """Text saved as UTF-16 without a byte-order mark: ASCII characters leave a NUL in
-    (nearly) every other byte."""
-    half = len(raw) // 2
-    return half >= 2 and max(raw[0::2].count(0), raw[1::2].count(0)) > 0.9 * half
-
-
-def _read_table(path: str | os.PathLike) -> _Table:
-    shown = str(path)
-    text = _read_text(Path(path), shown)
-    lines = text.replace("\r\n", "\n").replace("\r", "\n").split("\n")
-    # Comments and blank lines become empty lines: they are skipped, but the line
-    # numbers that messages give stay those of the file.
-    kept = ["" if not line.strip() or line.strip().startswith("#") else line for line in lines]
-    rows: list[list[str]] = []
-    lines_of_rows: list[int] = []
-    header: list[str] | None = None
-    header_line = 0
-    for cells, number in _records(kept, shown):
-        cells = [c.strip() for c in cells]
-        if not any(cells):  # a blank line, or a line of bare commas as spreadsheets export
-            continue
-        if header is None:
-            header, header_line = cells, number
-        else:
-            rows.append(cells)
-            lines_of_rows.append(number)
-    if header is None:
-        raise DataError(shown, "the file is empty (no header line and no data); " + _kinds_sentence())
-    if all(_is_number(c) for c in header if c):
-        raise DataError(shown, "no header: the first line holds numbers, not column names; "
-                               "the file needs a header line naming its columns. " + _kinds_sentence(),
-                        row=header_line)
-    return _Table(shown, header, header_line, rows, lines_of_rows)
-
-
-def _records(lines: list[str], shown: str) -> Iterator[tuple[list[str], int]]:
-    """The cells of each line, with its line number (1-based).
-
-    One record per line: a quoted cell may not run over a line break. The csv module
-    would join the following lines into it, so that an unmatched quote in an ignored
-    text column would swallow the rest of the file without a word; it is refused.
-    """
-    reader = csv.reader(lines)
-    last = 0
-    while True:
-        try:
-            cells = next(reader)
-        except StopIteration:
-            return
-        except csv.Error as exc:  # e.g. a cell over the csv module's field size limit
-            raise DataError(shown, f"not readable as CSV ({exc})", row=last + 1) from None
-        first, last = last + 1, reader.line_num
-        if last > first:
-            end = "the end of the file" if last >= len(lines) else f"line {last}"
-            raise DataError(shown, f"a quoted cell opens on this line and runs on to {end} (an unmatched "
-                                   "'\"'?); a record must fit on one line", row=first)
-        yield cells, first
-
-
-def _is_number(cell: str) -> bool:
-    try:
-        float(cell)
-    except ValueError:
-        return False
-    return True
+def gap_notes(dataset: Dataset) -> list[str]:
+    """Sentences on the file's missing samples: each measured column without any sample
+    (treated as absent), and each channel with gaps with the count of its samples present
+    (the fit and its checks use those; issue 38). Empty for a file without gaps."""
+    name = Path(dataset.path).name
+    notes = [f"{name}: column {c} has no sample (every cell empty or NaN); it is treated as absent"
+             for c in dataset.empty_channels]
+    for c, v in dataset.measured.items():
+        if has_gaps(v):
+            notes.append(f"{name}: {c} has {count_present(v)} of {dataset.n_samples} samples (the other cells are "
+                         "missing samples); the fit uses the samples present")
+    return notes
 
 
 def _kinds_sentence() -> str:
@@ -357,7 +245,7 @@ def _kinds_sentence() -> str:
 
 # --- recognising the kind ----------------------------------------------------------------
 
-def _classify(table: _Table, *, require_measured: bool) -> tuple[str, dict[str, int]]:
+def _classify(table: Table, *, require_measured: bool) -> tuple[str, dict[str, int]]:
     """The kind of the file and the index of each column it uses."""
     index: dict[str, int] = {}
     for i, name in enumerate(table.header):
@@ -396,7 +284,7 @@ def _classify(table: _Table, *, require_measured: bool) -> tuple[str, dict[str, 
     return kind, {name: i for name, i in index.items() if name in used}
 
 
-def _no_kind_error(table: _Table, present: set[str]) -> DataError:
+def _no_kind_error(table: Table, present: set[str]) -> DataError:
     def score(kind):
         return (len(set(_KIND_INPUTS[kind]) & present), kind != "steady")
 
@@ -415,44 +303,6 @@ def _no_kind_error(table: _Table, present: set[str]) -> DataError:
     if len(table.header) == 1 and any(sep in table.header[0] for sep in ";\t|"):
         reason += "; the header looks separated by ';', tab or '|': columns must be separated by commas"
     return DataError(table.path, reason, row=table.header_line, column=missing[0])
-
-
-# --- reading columns ---------------------------------------------------------------------
-
-def _check_row_lengths(table: _Table) -> None:
-    width = len(table.header)
-    for cells, line in zip(table.rows, table.lines):
-        if len(cells) < width:
-            raise DataError(table.path, f"the row has {len(cells)} cells but the header names {width} "
-                                        f"columns; the cell of this column is missing",
-                            row=line, column=table.header[len(cells)] or None)
-        if len(cells) > width and any(cells[width:]):
-            raise DataError(table.path, f"the row has {len(cells)} cells but the header names only {width} "
-                                        "columns (a decimal comma? use '.' for decimals)", row=line)
-
-
-def _column(table: _Table, name: str, i: int) -> np.ndarray:
-    """The column ``name`` (file units) as float64, every cell a finite number."""
-    cells = [row[i] for row in table.rows]
-    try:
-        values = np.array(cells, dtype=np.float64)
-    except ValueError:
-        values = None
-    if values is None:
-        for k, cell in enumerate(cells):
-            try:
-                float(cell)
-            except ValueError:
-                got = "an empty cell" if cell == "" else repr(cell)
-                raise DataError(table.path, f"expected a number, got {got}",
-                                row=table.lines[k], column=name) from None
-        values = np.array([float(c) for c in cells], dtype=np.float64)
-    bad = np.flatnonzero(~np.isfinite(values))
-    if bad.size:
-        k = int(bad[0])
-        raise DataError(table.path, f"expected a finite number, got {cells[k]!r}",
-                        row=table.lines[k], column=name)
-    return values
 
 
 def _fmt(value: float) -> str:
@@ -475,8 +325,9 @@ def load_dataset(path: str | os.PathLike, *, require_measured: bool = True) -> D
     Raises:
       DataError: the file cannot be read or is not a valid file of any kind. Checked:
         readable text, a header, the columns of a kind, no duplicated column, rows as
-        wide as the header, numbers in every used cell, no NaN/inf, at least 2 data
-        rows, time strictly increasing, no negative speed, an encoder angle that unwraps
+        wide as the header, numbers in every used cell (a measured column may have
+        missing samples, `csv_table.number_column`), no inf, at least 2 data rows, a
+        sample in a steady curve's flow and in at least one measured column of a trace, time strictly increasing, no negative speed, an encoder angle that unwraps
         (`measured_inputs.unwrap_shaft_angle`); in a steady curve, no flow
         opposite in sign to the eccentricity where the line pressure cannot drive the
         flow backwards (pressure * eccentricity <= 0: the leakage -K_leak P_v then adds
@@ -487,15 +338,15 @@ def load_dataset(path: str | os.PathLike, *, require_measured: bool = True) -> D
       >>> data = load_dataset("data/valve_step.csv")          # doctest: +SKIP
       >>> data.kind, data.measured["y_mm"][:3]                # SI: metres  # doctest: +SKIP
     """
-    table = _read_table(path)
+    table = read_table(path, _kinds_sentence())
     kind, index = _classify(table, require_measured=require_measured)
-    _check_row_lengths(table)
+    check_row_lengths(table)
     name = _KIND_NAMES[kind]
     n = len(table.rows)
     if n < 2:
         raise DataError(table.path, f"a {name} needs at least 2 data rows, the file has {n}",
                         row=table.lines[-1] if table.lines else table.header_line)
-    cols = {c: _column(table, c, i) for c, i in sorted(index.items(), key=lambda kv: kv[1])}
+    cols = {c: number_column(table, c, i) for c, i in sorted(index.items(), key=lambda kv: kv[1])}
     rows = np.array(table.lines, dtype=np.int64)
     rows.flags.writeable = False
     ignored = tuple(c for c in table.header if c and c not in index)
@@ -507,6 +358,10 @@ def load_dataset(path: str | os.PathLike, *, require_measured: bool = True) -> D
                         row=table.lines[k], column="speed_rpm")
 
     if kind == "steady":
+        if not count_present(cols["flow_lpm"]):
+            raise DataError(table.path, "the column has no sample (every cell is empty or NaN): a steady flow "
+                                        "curve measures nothing without its flow", row=table.header_line,
+                            column="flow_lpm")
         _check_steady_signs(table, cols)
         return SteadyCurve(
             path=Path(path),
@@ -523,7 +378,14 @@ def load_dataset(path: str | os.PathLike, *, require_measured: bool = True) -> D
                                     f"the previous sample's {float(t[k - 1])!r} s (line {table.lines[k - 1]})",
                         row=table.lines[k], column="time_s")
     closed = kind == "closed_loop"
-    measured = {c: _frozen_array(cols[c] * CHANNEL_UNITS[c]) for c in TRACE_MEASURED_COLUMNS if c in cols}
+    # A measured column without any sample is absent (issue 38): no residual, no noise level.
+    empty = tuple(c for c in TRACE_MEASURED_COLUMNS if c in cols and not count_present(cols[c]))
+    measured = {c: _frozen_array(cols[c] * CHANNEL_UNITS[c]) for c in TRACE_MEASURED_COLUMNS
+                if c in cols and c not in empty}
+    if empty and not measured and require_measured:
+        raise DataError(table.path, f"no measured column has a sample ({', '.join(empty)}: every cell is empty or "
+                                    f"NaN); a {name} needs samples of at least one of "
+                                    f"{', '.join(TRACE_MEASURED_COLUMNS)}", row=table.header_line, column=empty[0])
     theta = None
     if "shaft_angle_deg" in cols:
         theta, k = unwrap_shaft_angle(t, cols["shaft_angle_deg"], speed * COLUMN_UNITS["speed_rpm"])
@@ -540,17 +402,17 @@ def load_dataset(path: str | os.PathLike, *, require_measured: bool = True) -> D
         F_c=_frozen_array(cols["fc_N"]),
         omega=_frozen_array(speed * COLUMN_UNITS["speed_rpm"]),
         measured=measured, closed_loop=closed, rows=rows, ignored_columns=ignored,
-        theta=None if theta is None else _frozen_array(theta))
+        theta=None if theta is None else _frozen_array(theta), empty_channels=empty)
 
 
-def _check_steady_signs(table: _Table, cols: Mapping[str, np.ndarray]) -> None:
+def _check_steady_signs(table: Table, cols: Mapping[str, np.ndarray]) -> None:
     """Flow opposite to E where nothing in MODEL.md's steady flow can reverse it.
 
     Q = 2 N_p S_p n E eta_fill - K_leak P_v: the delivery has the sign of E (n >= 0,
     eta_fill >= 0), and the leakage can only reverse it when P_v has the sign of E.
     """
     flow, ecc, pressure = cols["flow_lpm"], cols["eccentricity_mm"], cols["pressure_bar"]
-    scale = float(np.max(np.abs(flow)))
+    scale = float(np.nanmax(np.abs(flow)))  # a missing flow (NaN) is compared as False below
     impossible = (flow * ecc < 0) & (pressure * ecc <= 0) & (np.abs(flow) > STEADY_SIGN_TOLERANCE * scale)
     bad = np.flatnonzero(impossible)
     if bad.size:
@@ -595,6 +457,6 @@ def load_datasets(paths: Iterable[str | os.PathLike], *, require_measured: bool 
 __all__ = [
     "CHANNELS", "CHANNEL_SI_UNIT_LABELS", "CHANNEL_SYMBOLS", "CHANNEL_UNITS", "CHANNEL_UNIT_LABELS",
     "CLOSED_LOOP_INPUT_COLUMNS", "COLUMN_UNITS", "DataError", "Dataset", "KINDS", "KIND_DESCRIPTIONS",
-    "STEADY_COLUMNS", "STEADY_SIGN_TOLERANCE", "SteadyCurve", "TRACE_MEASURED_COLUMNS", "TRANSIENT_INPUT_COLUMNS",
-    "Trace", "load_dataset", "load_datasets", "load_trace",
+    "GAP_COLUMNS", "STEADY_COLUMNS", "STEADY_SIGN_TOLERANCE", "SteadyCurve", "TRACE_MEASURED_COLUMNS",
+    "TRANSIENT_INPUT_COLUMNS", "Trace", "gap_notes", "load_dataset", "load_datasets", "load_trace",
 ]

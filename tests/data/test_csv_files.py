@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from identification.data.csv_files import (CHANNEL_UNIT_LABELS, CHANNEL_UNITS, COLUMN_UNITS, DataError,
-                                           SteadyCurve, Trace, load_dataset, load_datasets, load_trace)
+                                           SteadyCurve, Trace, gap_notes, load_dataset, load_datasets, load_trace)
 from ieha_jax import RPM, PiecewiseLinearInputs
 
 TRANSIENT = """time_s,x_mm,fc_N,speed_rpm,y_mm,p_bar
@@ -156,6 +156,40 @@ def test_steady_signs_the_model_allows(tmp_path):
     assert load_dataset(write(tmp_path, text)).n_samples == 4
 
 
+def test_a_missing_sample_of_a_measured_channel_is_nan(tmp_path):
+    # Issue 38: empty, NaN, nan, NA (and a signed -nan) in a measured column are gaps.
+    text = ("time_s,x_mm,fc_N,speed_rpm,y_mm,p_bar\n"
+            "0.0,0.0,10,3000,0.0,4.0\n0.001,0.1,10,3000,,4.5\n0.002,0.2,12,3000,NaN,NA\n"
+            "0.003,0.2,12,2900,0.06,nan\n0.004,0.2,12,2900,-nan,5.5\n")
+    data = load_dataset(write(tmp_path, text))
+    y, p = data.measured["y_mm"], data.measured["p_bar"]
+    np.testing.assert_array_equal(np.isnan(y), [False, True, True, False, True])
+    np.testing.assert_array_equal(np.isnan(p), [False, False, True, True, False])
+    assert y[3] == pytest.approx(0.06e-3) and p[4] == pytest.approx(5.5e5)
+    assert data.empty_channels == ()
+    notes = gap_notes(data)
+    assert any("y_mm has 2 of 5 samples" in n for n in notes) and any("p_bar has 3 of 5" in n for n in notes)
+    assert gap_notes(load_dataset(write(tmp_path, TRANSIENT, "full.csv"))) == []
+
+
+def test_a_measured_column_without_any_sample_is_absent(tmp_path):
+    text = "time_s,x_mm,fc_N,speed_rpm,y_mm,p_bar\n0,0,10,3000,0.0,\n0.001,0.1,10,3000,0.01,NaN\n"
+    data = load_dataset(write(tmp_path, text))
+    assert list(data.measured) == ["y_mm"] and data.empty_channels == ("p_bar",)
+    assert "column p_bar has no sample" in " ".join(gap_notes(data))
+    inputs_only = load_dataset(write(tmp_path, text.replace("0.0,\n", ",\n").replace("0.01,NaN", "NA,NaN"), "b.csv"),
+                               require_measured=False)
+    assert inputs_only.measured == {} and inputs_only.empty_channels == ("y_mm", "p_bar")
+
+
+def test_a_steady_curve_may_miss_a_flow(tmp_path):
+    text = STEADY.replace("1500,10,0.13,0.12", "1500,10,0.13,").replace("500,10,0.13,0.02", "500,0,0.13,-0.5")
+    # The sign check skips the missing point and still sees the others.
+    assert error_of(write(tmp_path, text)).column == "flow_lpm"
+    curve = load_dataset(write(tmp_path, STEADY.replace("1500,10,0.13,0.12", "1500,10,0.13,NA"), "b.csv"))
+    np.testing.assert_array_equal(np.isnan(curve.flow), [False, True, False])
+
+
 def test_never_writes_the_input(tmp_path):
     path = write(tmp_path, TRANSIENT)
     before = (path.read_bytes(), os.stat(path).st_mtime_ns)
@@ -199,7 +233,17 @@ BAD = {
     "non-numeric": (TRANSIENT.replace("0.002,0.2,12,3000,0.03,5.0", "0.002,0.2,12,3000,0.03,abc"),
                     4, "p_bar", "expected a number, got 'abc'"),
     "empty cell": (TRANSIENT.replace("0.001,0.1,10,3000", "0.001,,10,3000"), 3, "x_mm", "empty cell"),
-    "nan": (TRANSIENT.replace("0.01,4.5", "nan,4.5"), 3, "y_mm", "finite"),
+    "nan in an input": (TRANSIENT.replace("0.001,0.1,10", "0.001,0.1,NaN"), 3, "fc_N", "may have missing samples"),
+    "NA in an input": (TRANSIENT.replace("0.001,0.1,10", "0.001,NA,10"), 3, "x_mm", "cannot be driven through a hole"),
+    "empty time": (TRANSIENT.replace("0.002,0.2,12", ",0.2,12"), 4, "time_s", "y_mm, p_bar, e_mm, flow_lpm"),
+    "gap in a steady input": (STEADY.replace("1500,10,0.13,0.12", "1500,,0.13,0.12"), 3, "pressure_bar",
+                              "may have missing samples"),
+    "inf in a measured column": (TRANSIENT.replace("0.01,4.5", "inf,4.5"), 3, "y_mm", "finite"),
+    "no sample in any measured column": (TRANSIENT.replace(",0.0,4.0", ",,").replace(",0.01,4.5", ",NaN,nan")
+                                         .replace(",0.03,5.0", ",NA,").replace(",0.06,5.5", ",,NaN"), 1, "y_mm",
+                                         "no measured column has a sample"),
+    "no flow in a steady curve": ("speed_rpm,pressure_bar,eccentricity_mm,flow_lpm\n500,10,0.13,\n1000,10,0.13,NaN\n",
+                                  1, "flow_lpm", "no sample"),
     "inf": (STEADY.replace("1500,10,0.13,0.12", "1500,-inf,0.13,0.12"), 3, "pressure_bar", "finite"),
     "too few cells": (TRANSIENT.replace("0.003,0.2,12,2900,0.06,5.5", "0.003,0.2,12,2900"), 5, "y_mm",
                       "4 cells"),

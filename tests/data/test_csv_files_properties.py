@@ -5,8 +5,9 @@ Every input ends one of two ways: it loads, and the arrays equal the numbers wri
 the file, and the line and column where the defect has one. No other exception.
 
 Files are built from random columns, cells, number formats, whitespace, comments,
-blank lines, line endings and encodings; one defect at a time is then put in (a text
-cell, a short or long row, a repeated or reversed time, ...) so that the expected
+blank lines, line endings and encodings, the measured columns with random missing
+samples (issue 38: empty, NaN, NA; they load as NaN); one defect at a time is then put in (a text
+cell, a short or long row, a repeated or reversed time, a gap in an input, ...) so that the expected
 line and column are known. Arbitrary tables and bytes check the "no other exception"
 half alone. ``HYPOTHESIS_PROFILE=slow`` runs many more examples (tests/conftest.py).
 """
@@ -15,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+import math
 from pathlib import Path
 
 import numpy as np
@@ -24,9 +26,9 @@ hypothesis = pytest.importorskip("hypothesis")
 from hypothesis import given  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
-from identification.data.csv_files import (CLOSED_LOOP_INPUT_COLUMNS, COLUMN_UNITS, KINDS, STEADY_COLUMNS,
-                                           TRACE_MEASURED_COLUMNS, TRANSIENT_INPUT_COLUMNS, DataError,
-                                           SteadyCurve, Trace, load_dataset, load_datasets)
+from identification.data.csv_files import (CLOSED_LOOP_INPUT_COLUMNS, COLUMN_UNITS, GAP_COLUMNS, KINDS,
+                                           STEADY_COLUMNS, TRACE_MEASURED_COLUMNS, TRANSIENT_INPUT_COLUMNS,
+                                           DataError, SteadyCurve, Trace, load_dataset, load_datasets)
 
 _names = itertools.count()
 
@@ -75,6 +77,20 @@ def numbers(draw, low: float, high: float, n: int) -> list[str]:
     return [draw(st.sampled_from(NUMBER_FORMATS))(draw(st.floats(low, high))) for _ in range(n)]
 
 
+MISSING = ("", "NaN", "nan", "NA", "na")
+"""Missing samples of a measured column (issue 38), as a file may write them."""
+
+
+@st.composite
+def with_gaps(draw, cells: list[str]) -> list[str]:
+    """A measured column's cells with some missing samples (none, or all but one at most)."""
+    if not draw(st.booleans()):
+        return cells
+    keep = draw(st.integers(0, len(cells) - 1))
+    gaps = draw(st.lists(st.integers(0, len(cells) - 1), max_size=len(cells)))
+    return [draw(st.sampled_from(MISSING)) if k in gaps and k != keep else c for k, c in enumerate(cells)]
+
+
 @st.composite
 def sheets(draw) -> Sheet:
     kind = draw(st.sampled_from(("steady", "transient", "closed_loop", "closed_loop_with_x")))
@@ -85,7 +101,7 @@ def sheets(draw) -> Sheet:
         cols["speed_rpm"] = draw(numbers(0.0, 6000.0, n))
         cols["pressure_bar"] = draw(numbers(-50.0, 300.0, n))
         cols["eccentricity_mm"] = [repr(sign * draw(st.floats(1e-3, 1.0))) for _ in range(n)]
-        cols["flow_lpm"] = [repr(sign * draw(st.floats(0.0, 100.0))) for _ in range(n)]
+        cols["flow_lpm"] = draw(with_gaps([repr(sign * draw(st.floats(0.0, 100.0))) for _ in range(n)]))
     else:
         t = [draw(st.floats(-100.0, 100.0))]
         for _ in range(n - 1):  # steps from 0.1 ms to 10 s: irregular sampling and gaps
@@ -97,7 +113,7 @@ def sheets(draw) -> Sheet:
         cols["speed_rpm"] = draw(numbers(0.0, 6000.0, n))
         measured = draw(st.lists(st.sampled_from(TRACE_MEASURED_COLUMNS), min_size=1, max_size=3, unique=True))
         for name in measured:
-            cols[name] = draw(numbers(-1e3, 1e3, n))
+            cols[name] = draw(with_gaps(draw(numbers(-1e3, 1e3, n))))
         if kind == "closed_loop_with_x":  # the logged controller output: read, not used
             cols["x_mm"] = draw(numbers(-1.0, 1.0, n))
     used = list(cols)
@@ -172,7 +188,8 @@ def check_loaded(data, sheet: Sheet, path: Path, data_lines: list[int]) -> None:
     np.testing.assert_array_equal(data.rows, data_lines)
 
     def column(name):
-        return np.array([float(r[sheet.index(name)]) for r in sheet.rows]) * COLUMN_UNITS[name]
+        cells = [r[sheet.index(name)] for r in sheet.rows]
+        return np.array([math.nan if c in MISSING else float(c) for c in cells]) * COLUMN_UNITS[name]
 
     if isinstance(data, SteadyCurve):
         got = {"speed_rpm": data.speed, "pressure_bar": data.pressure, "eccentricity_mm": data.eccentricity,
@@ -213,8 +230,12 @@ def load_or_refusal(path: Path, **kwargs):
     assert np.all(np.diff(data.rows) > 0)
     arrays = [data.speed, data.pressure, data.eccentricity, data.flow] if isinstance(data, SteadyCurve) else [
         data.t, data.F_c, data.omega, data.X if data.X is not None else data.Y_ref, *data.measured.values()]
+    measured = [data.flow] if isinstance(data, SteadyCurve) else list(data.measured.values())
     for values in arrays:
-        assert values.shape == (data.n_samples,) and np.all(np.isfinite(values))
+        assert values.shape == (data.n_samples,)
+        # a measured channel may miss samples (NaN), never all of them; an input none
+        assert (np.all(~np.isinf(values)) and np.any(np.isfinite(values)) if any(values is m for m in measured)
+                else np.all(np.isfinite(values)))
     if isinstance(data, Trace):
         assert np.all(np.diff(data.t) > 0)
     return data
@@ -240,7 +261,7 @@ def defects(draw):
     bad = sheet.copy()
     n = len(sheet.rows)
     used = [h for h in sheet.header if h in COLUMN_UNITS and not (h == "x_mm" and sheet.kind == "closed_loop")]
-    choices = ["text", "short", "long", "negative_speed", "duplicate", "missing", "one_row"]
+    choices = ["text", "short", "long", "negative_speed", "duplicate", "missing", "one_row", "gap_in_input"]
     if sheet.kind != "steady":
         choices += ["time_not_after", "no_measured"]
     else:
@@ -249,7 +270,12 @@ def defects(draw):
     k = draw(st.integers(0, n - 1))
     if defect == "text":
         name = draw(st.sampled_from(used))
-        bad.rows[k][bad.index(name)] = draw(st.sampled_from(BAD_CELLS))
+        cells = BAD_CELLS if name not in GAP_COLUMNS else tuple(c for c in BAD_CELLS if c.lower() not in MISSING)
+        bad.rows[k][bad.index(name)] = draw(st.sampled_from(cells))
+        return bad, k, name
+    if defect == "gap_in_input":  # issue 38: an input cannot be driven through a hole
+        name = draw(st.sampled_from([h for h in used if h not in GAP_COLUMNS]))
+        bad.rows[k][bad.index(name)] = draw(st.sampled_from(MISSING))
         return bad, k, name
     if defect == "short":
         keep = draw(st.integers(1, len(bad.header) - 1))
