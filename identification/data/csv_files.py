@@ -327,7 +327,8 @@ def load_dataset(path: str | os.PathLike, *, require_measured: bool = True) -> D
         readable text, a header, the columns of a kind, no duplicated column, rows as
         wide as the header, numbers in every used cell (a measured column may have
         missing samples, `csv_table.number_column`), no inf, at least 2 data rows, a
-        sample in a steady curve's flow and in at least one measured column of a trace, time strictly increasing, no negative speed, an encoder angle that unwraps
+        sample in a steady curve's flow and in at least one measured column of a trace,
+        time strictly increasing, no negative speed, an encoder angle that unwraps
         (`measured_inputs.unwrap_shaft_angle`); in a steady curve, no flow
         opposite in sign to the eccentricity where the line pressure cannot drive the
         flow backwards (pressure * eccentricity <= 0: the leakage -K_leak P_v then adds

@@ -16,6 +16,11 @@ k only), and a steady curve's rows are independent, so the padding only adds com
 after each file's end: the real samples' residuals and Jacobian rows are those of the
 unpadded problem. `Padding.rows` indexes them in the padded residual vector; the caller
 removes the others after every call of the program, so nothing downstream sees them.
+
+A missing sample of a channel (issue 38) is one more row that the program computes and the
+caller drops: the twin keeps every file's whole grid (`objective.FitProblem.full_grid`, a
+missing sample's row 0), and `Padding.rows` indexes the samples present only. A file with
+gaps thus has the program of the same file without them.
 """
 
 from __future__ import annotations
@@ -29,6 +34,7 @@ import numpy as np
 from ieha_jax import PiecewiseLinearInputs
 
 from ..data.experiments import Experiment
+from ..data.gaps import present_index
 
 BUCKET_MANTISSAS = range(8, 16)
 """Bucket lengths are m * 2^k for these m: consecutive ones differ by at most 9 / 8, so a
@@ -112,7 +118,8 @@ class Padding:
 
     @property
     def padded_fraction(self) -> float:
-        """Padded rows as a fraction of the real ones."""
+        """Rows the program computes and the caller drops (padding, missing samples) as a
+        fraction of the real ones."""
         if self.rows is None:
             return 0.0
         n_padded = sum(s.stop - s.start for _, _, s in self.problem.blocks())
@@ -128,13 +135,15 @@ class Padding:
 
 def padding_of(problem) -> Padding:
     """The `Padding` of an `objective.FitProblem` (its blocks, `FitProblem.blocks`, in the
-    same order in both: each real block is the head of its padded one)."""
-    twin = dataclasses.replace(problem, experiments=tuple(padded_experiment(e) for e in problem.experiments))
+    same order in both: each real block's samples are those present of the head of its
+    padded one)."""
+    twin = dataclasses.replace(problem, experiments=tuple(padded_experiment(e) for e in problem.experiments),
+                               full_grid=True)
     real_blocks, padded_blocks = problem.blocks(), twin.blocks()
     if all(a[2] == b[2] for a, b in zip(real_blocks, padded_blocks)):
         return Padding(problem, None)
-    rows = np.concatenate([np.arange(b.start, b.start + (a.stop - a.start))
-                           for (_, _, a), (_, _, b) in zip(real_blocks, padded_blocks)])
+    rows = np.concatenate([b.start + present_index(problem.experiments[i].measured[c])
+                           for (i, c, _), (_, _, b) in zip(real_blocks, padded_blocks)])
     return Padding(twin, rows)
 
 

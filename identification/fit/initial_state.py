@@ -19,7 +19,9 @@ own balances (MODEL.md section 3), evaluated at the given parameters:
   barrel is (X = E): z = (E - k_p (Y_ref(0) - Y(0))) / k_i.
 * Y = 0: ``y_mm`` is the displacement from the first sample (MODEL.md section 5).
 
-A channel that is missing falls back on MODEL.md's rest state for what it would give.
+A channel that is missing falls back on MODEL.md's rest state for what it would give. A
+channel with missing samples (issue 38) is fitted on its samples present, the window
+counted in those; one with fewer than 6 of them counts as missing.
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ import numpy as np
 from ieha_jax import Params, State, delivered_flow, stop_force
 
 from ..data.csv_files import Trace
+from ..data.gaps import count_present, present
 
 WINDOW_S = 1.5e-3
 """Span of the first samples fitted for E and P_v [s]: 16 samples at 10 kHz. Over it the
@@ -67,7 +70,8 @@ def initial_state_guess(trace: Trace, params: Params, *, theta0: float = 0.0,
       >>> s0 = initial_state_guess(load_trace("data/realistic/sine_force.csv"), Params())  # doctest: +SKIP
     """
     p = params
-    measured = {c: np.asarray(v, float) - float((offsets or {}).get(c, 0.0)) for c, v in trace.measured.items()}
+    measured = {c: np.asarray(v, float) - float((offsets or {}).get(c, 0.0)) for c, v in trace.measured.items()
+                if count_present(v) >= min(6, len(v))}
     t = np.asarray(trace.t, float) - float(trace.t[0])
     omega0 = float(trace.omega[0])
     if "e_mm" in measured:
@@ -118,7 +122,10 @@ def _robust_quadratic(t, values, window_s: float) -> tuple[float, float, float]:
     """(value, slope, second derivative) at t = 0 of a least-squares quadratic through the
     samples within ``window_s`` of the first (at least 6), leaving out the one sample
     whose omission fits the rest best: a single spike in the window is then ignored,
-    and with none the fit loses one sample in ~16 of its precision."""
+    and with none the fit loses one sample in ~16 of its precision. Missing samples (NaN)
+    are left out: the window holds the samples present."""
+    keep = present(values)
+    t, values = np.asarray(t)[keep], np.asarray(values)[keep]
     n = max(6, int(np.searchsorted(t, window_s, side="right")))
     n = min(n, t.shape[0])
     tt, vv = t[:n], values[:n]

@@ -5,6 +5,13 @@ positive unknowns in log space, C_d (a discharge coefficient, in (0, 1)) through
 logit. The residual vector stacks, for every experiment and measured channel,
 (prediction - measurement) / sigma_channel, with one noise level per channel
 (flow_lpm, y_mm, p_bar, e_mm) shared by all files.
+
+A missing sample of a channel (NaN in ``measured``: a channel logged at a lower rate, a
+dropped sample; issue 38, `identification.data.gaps`) has no residual row: the rows are
+the samples present (`FitProblem.blocks`), so the noise levels, the likelihood's N_c and
+every count see only those. The compiled program keeps the file's whole grid (its shapes
+those of a file without gaps, so both share one program): there a missing sample's row is
+0, with a zero Jacobian row, and `buckets.padding_of` drops it after every call.
 """
 
 from __future__ import annotations
@@ -22,6 +29,7 @@ from ieha_jax import PARAM_NAMES, UNKNOWN_PARAMS, Params, param_info
 from .buckets import padding_of
 from ..data.csv_files import CHANNEL_UNIT_LABELS
 from ..data.experiments import CHANNEL_SI, Experiment, experiment_inputs, predict_all
+from ..data.gaps import count_present, has_gaps, present, present_index, sample_grid, second_differences
 from .sensor_lag import lag_traces, lagged_predictions, start_lag
 from .transforms import Transform
 
@@ -81,6 +89,10 @@ class FitProblem:
     lags: tuple = ()
     """`sensor_lag.SensorLag` of the lagged channels: a fitted one's log(tau) follows the
     initial states' coordinates in u; a held one is a constant of the program."""
+    full_grid: bool = False
+    """Whether the residual vector holds a row for every sample of every file, a missing
+    sample's row 0 (the compiled program's twin, `buckets.padding_of`), rather than the
+    samples present only (module docstring)."""
 
     @classmethod
     def build(cls, experiments: Sequence[Experiment], free: Sequence[str], base: Params | None = None,
@@ -170,7 +182,7 @@ class FitProblem:
         for i, e in enumerate(self.experiments):
             for c in CHANNELS:
                 if c in e.measured:
-                    n = len(e.measured[c])
+                    n = len(e.measured[c]) if self.full_grid else count_present(e.measured[c])
                     out.append((i, c, slice(start, start + n)))
                     start += n
         return out
@@ -180,7 +192,8 @@ class FitProblem:
         lags (MODEL.md section 5)."""
         p = self.params_of(u)
         predicted = predict_all(self.experiments, p, initial=self.initial_of(u, p))
-        return lagged_predictions(predicted, experiment_inputs(self.experiments), self.lags, self.lag_of(u))
+        return lagged_predictions(predicted, experiment_inputs(self.experiments), self.lags, self.lag_of(u),
+                                  [e.measured for e in self.experiments])
 
     def measured_data(self) -> dict:
         """What `residuals` takes as data, a pytree: {"measured": per experiment {channel:
@@ -205,11 +218,16 @@ class FitProblem:
         parts = []
         # All traces are simulated together (one compiled loop, `predict_all`).
         predicted = predict_all(self.experiments, p, initial=self.initial_of(u, p), inputs=data["inputs"])
-        predicted = lagged_predictions(predicted, data["inputs"], self.lags, self.lag_of(u))
-        for pred, meas in zip(predicted, data["measured"]):
+        predicted = lagged_predictions(predicted, data["inputs"], self.lags, self.lag_of(u), data["measured"])
+        for e, pred, meas in zip(self.experiments, predicted, data["measured"]):
             for c in CHANNELS:
                 if c in meas:
-                    parts.append((pred[c] - meas[c]) / sig[c])
+                    # A missing sample (NaN) has a zero row: no NaN in the residuals or the
+                    # Jacobian, and the same program for a file with gaps and without.
+                    r = jnp.where(jnp.isnan(meas[c]), 0.0, (pred[c] - meas[c]) / sig[c])
+                    if not self.full_grid and has_gaps(e.measured[c]):
+                        r = r[present_index(e.measured[c])]
+                    parts.append(r)
         return jnp.concatenate(parts)
 
     def channel_counts(self) -> dict[str, int]:
@@ -236,12 +254,19 @@ def noise_guess(values: np.ndarray) -> float:
 
     Robust (median-based) scale of the second differences: for white noise of level
     sigma they have variance 6 sigma^2, while a smooth signal sampled finely adds
-    little; transients are outliers that the median ignores.
+    little; transients are outliers that the median ignores. A signal with missing
+    samples (NaN) is taken on the samples present, at their distances on the channel's
+    own grid (`gaps.second_differences`: a channel logged on every 5th row has the
+    differences of those rows).
     """
     v = np.asarray(values, dtype=float)
+    index = None
+    if has_gaps(v):  # the samples present, on the channel's own grid (`gaps.sample_grid`)
+        keep = present(v)
+        index, v = sample_grid(np.flatnonzero(keep))[1], v[keep]
     if v.size < 4:
-        return float(max(np.ptp(v), 1e-30) * 1e-2)
-    d2 = v[2:] - 2 * v[1:-1] + v[:-2]
+        return float(max(np.ptp(v), 1e-30) * 1e-2) if v.size else 1e-30
+    d2 = second_differences(v, index)
     mad = 1.4826 * np.median(np.abs(d2 - np.median(d2)))
     s = mad / np.sqrt(6.0)
     floor = NOISE_FLOOR_RELATIVE * max(np.ptp(v), np.max(np.abs(v)), 1e-30)
@@ -251,8 +276,11 @@ def noise_guess(values: np.ndarray) -> float:
 def channel_scale(problem: FitProblem, channel: str) -> float:
     """The data scale of a channel [SI]: the largest range or magnitude of its measurements
     over all files."""
-    return max(max(float(np.ptp(e.measured[channel])), float(np.max(np.abs(e.measured[channel]))))
-               for e in problem.experiments if channel in e.measured)
+    def scale(values):
+        v = np.asarray(values)[present(values)]  # missing samples (NaN) left out
+        return max(float(np.ptp(v)), float(np.max(np.abs(v)))) if v.size else 0.0
+
+    return max(scale(e.measured[channel]) for e in problem.experiments if channel in e.measured)
 
 
 def noise_floor(problem: FitProblem, channel: str) -> float:

@@ -35,7 +35,7 @@ from jax.experimental import serialize_executable
 SUBDIRECTORY = "ieha-programs"
 
 PROGRAM_MODULES = ("data/experiments.py", "fit/objective.py", "fit/transforms.py", "fit/optimize.py",
-                   "fit/initial_state.py", "fit/buckets.py")
+                   "fit/initial_state.py", "fit/sensor_lag.py", "fit/buckets.py")
 """The modules of ``identification`` that the residual program is traced from (with all of
 ``ieha_jax``), and `buckets`, which pads the data it is called with: an edit elsewhere (a
 report) keeps the stored programs."""

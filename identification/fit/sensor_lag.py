@@ -13,6 +13,9 @@ microseconds to seconds on one scale), after the free parameters and the fitted 
 states (`objective.FitProblem.lag_index`).
 
 A lag acts on the traces only: a steady curve is an average over whole revolutions.
+
+A channel whose first samples are missing (issue 38) starts its sensor at its first sample
+present: "m_c = c at the first sample" is the channel's own first sample (`lagged_predictions`).
 """
 
 from __future__ import annotations
@@ -20,9 +23,12 @@ from __future__ import annotations
 import dataclasses
 import re
 
+import jax.numpy as jnp
 import numpy as np
 
 from ieha_jax import first_order_lag
+
+from ..data.gaps import present
 
 LAG_CHANNELS = ("y_mm", "p_bar", "e_mm")
 """The channels ``--sensor-lag`` accepts: a trace's measured channels."""
@@ -79,10 +85,12 @@ def start_lag(experiments, channel: str) -> float:
     """Where a fitted lag starts [s]: the shortest median sample interval of the traces
     that measure the channel. A transducer with its anti-alias filter lags by about a
     sample (the filter's corner sits near the Nyquist frequency); in log space the fit
-    moves a decade in a few steps from there."""
-    steps = [float(np.median(np.diff(np.asarray(e.x)))) for e in experiments
+    moves a decade in a few steps from there. A channel with missing samples counts the
+    interval of its samples present (one logged on every 5th row: 5 rows); with a single
+    sample in every trace, 0.1 ms (10 kHz)."""
+    times = [np.asarray(e.x)[present(e.measured[channel])] for e in experiments
              if e.simulation is not None and channel in e.measured]
-    return min(steps)
+    return min((float(np.median(np.diff(t))) for t in times if t.size > 1), default=1e-4)
 
 
 def lag_traces(experiments, lags) -> dict[str, list[int]]:
@@ -98,20 +106,40 @@ def lag_traces(experiments, lags) -> dict[str, list[int]]:
     return out
 
 
-def lagged_predictions(predicted: list[dict], inputs, lags, taus: dict) -> list[dict]:
+def lagged_predictions(predicted: list[dict], inputs, lags, taus: dict, measured=None) -> list[dict]:
     """The predictions with each lagged channel of every trace passed through its sensor
     (`first_order_lag` on the trace's sample times, ``inputs[i].t``); ``taus``:
-    {channel: tau} (traced or not)."""
+    {channel: tau} (traced or not). ``measured``: per trace its measured channels (NaN at a
+    missing sample, traced or not): a lagged channel's sensor starts at its first sample
+    present (`from_first_present`); None: at the first sample."""
     if not lags:
         return predicted
     out = []
-    for pred, u in zip(predicted, inputs):
+    for i, (pred, u) in enumerate(zip(predicted, inputs)):
         t = getattr(u, "t", None)
         if t is None or not isinstance(pred, dict):
             out.append(pred)
             continue
-        out.append({c: (first_order_lag(t, v, taus[c]) if c in taus else v) for c, v in pred.items()})
+        meas = measured[i] if measured is not None else {}
+        out.append({c: (first_order_lag(t, from_first_present(v, meas.get(c)), taus[c]) if c in taus else v)
+                    for c, v in pred.items()})
     return out
+
+
+def from_first_present(model_values, measured_values):
+    """The model's values as the sensor's lag sees them when the channel's first samples are
+    missing: held at the value of its first sample present until then (traceable).
+
+    `first_order_lag` starts with m_c = c at its first sample; a constant input keeps it
+    there, so the sensor state at the first sample present is the model's value there
+    (MODEL.md section 5, on the channel's own first sample), and it is lagged from there on.
+    The samples before it are missing: nothing reads them. Without a gap at the start the
+    values are unchanged."""
+    if measured_values is None:
+        return model_values
+    first = jnp.argmax(~jnp.isnan(measured_values))
+    k = jnp.arange(model_values.shape[0])
+    return jnp.where(k < first, model_values[first], model_values)
 
 
 @dataclasses.dataclass(frozen=True)

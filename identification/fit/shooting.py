@@ -51,6 +51,7 @@ import numpy as np
 from ieha_jax import PiecewiseLinearInputs, State, simulate
 from ieha_jax.dynamics import rest_state
 
+from ..data.gaps import present, present_index
 from .objective import SEARCH_BOUNDS
 from .initial_state import COORD_SCALES, initial_state_guess, quasi_static_phi, scan_angles
 from .optimize import OptimResult, Tolerances, levenberg_marquardt
@@ -191,11 +192,10 @@ def _slice_trace(trace, a: int):
 
 
 def _smoothed_start(t, values, window_s: float = 1.5e-3) -> float:
-    """The value at t[0] of a least-squares line through the samples within ``window_s``."""
-    tt = np.asarray(t, float) - float(t[0])
-    n = max(4, int(np.searchsorted(tt, window_s, side="right")))
-    coef = np.polyfit(tt[:n], np.asarray(values, float)[:n], 1)
-    return float(coef[1])
+    """The value at t[0] of a least-squares line through the samples present within ``window_s``."""
+    tt, vv = (np.asarray(a, float)[present(values)] for a in (t, values))  # missing samples left out
+    n = max(4, int(np.searchsorted(tt - float(t[0]), window_s, side="right")))
+    return float(np.polyfit(tt[:n] - float(t[0]), vv[:n], 1)[1]) if tt.size > 1 else 0.0
 
 
 def _state_ranges(guesses: np.ndarray) -> np.ndarray:
@@ -399,18 +399,18 @@ def residuals_and_jacobian(sp: ShootingProblem, u, sigma_si: dict, penalty: floa
     for e, c, sl in problem.blocks():
         sig = float(sigma_si[c])
         meas = np.asarray(problem.experiments[e].measured[c], dtype=float)
+        j = present_index(meas)  # the samples present: a missing one has no row (issue 38)
         if e in steady_at:
-            k = steady_at[e]
-            r[sl] = (np.asarray(flows[k]) - meas) / sig
-            J[sl, :n_free] = np.asarray(J_flows[k]) / sig
+            r[sl] = (np.asarray(flows[steady_at[e]])[j] - meas[j]) / sig
+            J[sl, :n_free] = np.asarray(J_flows[steady_at[e]])[j] / sig
             continue
         s = sp.traces[of_trace[e]]
         cols, scales = maps[of_trace[e]]
         pred, _, Jp_pred, Jx_pred, _, _ = (np.asarray(a) for a in per_trace[of_trace[e]])
         ci = s.channels.index(c)
-        kk, loc = s.row_index()
+        kk, loc = (a[j] for a in s.row_index())
         rows = np.arange(sl.start, sl.stop)
-        r[sl] = (pred[kk, loc, ci] - meas) / sig
+        r[sl] = (pred[kk, loc, ci] - meas[j]) / sig
         J[sl, :n_free] = Jp_pred[kk, loc, ci, :] / sig
         for i in range(7):
             m = cols[kk, i] >= 0
@@ -447,11 +447,11 @@ def stuck_segments(sp: ShootingProblem, r: np.ndarray) -> list[tuple[int, int]]:
     channel exceeds `STUCK_SCALE` (``r``: `_measurement_rows`)."""
     of_trace = {s.experiment: k for k, s in enumerate(sp.traces)}
     out = set()
-    for e, _, sl in sp.problem.blocks():
+    for e, c, sl in sp.problem.blocks():
         if e not in of_trace:
             continue
         s = sp.traces[of_trace[e]]
-        kk, _ = s.row_index()
+        kk = s.row_index()[0][present_index(sp.problem.experiments[e].measured[c])]
         for k in range(1, s.n_segments):
             part = r[sl][kk == k]
             if part.size >= MIN_SEGMENT_SAMPLES // 2 and mad_sigma(part) > STUCK_SCALE:
