@@ -435,10 +435,22 @@ def _load_datasets(files, sigma_file: dict[str, float], offsets: tuple[str, ...]
                            f"{'this channel' if len(absent) == 1 else 'these channels'}; the files measure "
                            f"{', '.join(present)}", EXIT_BAD_INPUT)
     for d in datasets:
-        chans = ", ".join(d.measured)
-        extra = f"; ignored columns {', '.join(d.ignored_columns)}" if d.ignored_columns else ""
-        status(PROG, f"{d.path}: {d.kind.replace('_', '-')}, {d.n_samples} rows, measures {chans}{extra}")
+        status(PROG, f"{d.path}: {d.kind.replace('_', '-')}, {d.n_samples} rows, {measured_channels(d)}")
     return datasets
+
+
+def measured_channels(d) -> str:
+    """What a file measures, for its progress line: each channel, with the count of its samples
+    present where it has gaps (issue 38), the columns without any sample (treated as absent)
+    and the ignored columns."""
+    from ..data.gaps import count_present, has_gaps
+
+    chans = ", ".join(c + (f" ({count_present(v)} of {d.n_samples} samples present)" if has_gaps(v) else "")
+                      for c, v in d.measured.items())
+    text = f"measures {chans}" if chans else "measures nothing"
+    if d.empty_channels:
+        text += f"; no sample in {', '.join(d.empty_channels)} (treated as absent)"
+    return text + (f"; ignored columns {', '.join(d.ignored_columns)}" if d.ignored_columns else "")
 
 
 def _experiments(datasets, dt: float) -> list:

@@ -22,6 +22,7 @@ import jax.numpy as jnp
 
 from ieha_jax import PARAM_NAMES, Params
 
+from ..data.csv_files import gap_notes
 from ..data.experiments import Experiment, make_experiment
 from . import buckets, program_store
 from .initial_state import initial_coords, phase_coords
@@ -95,12 +96,14 @@ def build_setup(datasets: Sequence, *, free, fixed, sigma, method: str, dt: floa
     (default) makes the shaft angle at the first sample of every trace without an
     encoder column a nuisance coordinate (`initial_state.phase_coords`; MODEL.md section
     5: unknown unless an encoder is logged); "zero" keeps theta(0) = 0. With
-    ``initial_state`` "fit" the phase is part of the fitted state either way."""
+    ``initial_state`` "fit" the phase is part of the fitted state either way. The notes
+    name the files' channels with missing samples and the counts present (`gap_notes`)."""
     base = (Params() if base is None else base).replace(**(fixed or {}))
     experiments = [d if isinstance(d, Experiment) else make_experiment(d, dt=dt) for d in datasets]
     if not experiments:
         raise ValueError("no datasets to fit")
     free, notes = _free_set(experiments, free, fixed or {})
+    notes = [*notes, *(n for e in experiments if hasattr(e.dataset, "empty_channels") for n in gap_notes(e.dataset))]
     problem = FitProblem.build(experiments, free, base)
     if initial_state not in ("rest", "fit"):
         raise ValueError(f"unknown initial state {initial_state!r}; choose rest or fit")

@@ -34,6 +34,16 @@ def _row(entry) -> list[str]:
             fmt(start_p, 2) if start_p is not None else "-", _fired_cell(entry)]
 
 
+def _grid_note(entry) -> str:
+    """Where a channel with missing samples was checked: its grid step, its gaps, what was skipped."""
+    step = entry["grid_step"]
+    text = (f"{entry['file']} {entry['channel']} every {'row' if step == 1 else f'{step} rows'}, "
+            f"{entry.get('grid_gaps', 0)} gaps on that grid")
+    if entry.get("skipped"):
+        text += f" ({', '.join(entry['skipped'])} check skipped: fewer than 5 pairs of neighbouring samples)"
+    return text
+
+
 def diagnostics_markdown(d: Diagnostics, heading: str = "## Residual diagnostics") -> str:
     """The markdown section: what the checks are, the table, the sentences (or that all is quiet)."""
     lines = [heading, "",
@@ -46,6 +56,10 @@ def diagnostics_markdown(d: Diagnostics, heading: str = "## Residual diagnostics
              "fired but its remedy is in force.", ""]
     if d.entries:
         lines += [md_table(_HEADER, [_row(e) for e in d.entries]), ""]
+    gappy = [e for e in d.entries if "grid_step" in e]
+    if gappy:  # issue 38: what the checks of a channel with missing samples were computed on
+        lines += ["Channels with missing samples are checked on their samples present (n), lags counted on "
+                  "each channel's own grid: " + "; ".join(_grid_note(e) for e in gappy) + ".", ""]
     if d.warnings:
         lines += ["**Warnings**:", ""] + [f"- {w}" for w in d.warnings]
     else:

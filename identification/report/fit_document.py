@@ -22,6 +22,7 @@ import numpy as np
 from ieha_jax import PARAM_NAMES, param_info
 
 from ..data.csv_files import CHANNEL_UNIT_LABELS, CHANNEL_UNITS, CHANNELS
+from ..data.gaps import present
 from ..uncertainty.diagnostics import Diagnostics, fit_diagnostics
 from ..fit.objective import sigma_to_file_units
 from ..fit.residual_model import DOWN_WEIGHTED
@@ -58,14 +59,25 @@ class DatasetFit:
     rows: int
     dataset: Any
     measured: dict[str, np.ndarray]
+    """Each channel's samples present (SI; a channel with missing samples has fewer than
+    ``rows``, at the rows ``present`` marks)."""
     fitted: dict[str, np.ndarray]
-    """The fitted model as the sensor reads it: the prediction plus the channel's fitted offset."""
+    """The fitted model as the sensor reads it: the prediction plus the channel's fitted offset,
+    at the samples present."""
     residual: dict[str, np.ndarray]
-    """fitted - measured (SI), the offset removed."""
+    """fitted - measured (SI), the offset removed, at the samples present."""
     offsets: dict[str, float] = dataclasses.field(default_factory=dict)
     """The fitted sensor offset of each channel given ``--offsets`` [file units]."""
     weights: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
     """The robust loss's final weight of each sample per channel (empty for l2)."""
+    present: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
+    """Per channel, which of the file's rows have a sample (issue 38: a missing one has no
+    residual); the plots draw the channel at those rows (`at_samples`)."""
+
+    def at_samples(self, channel: str, x: np.ndarray) -> np.ndarray:
+        """``x`` (one value per row of the file: its times) at the channel's samples present."""
+        mask = self.present.get(channel)
+        return np.asarray(x) if mask is None else np.asarray(x)[mask]
 
     def down_weighted(self, channel: str) -> np.ndarray:
         """The channel's samples below `residual_model.DOWN_WEIGHTED` (none for l2)."""
@@ -79,17 +91,18 @@ def dataset_fits(result) -> list[DatasetFit]:
     """Per-file measured values, fitted predictions and residuals (SI), from the result's
     residuals (no new simulation: fitted = measured + residual, which includes the fitted
     offset, as ``residuals_si`` has the offsets removed), with the offsets and robust
-    weights of each file's channels."""
+    weights of each file's channels, at each channel's samples present."""
     offset_values = {(o.experiment, o.channel): float(o.value) for o in result.offsets}
     weights = _block_weights(result)
     offsets = {c: 0 for c in result.residuals_si}
     out: list[DatasetFit] = []
     used: set[str] = set()
     for i, e in enumerate(result.problem.experiments):
-        res, fitted, meas = {}, {}, {}
+        res, fitted, meas, keep = {}, {}, {}, {}
         for c in CHANNELS:
             if c in e.measured:
-                m = np.asarray(e.measured[c], dtype=float)
+                keep[c] = present(e.measured[c])
+                m = np.asarray(e.measured[c], dtype=float)[keep[c]]
                 r = np.asarray(result.residuals_si[c][offsets[c]:offsets[c] + len(m)], dtype=float)
                 offsets[c] += len(m)
                 meas[c], res[c], fitted[c] = m, r, m + r
@@ -100,10 +113,11 @@ def dataset_fits(result) -> list[DatasetFit]:
         while unique in used:
             unique, k = f"{stem}_{k}", k + 1
         used.add(unique)
-        rows = int(getattr(ds, "n_samples", max((len(v) for v in meas.values()), default=0)))
+        rows = int(getattr(ds, "n_samples", max((len(v) for v in keep.values()), default=0)))
         out.append(DatasetFit(i, path, Path(path).name, unique, e.kind, rows, ds, meas, fitted, res,
                               offsets={c: v for (k, c), v in offset_values.items() if k == i},
-                              weights={c: w for (k, c), w in weights.items() if k == i}))
+                              weights={c: w for (k, c), w in weights.items() if k == i},
+                              present={c: m for c, m in keep.items() if not m.all()}))
     return out
 
 
@@ -239,6 +253,7 @@ def params_document(result, *, fixed: dict[str, float] | None = None,
     for f in fits:
         datasets.append({
             "path": f.path, "kind": f.kind, "rows": f.rows, "channels": list(f.measured),
+            "samples": {c: int(v.size) for c, v in f.measured.items()},
             "rms_residual": {q["channel"]: q["rms_residual"] for q in quality if q["dataset"] == f.index},
             "rms_over_sigma": {q["channel"]: q["rms_over_sigma"] for q in quality if q["dataset"] == f.index},
             "down_weighted": {q["channel"]: q["down_weighted"] for q in quality if q["dataset"] == f.index},

@@ -418,7 +418,10 @@ def _plots_per_file(doc: dict, plots: Sequence[Plot]) -> list[str]:
         idx = doc["datasets"].index(d)
         add(f"### `{d['path']}`")
         add("")
-        add(f"{d['kind'].replace('_', '-')}, {d['rows']} rows, channels {', '.join(d['channels'])}.")
+        samples = d.get("samples", {})
+        chans = ", ".join(c + (f" ({samples[c]} samples present)" if samples.get(c, d["rows"]) < d["rows"] else "")
+                          for c in d["channels"])
+        add(f"{d['kind'].replace('_', '-')}, {d['rows']} rows, channels {chans}.")
         add("")
         for p in plots:
             if p.dataset == idx:

@@ -92,7 +92,7 @@ def steady_plot(result, f: DatasetFit) -> Plot:
     xname, only = steady_axis(curve) if have else ("row", False)
     ideal_params = _lossless(result.params)
     if xname == "row":
-        x = np.arange(len(meas))
+        x = np.arange(f.rows)
         xlabel, what = "operating point (row)", "operating point"
     else:
         factor = next(v[2] for v in _STEADY_VARS if v[0] == xname)
@@ -119,8 +119,10 @@ def steady_plot(result, f: DatasetFit) -> Plot:
             qi = _model_flow(E, P, w, ideal_params) * to_lpm
             ax.plot(x[order], qi[order], color="0.35", ls="--", marker="s", ms=4, mfc="none", lw=1.0,
                     label="seed ideal model (eq. 1, lossless)")
-        ax.plot(x[order], fitted[order], color="C0", marker="D", ms=4, lw=1.2, label=_fitted_label(f, "flow_lpm"))
-    ax.errorbar(x, meas, yerr=2 * sig, fmt="o", color="C3", ms=5, capsize=2, lw=0.8, zorder=5,
+        at = np.argsort(f.at_samples("flow_lpm", x), kind="stable")  # the points with a flow sample
+        ax.plot(f.at_samples("flow_lpm", x)[at], fitted[at], color="C0", marker="D", ms=4, lw=1.2,
+                label=_fitted_label(f, "flow_lpm"))
+    ax.errorbar(f.at_samples("flow_lpm", x), meas, yerr=2 * sig, fmt="o", color="C3", ms=5, capsize=2, lw=0.8, zorder=5,
                 label=f"measured (bars: +-2 sigma = {2 * sig:.3g} L/min)")
     style_axes(ax)
     ax.set_xlabel(xlabel)
@@ -146,7 +148,7 @@ def trace_plot(result, f: DatasetFit) -> Plot:
     """A transient or closed-loop trace: its inputs, then each measured channel against the
     simulation with the fitted parameters (MODEL.md section 5)."""
     tr = f.dataset
-    t = np.asarray(tr.t) if tr is not None else np.arange(max(len(v) for v in f.measured.values()))
+    t = np.asarray(tr.t) if tr is not None else np.arange(f.rows)
     scale, tunit = time_axis(t) if tr is not None else (1.0, "sample")
     ts = t * scale
     chans = list(f.measured)
@@ -154,8 +156,8 @@ def trace_plot(result, f: DatasetFit) -> Plot:
     axes = np.atleast_1d(fig.subplots(len(chans) + 1, 1, sharex=True))
     bins = _BINS_PER_PIXEL * axes_pixel_columns(axes[0])
 
-    def dense(y):  # the series as drawn: its display envelope (a long recording, issue 15)
-        return display_envelope(ts, y, bins)
+    def dense(y, channel=None):  # the series as drawn: its display envelope (a long recording, issue 15)
+        return display_envelope(ts if channel is None else f.at_samples(channel, ts), y, bins)
 
     ax = axes[0]
     if tr is not None:
@@ -183,8 +185,9 @@ def trace_plot(result, f: DatasetFit) -> Plot:
     colours = {"y_mm": "C2", "p_bar": "C3", "e_mm": "C4", "flow_lpm": "C0"}
     for ax, c in zip(axes[1:], chans):
         unit = CHANNEL_UNITS[c]
-        ax.plot(*dense(f.measured[c] / unit), color="0.72", lw=2.2, label="measured")
-        ax.plot(*dense(f.fitted[c] / unit), color=colours[c], lw=1.0, label=_fitted_label(f, c))
+        # A channel with missing samples is drawn at its samples present (issue 38).
+        ax.plot(*dense(f.measured[c] / unit, c), color="0.72", lw=2.2, label="measured" + _gap_note(f, c))
+        ax.plot(*dense(f.fitted[c] / unit, c), color=colours[c], lw=1.0, label=_fitted_label(f, c))
         ax.set_ylabel(f"{CHANNEL_SYMBOLS[c]} [{CHANNEL_UNIT_LABELS[c]}]")
         rms = float(np.sqrt(np.mean((f.residual[c] / unit) ** 2)))
         ax.set_title(f"{CHANNEL_NAMES[c]}: RMS residual {rms:.3g} {CHANNEL_UNIT_LABELS[c]} "
@@ -228,11 +231,12 @@ def residual_plot(result, f: DatasetFit) -> Plot:
         r = f.residual[c] / unit
         s = sig[c]
         lo, hi = float(np.min(x)), float(np.max(x))
+        xc = f.at_samples(c, x)  # the channel's samples present (issue 38)
         ax.axhspan(-2 * s, 2 * s, color="C2", alpha=0.15, label=f"+-2 sigma ({2 * s:.3g} {CHANNEL_UNIT_LABELS[c]})")
         ax.axhline(0.0, color="k", lw=0.8)
-        ax.plot(*(display_envelope(x, r, bins) if bins else (x, r)), color="C0", label="fitted - measured",
+        ax.plot(*(display_envelope(xc, r, bins) if bins else (xc, r)), color="C0", label="fitted - measured",
                 **style)
-        down = _mark_down_weighted(ax, f, c, x, r)
+        down = _mark_down_weighted(ax, f, c, xc, r)
         outside = float(np.mean(np.abs(r) > 2 * s)) * 100 if r.size else 0.0
         rms = float(np.sqrt(np.mean(r ** 2))) if r.size else math.nan
         ax.set_title(f"{CHANNEL_NAMES[c]}: RMS {rms:.3g} {CHANNEL_UNIT_LABELS[c]} = {rms / s:.2f} sigma; "
@@ -255,6 +259,13 @@ def _fitted_label(f: DatasetFit, channel: str) -> str:
     if channel not in f.offsets:
         return "fitted model"
     return f"fitted model + sensor offset {f.offsets[channel]:+.3g} {CHANNEL_UNIT_LABELS[channel]}"
+
+
+def _gap_note(f: DatasetFit, channel: str) -> str:
+    """The legend's note of a channel with missing samples ("" without)."""
+    if channel not in f.present:
+        return ""
+    return f" ({f.measured[channel].size} of {f.rows} samples)"
 
 
 def _offset_note(f: DatasetFit, channel: str) -> str:

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from ..data.csv_files import Trace
+from ..data.gaps import present
 from .common import new_figure, png_bytes, style_axes, time_axis
 
 OUTPUT_COLUMNS: tuple[str, ...] = ("time_s", "x_mm", "e_mm", "y_mm", "p_bar", "flow_lpm", "v_mm_s",
@@ -53,10 +54,11 @@ def csv_text(t: np.ndarray, columns: dict[str, np.ndarray]) -> str:
 def figure_png(trace: Trace, columns: dict[str, np.ndarray], *, input_path: Path, dt: float,
                params_name: str | None) -> bytes:
     """PNG of the main channels vs time: X and E, Y, P_v, Q, jerk; measured columns of the
-    input (if any) drawn beside the simulation."""
+    input (if any) drawn beside the simulation, at their samples present (a channel with
+    missing samples, issue 38, is drawn through those)."""
     scale, unit = time_axis(trace.t)
     t = np.asarray(trace.t) * scale
-    measured = {c: np.asarray(v) for c, v in trace.measured.items()}
+    measured = {c: (t[present(v)], np.asarray(v)[present(v)]) for c, v in trace.measured.items()}
     meas_style = dict(color="0.55", lw=0.8, alpha=0.9, zorder=1)
 
     fig = new_figure(10, 11.5)
@@ -67,7 +69,7 @@ def figure_png(trace: Trace, columns: dict[str, np.ndarray], *, input_path: Path
     ax.plot(t, columns["x_mm"], color="C0", lw=1.3, label=x_label, zorder=3)
     ax.plot(t, columns["e_mm"], color="C1", lw=1.3, label="E (barrel, simulated)", zorder=2)
     if "e_mm" in measured:
-        ax.plot(t, measured["e_mm"] * 1e3, label="E measured (input file)", **meas_style)
+        ax.plot(measured["e_mm"][0], measured["e_mm"][1] * 1e3, label="E measured (input file)", **meas_style)
     ax.set_ylabel("valve X, E [mm]")
 
     ax = axes[1]
@@ -75,13 +77,13 @@ def figure_png(trace: Trace, columns: dict[str, np.ndarray], *, input_path: Path
         ax.plot(t, np.asarray(trace.Y_ref) * 1e3, color="k", lw=1.0, ls="--", label="Y_ref (input)", zorder=2)
     ax.plot(t, columns["y_mm"], color="C2", lw=1.4, label="Y simulated", zorder=3)
     if "y_mm" in measured:
-        ax.plot(t, measured["y_mm"] * 1e3, label="Y measured (input file)", **meas_style)
+        ax.plot(measured["y_mm"][0], measured["y_mm"][1] * 1e3, label="Y measured (input file)", **meas_style)
     ax.set_ylabel("payload Y [mm]")
 
     ax = axes[2]
     ax.plot(t, columns["p_bar"], color="C3", lw=1.3, label="P_v simulated", zorder=3)
     if "p_bar" in measured:
-        ax.plot(t, measured["p_bar"] / 1e5, label="P_v measured (input file)", **meas_style)
+        ax.plot(measured["p_bar"][0], measured["p_bar"][1] / 1e5, label="P_v measured (input file)", **meas_style)
     ax.set_ylabel("load pressure P_v [bar]")
 
     ax = axes[3]

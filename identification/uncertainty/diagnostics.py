@@ -59,6 +59,13 @@ a robust loss -- or robust-loss weights passed in -- for the outliers, ``--initi
 fit`` for the start) still reports its statistic, and is listed under ``remedied``, but
 issues no sentence.
 
+Missing samples (issue 38): a channel with gaps is checked on its samples present, its lags
+counted on its own grid (a channel logged on every 5th row: lag 1 is 5 rows; with gaps on
+it, the autocorrelations come from the pairs of samples present, `autocorrelation`), the
+start windows and n in samples present, the lag check's tau in its own sample interval. A
+check with nothing to compute on (the correlation where fewer than 5 pairs of neighbouring
+samples are present) is listed under ``skipped``, and the report says so.
+
 Pure numpy (the p-values come from the regularized incomplete gamma and beta functions,
 `distributions`); nothing prints.
 """
@@ -71,6 +78,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from ..data.gaps import present, sample_grid
+from .autocorrelation import autocorrelations, ljung_box_p, pairs_at_lag_one
 from .distributions import chi2_sf, f_sf, t_two_sided_p  # noqa: F401 - re-exported
 
 ALPHA = 1e-3
@@ -82,9 +91,6 @@ START_CLIP = 3.0
 START_FIRST_WINDOW = 8
 """Samples in the start check's first (shortest) window; windows double up to n / 4."""
 LJUNG_BOX_MAX_LAGS = 10
-PERMUTATION_BELOW = 100
-"""Series shorter than this get a permutation Ljung-Box test (see `ljung_box_p`)."""
-PERMUTATIONS = 20000
 MIN_SAMPLES = 5
 """Fewer finite residuals than this: no statistics (None), no sentences."""
 MIN_OUTLIER_SAMPLES = 10
@@ -124,6 +130,10 @@ class ChannelResiduals:
     predicted: np.ndarray | None = None
     """The fit's prediction of the column [file units] (a trace's: the lag check regresses
     the residuals on its rate of change), or None."""
+    positions: np.ndarray | None = None
+    """Each residual's row in the file (0 = first data row), where the channel has missing
+    samples (issue 38); None: consecutive rows. The checks count lags on the channel's own
+    grid (`identification.data.gaps.sample_grid`)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -163,42 +173,6 @@ def robust_scale(x: np.ndarray) -> float:
     return float(_MAD_TO_SIGMA * np.median(np.abs(x - np.median(x))))
 
 
-def autocorrelations(x: np.ndarray, lags: int) -> np.ndarray:
-    """Sample autocorrelations r_1..r_lags of an already de-meaned series (Box-Jenkins)."""
-    denom = float(np.dot(x, x))
-    if denom <= 0.0:
-        return np.zeros(lags)
-    return np.array([float(np.dot(x[:-k], x[k:])) / denom for k in range(1, lags + 1)])
-
-
-def _ljung_box_q(acf: np.ndarray, n: int) -> np.ndarray:
-    """Ljung-Box Q = n (n + 2) sum_k r_k^2 / (n - k), over the last axis of ``acf``."""
-    k = np.arange(1, acf.shape[-1] + 1)
-    return n * (n + 2) * np.sum(acf ** 2 / (n - k), axis=-1)
-
-
-def ljung_box_p(x: np.ndarray, lags: int) -> float:
-    """p-value of the Ljung-Box test of a de-meaned series on ``lags`` lags.
-
-    Chi-square with ``lags`` degrees of freedom from `PERMUTATION_BELOW` samples on; below,
-    where that approximation is liberal (a steady curve of 10-40 rows: false alarms ~5 times
-    the nominal rate), the share of `PERMUTATIONS` fixed-seed shuffles of the series with a Q
-    as large (an exact test of exchangeable residuals, and reproducible).
-    """
-    n = x.size
-    q = float(_ljung_box_q(autocorrelations(x, lags), n))
-    if n >= PERMUTATION_BELOW:
-        return chi2_sf(q, lags)
-    rng = np.random.default_rng(0)
-    shuffled = rng.permuted(np.broadcast_to(x, (PERMUTATIONS, n)), axis=1)
-    denom = float(np.dot(x, x))
-    if denom <= 0.0:
-        return 1.0
-    acf = np.stack([np.sum(shuffled[:, :-k] * shuffled[:, k:], axis=1) for k in range(1, lags + 1)], axis=1)
-    q_shuffled = _ljung_box_q(acf / denom, n)
-    return float((1 + np.sum(q_shuffled >= q * (1 - 1e-12))) / (PERMUTATIONS + 1))
-
-
 def _float(x) -> float | None:
     """A finite Python float, or None (JSON null)."""
     if x is None:
@@ -231,9 +205,10 @@ def _start_statistic(z2: np.ndarray, rho: float, rest_dof: float) -> float:
     return f_sf(total / m, dof, rest_dof)
 
 
-def start_misfit(residuals: np.ndarray, time: np.ndarray) -> dict[str, Any] | None:
+def start_misfit(residuals: np.ndarray, time: np.ndarray, index: np.ndarray | None = None) -> dict[str, Any] | None:
     """The start check (module docstring) on a trace: the best window, its RMS ratio to the
-    rest and the Bonferroni p-value."""
+    rest and the Bonferroni p-value. ``index``: the samples' places on their grid where it
+    has gaps (`autocorrelation`); the windows count samples present."""
     n = residuals.size
     windows = []
     m = START_FIRST_WINDOW
@@ -251,7 +226,7 @@ def start_misfit(residuals: np.ndarray, time: np.ndarray) -> dict[str, Any] | No
     if not scale > 0.0:
         return None
     rest_z = np.where(inlier, rest - loc, 0.0)
-    rho = float(np.clip(autocorrelations(rest_z, 1)[0], 0.0, 0.95))
+    rho = float(np.clip(autocorrelations(rest_z, 1, _tail(index, windows[-1]))[0], 0.0, 0.95))
     rest_dof = (rest_kept.size - 1) * (1.0 - rho ** 2) / (1.0 + rho ** 2)
     z2 = ((residuals - loc) / scale) ** 2
     p_windows = [_start_statistic(z2[:w], rho, rest_dof) for w in windows]
@@ -278,13 +253,16 @@ LAG_GRID = np.geomspace(0.1, 100.0, 31)
 """Lags tried by the lag check, in sample intervals (0.1 to 100)."""
 
 
-def lag_statistic(r: np.ndarray, predicted: np.ndarray, time: np.ndarray) -> dict[str, Any] | None:
+def lag_statistic(r: np.ndarray, predicted: np.ndarray, time: np.ndarray,
+                  index: np.ndarray | None = None) -> dict[str, Any] | None:
     """The lag check (issue 26, item 4): the residuals (measured - predicted) are compared with
     those of the prediction passed through a first-order lag (MODEL.md section 5) of the
     best tau on `LAG_GRID`; the drop in their sum of squares (outliers left out) is tested as
     F(1, n_eff - 2), n_eff reduced by the lagged residuals' lag-1 autocorrelation. A late
     start leaves a misfit at the start only and spikes at isolated samples: no lag of the
-    whole prediction removes either."""
+    whole prediction removes either. On a channel with missing samples (``index``: their
+    places on the grid) the prediction is taken linear between the samples present, and tau
+    counts in the channel's own sample interval."""
     if r.size < 4 * START_FIRST_WINDOW:
         return None
     pred = np.asarray(predicted, dtype=float)
@@ -301,7 +279,7 @@ def lag_statistic(r: np.ndarray, predicted: np.ndarray, time: np.ndarray) -> dic
     ss0 = ss(r)
     left = meas - _lagged(time, pred, tau)
     kept = left[inlier] - np.mean(left[inlier])
-    r1 = float(np.clip(autocorrelations(kept, 1)[0], 0.0, 0.99))
+    r1 = float(np.clip(autocorrelations(kept, 1, None if index is None else index[inlier])[0], 0.0, 0.99))
     n_eff = kept.size * (1.0 - r1) / (1.0 + r1)
     stat = (ss0 - ss1) / max(ss1 / max(kept.size - 2, 1), 1e-300) * (1.0 - r1) / (1.0 + r1)
     return {"lag_s": tau, "lag_gain": ss0 / max(ss1, 1e-300), "lag_p": f_sf(stat, 1.0, max(n_eff - 2.0, 1.0)),
@@ -319,8 +297,11 @@ def outlier_sigmas(n: int) -> float:
     return OUTLIER_SIGMAS + 60.0 / n
 
 
-def _segment_statistics(r: np.ndarray) -> dict[str, Any]:
-    """Bias, correlation and outlier statistics of one stretch of residuals."""
+def _segment_statistics(r: np.ndarray, index: np.ndarray | None = None) -> dict[str, Any]:
+    """Bias, correlation and outlier statistics of one stretch of residuals (``index``: their
+    places on their grid where it has gaps). With fewer than `MIN_SAMPLES` pairs of
+    neighbouring samples (a channel with many gaps) the correlation is not measured: r1 = 0,
+    no Ljung-Box p-value, and ``"correlation"`` in ``skipped``."""
     n = r.size
     med, scale_robust = float(np.median(r)), robust_scale(r)
     # Half the residuals equal (quantized data): the robust scale is 0; their spread is not.
@@ -332,8 +313,9 @@ def _segment_statistics(r: np.ndarray) -> dict[str, Any]:
     mean = float(np.mean(kept))
     centred = np.where(outlier, 0.0, r - mean)
     lags = min(LJUNG_BOX_MAX_LAGS, n // 5)
-    r1 = float(autocorrelations(centred, 1)[0])
-    corr_p = ljung_box_p(centred, lags) if lags >= 1 else float("nan")
+    skipped = [] if index is None or pairs_at_lag_one(index, n) >= MIN_SAMPLES else ["correlation"]
+    r1 = float(autocorrelations(centred, 1, index)[0])
+    corr_p = ljung_box_p(centred, lags, index) if lags >= 1 and not skipped else float("nan")
     inflation = math.sqrt((1 + r1) / (1 - r1)) if 0.0 < r1 < 1.0 else (1.0 if r1 <= 0 else math.inf)
     n_eff = kept.size / inflation ** 2
     spread = float(np.std(kept, ddof=1)) if kept.size > 1 else float("nan")
@@ -347,7 +329,7 @@ def _segment_statistics(r: np.ndarray) -> dict[str, Any]:
     return {"mean": mean, "mean_se": se, "mean_z": z, "mean_p": bias_p, "r1": r1, "lags": lags,
             "corr_p": corr_p, "error_bar_factor": inflation, "n_eff": n_eff, "scale": scale,
             "outlier_sigmas": threshold, "n_outliers": int(np.sum(outlier)),
-            "max_deviation_sigma": float(np.max(deviations)) if n else float("nan")}
+            "max_deviation_sigma": float(np.max(deviations)) if n else float("nan"), "skipped": skipped}
 
 
 # --------------------------------------------------------------------------------------
@@ -435,9 +417,17 @@ def _remedied(check: str, c: ChannelResiduals, remedies: Remedies) -> bool:
     return False
 
 
-def _start_entry(r: np.ndarray, time: np.ndarray | None) -> tuple[dict[str, Any], int]:
+def _tail(index: np.ndarray | None, begin: int) -> np.ndarray | None:
+    """The grid places of the samples from ``begin`` on (None: still no gap)."""
+    if index is None:
+        return None
+    tail = index[begin:] - index[begin] if begin < index.size else index[:0]
+    return None if tail.size == 0 or tail[-1] == tail.size - 1 else tail
+
+
+def _start_entry(r: np.ndarray, time: np.ndarray | None, index: np.ndarray | None) -> tuple[dict[str, Any], int]:
     """The start check's entries and the sample the other checks start from."""
-    start = start_misfit(r, time) if time is not None else None
+    start = start_misfit(r, time, index) if time is not None else None
     if start is None:
         return {"start_window": None, "start_window_s": None, "start_rms_ratio": None, "start_p": None,
                 "from_sample": 0, "from_s": 0.0}, 0
@@ -452,27 +442,35 @@ def diagnose_channel(c: ChannelResiduals, remedies: Remedies = Remedies()) -> tu
     r = np.asarray(c.residuals, dtype=float).ravel()
     finite = np.isfinite(r)
     time = None if c.time is None else np.asarray(c.time, dtype=float).ravel()[finite]
+    # Lags count on the channel's own grid: a missing sample (or a non-finite residual) is a gap.
+    rows = np.arange(r.size) if c.positions is None else np.asarray(c.positions, dtype=np.int64).ravel()
+    step, index = sample_grid(rows[finite])
     r = r[finite]
     entry: dict[str, Any] = {"file": c.file, "channel": c.channel, "kind": "curve" if time is None else "trace",
                              "n": int(r.size), "sigma": _float(c.sigma), "unit": UNIT_LABELS.get(c.channel, "")}
+    if c.positions is not None or not finite.all():
+        entry.update(grid_step=step, grid_gaps=0 if index is None else int(index[-1] + 1 - index.size))
     if c.weights is not None:
         w = np.asarray(c.weights, dtype=float).ravel()[finite]
         entry["n_downweighted"] = int(np.sum(w < 0.5))
     if r.size < MIN_SAMPLES:
         return {**entry, "fired": [], "remedied": [], "warned": []}, []
-    lag = (lag_statistic(r, np.asarray(c.predicted, dtype=float).ravel()[finite], time)
+    lag = (lag_statistic(r, np.asarray(c.predicted, dtype=float).ravel()[finite], time, index)
            if time is not None and c.predicted is not None else None)
     lag_p = lag["lag_p"] if lag is not None else None
     # A lag misfits every fast change (a step's edge: a late start's window, "spikes"): the
     # other checks look at what is left with the lag taken out.
     checked = lag["lagged_residuals"] if lag_p is not None and lag_p < ALPHA else r
-    start, begin = _start_entry(checked, time)
-    stats = _segment_statistics(checked[begin:])
+    start, begin = _start_entry(checked, time, index)
+    stats = _segment_statistics(checked[begin:], _tail(index, begin))
     if lag is not None:
         entry.update({k: _float(lag[k]) for k in ("lag_s", "lag_gain", "lag_p")})
     entry["n_analysed"] = int(r.size - begin)
     sigma = entry["sigma"]
     entry["mean_in_sigma"] = _float(stats["mean"] / sigma) if sigma is not None and sigma > 0 else None
+    skipped = stats.pop("skipped")
+    if skipped:  # a check a channel's gaps leave nothing to compute on (`_segment_statistics`)
+        entry["skipped"] = skipped
     entry.update({k: (_float(v) if isinstance(v, float) else v) for k, v in {**stats, **start}.items()})
     p_values = {"bias": stats["mean_p"], "correlation": stats["corr_p"], "start": start["start_p"], "lag": lag_p}
     fired = [k for k in CHECKS if k != "outliers" and (p_values[k] is not None and p_values[k] < ALPHA)]
@@ -527,7 +525,8 @@ def fit_channels(result) -> list[ChannelResiduals]:
     SI, the channel's blocks one after the other; here they become measured - predicted in
     file units (MODEL.md section 5), with the fit's noise level of the channel in file units,
     the sample times of a trace (``Experiment.x``) and the robust weights of the block's rows
-    (``result.sample_weights``, per row of the residual vector; None for l2).
+    (``result.sample_weights``, per row of the residual vector; None for l2). A channel with
+    missing samples has its samples present only, with their rows (``positions``).
     """
     from ..data.csv_files import CHANNEL_UNITS
 
@@ -541,11 +540,13 @@ def fit_channels(result) -> list[ChannelResiduals]:
         r_si = np.asarray(result.residuals_si[c], dtype=float)[cursor[c]:cursor[c] + n]
         cursor[c] += n
         trace = e.kind != "steady"
+        keep = present(e.measured[c])  # the rows are the samples present (issue 38)
         channels.append(ChannelResiduals(
             file=_file_name(e), channel=c, residuals=-r_si / unit, sigma=float(result.sigma[c]) / unit,
-            time=np.asarray(e.x, dtype=float) if trace else None,
+            time=np.asarray(e.x, dtype=float)[keep] if trace else None,
             weights=None if weights is None else weights[rows],
-            predicted=(np.asarray(e.measured[c], dtype=float) + r_si) / unit if trace else None))
+            predicted=(np.asarray(e.measured[c], dtype=float)[keep] + r_si) / unit if trace else None,
+            positions=None if keep.all() else np.flatnonzero(keep)))
     return channels
 
 
@@ -567,3 +568,8 @@ def fit_diagnostics(result) -> Diagnostics:
         d.warnings  # ['valve_step.csv, p_bar: the residuals have a mean of 0.15 bar ...']
     """
     return diagnose(fit_channels(result), fit_remedies(result))
+
+
+__all__ = ["ALPHA", "CHECKS", "ChannelResiduals", "Diagnostics", "FLAGS", "Remedies", "autocorrelations", "chi2_sf",
+           "diagnose", "diagnose_channel", "f_sf", "fit_channels", "fit_diagnostics", "fit_remedies", "lag_statistic",
+           "ljung_box_p", "outlier_sigmas", "robust_scale", "start_misfit", "t_two_sided_p"]
