@@ -81,8 +81,21 @@ def add_noise(columns: dict[str, np.ndarray], noise: dict[str, float], rng: np.r
     return out
 
 
+def multirate_columns(columns: dict[str, np.ndarray], every: Mapping[str, int]) -> dict[str, np.ndarray]:
+    """The columns as a logger at several rates writes them on its fastest channel's time base
+    (issue 38): each channel c of ``every`` keeps every ``every[c]``-th row from the first, the
+    rows between are missing samples (NaN, which `write_csv` writes as an empty cell)."""
+    out = dict(columns)
+    for c, k in every.items():
+        v = np.array(out[c], dtype=float)
+        v[np.arange(v.size) % int(k) != 0] = np.nan
+        out[c] = v
+    return out
+
+
 def write_csv(path, columns: dict[str, np.ndarray], *, comment: str | None = None, overwrite=False) -> Path:
-    """Write columns as CSV (full float precision), refusing to overwrite unless asked."""
+    """Write columns as CSV (full float precision), refusing to overwrite unless asked; a
+    NaN (a missing sample of a measured channel, `multirate_columns`) as an empty cell."""
     path = Path(path)
     if path.exists() and not overwrite:
         raise FileExistsError(f"{path} exists; pass overwrite=True to replace it")
@@ -92,7 +105,7 @@ def write_csv(path, columns: dict[str, np.ndarray], *, comment: str | None = Non
     if comment:
         lines += [f"# {line}" for line in comment.splitlines()]
     lines.append(",".join(names))
-    lines += [",".join(repr(float(v)) for v in row) for row in data]
+    lines += [",".join("" if np.isnan(v) else repr(float(v)) for v in row) for row in data]
     write_text_atomic(path, "\n".join(lines) + "\n")
     return path
 
