@@ -9,6 +9,7 @@ flow curves, which fit in seconds.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
@@ -25,7 +26,7 @@ REFUSED_CSV = {  # file -> words of the reason
     "semicolons.csv": "separated by ';'",
     "decimal_commas.csv": "decimal comma",
     "duplicate_columns.csv": "appears twice",
-    "nan_cell.csv": "finite number",
+    "blank_input_cell.csv": "may have missing samples",
     "inf_cell.csv": "finite number",
     "text_cell.csv": "expected a number",
     "binary_garbage.csv": "binary file",
@@ -42,6 +43,8 @@ REFUSED_CSV = {  # file -> words of the reason
     "steady_flow_against_eccentricity.csv": "direction of E",
 }
 VALID_STEADY_CSV = ("bom_crlf_steady.csv", "latin1_extra_column_steady.csv")
+GAPPY_TRACES = ("nan_cell.csv",)
+"""Traces with a missing sample in a measured column (issue 38): accepted, the sample left out."""
 SHORT_TRACES = ("short_step_row_dropped.csv", "short_step_time_gap.csv")
 """40-row traces that misfit (issue 35): a fit or a refusal, never a traceback."""
 BAD_PARAMS = {
@@ -68,7 +71,7 @@ def check_refused(argv, named: str, words: str, out: Path) -> str:
 
 
 def test_the_corpus_is_complete():
-    listed = (set(REFUSED_CSV) | set(VALID_STEADY_CSV) | set(BAD_PARAMS) | set(SHORT_TRACES)
+    listed = (set(REFUSED_CSV) | set(VALID_STEADY_CSV) | set(BAD_PARAMS) | set(SHORT_TRACES) | set(GAPPY_TRACES)
               | {"closed_loop_noise_free.csv", "README.md"})
     assert {p.name for p in ODD.iterdir()} == listed
 
@@ -86,6 +89,28 @@ def test_simulate_refuses_an_odd_file(tmp_path, name):
     code, _, err = run_cli(["simulate", ODD / name, "--out", out])
     assert code == 2 and "Traceback" not in err and str(ODD / name) in err and words in err, err
     assert not out.exists()
+
+
+@pytest.mark.parametrize("name", GAPPY_TRACES)
+def test_simulate_reads_a_trace_with_a_missing_sample(tmp_path, name):
+    out = tmp_path / "sim.csv"
+    code, _, err = run_cli(["simulate", ODD / name, "--out", out, "--plot", tmp_path / "sim.png"])
+    assert code == 0 and "Traceback" not in err, err
+    assert out.is_file() and (tmp_path / "sim.png").is_file()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", GAPPY_TRACES)
+def test_fit_reads_a_trace_with_a_missing_sample(tmp_path, name):
+    """Issue 38: nan_cell.csv's NaN in y_mm is a missing sample; the fit counts the three
+    present. (Four samples cannot inform the parameters: the fit ends unconverged, cleanly.)"""
+    out = tmp_path / "out"
+    code, _, err = run_cli(["fit", ODD / name, "--out", out, "--free", "C_d", "--phase", "zero",
+                            "--fallback-budget-s", "1"])
+    assert code == 0 and "Traceback" not in err, err
+    assert "y_mm (3 of 4 samples present)" in err
+    doc = json.loads((out / "params.json").read_text())
+    assert doc["samples_per_channel"] == {"y_mm": 3, "p_bar": 4}
 
 
 def test_fit_names_a_missing_file_and_a_directory(tmp_path):
