@@ -32,7 +32,8 @@ MISSING_CELLS: frozenset[str] = frozenset({"", "nan", "na"})
 def is_missing_cell(cell: str) -> bool:
     """Whether a (stripped) cell of a measured column is a missing sample (`MISSING_CELLS`;
     a signed ``-nan`` too, as spreadsheets write it)."""
-    return cell.lower().lstrip("+-") in MISSING_CELLS
+    c = cell.lower()
+    return c in MISSING_CELLS or (c[:1] in ("+", "-") and c[1:] == "nan")
 
 
 def present(values) -> np.ndarray:

@@ -147,3 +147,23 @@ def test_fit_recovers_the_lag_and_the_parameters(tmp_path):
     # Central differences in float64 at 1e-5: truncation ~1e-10, round-off ~1e-9 of the
     # residuals' scale (standardised: order 1); the column itself is order 1-100.
     np.testing.assert_allclose(col, fd, rtol=1e-5, atol=1e-6 * float(np.max(np.abs(fd))))
+
+
+def test_a_lag_starts_at_the_channels_first_sample_present():
+    """Issue 38: a channel whose first samples are missing starts its sensor at its first
+    sample present (MODEL.md section 5's m_c = c there), and is lagged from there on."""
+    from identification.fit.sensor_lag import lagged_predictions
+
+    t = np.arange(60) / 10_000.0
+    c = jnp.asarray(_signal(t))
+    measured = np.full(t.size, 1.0)
+    measured[:7] = np.nan
+    tau = 3e-4
+    (lagged,) = lagged_predictions([{"p_bar": c}], [type("U", (), {"t": jnp.asarray(t)})()],
+                                   (SensorLag("p_bar", tau),), {"p_bar": tau}, [{"p_bar": jnp.asarray(measured)}])
+    got = np.asarray(lagged["p_bar"])
+    np.testing.assert_allclose(got[7:], np.asarray(first_order_lag(jnp.asarray(t[7:]), c[7:], tau)), rtol=1e-12)
+    # Without a gap at the start, the lag is the plain one.
+    (plain,) = lagged_predictions([{"p_bar": c}], [type("U", (), {"t": jnp.asarray(t)})()],
+                                  (SensorLag("p_bar", tau),), {"p_bar": tau}, [{"p_bar": jnp.ones(t.size)}])
+    np.testing.assert_array_equal(np.asarray(plain["p_bar"]), np.asarray(first_order_lag(jnp.asarray(t), c, tau)))

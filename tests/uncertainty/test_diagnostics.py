@@ -418,3 +418,68 @@ def test_no_lag_no_lag_warning_and_a_modelled_lag_stays_quiet():
     assert not any("lag" in e["fired"] for e in clean.entries) and not clean.warnings
     d = diagnose([_lagged_channel(0)], Remedies(sensor_lags=frozenset({"p_bar"})))
     assert "lag" in d.entries[0]["remedied"] and not any("--sensor-lag" in w for w in d.warnings)
+
+
+# --- a channel with missing samples (issue 38) -------------------------------------------
+
+def _ar1(rng, n, rho, sigma):
+    e = rng.normal(0.0, sigma * np.sqrt(1 - rho ** 2), n)
+    x = np.empty(n)
+    x[0] = rng.normal(0.0, sigma)
+    for k in range(1, n):
+        x[k] = rho * x[k - 1] + e[k]
+    return x
+
+
+def test_the_lag_1_correlation_of_a_channel_with_gaps_counts_neighbours_on_its_grid():
+    """AR(1) residuals (rho 0.6) with 30 % of the samples missing at random: counted on the
+    channel's grid r1 is 0.6; the series of samples present read as neighbours would give
+    about 0.7 * 0.6 + 0.3 * 0.36 = 0.53."""
+    rng = np.random.default_rng(5)
+    t = np.arange(3000) / 10_000.0
+    r = _ar1(rng, t.size, 0.6, NOISE["p_bar"])
+    keep = np.flatnonzero(rng.random(t.size) > 0.3)
+    entry, _ = diagnose_channel(ChannelResiduals("step.csv", "p_bar", r[keep], _ml_sigma(r), time=t[keep],
+                                                 positions=keep))
+    assert entry["n"] == keep.size and entry["grid_step"] == 1 and entry["grid_gaps"] == keep[-1] - keep[0] + 1 - keep.size
+    assert entry["r1"] == pytest.approx(0.6, abs=0.04)
+    assert "correlation" in entry["fired"]
+
+
+def test_white_residuals_with_gaps_raise_no_alarm():
+    alarms = 0
+    for seed in SEEDS:
+        rng = np.random.default_rng(seed)
+        t = _trace_time(rng)
+        r = rng.normal(0.0, NOISE["y_mm"], t.size)
+        keep = np.flatnonzero(rng.random(t.size) > 0.2)
+        entry, sentences = diagnose_channel(ChannelResiduals("step.csv", "y_mm", r[keep], _ml_sigma(r),
+                                                             time=t[keep], predicted=np.zeros(keep.size),
+                                                             positions=keep))
+        alarms += bool(sentences)
+    assert alarms <= 1
+
+
+def test_a_channel_on_every_5th_row_is_checked_as_the_regular_series_it_is():
+    rng = np.random.default_rng(2)
+    t = np.arange(2000) / 10_000.0
+    rows = np.arange(0, t.size, 5)
+    r = _ar1(rng, rows.size, 0.3, NOISE["e_mm"])
+    gappy, _ = diagnose_channel(ChannelResiduals("s.csv", "e_mm", r, _ml_sigma(r), time=t[rows], positions=rows))
+    plain, _ = diagnose_channel(ChannelResiduals("s.csv", "e_mm", r, _ml_sigma(r), time=t[rows]))
+    assert gappy.pop("grid_step") == 5 and gappy.pop("grid_gaps") == 0
+    assert gappy == plain
+
+
+def test_a_correlation_without_neighbours_is_skipped_and_said():
+    """Every other sample missing but the last: the grid is the file's, and two samples
+    present are neighbours once: nothing to correlate."""
+    rng = np.random.default_rng(1)
+    rows = np.append(np.arange(0, 398, 2), 399)
+    r = rng.normal(0.0, NOISE["p_bar"], rows.size)
+    entry, _ = diagnose_channel(ChannelResiduals("s.csv", "p_bar", r, _ml_sigma(r), time=rows / 1e4,
+                                                 positions=rows))
+    assert entry["skipped"] == ["correlation"] and entry["corr_p"] is None and "correlation" not in entry["fired"]
+    text = diagnostics_markdown(diagnose([ChannelResiduals("s.csv", "p_bar", r, _ml_sigma(r), time=rows / 1e4,
+                                                           positions=rows)]))
+    assert "correlation check skipped" in text
