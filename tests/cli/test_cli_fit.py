@@ -217,7 +217,10 @@ def test_transient_end_to_end(tmp_path):
     truth = {"C_d": 0.66, "b_v": 650.0}
     cols = synthetic.valve_step_columns(Params().replace(**truth), duration=0.02, dt=1e-5)
     cols = synthetic.add_noise(cols, synthetic.NOISE, np.random.default_rng(3))
+    # NaN in p_bar on 1 % of the rows (issue 38): missing samples, left out and counted.
+    cols["p_bar"] = np.where(np.isin(np.arange(201), [57, 140]), np.nan, cols["p_bar"])
     path = synthetic.write_csv(tmp_path / "step.csv", cols)
+    path.write_text(path.read_text().replace(",,", ",NaN,"))  # as NaN, not blank
     out = tmp_path / "out"
     code, stdout, stderr = run_cli(["fit", str(path), "--out", str(out), "--free", "C_d,b_v", "--dt", "1e-5",
                                     "--sigma", "p_bar=0.05"])
@@ -225,6 +228,9 @@ def test_transient_end_to_end(tmp_path):
     doc = strict_json(out / "params.json")
     check_document(doc, {"C_d", "b_v"})
     assert doc["datasets"][0]["kind"] == "transient" and doc["datasets"][0]["rows"] == 201
+    assert doc["samples_per_channel"] == {"y_mm": 201, "p_bar": 199, "e_mm": 201}
+    assert doc["datasets"][0]["samples"] == {"y_mm": 201, "p_bar": 199, "e_mm": 201}
+    assert "p_bar (199 of 201 samples present)" in stderr and ",NaN," in path.read_text()
     assert set(doc["sigma"]) == {"y_mm", "p_bar", "e_mm"}
     assert doc["sigma_source"] == {"y_mm": "estimated", "p_bar": "given", "e_mm": "estimated"}
     assert doc["sigma"]["p_bar"] == pytest.approx(0.05, rel=1e-12)
@@ -238,6 +244,25 @@ def test_transient_end_to_end(tmp_path):
         assert (out / name).stat().st_size > 1000
     assert "transient" in (out / "report.md").read_text()
     assert re.search(r"^C_d +0\.6", stdout, re.M)
+
+
+def test_a_steady_curve_with_a_missing_flow_fits_and_counts_its_samples(tmp_path):
+    """Issue 38: a blank flow_lpm cell is a missing sample: the fit uses the others, and the
+    counts say so (params.json, report.md, the progress line)."""
+    lines = Path(STEADY[0]).read_text().splitlines()
+    head = next(k for k, line in enumerate(lines) if line and not line.startswith("#"))
+    lines[head + 3] = lines[head + 3].rsplit(",", 1)[0] + ","
+    gappy = tmp_path / "flow_vs_speed.csv"
+    gappy.write_text("\n".join(lines) + "\n")
+    out = tmp_path / "out"
+    code, _, stderr = run_cli(["fit", str(gappy), STEADY[1], "--out", str(out)])
+    assert code == 0, stderr
+    doc = strict_json(out / "params.json")
+    assert doc["samples_per_channel"] == {"flow_lpm": 13 + 13}
+    assert [d["samples"] for d in doc["datasets"]] == [{"flow_lpm": 13}, {"flow_lpm": 13}]
+    assert "measures flow_lpm (13 of 14 samples present)" in stderr
+    md = (out / "report.md").read_text()
+    assert "flow_lpm has 13 of 14 samples" in md and "flow_lpm (13 samples present)" in md
 
 
 def test_compilation_cache_dir_follows_the_environment(monkeypatch, tmp_path):

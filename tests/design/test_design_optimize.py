@@ -267,3 +267,20 @@ def test_the_descent_over_draws_judges_each_step_on_the_mean(problem, compiled):
     xb, fcb = (np.asarray(a) for a in signals.signals(jnp.asarray(start.coefficients), jnp.asarray(start.offset)))
     best = np.mean([predict(problem, xb, fcb).score, predict(problem, xb, fcb, u=draws[0, :-1], theta0=2.0).score])
     assert start.criterion == pytest.approx(best, rel=1e-9, abs=1e-9) and start.criterion == min(start.history)
+
+
+def test_the_information_of_a_with_file_leaves_out_its_missing_samples(tmp_path):
+    """Issue 38: a --with file's missing sample carries no information: a steady curve with
+    a blank flow cell informs as the curve without that row."""
+    lines = STEADY[0].read_text().splitlines()
+    head = next(k for k, line in enumerate(lines) if line and not line.startswith("#"))
+    blank, dropped = list(lines), list(lines)
+    blank[head + 4] = blank[head + 4].rsplit(",", 1)[0] + ","
+    del dropped[head + 4]
+    (tmp_path / "blank.csv").write_text("\n".join(blank) + "\n")
+    (tmp_path / "dropped.csv").write_text("\n".join(dropped) + "\n")
+    prior, free = Params().replace(**TRUE_VALUES), ("K_leak", "omega_c")
+    sigma = channel_sigma_si(NOISE)
+    info_blank, _ = with_information(load_datasets([tmp_path / "blank.csv"]), prior, free, sigma)
+    info_dropped, _ = with_information(load_datasets([tmp_path / "dropped.csv"]), prior, free, sigma)
+    np.testing.assert_allclose(info_blank, info_dropped, rtol=1e-12)
