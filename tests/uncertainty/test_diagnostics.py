@@ -441,7 +441,8 @@ def test_the_lag_1_correlation_of_a_channel_with_gaps_counts_neighbours_on_its_g
     keep = np.flatnonzero(rng.random(t.size) > 0.3)
     entry, _ = diagnose_channel(ChannelResiduals("step.csv", "p_bar", r[keep], _ml_sigma(r), time=t[keep],
                                                  positions=keep))
-    assert entry["n"] == keep.size and entry["grid_step"] == 1 and entry["grid_gaps"] == keep[-1] - keep[0] + 1 - keep.size
+    assert entry["n"] == keep.size and entry["grid_step"] == 1
+    assert entry["grid_gaps"] == keep[-1] - keep[0] + 1 - keep.size  # the grid's slots missing within the trace
     assert entry["r1"] == pytest.approx(0.6, abs=0.04)
     assert "correlation" in entry["fired"]
 
