@@ -1,7 +1,10 @@
 """Bench data: the files a test bench records, and what a fit makes of them.
 
 * `csv_files`: read and validate the CSV files of MODEL.md section 5 (`load_dataset`,
-  `load_datasets`; `DataError` names the file, row, column and what was expected);
+  `load_datasets`; `DataError` names the file, row, column and what was expected), the
+  table reading in `csv_table`;
+* `gaps`: missing samples of a measured channel (a blank, NaN or NA cell; issue 38) and
+  the channel's own sampling grid;
 * `experiments`: a file as an experiment, its inputs and the model's prediction of it;
 * `params_io`: parameter files (`params.json` of `ieha fit`, or ``{"name": value}``),
   and atomic writes (nothing is ever half-written);

@@ -59,6 +59,8 @@ class Experiment:
     it is ``predict_from(params, inputs)``, the same prediction with the input signals
     as an argument (traceable: `predict_all` passes them into a compiled program).
     ``informs`` lists the unknown parameters the experiment's model depends on.
+    ``measured`` has NaN at a channel's missing samples (`gaps`); the prediction covers
+    every sample, and the fit compares the samples present (`fit.objective`).
     """
 
     name: str
