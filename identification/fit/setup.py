@@ -103,7 +103,6 @@ def build_setup(datasets: Sequence, *, free, fixed, sigma, method: str, dt: floa
     if not experiments:
         raise ValueError("no datasets to fit")
     free, notes = _free_set(experiments, free, fixed or {})
-    notes = [*notes, *(n for e in experiments if hasattr(e.dataset, "empty_channels") for n in gap_notes(e.dataset))]
     problem = FitProblem.build(experiments, free, base)
     if initial_state not in ("rest", "fit"):
         raise ValueError(f"unknown initial state {initial_state!r}; choose rest or fit")
@@ -141,6 +140,7 @@ def build_setup(datasets: Sequence, *, free, fixed, sigma, method: str, dt: floa
     tol_first = tol
     if estimated and method == "lm" and tol.decrement < FIRST_ROUND_DECREMENT:
         tol_first = dataclasses.replace(tol, decrement=FIRST_ROUND_DECREMENT)
+    notes = [*notes, *(n for e in experiments if hasattr(e.dataset, "empty_channels") for n in gap_notes(e.dataset))]
     return FitSetup(problem, tuple(notes), sigma_given, sigma_start, method, tol, tol_first, dt, model)
 
 
