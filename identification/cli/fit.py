@@ -551,11 +551,7 @@ def _fit(experiments, args: argparse.Namespace, *, free, fixed, sigma_file, offs
     if not (math.isfinite(result.cost) and np.all(np.isfinite(result.uncertainty.values))):
         raise CommandError("the fit produced NaN/inf (cost or parameter values); nothing written. Check the data "
                            "and the fixed values, or try other starts (--starts)", EXIT_FAILED)
-    from dataclasses import replace
-
-    from ..uncertainty.variant_tests import variant_tests
-    result = replace(result, variant_tests=variant_tests(result, say=lambda message: status(PROG, message)))
-    return result, iteration_log
+    return fit_extras.with_variant_tests(result), iteration_log
 
 
 def _announce_result(result) -> None:

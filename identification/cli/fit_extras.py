@@ -159,6 +159,16 @@ def fit_executor(ex):
     return None if ex is None or isinstance(ex, SerialExecutor) else ex
 
 
+def with_variant_tests(result):
+    """The fit with the score tests of the mechanism variants it lacks (issue 36; every
+    ``ieha fit`` runs them, `uncertainty.variant_tests`)."""
+    from dataclasses import replace
+
+    from ..uncertainty.variant_tests import variant_tests
+
+    return replace(result, variant_tests=variant_tests(result, say=lambda message: status(PROG, message)))
+
+
 def run_extras(args, result, datasets=None, *, say=None, executor=None) -> dict | None:
     """The profiles and reduced models the options ask for, as one batch of tasks of
     ``executor`` (`executor_for`'s; without one, an executor built and closed here);

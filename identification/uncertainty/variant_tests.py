@@ -215,7 +215,11 @@ def variant_tests(result, *, alpha: float = ALPHA, say: Say | None = None,
         return ()
     say = say or (lambda s: None)
     t0 = time.perf_counter()
-    ext = extended_problem(problem, variants)
+    # On every file's whole grid (a missing sample's row is 0), so that the program depends on
+    # the files' shapes only, as the key says; the rows present are taken after the call.
+    ext = dataclasses.replace(extended_problem(problem, variants), full_grid=True)
+    rows = np.flatnonzero(np.concatenate([~np.isnan(np.asarray(ext.experiments[i].measured[c], dtype=float))
+                                          for i, c, _ in ext.blocks()]))
     points, tangents, labels = _directions(problem, ext, np.asarray(result.u, dtype=float), variants)
     sigma = jnp.asarray([result.sigma[c] for c in problem.channels])
     data = ext.measured_data()
@@ -227,8 +231,8 @@ def variant_tests(result, *, alpha: float = ALPHA, say: Say | None = None,
         if compile_cache is not None:
             compile_cache[key] = program
     outs = [program(jnp.asarray(p), jnp.asarray(t), sigma, data) for p, t in zip(points, tangents)]
-    r = np.asarray(outs[0][0])
-    J_cols = np.stack([np.asarray(o[1]) for o in outs])
+    r = np.asarray(outs[0][0])[rows]
+    J_cols = np.stack([np.asarray(o[1])[rows] for o in outs])
     A, root_w = _projector_parts(result, r)
     z = score_z(A * root_w[:, None], r * root_w, J_cols.T * root_w[:, None])
     tests = _verdicts(z, labels, alpha / len(variants))
