@@ -378,6 +378,7 @@ def load_dataset(path: str | os.PathLike, *, require_measured: bool = True) -> D
         raise DataError(table.path, f"time must be strictly increasing: {float(t[k])!r} s is not after "
                                     f"the previous sample's {float(t[k - 1])!r} s (line {table.lines[k - 1]})",
                         row=table.lines[k], column="time_s")
+    _check_time_gaps(table, t)
     closed = kind == "closed_loop"
     # A measured column without any sample is absent (issue 38): no residual, no noise level.
     empty = tuple(c for c in TRACE_MEASURED_COLUMNS if c in cols and not count_present(cols[c]))
@@ -404,6 +405,27 @@ def load_dataset(path: str | os.PathLike, *, require_measured: bool = True) -> D
         omega=_frozen_array(speed * COLUMN_UNITS["speed_rpm"]),
         measured=measured, closed_loop=closed, rows=rows, ignored_columns=ignored,
         theta=None if theta is None else _frozen_array(theta), empty_channels=empty)
+
+
+TIME_GAP_FACTOR = 50.0
+"""A trace whose longest sample interval exceeds this many times its median one is refused:
+the simulation takes as many steps in every interval as the longest one needs (a fixed
+number of sub-steps per sample, `ieha_jax.substeps_for`), so a 1 s pause in a 10 kHz
+recording (tests/data/odd/short_step_time_gap.csv) made a 40-row fit take over 40 minutes."""
+
+
+def _check_time_gaps(table, t: np.ndarray) -> None:
+    dt = np.diff(t)
+    if dt.size < 2:
+        return
+    median = float(np.median(dt))
+    k = int(np.argmax(dt))
+    if dt[k] > TIME_GAP_FACTOR * median:
+        raise DataError(table.path, f"a gap in time: {float(dt[k]):.6g} s between {float(t[k])!r} s (line "
+                                    f"{table.lines[k]}) and {float(t[k + 1])!r} s, {dt[k] / median:.0f} times the "
+                                    f"median sample interval {median:.3g} s (more than {TIME_GAP_FACTOR:g}x); the "
+                                    "simulation would step every interval as finely as the longest: split the file "
+                                    "at the gap into two traces", row=table.lines[k + 1], column="time_s")
 
 
 def _check_steady_signs(table: Table, cols: Mapping[str, np.ndarray]) -> None:

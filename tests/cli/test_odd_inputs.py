@@ -41,11 +41,12 @@ REFUSED_CSV = {  # file -> words of the reason
     "one_data_row.csv": "at least 2 data rows",
     "negative_speed.csv": "shaft speed",
     "steady_flow_against_eccentricity.csv": "direction of E",
+    "short_step_time_gap.csv": "a gap in time",
 }
 VALID_STEADY_CSV = ("bom_crlf_steady.csv", "latin1_extra_column_steady.csv")
 GAPPY_TRACES = ("nan_cell.csv",)
 """Traces with a missing sample in a measured column (issue 38): accepted, the sample left out."""
-SHORT_TRACES = ("short_step_row_dropped.csv", "short_step_time_gap.csv")
+SHORT_TRACES = ("short_step_row_dropped.csv",)
 """40-row traces that misfit (issue 35): a fit or a refusal, never a traceback."""
 BAD_PARAMS = {
     "params_empty.json": "not valid JSON",
