@@ -484,3 +484,21 @@ def test_a_correlation_without_neighbours_is_skipped_and_said():
     text = diagnostics_markdown(diagnose([ChannelResiduals("s.csv", "p_bar", r, _ml_sigma(r), time=rows / 1e4,
                                                            positions=rows)]))
     assert "correlation check skipped" in text
+
+
+def test_a_misfit_is_put_on_the_variant_found_or_said_to_be_covered_by_none():
+    """Issue 36: where the score tests find a mechanism variant, a correlated misfit points
+    to it and not to a late start or an offset (which cannot fix a missing mechanism);
+    where they find none, the warning says that no variant covers it."""
+    rng = np.random.default_rng(7)
+    t = np.arange(2000) / 1e4
+    r = 0.05 * (20 * np.sin(2 * np.pi * 7 * t) + rng.standard_normal(t.size))
+    ch = ChannelResiduals("sweep.csv", "p_bar", r, 0.05 * 20, time=t)
+    found = " ".join(diagnose([ch], Remedies(variants_tested=("stribeck", "fill_exponent"),
+                                             variants_found=("stribeck",))).warnings)
+    assert "try --mechanisms stribeck" in found
+    assert "--initial-state fit" not in found and "--offsets" not in found
+    steady = ChannelResiduals("curve.csv", "flow_lpm", 0.01 * np.sin(np.linspace(0, 3, 40)) +
+                              1e-4 * rng.standard_normal(40), 0.01)
+    none = " ".join(diagnose([steady], Remedies(variants_tested=("turbulent_leak", "fill_exponent"))).warnings)
+    assert "no mechanism variant covers it (the score tests of turbulent_leak, fill_exponent find none)" in none
