@@ -21,8 +21,9 @@ s = j^T M r and the variance v = j^T M j; z = s / sqrt(v) is N(0, 1) under the n
   the grid. The bound is conservative: it errs toward "not significant".
 
 A variant is called significant at p < `ALPHA` / m, m the number of variants tested
-(Bonferroni). The columns come from one compiled program: a forward derivative
-(`jax.jvp`) of the residuals of the model with every variant active, called once per
+(Bonferroni), forward (`forward_tests`): the most significant one is taken into the
+projection to first order and the others tested again. The columns come from one
+compiled program: a forward derivative (`jax.jvp`) of the residuals of the model with every variant active, called once per
 direction (each v_s of the grid for F_S, then K_t and n_fill); at the nested point its
 residuals are the fit's.
 
@@ -163,9 +164,11 @@ def davies_p(z: np.ndarray) -> float:
     return min(1.0, math.erfc(math.sqrt(m / 2.0)) + variation * math.exp(-m / 2.0) / math.sqrt(2.0 * math.pi))
 
 
-def _verdicts(z: np.ndarray, labels, threshold: float) -> list[VariantTest]:
+def _verdicts(z: np.ndarray, labels, threshold: float, only=None) -> list[VariantTest]:
     out = []
     for m in dict.fromkeys(name for name, _ in labels):
+        if only is not None and m not in only:
+            continue
         idx = [k for k, (name, _) in enumerate(labels) if name == m]
         zs = z[idx]
         if m == "stribeck":
@@ -185,6 +188,27 @@ def _verdicts(z: np.ndarray, labels, threshold: float) -> list[VariantTest]:
             direction = f"n_fill {'above' if zs[0] < 0 else 'below'} 2"
         out.append(VariantTest(m, stat, p, threshold, p < threshold, direction))
     return out
+
+
+def forward_tests(A: np.ndarray, r: np.ndarray, columns: np.ndarray, labels, threshold: float) -> list[VariantTest]:
+    """The tests, forward: the most significant variant is taken in (its direction, at its
+    best v_s for stribeck, joins the projection A, as if fitted to first order) and the
+    others are tested again, until none left is significant. A model that lacks two
+    mechanisms misfits in ways that correlate with a third's direction; tested alone, the
+    third can read significant although the data need only the two (measured: a sweep set
+    with stribeck and turbulent_leak called fill_exponent significant alone, issue 36)."""
+    names = list(dict.fromkeys(name for name, _ in labels))
+    final: dict[str, VariantTest] = {}
+    while True:
+        tests = _verdicts(score_z(A, r, columns), labels, threshold, only=[m for m in names if m not in final])
+        best = min(tests, key=lambda t: t.p_value, default=None)
+        if best is None or not best.significant:
+            final.update({t.name: t for t in tests})
+            return [final[m] for m in names]
+        final[best.name] = best
+        idx = [k for k, (name, _) in enumerate(labels) if name == best.name]
+        k = max(idx, key=lambda i: abs(float(score_z(A, r, columns[:, i:i + 1])[0])))
+        A = np.hstack([A, columns[:, k:k + 1]])
 
 
 def _directional(ext: FitProblem) -> Callable:
@@ -234,8 +258,8 @@ def variant_tests(result, *, alpha: float = ALPHA, say: Say | None = None,
     r = np.asarray(outs[0][0])[rows]
     J_cols = np.stack([np.asarray(o[1])[rows] for o in outs])
     A, root_w = _projector_parts(result, r)
-    z = score_z(A * root_w[:, None], r * root_w, J_cols.T * root_w[:, None])
-    tests = _verdicts(z, labels, alpha / len(variants))
+    tests = forward_tests(A * root_w[:, None], r * root_w, J_cols.T * root_w[:, None], labels,
+                          alpha / len(variants))
     say(f"score tests of {', '.join(variants)} in {time.perf_counter() - t0:.1f} s: "
         + "; ".join(f"{t.name} p = {t.p_value:.2g}{' (significant)' if t.significant else ''}" for t in tests))
     return tuple(tests)
