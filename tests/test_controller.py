@@ -193,6 +193,7 @@ def _ff_run():
     return run(_ramp_inputs(), Params(k_p=0.5, k_i=1e-3, k_ff=8e-3), dt=2e-5)
 
 
+@pytest.mark.slow  # fast tier under 3 min (CI, this 2-core host)
 def test_feedforward_matches_the_numpy_reference():
     """The ramp tracked with k_p = 0.5, k_i = 1e-3 (0 would give the reference's numerical
     Jacobian 0 * inf), k_ff = 8 ms against scipy's Radau on MODEL.md

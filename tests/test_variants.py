@@ -106,7 +106,7 @@ _INPUTS = FunctionInputs.from_functions(
 VARIANT_NAMES = ("F_S", "v_s", "K_t", "n_fill")
 
 
-@pytest.mark.parametrize("point", sorted(POINTS))
+@pytest.mark.parametrize("point", [pytest.param("away", marks=pytest.mark.slow), "nested"])
 def test_simulation_derivatives_in_the_variant_parameters(point):
     """jax.jacfwd of Y, P_v and E over a 3,000-step Fig. 5 run in the four variant
     parameters (scaled to order one) against central differences, at and away from the

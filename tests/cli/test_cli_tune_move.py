@@ -27,6 +27,7 @@ def front_run(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow  # fast tier under 3 min (CI, this 2-core host)
 def test_front_files(front_run, capsys):
     doc = json.loads((front_run / "gains.json").read_text())
     assert len(doc["front"]) == 2
@@ -49,6 +50,7 @@ def test_front_files(front_run, capsys):
         assert (front_run / name).stat().st_size > 0
 
 
+@pytest.mark.slow  # fast tier under 3 min (CI, this 2-core host)
 def test_reference_csv_replays_with_ieha_simulate(front_run, tmp_path):
     """``ieha simulate POINT.csv --params gains.json`` takes the point's gains with k_ff
     and reproduces its stated peak jerk (dt 1e-5 against the tuning's 1e-4: within 3 %)."""

@@ -154,6 +154,7 @@ def test_a_parameter_run_off_along_its_log_coordinate_is_put_back_in_its_range(p
     assert shooting.ran_off(P, u) == {} and np.array_equal(shooting.into_search_bounds(P, u, said.append), u)
 
 
+@pytest.mark.slow  # fast tier under 3 min (CI, this 2-core host)
 def test_the_penalty_rounds_join_the_segments_near_the_truth(problem):
     """From the defaults (C_d, b_v, b_e 10-30 % off), the rounds end with the defects
     closed and the parameters near their true values."""

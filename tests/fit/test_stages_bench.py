@@ -59,6 +59,7 @@ def _z(result):
                                                       result.uncertainty.stderr)}
 
 
+@pytest.mark.slow  # fast tier under 3 min (CI, this 2-core host)
 def test_offsets_recovered_and_parameters_unbiased(tmp_path, columns):
     ds = _datasets(tmp_path, columns, 1, p_offset=0.15)
     r = fit(ds, dt=DT, offsets=["p_bar"])
