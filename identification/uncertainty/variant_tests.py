@@ -200,14 +200,15 @@ def forward_tests(A: np.ndarray, r: np.ndarray, columns: np.ndarray, labels, thr
     names = list(dict.fromkeys(name for name, _ in labels))
     final: dict[str, VariantTest] = {}
     while True:
-        tests = _verdicts(score_z(A, r, columns), labels, threshold, only=[m for m in names if m not in final])
+        z = score_z(A, r, columns)
+        tests = _verdicts(z, labels, threshold, only=[m for m in names if m not in final])
         best = min(tests, key=lambda t: t.p_value, default=None)
         if best is None or not best.significant:
             final.update({t.name: t for t in tests})
             return [final[m] for m in names]
         final[best.name] = best
         idx = [k for k, (name, _) in enumerate(labels) if name == best.name]
-        k = max(idx, key=lambda i: abs(float(score_z(A, r, columns[:, i:i + 1])[0])))
+        k = max(idx, key=lambda i: abs(float(z[i])))  # its strongest direction (stribeck: best v_s)
         A = np.hstack([A, columns[:, k:k + 1]])
 
 
