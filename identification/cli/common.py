@@ -95,3 +95,21 @@ def check_output_file(path: Path, input_path: Path, *, overwrite: bool, what: st
     if path.parent.exists() and not path.parent.is_dir():
         return f"{what} {path}: {path.parent} is not a directory"
     return None
+
+
+def check_output_dir(out: Path, overwrite: bool, inputs, *, names: tuple[str, ...]) -> str | None:
+    """None when the output directory DIR may be written, else why not: it is a file, it
+    holds an input that the command would overwrite (one of ``names`` or a plot), or it is
+    not empty without ``overwrite``."""
+    if out.exists() and not out.is_dir():
+        return f"--out {out} exists and is not a directory"
+    if out.is_dir():
+        here = out.resolve()
+        for f in inputs:
+            p = Path(f).resolve()
+            if p.parent == here and (p.name in names or p.suffix.lower() == ".png"):
+                return f"--out {out} would overwrite the input file {f}; choose another directory"
+        if any(out.iterdir()) and not overwrite:
+            return (f"--out {out} exists and is not empty; pass --overwrite to write into it, or choose "
+                    "a new directory")
+    return None

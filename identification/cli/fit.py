@@ -27,7 +27,7 @@ from ..report.common import warm_up_plotting
 from ..report.fit import parameter_table
 from ..report.fit_document import nuisance_table
 from . import fit_extras
-from .common import (EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, CommandError, fail, positive_int, positive_seconds,
+from .common import (EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, CommandError, check_output_dir, fail, positive_int, positive_seconds,
                      status, whole_number)
 
 PROG = "ieha fit"
@@ -253,22 +253,6 @@ def parse_offsets(text: str | None) -> tuple[str, ...]:
     return _name_list(text, OFFSET_CHANNELS, "--offsets", "channel", "--offsets p_bar,e_mm")
 
 
-def _check_out(out: Path, overwrite: bool, inputs) -> str | None:
-    """None when DIR may be written, else why not."""
-    if out.exists() and not out.is_dir():
-        return f"--out {out} exists and is not a directory"
-    if out.is_dir():
-        here = out.resolve()
-        for f in inputs:
-            p = Path(f).resolve()
-            if p.parent == here and (p.name in ("params.json", "report.md") or p.suffix.lower() == ".png"):
-                return f"--out {out} would overwrite the input file {f}; choose another directory"
-        if any(out.iterdir()) and not overwrite:
-            return (f"--out {out} exists and is not empty; pass --overwrite to write into it, or choose "
-                    "a new directory")
-    return None
-
-
 def command_line(args: argparse.Namespace) -> list[str]:
     """The command as parsed (recorded in params.json)."""
     cmd = ["ieha", "fit", *map(str, args.files), "--out", str(args.out)]
@@ -426,7 +410,7 @@ def _options(args: argparse.Namespace) -> tuple[tuple[str, ...] | None, dict[str
         if clash:
             raise CommandError(f"{', '.join(clash)} both in --free and --fix; a parameter is either fitted or "
                                "fixed", EXIT_BAD_INPUT)
-    problem = _check_out(Path(args.out), args.overwrite, args.files)
+    problem = check_output_dir(Path(args.out), args.overwrite, args.files, names=("params.json", "report.md"))
     if problem:
         raise CommandError(problem, EXIT_BAD_INPUT)
     return free, fixed, sigma_file, offsets

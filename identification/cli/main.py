@@ -1,4 +1,4 @@
-"""The ``ieha`` command: ``ieha simulate``, ``ieha fit``, ``ieha tune``, ``ieha design``.
+"""The ``ieha`` command: ``ieha simulate``, ``ieha fit``, ``ieha validate``, ``ieha tune``, ``ieha design``.
 
 Each sub-command lives in its own module (``simulate``, ``fit``,
 ``tune``, ``design``) that defines ``add_parser(subparsers)`` and ``run(args) -> int``.
@@ -15,7 +15,7 @@ import threading
 
 from .common import status
 
-SUBCOMMANDS = ("simulate", "fit", "tune", "design")
+SUBCOMMANDS = ("simulate", "fit", "validate", "tune", "design")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -122,6 +122,10 @@ def build_setup(datasets: Sequence, *, free, fixed, sigma, method: str, dt: floa
                          "(theta(0) = 0, MODEL.md section 1); --method lm fits them")
     if sensor_lags:
         problem = problem.with_lags(sensor_lags)
+    if not problem.free and not (problem.initial or any(g.fitted for g in problem.lags) or offsets):
+        # With nothing of the model free, the nuisance alone may be fitted (`identification.validation`:
+        # a held-out file's shaft angle and offsets at a fit's parameters).
+        raise ValueError("no free parameters to fit")
     sigma_given = tuple(c for c in (sigma or {}) if c in problem.channels)
     unknown_ch = [c for c in (sigma or {}) if c not in problem.channels]
     if unknown_ch:
@@ -198,8 +202,6 @@ def _free_set(experiments, free, fixed: dict, mechanisms=()) -> tuple[Sequence[s
     clash = sorted(set(free) & set(fixed))
     if clash:
         raise ValueError(f"parameter(s) {clash} are both free and fixed")
-    if not free:
-        raise ValueError("no free parameters to fit")
     return free, notes
 
 

@@ -24,7 +24,7 @@ A variant is called significant at p < `ALPHA` / m, m the number of variants tes
 (Bonferroni), forward (`forward_tests`): the most significant one is taken into the
 projection to first order and the others tested again. The columns come from one
 compiled program: a forward derivative (`jax.jvp`) of the residuals of the model with every variant active, called once per
-direction (each v_s of the grid for F_S, then K_t and n_fill); at the nested point its
+direction (each v_s of the grid for F_S, then K_t and n_fill: `directional`); at the nested point its
 residuals are the fit's.
 
 A robust fit's residuals and columns are weighted by the square roots of its final
@@ -35,20 +35,18 @@ approximation where the weights are far from 1.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import math
 import time
 from typing import Callable
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
 from ieha_jax import MECHANISMS, VARIANT_PARAMS
 
-from ..fit import program_store
-from ..fit.objective import FitProblem, default_transform, program_fingerprint
+from ..fit.objective import FitProblem, default_transform
 from ..fit.transforms import Transform
+from .directional import directional_columns
 
 ALPHA = 1e-3
 """Significance of a variant, before the correction for the number tested (issue 36)."""
@@ -212,24 +210,6 @@ def forward_tests(A: np.ndarray, r: np.ndarray, columns: np.ndarray, labels, thr
         A = np.hstack([A, columns[:, k:k + 1]])
 
 
-def _directional(ext: FitProblem) -> Callable:
-    """(point, tangent, sigma, data) -> (residuals, their derivative along the tangent):
-    one forward derivative (`jax.jvp`). Called once per direction: measured on a set with
-    three traces, this program compiles in 8.8 s and runs in 0.36 s a direction, where one
-    vmapped over the 8 directions took 25.5 s to compile and 3.1 s to run."""
-    def one(point, tangent, sigma, data):
-        return jax.jvp(lambda u: ext.residuals(u, sigma, data), (point,), (tangent,))
-
-    return one
-
-
-def _program_key(ext: FitProblem, args, dt: float) -> str:
-    """The data and noise levels are arguments: one program serves every fit of files of
-    these kinds and lengths (a noise study; the program store across sessions)."""
-    shapes = hashlib.sha256(repr([np.shape(a) for a in jax.tree_util.tree_leaves(args)]).encode()).hexdigest()
-    return f"variant_tests:{program_fingerprint(ext, 'lm', float(dt))}:{shapes[:16]}"  # unpadded shapes
-
-
 def variant_tests(result, *, alpha: float = ALPHA, say: Say | None = None,
                   compile_cache: dict | None = None) -> tuple[VariantTest, ...]:
     """The score test of every inactive variant that the files inform, at the fit's
@@ -240,26 +220,12 @@ def variant_tests(result, *, alpha: float = ALPHA, say: Say | None = None,
         return ()
     say = say or (lambda s: None)
     t0 = time.perf_counter()
-    # On every file's whole grid (a missing sample's row is 0), so that the program depends on
-    # the files' shapes only, as the key says; the rows present are taken after the call.
-    ext = dataclasses.replace(extended_problem(problem, variants), full_grid=True)
-    rows = np.flatnonzero(np.concatenate([~np.isnan(np.asarray(ext.experiments[i].measured[c], dtype=float))
-                                          for i, c, _ in ext.blocks()]))
+    ext = extended_problem(problem, variants)
     points, tangents, labels = _directions(problem, ext, np.asarray(result.u, dtype=float), variants)
-    sigma = jnp.asarray([result.sigma[c] for c in problem.channels])
-    data = ext.measured_data()
-    args = (jnp.asarray(points[0]), jnp.asarray(tangents[0]), sigma, data)
-    key = _program_key(ext, args, result.dt)
-    program = (compile_cache or {}).get(key)
-    if program is None:
-        program = program_store.load_or_compile(jax.jit(_directional(ext)), key, args)
-        if compile_cache is not None:
-            compile_cache[key] = program
-    outs = [program(jnp.asarray(p), jnp.asarray(t), sigma, data) for p, t in zip(points, tangents)]
-    r = np.asarray(outs[0][0])[rows]
-    J_cols = np.stack([np.asarray(o[1])[rows] for o in outs])
+    r, J_cols = directional_columns(ext, points, tangents, result.sigma, dt=result.dt, compile_cache=compile_cache,
+                                    kind="variant_tests")
     A, root_w = _projector_parts(result, r)
-    tests = forward_tests(A * root_w[:, None], r * root_w, J_cols.T * root_w[:, None], labels,
+    tests = forward_tests(A * root_w[:, None], r * root_w, J_cols * root_w[:, None], labels,
                           alpha / len(variants))
     say(f"score tests of {', '.join(variants)} in {time.perf_counter() - t0:.1f} s: "
         + "; ".join(f"{t.name} p = {t.p_value:.2g}{' (significant)' if t.significant else ''}" for t in tests))
