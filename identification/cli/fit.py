@@ -26,7 +26,7 @@ from pathlib import Path
 from ..report.common import warm_up_plotting
 from ..report.fit import parameter_table
 from ..report.fit_document import nuisance_table
-from . import fit_extras
+from . import fit_extras, fit_validate
 from .common import (EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, CommandError, check_output_dir, fail, positive_int, positive_seconds,
                      status, whole_number)
 
@@ -138,6 +138,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="write into an existing non-empty --out directory (replaces params.json, report.md and "
                         "the plots of the same names; other files are left alone)")
     fit_extras.add_arguments(p)
+    fit_validate.add_arguments(p)
     return p
 
 
@@ -289,7 +290,7 @@ def command_line(args: argparse.Namespace) -> list[str]:
         cmd += ["--fallback-budget-s", f"{args.fallback_budget_s:g}"]
     if getattr(args, "mechanisms", None):
         cmd += ["--mechanisms", args.mechanisms]
-    cmd += fit_extras.command_args(args)
+    cmd += fit_extras.command_args(args) + fit_validate.command_args(args)
     if args.overwrite:
         cmd.append("--overwrite")
     return cmd
@@ -311,6 +312,7 @@ def run(args: argparse.Namespace) -> int:
         args.dt = _fit_step(args)
         free, fixed, sigma_file, offsets = _options(args)
         datasets = _load_datasets(args.files, sigma_file, offsets)
+        held_out = fit_validate.load_held_out(args)
         experiments = _experiments(datasets, args.dt)
         chosen = _free_parameters(experiments, free, fixed, args.mechanism_names)
         fit_extras.validate(args, chosen)
@@ -331,13 +333,14 @@ def run(args: argparse.Namespace) -> int:
         plotting.join()  # matplotlib draws from one thread at a time
         doc = fit_extras.write_outputs(result, out, extras, fixed=fixed, command=command_line(args),
                                        iteration_log=iteration_log, otherwise=_write_outputs)
+        _warn(result, doc)
+        print(parameter_table(doc), flush=True)
+        nuisance = nuisance_table(doc)
+        if nuisance:
+            print(nuisance, flush=True)
+        fit_validate.validate_after_fit(args, result, held_out, out)
     except CommandError as error:
         return fail(PROG, error.message, error.code)
-    _warn(result, doc)
-    print(parameter_table(doc), flush=True)
-    nuisance = nuisance_table(doc)
-    if nuisance:
-        print(nuisance, flush=True)
     status(PROG, f"done in {time.perf_counter() - started:.1f} s")
     return EXIT_OK
 

@@ -50,6 +50,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         "object, SI values (default: MODEL.md's defaults)")
     p.add_argument("--dt", metavar="S", type=positive_seconds, default=DEFAULT_DT,
                    help=f"maximal integration step in seconds (default {DEFAULT_DT:g})")
+    p.add_argument("--band", action="store_true",
+                   help="also write each measured output's 95 %% prediction band (y_mm_lo95, y_mm_hi95, ...: the "
+                        "fit's parameter covariance through the output Jacobian, plus its noise level); needs "
+                        "--params of an ieha fit")
     p.add_argument("--plot", metavar="PNG", help="also write a figure of X and E, Y, P_v, flow and jerk vs time")
     p.add_argument("--overwrite", action="store_true", help="replace existing output files")
     return p
@@ -74,12 +78,15 @@ def run(args: argparse.Namespace) -> int:
     try:
         _check_outputs(input_path, out_path, plot_path, overwrite=args.overwrite)
         trace, params = _load_inputs(input_path, args.params)
+        model = _band_model(args) if getattr(args, "band", False) else None
         columns, seconds, n_steps = _simulate(trace, params, dt=float(args.dt), input_path=input_path,
                                               params_name=args.params)
-        _write_csv(out_path, trace, columns)
+        band = _band(trace, columns, model) if model is not None else None
+        _write_csv(out_path, trace, {**columns, **(band or {})})
         status(PROG, f"done in {seconds:.2f} s ({n_steps} steps); wrote {out_path} ({trace.n_samples} rows)")
         if plot_path is not None:
-            png = figure_png(trace, columns, input_path=input_path, dt=float(args.dt), params_name=args.params)
+            png = figure_png(trace, columns, input_path=input_path, dt=float(args.dt), params_name=args.params,
+                             band=band)
             _write_plot(plot_path, png)
     except CommandError as error:
         return fail(PROG, error.message, error.code)
@@ -168,6 +175,38 @@ def _simulate(trace, params, *, dt: float, input_path: Path, params_name: str | 
                            f"{trace.rows[first]} of {input_path}); nothing written. Try a smaller --dt or "
                            "check the parameters", EXIT_FAILED)
     return columns, finished - compiled_at, n_steps
+
+
+def _band_model(args):
+    """The fit behind ``--band`` (`identification.validation.FittedModel`); exit 2 without one."""
+    if not args.params:
+        raise CommandError("--band needs --params: the params.json of an ieha fit (its covariance and noise "
+                           "levels make the band)", EXIT_BAD_INPUT)
+    from .validate import read_model
+
+    return read_model(args.params)[0]
+
+
+def _band(trace, columns, model) -> dict[str, np.ndarray]:
+    """{channel_lo95, channel_hi95: limits [file units]} around the simulated outputs."""
+    from ..validation import simulation_band
+
+    started = time.perf_counter()
+    status(PROG, f"prediction band from the covariance of {model.source} ({len(model.names)} parameters) ...")
+    try:
+        half = simulation_band(trace, model)
+    except ValueError as exc:
+        raise CommandError(f"--band: {exc}", EXIT_BAD_INPUT) from None
+    out = {}
+    for c, h in half.items():
+        out[f"{c}_lo95"], out[f"{c}_hi95"] = columns[c] - h, columns[c] + h
+    noise = [c for c in half if c in model.sigma]
+    status(PROG, f"band in {time.perf_counter() - started:.1f} s (compile included); "
+                 + (f"with the fit's noise level on {', '.join(noise)}" if noise else "from the parameters alone")
+                 + ("" if len(noise) == len(half) else
+                    f"; from the parameters alone on {', '.join(c for c in half if c not in model.sigma)}"
+                    " (the fit has no noise level for them)"))
+    return out
 
 
 def _write_csv(out_path: Path, trace, columns) -> None:

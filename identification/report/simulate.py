@@ -42,17 +42,18 @@ def output_columns(traj) -> dict[str, np.ndarray]:
 
 
 def csv_text(t: np.ndarray, columns: dict[str, np.ndarray]) -> str:
-    """CSV text: the input's times exactly (shortest round-trip repr), channels to 12 digits."""
-    names = OUTPUT_COLUMNS[1:]
+    """CSV text: the input's times exactly (shortest round-trip repr), channels to 12 digits;
+    columns beyond `OUTPUT_COLUMNS` (a band's ``y_mm_lo95`` ...) after them, in their order."""
+    names = OUTPUT_COLUMNS[1:] + tuple(c for c in columns if c not in OUTPUT_COLUMNS)
     data = np.column_stack([columns[c] for c in names])
-    lines = [",".join(OUTPUT_COLUMNS)]
+    lines = [",".join(("time_s",) + names)]
     for ti, row in zip(t.tolist(), data.tolist()):
         lines.append(repr(ti) + "," + ",".join(format(v, ".12g") for v in row))
     return "\n".join(lines) + "\n"
 
 
 def figure_png(trace: Trace, columns: dict[str, np.ndarray], *, input_path: Path, dt: float,
-               params_name: str | None) -> bytes:
+               params_name: str | None, band: dict[str, np.ndarray] | None = None) -> bytes:
     """PNG of the main channels vs time: X and E, Y, P_v, Q, jerk; measured columns of the
     input (if any) drawn beside the simulation, at their samples present (a channel with
     missing samples, issue 38, is drawn through those)."""
@@ -63,6 +64,10 @@ def figure_png(trace: Trace, columns: dict[str, np.ndarray], *, input_path: Path
 
     fig = new_figure(10, 11.5)
     axes = fig.subplots(5, 1, sharex=True)
+    for ax, c, color in ((axes[0], "e_mm", "C1"), (axes[1], "y_mm", "C2"), (axes[2], "p_bar", "C3")):
+        if band and f"{c}_lo95" in band:
+            ax.fill_between(t, band[f"{c}_lo95"], band[f"{c}_hi95"], color=color, alpha=0.25, lw=0,
+                            label=f"{c} 95 % band", zorder=0)
 
     ax = axes[0]
     x_label = "X (PI output)" if trace.closed_loop else "X (spool, input)"
