@@ -3,10 +3,10 @@
 identification/ is a house of capabilities, one subpackage each, and imports run one way
 (`LAYERS`, lowest first):
 
-    ieha_jax -> engine -> data -> fit -> uncertainty -> (design, tuning) -> report -> cli
+    ieha_jax -> engine -> data -> fit -> uncertainty -> (design, tuning, validation) -> report -> cli
 
 * a module imports only from its own layer or below, and from its own layer only inside
-  its own subpackage (design and tuning do not import each other);
+  its own subpackage (design, tuning and validation do not import each other);
 * the capabilities (everything below report) import no matplotlib;
 * no import cycle between modules, counting imports inside functions (the CLI imports
   lazily) and a package's ``__init__`` as the module the package name stands for;
@@ -38,13 +38,14 @@ LAYERS = (
     ("identification.data",),
     ("identification.fit",),
     ("identification.uncertainty",),
-    ("identification.design", "identification.tuning"),
+    ("identification.design", "identification.tuning", "identification.validation"),
     ("identification",),  # the package's public face: re-exports data, fit, uncertainty
     ("identification.report",),
     ("identification.cli",),
 )
 CAPABILITIES = ("identification.engine", "identification.data", "identification.fit",
-                "identification.uncertainty", "identification.design", "identification.tuning")
+                "identification.uncertainty", "identification.design", "identification.tuning",
+                "identification.validation")
 WORD_FORMS = ("ing", "s", "er", "ion", "ation", "ison", "ics")
 
 

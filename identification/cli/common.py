@@ -113,3 +113,17 @@ def check_output_dir(out: Path, overwrite: bool, inputs, *, names: tuple[str, ..
             return (f"--out {out} exists and is not empty; pass --overwrite to write into it, or choose "
                     "a new directory")
     return None
+
+
+def measured_channels(d) -> str:
+    """What a file measures, for its progress line: each channel, with the count of its samples
+    present where it has gaps (issue 38), the columns without any sample (treated as absent)
+    and the ignored columns."""
+    from ..data.gaps import count_present, has_gaps
+
+    chans = ", ".join(c + (f" ({count_present(v)} of {d.n_samples} samples present)" if has_gaps(v) else "")
+                      for c, v in d.measured.items())
+    text = f"measures {chans}" if chans else "measures nothing"
+    if d.empty_channels:
+        text += f"; no sample in {', '.join(d.empty_channels)} (treated as absent)"
+    return text + (f"; ignored columns {', '.join(d.ignored_columns)}" if d.ignored_columns else "")

@@ -27,8 +27,8 @@ from ..report.common import warm_up_plotting
 from ..report.fit import parameter_table
 from ..report.fit_document import nuisance_table
 from . import fit_extras, fit_validate
-from .common import (EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, CommandError, check_output_dir, fail, positive_int, positive_seconds,
-                     status, whole_number)
+from .common import (EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, CommandError, check_output_dir, fail, measured_channels,
+                     positive_int, positive_seconds, status, whole_number)
 
 PROG = "ieha fit"
 LOSSES = ("l2", "huber", "cauchy")
@@ -441,20 +441,6 @@ def _load_datasets(files, sigma_file: dict[str, float], offsets: tuple[str, ...]
     for d in datasets:
         status(PROG, f"{d.path}: {d.kind.replace('_', '-')}, {d.n_samples} rows, {measured_channels(d)}")
     return datasets
-
-
-def measured_channels(d) -> str:
-    """What a file measures, for its progress line: each channel, with the count of its samples
-    present where it has gaps (issue 38), the columns without any sample (treated as absent)
-    and the ignored columns."""
-    from ..data.gaps import count_present, has_gaps
-
-    chans = ", ".join(c + (f" ({count_present(v)} of {d.n_samples} samples present)" if has_gaps(v) else "")
-                      for c, v in d.measured.items())
-    text = f"measures {chans}" if chans else "measures nothing"
-    if d.empty_channels:
-        text += f"; no sample in {', '.join(d.empty_channels)} (treated as absent)"
-    return text + (f"; ignored columns {', '.join(d.ignored_columns)}" if d.ignored_columns else "")
 
 
 def _experiments(datasets, dt: float) -> list:

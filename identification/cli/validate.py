@@ -58,9 +58,8 @@ def fit_settings(doc: dict):
         except SystemExit:
             args = None
         if args is not None:
-            from .fit import parse_offsets
-
-            return Settings(offsets=parse_offsets(args.offsets), loss=args.loss, loss_scale=args.loss_scale,
+            offsets = tuple(c.strip() for c in args.offsets.split(",") if c.strip()) if args.offsets else ()
+            return Settings(offsets=offsets, loss=args.loss, loss_scale=args.loss_scale,
                             initial_state=args.initial_state, phase=args.phase, dt=dt, sensor_lags=lags), None
     offsets = sorted({k[len("offset_"):] for q in (doc.get("nuisance") or {}).values() for k in q
                       if k.startswith("offset_")})
@@ -88,7 +87,7 @@ def read_model(path: str):
 
 def load_files(files) -> list:
     from ..data.csv_files import DataError, load_datasets
-    from .fit import measured_channels
+    from .common import measured_channels
 
     try:
         datasets = load_datasets(files)

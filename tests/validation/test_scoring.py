@@ -1,4 +1,4 @@
-"""`identification.validation.validate` on steady curves (fast: no simulation) with a
+"""`identification.validation.scoring.validate` on steady curves (fast: no simulation) with a
 model built by hand, and on traces against a fit (slow): the band, coverage, the verdicts,
 the channels not judged (issue 37)."""
 
