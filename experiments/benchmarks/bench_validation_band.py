@@ -8,8 +8,9 @@ is noisy):
 * ``jacobian``: the fit's compiled residuals and exact Jacobian (`fit.setup.compile_residuals`)
   of the six unknowns and the trace's shaft angle, as each Levenberg-Marquardt step
   evaluates them;
-* ``band``: the validation's directional derivatives along the same seven directions
-  (`uncertainty.directional.directional_columns`), which the band and the checks use.
+* ``band``: `identification.validation.validate` of the trace at those values (its shaft
+  angle refitted), its ``band_s``: the evaluation of the derivatives that the band and the
+  checks use; and the whole validation's wall time beside it.
 
     PYTHONPATH=. python experiments/benchmarks/bench_validation_band.py [--repeats 5]
 """
@@ -17,6 +18,7 @@ is noisy):
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from pathlib import Path
@@ -41,7 +43,7 @@ from identification.data.synthetic import NOISE, TRUE_VALUES  # noqa: E402
 from identification.fit.objective import sigma_from_file_units  # noqa: E402
 from identification.fit.optimize import FIT_TOLERANCES  # noqa: E402
 from identification.fit.setup import build_setup, compile_residuals  # noqa: E402
-from identification.uncertainty.directional import directional_columns  # noqa: E402
+from identification.validation import FittedModel, Settings, validate  # noqa: E402
 
 
 def best_of(fn, repeats: int) -> float:
@@ -71,19 +73,26 @@ def main(argv=None) -> int:
     jac_compile = time.perf_counter() - t0
     jac = best_of(lambda: compiled.residuals_and_jacobian(jnp.asarray(u), sig), args.repeats)
     K = len(u)
-    timings: dict = {}
+    model = FittedModel(params=base, names=tuple(TRUE_VALUES),
+                        transforms={n: problem.transforms[n] for n in TRUE_VALUES},
+                        cov=np.diag(np.full(len(TRUE_VALUES), 1e-6)), sigma=sigma,
+                        sigma_dof={c: math.inf for c in sigma}, settings=Settings())
     cache: dict = {}
     t0 = time.perf_counter()
-    directional_columns(problem, [u] * K, np.eye(K), sigma, dt=5e-6, compile_cache=cache, kind="bench_band",
-                        timings=timings)
+    first = validate([data], model, compile_cache=cache)
     band_compile = time.perf_counter() - t0
-    band = best_of(lambda: directional_columns(problem, [u] * K, np.eye(K), sigma, dt=5e-6, compile_cache=cache,
-                                               kind="bench_band")[1], args.repeats)
+    runs = []
+    for _ in range(args.repeats):
+        t0 = time.perf_counter()
+        v = validate([data], model, compile_cache=cache)
+        runs.append((v.timings["band_s"], time.perf_counter() - t0))
+    band, whole = min(runs)
     print(f"sine_force.csv, {data.n_samples} samples, {K} directions (6 parameters and the shaft angle)")
     print(f"{'':12s} {'run [s]':>10s} {'first call, compile included [s]':>34s}")
     print(f"{'jacobian':12s} {jac:10.3f} {jac_compile:34.1f}")
-    print(f"{'band':12s} {band:10.3f} {band_compile:34.1f}")
-    print(f"band / jacobian: {band / jac:.2f} (run), {band_compile / jac_compile:.2f} (first call)")
+    print(f"{'band':12s} {band:10.3f} {first.timings['compile_s']:34.1f}  (the band's program)")
+    print(f"{'validate':12s} {whole:10.3f} {band_compile:34.1f}  (the whole validation: nuisance fit, band, checks)")
+    print(f"band / jacobian: {band / jac:.2f}")
     return 0
 
 

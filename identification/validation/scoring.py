@@ -13,8 +13,9 @@ The 95 % prediction band of every sample (the delta method in the fit's coordina
 with g the derivative of the noise-weighted prediction along the fit's coordinates, the
 file's nuisance refitted (g projected off the nuisance columns A), Sigma the fit's
 covariance and h = A (A^T A)^-1 A^T's diagonal, the nuisance's own variance (noise
-units). The columns come from one compiled program, a forward derivative per direction
-(`uncertainty.directional`): about the cost of one Jacobian of the files.
+units). The columns are one evaluation of the exact Jacobian of the held-out files with
+the fit's parameters free, from the program a fit of them would compile
+(`fit.setup.compile_residuals`): the band costs one Jacobian of the files.
 
 Per file and channel: the fit percentage 100 (1 - |y - y_hat| / |y - mean y|) (MATLAB's
 ``compare``), the RMS residual over the fit's noise level, the share of samples inside
@@ -30,6 +31,7 @@ import math
 import time
 from typing import Callable
 
+import jax.numpy as jnp
 import numpy as np
 
 from ..data.csv_files import CHANNEL_UNITS
@@ -37,9 +39,9 @@ from ..data.experiments import make_experiment
 from ..data.gaps import present, sample_grid
 from ..fit import fit
 from ..fit.objective import FitProblem, initial_sigma
-from ..fit.setup import phase_traces
+from ..fit.optimize import FIT_TOLERANCES
+from ..fit.setup import FitSetup, compile_residuals, phase_traces
 from ..uncertainty.diagnostics import UNIT_LABELS, outlier_sigmas
-from ..uncertainty.directional import directional_columns
 from .checks import (ALPHA, MIN_SAMPLES, Check, correlation_check, input_check, mean_check, scale_check, verdicts,
                      whiten)
 from .source import FittedModel
@@ -196,14 +198,22 @@ class _Linearised:
     par_var: np.ndarray
 
 
-def _linearise(problem, u_n, sigma, result, model: FittedModel, timings: dict, compile_cache) -> _Linearised:
+def _linearise(problem, u_n, sigma, result, model: FittedModel, timings: dict, compile_cache, say: Say) -> _Linearised:
+    # The fit's own program (`fit.setup.compile_residuals`) of the held-out files with the
+    # fit's parameters free: the band is one evaluation of its exact Jacobian, and the
+    # program is the one a fit of these files would use (the program store keeps it).
     ext = dataclasses.replace(problem, free=model.names, transforms=dict(model.transforms))
+    setup = FitSetup(problem=ext, notes=(), sigma_given=tuple(ext.channels), sigma_start=dict(sigma), method="lm",
+                     tol=FIT_TOLERANCES, tol_first=FIT_TOLERANCES, dt=model.settings.dt)
+    compiled = compile_residuals(setup, compile_cache, lambda m: say(f"prediction band: {m}"))
+    timings["compile_s"] = compiled.compile_s
     point = np.concatenate([model.u_hat, u_n])
-    K, k = len(point), len(model.names)
+    k = len(model.names)
     t0 = time.perf_counter()
-    r, cols = directional_columns(ext, [point] * K, np.eye(K), sigma, dt=model.settings.dt,
-                                  compile_cache=compile_cache, kind="validation", timings=timings)
-    timings["band_s"] = time.perf_counter() - t0 - timings.get("compile_s", 0.0)
+    r, cols = compiled.residuals_and_jacobian(jnp.asarray(point), setup.sigma_vector(sigma))
+    r, cols = np.array(r, dtype=float), np.asarray(cols, dtype=float)
+    timings["band_s"] = time.perf_counter() - t0
+    K = cols.shape[1]
     blocks = {(i, c): sl for i, c, sl in problem.blocks()}
     indicators = []
     for o in (result.offsets if result is not None else ()):
@@ -303,9 +313,8 @@ def validate(datasets, model: FittedModel, *, say: Say | None = None, compile_ca
     t0 = time.perf_counter()
     problem, u_n, sigma, result = _nuisance_fit(experiments, model, say, compile_cache)
     timings["nuisance_fit_s"] = time.perf_counter() - t0 if result is not None else 0.0
-    lin = _linearise(problem, u_n, sigma, result, model, timings, compile_cache)
-    say(f"prediction band: {len(model.names) + len(u_n)} directions in {timings['band_s']:.2f} s "
-        f"(compile {timings.get('compile_s', 0.0):.1f} s)")
+    lin = _linearise(problem, u_n, sigma, result, model, timings, compile_cache, say)
+    say(f"prediction band: one Jacobian of {len(model.names) + len(u_n)} columns in {timings['band_s']:.2f} s")
     bad = model.undetermined
     cov_note = None if not bad else (
         f"the fit's covariance is not finite ({', '.join(bad)} undetermined): no prediction band, so not judged")
