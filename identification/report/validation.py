@@ -35,7 +35,7 @@ def validation_document(v: Validation, *, params: str, command: Sequence[str] | 
     files = []
     for f in v.files:
         files.append({"file": f.path, "kind": f.kind, "verdict": f.verdict, "threshold": f.threshold,
-                      "n_checks": f.n_checks, "nuisance": f.nuisance,
+                      "n_checks": f.n_checks, "nuisance": f.nuisance, "diagnostics": list(f.hints),
                       "channels": {c.channel: c.as_json() for c in f.channels}})
     doc = {"format": FORMAT,
            "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
@@ -78,6 +78,8 @@ def markdown_section(v: Validation, *, params: str, plots: dict[str, str], level
         lines.append("")
         for c in f.channels:
             lines.append(f"- {c.channel}: {c.reason}")
+        for hint in f.hints:
+            lines.append(f"- residual diagnostics (a hint, not part of the verdict): {hint}")
         if f.nuisance:
             lines.append("- fitted on this file: " + ", ".join(
                 f"{k} = {q['value']:.4g} +- {q['stderr']:.2g} {q['unit']}" for k, q in f.nuisance.items()))

@@ -41,7 +41,7 @@ from ..fit import fit
 from ..fit.objective import FitProblem, initial_sigma
 from ..fit.optimize import FIT_TOLERANCES
 from ..fit.setup import FitSetup, compile_residuals, phase_traces
-from ..uncertainty.diagnostics import UNIT_LABELS, outlier_sigmas
+from ..uncertainty.diagnostics import UNIT_LABELS, ChannelResiduals, Remedies, diagnose_channel, outlier_sigmas
 from .checks import (ALPHA, MIN_SAMPLES, Check, correlation_check, input_check, mean_check, scale_check, verdicts,
                      whiten)
 from .source import FittedModel
@@ -78,6 +78,9 @@ class ChannelValidation:
     excluded: int = 0
     """Samples beyond the robust loss's outlier threshold, left out of the checks."""
     x_label: str = "time [s]"
+    diagnostics: dict | None = None
+    """The fit's residual diagnostics of this channel (`uncertainty.diagnostics`: bias,
+    correlation, outliers, late start, sensor lag), an entry of its statistics."""
 
     @property
     def unit(self) -> str:
@@ -87,7 +90,7 @@ class ChannelValidation:
         return {"samples": self.samples, "fit_percent": self.fit_percent, "rms_over_sigma": self.rms_over_sigma,
                 "coverage_95": self.coverage_95, "verdict": self.verdict, "reason": self.reason,
                 "sigma": self.sigma, "unit": self.unit, "checks": {c.name: c.as_json() for c in self.checks},
-                "outliers_left_out": self.excluded}
+                "outliers_left_out": self.excluded, "diagnostics": self.diagnostics}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -103,6 +106,9 @@ class FileValidation:
     n_checks: int
     nuisance: dict
     """{quantity: {"value", "stderr", "unit"}} fitted on this file."""
+    hints: tuple[str, ...] = ()
+    """The sentences of the fit's residual diagnostics on this file (a sensor offset, a late
+    start, spikes, a lag: what to try), beside the verdict, which they do not change."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -301,6 +307,26 @@ def _channel(lin: _Linearised, sl: slice, e, c: str, model: FittedModel, sigma: 
                              checks=tuple(checks), excluded=excluded), checks
 
 
+def _diagnosed(channels: tuple[ChannelValidation, ...], e, model: FittedModel) -> tuple[tuple, tuple[str, ...]]:
+    """The channels with the fit's residual diagnostics of each, and their sentences."""
+    s = model.settings
+    remedies = Remedies(offsets=frozenset(s.offsets), loss=s.loss, initial_state=s.initial_state,
+                        sensor_lags=frozenset(g.channel for g in s.sensor_lags))
+    name = str(getattr(e.dataset, "path", e.name)).replace("\\", "/").rsplit("/", 1)[-1]
+    out, hints = [], []
+    for c in channels:
+        keep = present(e.measured[c.channel])
+        cr = ChannelResiduals(file=name, channel=c.channel, residuals=c.measured - c.predicted,
+                              sigma=c.sigma if c.sigma is not None else float("nan"),
+                              time=c.x if e.simulation is not None else None,
+                              predicted=c.predicted if e.simulation is not None else None,
+                              positions=None if keep.all() else np.flatnonzero(keep))
+        entry, sentences = diagnose_channel(cr, remedies)
+        out.append(dataclasses.replace(c, diagnostics=entry))
+        hints += sentences
+    return tuple(out), tuple(hints)
+
+
 def validate(datasets, model: FittedModel, *, say: Say | None = None, compile_cache: dict | None = None,
              alpha: float = ALPHA) -> Validation:
     """Predict and score held-out files (module docstring). ``datasets``: loaded files
@@ -329,7 +355,9 @@ def validate(datasets, model: FittedModel, *, say: Say | None = None, compile_ca
         channels = tuple(dataclasses.replace(cv, verdict=verdict[cv.channel], reason=reason[cv.channel])
                          if cv.channel in judged else cv for cv, _ in entries)
         e = problem.experiments[i]
+        channels, hints = _diagnosed(channels, e, model)
         files.append(FileValidation(path=str(getattr(e.dataset, "path", e.name)), kind=e.kind, channels=channels,
                                     verdict=overall([cv.verdict for cv in channels]), threshold=threshold,
-                                    n_checks=sum(len(v) for v in judged.values()), nuisance=_nuisance_of(result, i)))
+                                    n_checks=sum(len(v) for v in judged.values()), nuisance=_nuisance_of(result, i),
+                                    hints=hints))
     return Validation(tuple(files), overall([f.verdict for f in files]), tuple(notes), timings, alpha)

@@ -71,3 +71,17 @@ def test_an_undetermined_parameter_leaves_predictions_without_bands(tmp_path):
     assert c.verdict == "not judged" and c.coverage_95 is None and c.half_width is None
     assert "K_leak" in c.reason and any("K_leak" in n for n in v.notes)
     assert c.fit_percent > 90 and c.rms_over_sigma is not None
+
+
+def test_the_fits_diagnostics_name_a_remedy_beside_the_verdict(tmp_path):
+    """A held-out curve whose flow sensor reads 0.05 L/min high: inconsistent, and the
+    residual diagnostics' hint names the offset and its flag."""
+    cols = steady_columns(np.linspace(300.0, 5000.0, 20), 10.0, 0.25, TRUTH)
+    cols = add_noise(cols, {"flow_lpm": NOISE["flow_lpm"]}, np.random.default_rng(4))
+    cols["flow_lpm"] = cols["flow_lpm"] + 0.05
+    write_csv(tmp_path / "offset.csv", cols)
+    v = validate([load_dataset(tmp_path / "offset.csv")], _model(TRUTH))
+    (f,) = v.files
+    assert f.verdict == "inconsistent" and "mean" in f.channels[0].reason
+    assert any("--offsets flow_lpm" in h for h in f.hints), f.hints
+    assert f.channels[0].diagnostics["fired"] == ["bias"]
