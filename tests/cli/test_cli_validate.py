@@ -2,6 +2,7 @@
 params.json written here in the fit's format (no simulation)."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -89,3 +90,47 @@ def test_validate_reads_the_fits_settings_from_its_command(tmp_path):
     assert [(g.channel, g.value_s) for g in s.sensor_lags] == [("p_bar", 3e-4)]
     s, note = fit_settings({"nuisance": {"a.csv": {"offset_p_bar": {}}}})
     assert s.offsets == ("p_bar",) and "no ieha fit command" in note
+
+
+def _trace_fit_document(path, cov_scale=1.0):
+    names = list(TRUE_VALUES)
+    doc = {"format": "ieha-fit/1", "command": ["ieha", "fit", "a.csv", "--out", "x"],
+           "parameters": {n: {"value": v} for n, v in TRUE_VALUES.items()}, "mechanisms": [],
+           "covariance": {"names": names, "transforms": {"C_d": {"kind": "logit", "lo": 0.0, "hi": 1.0}},
+                          "matrix": (cov_scale * np.diag([3e-7, 1e-4, 2e-5, 5e-6, 1e-6, 1e-2])).tolist()},
+           "sigma": {"y_mm": 0.005, "p_bar": 0.05}, "sigma_source": {}, "samples_per_channel": {}, "dt": 5e-6}
+    path.write_text(json.dumps(doc))
+    return path
+
+
+def test_simulate_band_needs_a_fits_params(tmp_path):
+    trace = Path(__file__).resolve().parents[2] / "data" / "valve_step.csv"
+    code, _, err = run_cli(["simulate", trace, "--out", tmp_path / "s.csv", "--band"])
+    assert code == 2 and "--band needs --params" in err
+    plain = tmp_path / "plain.json"
+    plain.write_text(json.dumps({"C_d": 0.66}))
+    code, _, err = run_cli(["simulate", trace, "--out", tmp_path / "s.csv", "--band", "--params", plain])
+    assert code == 2 and "not the params.json of an ieha fit" in err
+    assert not (tmp_path / "s.csv").exists()
+
+
+@pytest.mark.slow
+def test_simulate_band_columns_bracket_the_simulation(tmp_path):
+    import csv
+
+    trace = Path(__file__).resolve().parents[2] / "data" / "valve_step.csv"
+    pj = _trace_fit_document(tmp_path / "params.json", cov_scale=400.0)  # error bars 20x data/'s fit's
+    code, _, err = run_cli(["simulate", trace, "--out", tmp_path / "s.csv", "--band", "--params", pj,
+                            "--plot", tmp_path / "s.png"])
+    assert code == 0, err
+    rows = list(csv.DictReader(open(tmp_path / "s.csv")))
+    col = {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
+    for c, sigma in (("y_mm", 0.005), ("p_bar", 0.05)):
+        half = 0.5 * (col[f"{c}_hi95"] - col[f"{c}_lo95"])
+        assert np.allclose(0.5 * (col[f"{c}_hi95"] + col[f"{c}_lo95"]), col[c], atol=1e-9)
+        assert np.all(half >= 1.959 * sigma)  # the noise, and the parameters' share on top
+        assert half.max() > 1.02 * 1.96 * sigma
+    half_e = 0.5 * (col["e_mm_hi95"] - col["e_mm_lo95"])
+    assert np.all(half_e < 0.01) and half_e.max() > 0  # no noise level for e_mm: parameters alone
+    assert "from the parameters alone on e_mm" in err
+    assert (tmp_path / "s.png").stat().st_size > 1000
