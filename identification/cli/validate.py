@@ -17,7 +17,8 @@ import io
 import time
 from pathlib import Path
 
-from .common import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, CommandError, check_output_dir, fail, status
+from .common import (EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, CommandError, check_output_dir, fail, positive_seconds,
+                     status)
 
 PROG = "ieha validate"
 
@@ -37,6 +38,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--params", metavar="params.json", required=True, help="the params.json that ieha fit wrote")
     p.add_argument("--out", metavar="DIR", required=True,
                    help="output directory; must be new or empty unless --overwrite")
+    p.add_argument("--dt", metavar="S", type=positive_seconds, default=None,
+                   help="simulation step in seconds (default: half the fit's, so that the prediction is the model's "
+                        "rather than its integrator's)")
     p.add_argument("--overwrite", action="store_true", help="write into a directory that is not empty")
     return p
 
@@ -98,18 +102,20 @@ def load_files(files) -> list:
     return datasets
 
 
-def run_validation(datasets, model, prog: str = PROG):
+def run_validation(datasets, model, prog: str = PROG, dt: float | None = None):
     """`identification.validation.validate` with progress lines; exit 1 or 2 as `CommandError`."""
     from ..fit import FitError
     from ..validation import validate
+    from ..validation.scoring import STEP_FACTOR
 
     s = model.settings
     status(prog, f"predicting {len(datasets)} held-out file(s) at the parameters of {model.source} "
-                 f"({', '.join(model.names)}); nuisance as the fit had it: phase {s.phase}, initial state "
+                 f"({', '.join(model.names)}), dt = {dt if dt is not None else s.dt * STEP_FACTOR:g} s; nuisance as the fit "
+                 f"had it: phase {s.phase}, initial state "
                  f"{s.initial_state}" + (f", offsets on {', '.join(s.offsets)}" if s.offsets else "")
                  + (f", loss {s.loss}" if s.loss != "l2" else ""))
     try:
-        return validate(datasets, model, say=lambda m: status(prog, m))
+        return validate(datasets, model, say=lambda m: status(prog, m), dt=dt)
     except FitError as exc:
         raise CommandError(f"the held-out files' nuisance fit failed: {exc}", EXIT_FAILED) from None
     except ValueError as exc:
@@ -142,11 +148,12 @@ def run(args: argparse.Namespace) -> int:
         if note:
             status(PROG, f"note: {note}")
         datasets = load_files(args.files)
-        v = run_validation(datasets, model)
+        v = run_validation(datasets, model, dt=args.dt)
         try:
             written, _ = write_validation(v, out, params=str(args.params),
                                           command=["ieha", "validate", *map(str, args.files), "--params",
-                                                   str(args.params), "--out", str(out)])
+                                                   str(args.params), "--out", str(out)]
+                                          + ([] if args.dt is None else ["--dt", f"{args.dt:g}"]))
         except OSError as exc:
             raise CommandError(f"cannot write into {out} ({exc.strerror or exc})", EXIT_BAD_INPUT) from None
     except CommandError as error:

@@ -47,6 +47,13 @@ from .checks import (ALPHA, MIN_SAMPLES, Check, correlation_check, input_check, 
 from .source import FittedModel
 
 Z95 = 1.959963984540054
+STEP_FACTOR = 0.5
+"""The held-out files are simulated at this fraction of the fit's step unless told: the
+prediction should be MODEL.md's, not its integrator's. Measured (experiments/
+validation_study.py, data/'s fit at its 5e-6 s): the one file of 100 called inconsistent,
+a loaded step whose p_bar rings after a 0.2 mm step against 200 N, had a Ljung-Box p of
+4.5e-5 (threshold 8.3e-5) at 5e-6 s and 0.0055 at 2.5e-6 s (the step its truth was
+simulated at): the integrator's error at the fit's step correlated the residuals."""
 Say = Callable[[str], None]
 
 
@@ -328,10 +335,13 @@ def _diagnosed(channels: tuple[ChannelValidation, ...], e, model: FittedModel) -
 
 
 def validate(datasets, model: FittedModel, *, say: Say | None = None, compile_cache: dict | None = None,
-             alpha: float = ALPHA) -> Validation:
+             alpha: float = ALPHA, dt: float | None = None) -> Validation:
     """Predict and score held-out files (module docstring). ``datasets``: loaded files
-    (`identification.data`); a `ValueError` names what cannot be done with them."""
+    (`identification.data`); ``dt``: the simulation step [s] (default `STEP_FACTOR` times
+    the fit's); a `ValueError` names what cannot be done with them."""
     say = say or (lambda s: None)
+    step = model.settings.dt * STEP_FACTOR if dt is None else float(dt)
+    model = dataclasses.replace(model, settings=dataclasses.replace(model.settings, dt=step))
     if not datasets:
         raise ValueError("no held-out files to validate")
     experiments = [make_experiment(d, dt=model.settings.dt) for d in datasets]
