@@ -79,12 +79,12 @@ def main(argv=None) -> int:
                         sigma_dof={c: math.inf for c in sigma}, settings=Settings())
     cache: dict = {}
     t0 = time.perf_counter()
-    first = validate([data], model, compile_cache=cache)
+    first = validate([data], model, compile_cache=cache, dt=5e-6)  # the Jacobian's step (the default is half)
     band_compile = time.perf_counter() - t0
     runs = []
     for _ in range(args.repeats):
         t0 = time.perf_counter()
-        v = validate([data], model, compile_cache=cache)
+        v = validate([data], model, compile_cache=cache, dt=5e-6)
         runs.append((v.timings["band_s"], time.perf_counter() - t0))
     band, whole = min(runs)
     print(f"sine_force.csv, {data.n_samples} samples, {K} directions (6 parameters and the shaft angle)")
