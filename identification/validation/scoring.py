@@ -155,9 +155,15 @@ def _nuisance_fit(experiments, model: FittedModel, say: Say, compile_cache):
         problem = problem.with_lags(lags) if lags else problem
         return problem, np.zeros(0), {**initial_sigma(problem), **given}, None
     initial = s.initial_state if any(e.simulation is not None for e in experiments) else "rest"
+    # Single shooting from the first guesses (the scanned angle, the initial-state guess from
+    # the data), also with --initial-state fit, whose fits start by multiple shooting: at the
+    # fit's parameters the nuisance alone is fitted. Measured (data/realistic's remedied fit,
+    # a held-out pair with offsets): multiple shooting took 224 s, single shooting 38 s, the
+    # same verdicts and coverage to the digit; two traces recorded 8 and 40 ms late with
+    # offsets validated consistent on every channel from the same single shooting.
     result = fit(experiments, free=(), base=model.params, sigma=given, offsets=offsets, loss=s.loss,
                  loss_scale=s.loss_scale, initial_state=initial, sensor_lags=lags, phase=s.phase, dt=s.dt,
-                 shooting_segment_s=None if initial == "fit" else 0.0, progress=say, compile_cache=compile_cache)
+                 shooting_segment_s=0.0, progress=say, compile_cache=compile_cache)
     return result.problem, np.asarray(result.u, dtype=float), dict(result.sigma), result
 
 
