@@ -54,9 +54,38 @@ class Check:
     statistic: float
     p_value: float
     words: str
+    n: int = 0
+    lags: int = 0
+    bound: float | None = None
+    """For a cross-correlation: the |r| above which it fails at the file's per-check level
+    (`with_bound`)."""
 
     def as_json(self) -> dict:
-        return {"statistic": self.statistic, "p_value": self.p_value}
+        out = {"statistic": self.statistic, "p_value": self.p_value}
+        if self.bound is not None:
+            out.update(bound=self.bound, lags=self.lags)
+        return out
+
+
+def normal_quantile_upper(q: float) -> float:
+    """z with P(|N(0, 1)| > z) = q (bisection on erfc; no scipy at run time)."""
+    lo, hi = 0.0, 40.0
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if math.erfc(mid / math.sqrt(2.0)) > q:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
+
+
+def with_bound(check: Check, threshold: float) -> Check:
+    """A cross-correlation check with its bound at the per-check ``threshold`` (Bonferroni
+    over its lags): |r| > z / sqrt(N) fails, as MATLAB's ``resid`` draws its bounds."""
+    if not check.name.startswith("input:") or check.n < 1:
+        return check
+    z = normal_quantile_upper(threshold / (check.lags + 1))
+    return dataclasses.replace(check, bound=z / math.sqrt(check.n))
 
 
 def whiten(r: np.ndarray, B: np.ndarray) -> np.ndarray:
@@ -123,7 +152,7 @@ def input_check(w: np.ndarray, u: np.ndarray, name: str, lags: int) -> Check | N
     p = min(1.0, (lags + 1) * _two_sided_normal(c[k] * math.sqrt(n)))
     at = f" at lag {k}" if lags else ""
     return Check(f"input:{name}", float(c[k]), p,
-                 f"the residuals correlate with the input {name} (r = {c[k]:.2g}{at}, p = {p:.2g})")
+                 f"the residuals correlate with the input {name} (r = {c[k]:.2g}{at}, p = {p:.2g})", n=n, lags=lags)
 
 
 def verdicts(checks_by_channel: dict[str, list[Check]], alpha: float = ALPHA) -> tuple[dict[str, str], dict[str, str], float]:

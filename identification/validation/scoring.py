@@ -43,7 +43,7 @@ from ..fit.optimize import FIT_TOLERANCES
 from ..fit.setup import FitSetup, compile_residuals, phase_traces
 from ..uncertainty.diagnostics import UNIT_LABELS, ChannelResiduals, Remedies, diagnose_channel, outlier_sigmas
 from .checks import (ALPHA, MIN_SAMPLES, Check, correlation_check, input_check, mean_check, scale_check, verdicts,
-                     whiten)
+                     whiten, with_bound)
 from .source import FittedModel
 
 Z95 = 1.959963984540054
@@ -368,7 +368,8 @@ def validate(datasets, model: FittedModel, *, say: Say | None = None, compile_ca
     for i, entries in by_file.items():
         judged = {cv.channel: checks for cv, checks in entries if checks is not None}
         verdict, reason, threshold = verdicts(judged, alpha)
-        channels = tuple(dataclasses.replace(cv, verdict=verdict[cv.channel], reason=reason[cv.channel])
+        channels = tuple(dataclasses.replace(cv, verdict=verdict[cv.channel], reason=reason[cv.channel],
+                                             checks=tuple(with_bound(k, threshold) for k in cv.checks))
                          if cv.channel in judged else cv for cv, _ in entries)
         e = problem.experiments[i]
         channels, hints = _diagnosed(channels, e, model)

@@ -72,3 +72,17 @@ def test_verdicts_correct_for_the_number_of_checks():
     assert reason["y_mm"] == "a mean"
     verdict, _, _ = verdicts({"y_mm": [ok, weak], "p_bar": [ok, ok], "e_mm": [ok, ok, ok, ok]}, alpha=1e-3)
     assert verdict["y_mm"] == "consistent"  # 8 checks: 2e-4 > 1.25e-4
+
+
+def test_a_cross_correlation_carries_its_bound_at_the_files_level():
+    from identification.validation.checks import normal_quantile_upper, with_bound
+
+    assert normal_quantile_upper(0.05) == pytest.approx(1.959964, abs=1e-5)
+    rng = np.random.default_rng(5)
+    u = np.sin(np.linspace(0, 12, 900))
+    check = with_bound(input_check(rng.standard_normal(900), u, "x_mm", 10), 1e-3 / 12)
+    z = normal_quantile_upper(1e-3 / 12 / 11)
+    assert check.bound == pytest.approx(z / 30.0)
+    assert check.as_json()["bound"] == check.bound and check.as_json()["lags"] == 10
+    # the bound and the p-value say the same: |r| beyond the bound exactly where p < the level
+    assert (abs(check.statistic) > check.bound) == (check.p_value < 1e-3 / 12)
