@@ -384,8 +384,8 @@ def program_fingerprint(problem: FitProblem, method: str, dt: float) -> str:
     choices and the shapes of the data. The measurements and the input signals are
     arguments (`FitProblem.measured_data`), so other files of the same kinds and lengths
     share the program; each trace's loop kind and sub-steps per sample (from its sample
-    times), the grouping of traces into simulation loops and the fixed parameter values
-    are compiled in.
+    times), the grouping of traces into simulation loops, the fixed parameter values and
+    the free ones' coordinates (transforms) are compiled in.
 
     The shapes are those of the program that `setup.compile_residuals` compiles: the
     problem's padded twin (`buckets.padding_of`, each file on its bucket's number of
@@ -394,6 +394,11 @@ def program_fingerprint(problem: FitProblem, method: str, dt: float) -> str:
     problem = padding_of(problem).problem
     h = hashlib.sha256()
     h.update(repr((method, dt, problem.free, problem.channels, problem.base.mechanisms)).encode())
+    # The coordinates are compiled in: the same names fitted through other transforms (the
+    # score tests' F_S in identity coordinates, a fit's in its own) are another program.
+    # Without them a fit with --mechanisms stored a program that the score tests of a plain
+    # fit of the same files then loaded: F_S's coordinate read as its log (issue 36).
+    h.update(repr(tuple((n, problem.transforms[n]) for n in problem.free)).encode())
     h.update(repr(tuple((b.experiment, tuple(b.fields)) for b in problem.initial)).encode())
     if problem.lags:  # a held lag's tau is a constant of the program; a fitted one's an argument
         h.update(repr(tuple((g.channel, g.value_s) for g in problem.lags)).encode())

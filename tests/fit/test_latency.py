@@ -238,3 +238,17 @@ def test_traces_share_one_loop_unless_it_would_mostly_skip():
     assert loop_groups([10, 1000], [2000, 5], ["fast", "slow"]) == [["slow"], ["fast"]]
     # equal rates: one loop, members in their order
     assert loop_groups([40, 40, 40], [10, 20, 30], [2, 0, 1]) == [[2, 0, 1]]
+
+
+def test_the_coordinates_are_part_of_the_fingerprint(two_setups):
+    """The same free names through other transforms are another program: the score tests
+    fit F_S in identity coordinates, a fit with --mechanisms stribeck in log ones, and a
+    program kept by one must not serve the other (issue 36: it read F_S's coordinate as
+    its log, residuals 400 times the fit's)."""
+    from identification.fit.transforms import Transform
+
+    a, _ = two_setups
+    other = dataclasses.replace(a.problem, transforms={**a.problem.transforms, "b_v": Transform("identity")})
+    assert _fingerprint(other, "adam", DT) != _fingerprint(a.problem, "adam", DT)
+    same = dataclasses.replace(a.problem, transforms=dict(a.problem.transforms))
+    assert _fingerprint(same, "adam", DT) == _fingerprint(a.problem, "adam", DT)
