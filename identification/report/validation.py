@@ -79,7 +79,8 @@ def markdown_section(v: Validation, *, params: str, plots: dict[str, str], level
         for c in f.channels:
             lines.append(f"- {c.channel}: {c.reason}")
         for hint in f.hints:
-            lines.append(f"- residual diagnostics (a hint, not part of the verdict): {hint}")
+            lines.append(f"- residual diagnostics (a hint, not part of the verdict; its flags are ieha fit's, whose "
+                         f"settings the validation takes): {hint}")
         if f.nuisance:
             lines.append("- fitted on this file: " + ", ".join(
                 f"{k} = {q['value']:.4g} +- {q['stderr']:.2g} {q['unit']}" for k, q in f.nuisance.items()))
