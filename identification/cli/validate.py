@@ -128,6 +128,8 @@ def report_verdict(v, prog: str = PROG) -> None:
         for c in f.channels:
             if c.verdict != "consistent":
                 status(prog, f"{Path(f.path).name}, {c.channel}: {c.verdict}: {c.reason}")
+        for hint in f.hints:  # the fit's diagnostics: what the fit's flags could do about it
+            status(prog, f"hint (ieha fit's residual diagnostics): {hint}")
     for note in v.notes:
         status(prog, f"note: {note}")
     status(prog, f"overall: {v.verdict}")
