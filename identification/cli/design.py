@@ -63,9 +63,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--fc-max-N", metavar="F", dest="fc_max_N", type=positive_number, default=150.0,
                    help="limit on the load force |F_c| the bench can apply (default 150)")
     p.add_argument("--e-max-mm", metavar="E", type=_non_negative_number, default=None,
-                   help="limit on the barrel's eccentricity |E| along the test, kept by a smooth penalty, so the "
-                        "test stays off the end stops that the fit's step does not resolve (default: 96 %% of the "
-                        "prior's E_max; 0: no limit)")
+                   help="limit on the barrel's eccentricity |E| along the test: the descent is steered by a "
+                        "smooth penalty, and every candidate (design and references) is scaled in X to keep it "
+                        "over 32 shaft angles at the prior, so the test stays off the end stops (default: 96 %% "
+                        "of the prior's E_max; 0: no limit)")
     p.add_argument("--bandwidth-hz", metavar="B", type=positive_number, default=300.0,
                    help="the valve drive's bandwidth: the signals carry no content much above it (default 300)")
     p.add_argument("--channels", metavar="y_mm,p_bar,e_mm", default="y_mm,p_bar,e_mm", help="the sensors available")
@@ -316,22 +317,46 @@ def _print_table(study) -> None:
         print(f"{n:<26}" + "".join(f"{100 * p.rel_stderr[n]:>12.3g}" for p in tests.values()))
     print(f"{'criterion ' + study.problem.criterion:<26}" + "".join(f"{p.criterion:>12.4g}" for p in tests.values()))
     print(f"{'largest |E| [mm]':<26}" + "".join(f"{1e3 * p.e_peak:>12.3g}" for p in tests.values()))
+    _print_verdict(study)
     from ..report.design import bound_passed
 
     stops, limit = float(study.problem.prior.E_max), study.problem.e_max
     peak = study.prediction.e_peak
-    # The limit is a penalty on the criterion, not a bound: say when the design passed it.
+    # Held within the limit over the judged angles where a candidate keeps it; say when not.
     passed = bound_passed(peak, stops, limit)
     if passed is not None and passed[0] == "stops":
-        print(f"note: at the prior the designed test drives the barrel {1e6 * passed[1]:.1f} um into its "
-              f"end stops (|E| up to {1e3 * peak:.3g} mm; the limit on |E| is a penalty, not a bound): fit its "
-              f"data at design.json's fit_dt_s")
+        print(f"note: at the prior the handed-back test drives the barrel {1e6 * passed[1]:.1f} um into its "
+              f"end stops (|E| up to {1e3 * peak:.3g} mm): fit its data at design.json's fit_dt_s")
     elif passed is not None:
-        print(f"note: at the prior the designed test passes the limit on |E| ({1e3 * limit:.3g} mm) by "
-              f"{1e6 * passed[1]:.1f} um, short of the end stops (the limit is a penalty, not a bound)")
+        print(f"note: at the prior the handed-back test passes the limit on |E| ({1e3 * limit:.3g} mm) by "
+              f"{1e6 * passed[1]:.1f} um, short of the end stops")
     if study.over_phases:
         worst = [p.worst_rel_stderr[1] for p in study.over_phases]
         peaks = [p.e_peak for p in study.over_phases]
         print(f"the design over the shaft angle at the first sample ({len(worst)} angles): largest rel. stderr "
               f"{100 * min(worst):.3g} .. {100 * max(worst):.3g} %, largest |E| {1e3 * min(peaks):.3g} .. "
               f"{1e3 * max(peaks):.3g} mm" + (" (in the end stops at some angles)" if max(peaks) > stops else ""))
+
+
+def _print_verdict(study) -> None:
+    """Every candidate's peak |E| over the judged angles and mean score, the winner, the gain
+    in words (issue 39; `identification.design.verdict`)."""
+    candidates = getattr(study, "candidates", ())
+    if not candidates:
+        return
+    first = candidates[0].limit
+    where = "" if first is None else f" over {len(first.angles)} shaft angles"
+    print(f"{'candidate':<48}{'X level':>9}{'peak |E|' + where + ' [mm]':>34}{'mean score':>12}"
+          f"{'largest rel. stderr [%]':>25}")
+    for c in candidates:
+        peak = "-" if c.limit is None else f"{1e3 * c.limit.peak:.4f}" + ("" if c.admissible else " (over)")
+        mark = " *" if c is study.chosen else ""
+        print(f"{(c.label + mark)[:48]:<48}{c.level:>9.3g}{peak:>34}{c.mean_score:>12.4g}"
+              f"{100 * c.mean_worst_rel_stderr:>25.3g}")
+    if study.chosen is not None and study.chosen.limit is not None:
+        lim = study.chosen.limit
+        print(f"handed back (*): peak |E| {1e3 * lim.peak:.4f} mm over {len(lim.angles)} shaft angles at the prior, "
+              f"limit {1e3 * lim.limit:.3g} mm, margin {1e6 * lim.margin:.1f} um"
+              + ("" if lim.within else " (NOT kept: no candidate keeps the limit)"))
+    if study.gain:
+        print(study.gain["sentence"])

@@ -202,7 +202,7 @@ def mean_score_function(problem: DesignProblem, signals: DesignSignals, settings
     `StartTask.draws`), by forward mode (`information.predict`); ``known``: (index, value)
     of a point whose score is known already (the gradient's own value), not evaluated again."""
     info_fn = make_information_function(problem, dt=settings.dt) if info_fn is None else info_fn
-    points = _points(problem, draws)
+    points = judged_points(problem, draws)
 
     def mean_score(c, offset, known=(None, None)) -> float:
         x, fc = (np.asarray(a) for a in signals.signals(jnp.asarray(c), jnp.asarray(offset)))
@@ -213,7 +213,7 @@ def mean_score_function(problem: DesignProblem, signals: DesignSignals, settings
     return mean_score
 
 
-def _points(problem: DesignProblem, draws) -> list[tuple[np.ndarray, float]]:
+def judged_points(problem: DesignProblem, draws) -> list[tuple[np.ndarray, float]]:
     """(coordinates, shaft angle) of the prior at angle 0, then of each draw."""
     rows = [] if draws is None else [np.asarray(d, float) for d in draws]
     return [(problem.prior_coords(), 0.0)] + [(r[:-1], float(r[-1])) for r in rows]
@@ -314,7 +314,7 @@ def _descend(value_and_grad, fixed, task: StartTask, on_iteration, t_start, mean
     c = jnp.asarray(task.coefficients)
     offset = jnp.asarray(task.offset)
     points = [(jnp.asarray(u), jnp.asarray(th))
-              for u, th in _points(task.problem, task.draws if mean_score is not None else None)]
+              for u, th in judged_points(task.problem, task.draws if mean_score is not None else None)]
     state = adam.init(c)
     step = settings.learning_rate
     history = []

@@ -17,9 +17,11 @@ import numpy as np
 
 from ..uncertainty.sampling import Covariance, member, sample_params
 
+from .eccentricity import LimitCheck, make_eccentricity_function, scale_to_limit
 from .information import INNER_DT, DesignProblem, Prediction, make_information_function, predict
-from .optimize import DescentSettings, DesignResult, IterationRecord, design_signals
+from .optimize import DescentSettings, DesignResult, IterationRecord, design_signals, judged_points
 from .signals import DesignSignals, Reference, SignalLimits, reference_signals
+from .verdict import Candidate, choose, gain, judge
 
 
 PHASES_REPORTED = 8
@@ -32,6 +34,9 @@ class ScoredReference:
     prediction: Prediction
     sweep: tuple[tuple[dict, float], ...]
     """(setting, criterion plus eccentricity penalty) of every setting tried."""
+    limit: LimitCheck | None = None
+    """Its peak |E| over the judged shaft angles, at the X level that keeps the limit
+    (`eccentricity.scale_to_limit`); None without a limit on |E|."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -63,29 +68,56 @@ class DesignStudy:
     """The design's prediction at the prior with the test run at `PHASES_REPORTED` shaft
     angles spread over the turn (`spread_phases`): a bench without an encoder index does not
     choose the angle, and the standard errors depend on it."""
+    chosen: Candidate | None = None
+    """The handed-back test (`verdict.choose`): the descent's result, the screened start or a
+    reference, whichever keeps the limit with the lowest mean score; ``prediction`` and
+    ``over_phases`` are its."""
+    candidates: tuple[Candidate, ...] = ()
+    gain: dict | None = None
+    """`verdict.gain`: the winner and the ratio to the best reference, in numbers and words."""
+
+    @property
+    def x(self) -> np.ndarray:
+        """The handed-back test's X [m] (the descent's when nothing was judged)."""
+        return self.design.x if self.chosen is None else self.chosen.x
+
+    @property
+    def fc(self) -> np.ndarray:
+        return self.design.fc if self.chosen is None else self.chosen.fc
 
 
-REFERENCE_X_LEVELS = (1.0, 0.8, 0.65)
-"""The X levels of the references' sweep when |E| is limited (`signals.with_x_level`): at
-the full level every reference but the step + sine and the multisine drove the barrel past
-0.5 mm at 260 ms (0.51-0.59 mm), so the best reference within the limit is among the
-smaller ones."""
+def scaled_reference(problem: DesignProblem, reference: Reference, ecc_fn) -> tuple[Reference, LimitCheck]:
+    """The reference with its X scaled to keep the limit on |E| over the judged shaft angles
+    (`eccentricity.scale_to_limit`; its setting gains ``x_level`` when scaled), and its check.
+    The low-pass is linear, so the level times the low-passed X is the reference made at it."""
+    x, check = scale_to_limit(problem, reference.x, reference.fc, ecc_fn)
+    if check.level >= 1.0:
+        return reference, check
+    level = check.level
+    return dataclasses.replace(reference, setting={**reference.setting, "x_level": float(f"{level:.3g}")}, x=x,
+                               x_unit=level * reference.x_unit), check
 
 
-def score_references(problem: DesignProblem, limits: SignalLimits, info_fn) -> dict[str, ScoredReference]:
+def score_references(problem: DesignProblem, limits: SignalLimits, info_fn, ecc_fn=None) -> dict[str, ScoredReference]:
     """Each family's best setting on the score (the criterion plus the penalty on |E|),
-    with its prediction; with a limit on |E|, the sweep includes smaller X levels
-    (`REFERENCE_X_LEVELS`)."""
+    with its prediction; with a limit on |E| and ``ecc_fn`` (`eccentricity.make_eccentricity_function`),
+    every setting is first scaled in X to keep the limit over the judged shaft angles
+    (issue 39, item 1: the references are held to the design's rule; this replaces the
+    earlier sweep of X at 80 % and 65 %, which left the chirp 36 um and the PRBS 22 um into
+    the stops at some angles)."""
     out = {}
-    levels = (1.0,) if problem.e_max is None else REFERENCE_X_LEVELS
-    for family, refs in reference_signals(limits, levels).items():
+    for family, refs in reference_signals(limits).items():
+        checks = [None] * len(refs)
+        if problem.e_max is not None and ecc_fn is not None:
+            scaled = [scaled_reference(problem, r, ecc_fn) for r in refs]
+            refs, checks = [r for r, _ in scaled], [c for _, c in scaled]
         preds = [predict(problem, r.x, r.fc, info_fn=info_fn) for r in refs]
-        finite = [i for i, p in enumerate(preds) if np.isfinite(p.score)]
+        finite = [i for i, p in enumerate(preds) if np.isfinite(p.score) and (checks[i] is None or checks[i].within)]
         if not finite:
             continue
         best = min(finite, key=lambda i: preds[i].score)
         out[family] = ScoredReference(refs[best], preds[best],
-                                      tuple((r.setting, p.score) for r, p in zip(refs, preds)))
+                                      tuple((r.setting, p.score) for r, p in zip(refs, preds)), checks[best])
     return out
 
 
@@ -183,8 +215,10 @@ def run_design(problem: DesignProblem, limits: SignalLimits, settings: DescentSe
     runs the starts (`identification.engine`; None: here)."""
     say = progress or (lambda s: None)
     info_fn = make_information_function(problem, dt=settings.dt)
-    say("scoring the reference excitations (step+sine, chirp, PRBS, multisine sweeps) ...")
-    refs = score_references(problem, limits, info_fn)
+    ecc_fn = None if problem.e_max is None else make_eccentricity_function(problem, dt=settings.dt)
+    say("scoring the reference excitations (step+sine, chirp, PRBS, multisine sweeps"
+        + (", each scaled to keep the limit on |E|" if ecc_fn is not None else "") + ") ...")
+    refs = score_references(problem, limits, info_fn, ecc_fn)
     for fam, r in refs.items():
         say(f"reference {r.reference.label}: criterion {r.prediction.criterion:.4g}, largest rel. stderr "
             f"{100 * r.prediction.worst_rel_stderr[1]:.3g} % ({r.prediction.worst_rel_stderr[0]})")
@@ -225,17 +259,49 @@ def run_design(problem: DesignProblem, limits: SignalLimits, settings: DescentSe
                else "parameter sets drawn from its covariance") + ", at shaft angles spread over the turn")
     design = design_signals(problem, signals, settings, warm=warm, executor=executor, on_iteration=on_iteration,
                             progress=say, value_and_grad=value_and_grad, draws=draws, info_fn=info_fn)
-    pred = predict(problem, design.x, design.fc, info_fn=info_fn)
+    points = judged_points(problem, draws)
+    say(f"judging the design, its start and the references on the mean score over {len(points)} point(s)"
+        + (", each held to the limit on |E|" if ecc_fn is not None else "") + " ...")
+    candidates = judge_candidates(problem, signals, design, warm, refs, points, info_fn, ecc_fn)
+    chosen = choose(candidates)
+    verdict = gain(chosen, candidates, len(points), drawn=covariance is not None)
+    say(verdict["sentence"])
+    pred = predict(problem, chosen.x, chosen.fc, info_fn=info_fn)
     # the first angle is 0, the prediction's own
-    phased = (pred,) + tuple(predict(problem, design.x, design.fc, info_fn=info_fn, theta0=float(th))
+    phased = (pred,) + tuple(predict(problem, chosen.x, chosen.fc, info_fn=info_fn, theta0=float(th))
                              for th in spread_phases(PHASES_REPORTED)[1:])
     rob = None
     if covariance is not None and robustness_draws > 0:
         say(f"robustness: the criterion at {robustness_draws} parameter sets drawn from the prior's covariance ...")
-        tests = {"design": (design.x, design.fc)}
+        tests = {"design": (chosen.x, chosen.fc)}
         tests.update({r.reference.label: (r.reference.x, r.reference.fc) for r in refs.values()})
         rob = robustness(problem, tests, covariance, robustness_draws, info_fn, seed=settings.seed)
     return DesignStudy(problem, limits, design, pred, refs, rob, settings.dt, 0 if draws is None else len(draws),
-                       phased)
+                       phased, chosen, tuple(candidates), verdict)
 
 
+def judge_candidates(problem: DesignProblem, signals: DesignSignals, design: DesignResult, warm, refs, points,
+                     info_fn, ecc_fn) -> list[Candidate]:
+    """The candidates for hand-back (issue 39, item 3), each held to the limit on |E|
+    (`eccentricity.scale_to_limit`: the design's feasibility restoration) and judged on the
+    mean score over ``points`` (`verdict.judge`): the descent's best point (the best of
+    every step of every start), the best start's own first point when it was a screened
+    draw (a reference's is among the references), and each family's best reference."""
+    def held(x, fc):
+        if ecc_fn is None:
+            return np.asarray(x), None
+        return scale_to_limit(problem, x, fc, ecc_fn)
+
+    out = []
+    x, check = held(design.x, design.fc)
+    out.append(judge(problem, "design", "design", x, design.fc, points, info_fn, check))
+    first = next((s for s in design.starts if s.index == design.best_start), None)
+    entry = next((e for e in warm if first is not None and e[0] == first.origin), None)
+    if entry is not None and len(entry) == 3 and entry[0] not in {r.reference.label for r in refs.values()}:
+        sx, sfc = (np.asarray(a) for a in signals.signals(np.asarray(entry[1]), np.asarray(entry[2])))
+        sx, check = held(sx, sfc)
+        out.append(judge(problem, entry[0], "screen", sx, sfc, points, info_fn, check))
+    for fam, r in refs.items():
+        out.append(judge(problem, r.reference.label, "reference", r.reference.x, r.reference.fc, points, info_fn,
+                         r.limit, fam))
+    return out

@@ -28,7 +28,9 @@ def design_columns(study) -> dict[str, np.ndarray]:
     """The bench's input columns of the designed test (file units)."""
     t = study.limits.times()
     rpm = study.limits.omega * 60.0 / (2.0 * np.pi)
-    return {"time_s": t, "x_mm": np.asarray(study.design.x) * 1e3, "fc_N": np.asarray(study.design.fc),
+    # the handed-back test: the descent's result, or the candidate that beat it (issue 39)
+    x, fc = getattr(study, "x", study.design.x), getattr(study, "fc", study.design.fc)
+    return {"time_s": t, "x_mm": np.asarray(x) * 1e3, "fc_N": np.asarray(fc),
             "speed_rpm": np.full_like(t, rpm)}
 
 
@@ -40,6 +42,7 @@ def design_document(study, *, command=None, with_files=(), sigma_source=None) ->
                   "predicted_rel_stderr": r.prediction.rel_stderr,
                   "peak_abs_e_mm": 1e3 * r.prediction.e_peak, "eccentricity_penalty": r.prediction.penalty,
                   "score": r.prediction.score,
+                  "limit_check": None if getattr(r, "limit", None) is None else r.limit.as_dict(),
                   "sweep": [{"setting": s, "criterion": c} for s, c in r.sweep]}
             for fam, r in study.references.items()}
     doc = {
@@ -76,6 +79,15 @@ def design_document(study, *, command=None, with_files=(), sigma_source=None) ->
                               "start_origins": [s.origin for s in d.starts]},
         "timings": {"compile_s": d.compile_s, "optimise_s": d.optimise_s},
     }
+    chosen = getattr(study, "chosen", None)
+    if chosen is not None:
+        doc["handed_back"] = {**(study.gain or {}),
+                              "limit_check": None if chosen.limit is None else chosen.limit.as_dict(),
+                              "description": "the test in design.csv: the candidate (the descent's result, its "
+                                             "screened start, each family's best reference), held to the limit on "
+                                             "|E| over the judged shaft angles, of lowest mean score over the "
+                                             "prior and the descent's draws"}
+        doc["candidates"] = [c.as_dict() for c in study.candidates]
     if study.robustness is not None:
         rob = study.robustness
         doc["robustness"] = {
@@ -112,8 +124,8 @@ def _signals_plot(study) -> Plot:
     axes = fig.subplots(2, 2)
     rate = 1.0 / (t[1] - t[0])
     for row, (name, v, lim, unit) in enumerate((
-            ("X", np.asarray(study.design.x) * 1e3, study.limits.x_max * 1e3, "mm"),
-            ("F_c", np.asarray(study.design.fc), study.limits.fc_max, "N"))):
+            ("X", np.asarray(getattr(study, "x", study.design.x)) * 1e3, study.limits.x_max * 1e3, "mm"),
+            ("F_c", np.asarray(getattr(study, "fc", study.design.fc)), study.limits.fc_max, "N"))):
         ax = axes[row, 0]
         ax.plot(t * 1e3, v, lw=0.8)
         for s in (-1, 1):
@@ -184,7 +196,8 @@ def _depth_um(excess_mm: float) -> str:
 def bound_passed(peak: float, stops: float, limit: float | None) -> tuple[str, float] | None:
     """Which bound a peak |E| passed, and by how much (all three in one unit): ``("stops",
     peak - stops)``, else ``("limit", peak - limit)`` where a limit is set (None or 0: no
-    limit; the limit is a penalty, not a bound), else None. The report's sentences and
+    limit; the handed-back test is held within it over the judged angles at the prior, so
+    this is for what is not: another angle, or no limit), else None. The report's sentences and
     ``ieha design``'s table judge by this one rule."""
     if peak > stops:
         return "stops", peak - stops
@@ -195,7 +208,7 @@ def bound_passed(peak: float, stops: float, limit: float | None) -> tuple[str, f
 
 def _peak_warning(doc: dict, peak: float | None = None) -> str:
     """What the design's peak |E| [mm] (default: at the prior, angle 0) passed: the end stops,
-    or the limit (a penalty, not a bound); empty when it passed neither."""
+    or the limit; empty when it passed neither."""
     stops, limit = doc["end_stops_mm"], doc["limits"].get("e_max_mm")
     passed = bound_passed(doc["peak_abs_e_mm"] if peak is None else peak, stops, limit)
     if passed is None:
@@ -217,13 +230,39 @@ def _angles_warning(doc: dict, peak: float) -> str:
     return f" (past the limit of {limit:g} mm at some angles, short of the stops)"
 
 
+def _handed_back_lines(doc: dict) -> list[str]:
+    """The winner, the gain in words and every candidate's peak |E| over the judged angles."""
+    hb = doc.get("handed_back")
+    if not hb:
+        return []
+    lines = ["", "## The test handed back", "", hb["sentence"]]
+    check = hb.get("limit_check")
+    if check:
+        lines[-1] += (f" Its peak |E| over {check['n_angles']} shaft angles at the prior: "
+                      f"{check['peak_abs_e_mm']:.4f} mm, within the limit of {check['limit_mm']:g} mm less a margin "
+                      f"of {1e3 * check['margin_mm']:.1f} um for the peaks between the angles"
+                      if check["within"] else
+                      f" **No candidate keeps the limit**: its peak |E| over {check['n_angles']} shaft angles at "
+                      f"the prior is {check['peak_abs_e_mm']:.4f} mm against {check['limit_mm']:g} mm.")
+        lines[-1] += "." if check["within"] else ""
+    rows = []
+    for c in doc.get("candidates", []):
+        lim = c.get("limit") or {}
+        rows.append([c["label"] + (" **(handed back)**" if c["label"] == hb.get("winner") else ""),
+                     fmt(c["x_level"], 3), fmt(lim.get("peak_abs_e_mm"), 4), fmt(c["mean_score"], 4),
+                     fmt(100 * c["mean_largest_rel_stderr"], 3), "yes" if c["admissible"] else "no"])
+    lines += ["", md_table(["candidate", "X level", "peak abs(E) over the angles [mm]", f"mean score ({hb['over']})",
+                            "mean largest rel. stderr [%]", "keeps the limit"], rows)]
+    return lines
+
+
 def report_markdown(doc: dict, plots) -> str:
     names = doc["free"]
     refs = doc["references"]
     lines = ["# Experiment design (`ieha design`)", ""]
     lim = doc["limits"]
-    # The limit on |E| is a smooth penalty on the criterion, not a bound: the design may pass it.
-    e_limit = f", |E| limited to {lim['e_max_mm']:g} mm by a penalty" if lim.get("e_max_mm") else ""
+    # The limit on |E| steers the descent by a penalty and binds the handed-back test over the judged angles.
+    e_limit = f", |E| limited to {lim['e_max_mm']:g} mm" if lim.get("e_max_mm") else ""
     lines.append(f"Test of {lim['duration_s']:g} s at {lim['speed_rpm']:g} rpm, |X| <= {lim['x_max_mm']:g} mm, "
                  f"|F_c| <= {lim['fc_max_N']:g} N{e_limit}, bandwidth {lim['bandwidth_hz']:g} Hz; channels "
                  f"{', '.join(doc['channels'])}; criterion {doc['criterion']} ({doc['criterion_definition']}); "
@@ -239,6 +278,7 @@ def report_markdown(doc: dict, plots) -> str:
         if over and over["min"] is not None and over["max"] is not None:
             lines[-1] += (f" Over the shaft angle at the first sample: {over['min']:.3f} .. {over['max']:.3f} mm"
                           f"{_angles_warning(doc, over['max'])}.")
+    lines += _handed_back_lines(doc)
     lines += ["", "## Predicted relative standard errors [%]", ""]
     header = ["parameter", "design"] + [refs[r]["label"] for r in refs]
     rows = [[n, fmt(100 * doc["predicted_rel_stderr"][n], 3)]
