@@ -345,7 +345,7 @@ def _print_verdict(study) -> None:
     if not candidates:
         return
     first = candidates[0].limit
-    where = "" if first is None else f" over {len(first.angles)} shaft angles"
+    where = "" if first is None else f" over {first.n_grid} shaft angles"
     print(f"{'candidate':<48}{'X level':>9}{'peak |E|' + where + ' [mm]':>34}{'mean score':>12}"
           f"{'largest rel. stderr [%]':>25}")
     for c in candidates:
@@ -355,7 +355,8 @@ def _print_verdict(study) -> None:
               f"{100 * c.mean_worst_rel_stderr:>25.3g}")
     if study.chosen is not None and study.chosen.limit is not None:
         lim = study.chosen.limit
-        print(f"handed back (*): peak |E| {1e3 * lim.peak:.4f} mm over {len(lim.angles)} shaft angles at the prior, "
+        print(f"handed back (*): peak |E| {1e3 * lim.peak:.4f} mm over {lim.n_grid} shaft angles at the prior "
+              f"(and {len(lim.angles) - lim.n_grid} between its largest), "
               f"limit {1e3 * lim.limit:.3g} mm, margin {1e6 * lim.margin:.1f} um"
               + ("" if lim.within else " (NOT kept: no candidate keeps the limit)"))
     if study.gain:

@@ -32,12 +32,11 @@ from .information import INNER_DT, DesignProblem
 
 LIMIT_ANGLES = 32
 """Shaft angles at the first sample on which the limit is checked (issue 39 asks 32 or
-more). Measured on this grid against 256 angles (experiments/design_limit_study.py, docs/design.md): the
-peak between the grid's angles exceeded the grid's largest by at most `LIMIT_MARGIN` / 2."""
+more), before `check_limit` refines the largest peaks between them; measured against 256
+angles in docs/design.md (experiments/design_limit_study.py)."""
 LIMIT_MARGIN = 0.005
-"""The margin kept inside the limit on the grid, as a fraction of the limit (2.4 um at
-0.48 mm): twice the largest excess of a 256-angle peak over the 32-angle one measured on
-the scaled references and the designs (docs/design.md)."""
+"""The margin kept inside the limit on the judged angles, as a fraction of the limit (2.4 um
+at 0.48 mm), for the peaks between them; measured against 256 angles in docs/design.md."""
 
 
 def judged_angles(n: int = LIMIT_ANGLES) -> np.ndarray:
@@ -55,6 +54,8 @@ class LimitCheck:
     margin: float
     level: float = 1.0
     """The X level the test was scaled to (1: as designed)."""
+    n_grid: int = LIMIT_ANGLES
+    """How many of ``angles`` are the even grid (the rest refine its largest peaks)."""
 
     @property
     def peak(self) -> float:
@@ -72,7 +73,7 @@ class LimitCheck:
         return self.peak <= self.limit - self.margin
 
     def as_dict(self) -> dict:
-        return {"n_angles": int(len(self.angles)), "peak_abs_e_mm": 1e3 * self.peak,
+        return {"n_angles": int(self.n_grid), "n_refined": int(len(self.angles) - self.n_grid), "peak_abs_e_mm": 1e3 * self.peak,
                 "limit_mm": 1e3 * self.limit, "margin_mm": 1e3 * self.margin, "x_level": self.level,
                 "worst_angle_rad": self.worst_angle, "within": self.within}
 
@@ -96,41 +97,90 @@ def _peak_at(fn, x, fc, theta0: float) -> float:
     return float(fn(jnp.asarray(x), jnp.asarray(fc), jnp.asarray(float(theta0))))
 
 
+REFINED_PEAKS = 3
+"""How many of the grid's largest peaks `check_limit` refines between their neighbours."""
+REFINE_LEVELS = 3
+
+
 def check_limit(problem: DesignProblem, x, fc, fn, *, n_angles: int = LIMIT_ANGLES, level: float = 1.0,
-                margin: float = LIMIT_MARGIN) -> LimitCheck:
-    """The test's `LimitCheck` on ``n_angles`` judged angles (``fn``: `make_eccentricity_function`)."""
-    angles = judged_angles(n_angles)
-    peaks = np.array([_peak_at(fn, x, fc, th) for th in angles])
-    return LimitCheck(angles, peaks, float(problem.e_max), margin * float(problem.e_max), level)
+                margin: float = LIMIT_MARGIN, refine: int = REFINED_PEAKS) -> LimitCheck:
+    """The test's `LimitCheck` on ``n_angles`` judged angles (``fn``: `make_eccentricity_function`),
+    then around the ``refine`` largest: the peak |E| is a steep function of the angle in
+    places (measured at 50 ms on 256 angles: 15-61 um between neighbours 1.4 degrees apart,
+    where the barrel's overshoot sets in), so each is refined by halving the spacing
+    `REFINE_LEVELS` times towards its larger side (2 simulations a level)."""
+    angles = list(judged_angles(n_angles))
+    peaks = [_peak_at(fn, x, fc, th) for th in angles]
+    h = 2.0 * np.pi / n_angles
+    for i in np.argsort(peaks)[::-1][:refine]:
+        best_th, best_p, step = angles[i], peaks[i], h / 2
+        for _ in range(REFINE_LEVELS):
+            tries = [(th, _peak_at(fn, x, fc, th)) for th in ((best_th - step) % (2 * np.pi),
+                                                               (best_th + step) % (2 * np.pi))]
+            angles += [t for t, _ in tries]
+            peaks += [p for _, p in tries]
+            th, p = max(tries, key=lambda e: e[1])
+            if p > best_p:
+                best_th, best_p = th, p
+            step /= 2
+    return LimitCheck(np.array(angles), np.array(peaks), float(problem.e_max), margin * float(problem.e_max), level,
+                      n_angles)
 
 
 def scale_to_limit(problem: DesignProblem, x, fc, fn, *, n_angles: int = LIMIT_ANGLES,
                    margin: float = LIMIT_MARGIN, max_rounds: int = 4) -> tuple[np.ndarray, LimitCheck]:
     """(X scaled to the largest level found that keeps the limit, its `LimitCheck`).
 
-    The barrel follows the spool, so its peak |E| is near proportional to X's level: the
-    level is corrected by target / peak at the worst angle (a few single simulations),
-    then the whole grid is checked again, whose worst angle may have moved (``max_rounds``
-    such rounds, then halvings). A test already within is returned as it is (level 1)."""
+    The level is searched on the few angles that bind (the largest peaks of the last full
+    check): bisection, sped up by the near-proportionality of the barrel's peak to X's level
+    (the next level is the last times target / peak where that falls inside the bracket);
+    then the whole grid is checked at it, and where another angle passes, it joins the
+    binding ones and the search resumes below (``max_rounds``, then halvings). The peak is
+    not proportional everywhere (measured at 260 ms: the chirp's peak passes 0.5 mm at some
+    angles from ~0.5 of full level on), so the bracket, not the ratio, decides. A test
+    already within is returned as it is (level 1)."""
     x = np.asarray(x, float)
     check = check_limit(problem, x, fc, fn, n_angles=n_angles, margin=margin)
     if check.within:
         return x, check
     target = check.limit - check.margin
-    level = 1.0
+    binding = _binding_angles(check)
+    hi = 1.0
     for _ in range(max_rounds):
-        theta = check.worst_angle
-        peak = check.peak
-        for _ in range(6):
-            # 0.999: aim just inside, so that the near-linear map lands on the feasible side
-            level = min(1.0, level * 0.999 * target / peak)
-            peak = _peak_at(fn, level * x, fc, theta)
-            if peak <= target and peak > 0.99 * target:
-                break
+        level = _largest_level(fn, x, fc, binding, target, hi)
         check = check_limit(problem, level * x, fc, fn, n_angles=n_angles, level=level, margin=margin)
         if check.within:
             return level * x, check
+        hi = level
+        binding = sorted(set(binding) | set(_binding_angles(check)))
+    level = hi
     while not check.within and level > 1e-3:
         level *= 0.5
         check = check_limit(problem, level * x, fc, fn, n_angles=n_angles, level=level, margin=margin)
     return level * x, check
+
+
+def _binding_angles(check: LimitCheck, n: int = 3) -> list[float]:
+    return [float(check.angles[i]) for i in np.argsort(check.peaks)[::-1][:n]]
+
+
+def _largest_level(fn, x, fc, angles, target: float, hi: float, tol: float = 0.01, steps: int = 10) -> float:
+    """The largest level in (0, hi) found whose peak over ``angles`` keeps ``target`` (bracketed
+    search, module docstring); ``hi`` is known to pass it."""
+    lo, level, peak = 0.0, hi, None
+    for _ in range(steps):
+        guess = level * 0.999 * target / peak if peak else hi * 0.999 * target / max(
+            _peak_over(fn, x, fc, angles, hi), 1e-30)
+        level = guess if lo < guess < hi else 0.5 * (lo + hi)
+        peak = _peak_over(fn, x, fc, angles, level)
+        if peak <= target:
+            lo = level
+        else:
+            hi = level
+        if lo > 0 and hi - lo <= tol * hi:
+            break
+    return lo if lo > 0 else 0.5 * hi
+
+
+def _peak_over(fn, x, fc, angles, level: float) -> float:
+    return max(_peak_at(fn, level * x, fc, th) for th in angles)

@@ -48,6 +48,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from .eccentricity import make_eccentricity_function, scale_to_limit
 from .information import INNER_DT, DesignProblem, design_criterion, make_information_function, predict
 from .signals import DesignSignals
 
@@ -104,6 +105,13 @@ class DescentSettings:
     pistons' forcing, and so E and the information, depend on it). Each step takes the gradient at one of them in turn (a
     gradient costs ~17 forward-mode evaluations, measured at 260 ms) and keeps or rejects
     the step on the mean over all of them by forward mode (`_descend`). 0: the prior alone."""
+    project: bool = False
+    """Whether every step is judged after the projection of its X onto the limit on |E|
+    (`eccentricity.scale_to_limit` over the judged shaft angles at the prior; issue 39,
+    item 2's first route): the history, the best point kept and the backtracking are then
+    those of the projected tests, which the handed-back test is made of; False: the
+    penalty alone steers the descent and the result is restored at the end
+    (`study.judge_candidates`). Measured in docs/design.md."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -196,16 +204,24 @@ def _fixed_arguments(problem: DesignProblem):
 
 
 def mean_score_function(problem: DesignProblem, signals: DesignSignals, settings: DescentSettings,
-                        draws: np.ndarray | None, info_fn=None) -> Callable:
+                        draws: np.ndarray | None, info_fn=None, ecc_fn=None) -> Callable:
     """``(coefficients, offset, known) -> mean criterion`` (plus the eccentricity penalty)
     over the prior at shaft angle 0 and the ``draws`` (coordinates, then the angle;
     `StartTask.draws`), by forward mode (`information.predict`); ``known``: (index, value)
     of a point whose score is known already (the gradient's own value), not evaluated again."""
     info_fn = make_information_function(problem, dt=settings.dt) if info_fn is None else info_fn
     points = judged_points(problem, draws)
+    project = settings.project and problem.e_max is not None
+    if project and ecc_fn is None:
+        ecc_fn = make_eccentricity_function(problem, dt=settings.dt)
 
     def mean_score(c, offset, known=(None, None)) -> float:
         x, fc = (np.asarray(a) for a in signals.signals(jnp.asarray(c), jnp.asarray(offset)))
+        if project:
+            x_held = scale_to_limit(problem, x, fc, ecc_fn)[0]
+            # the gradient's value is the unprojected test's: reuse it only where nothing moved
+            known = known if np.array_equal(x_held, x) else (None, None)
+            x = x_held
         return float(np.mean([known[1] if k == known[0] else
                               predict(problem, x, fc, info_fn=info_fn, u=u, theta0=float(th)).score
                               for k, (u, th) in enumerate(points)]))
@@ -223,7 +239,7 @@ def run_start(task: StartTask) -> StartResult:
     """One start of the descent (an executor's task; module level, so processes can run it)."""
     vg = make_criterion_gradient(task.problem, task.signals, task.settings)
     mean = (mean_score_function(task.problem, task.signals, task.settings, task.draws)
-            if task.draws is not None and len(task.draws) else None)
+            if (task.draws is not None and len(task.draws)) or task.settings.project else None)
     return _descend(vg, _fixed_arguments(task.problem), task, None, time.perf_counter(), mean)
 
 
@@ -273,7 +289,8 @@ def design_signals(problem: DesignProblem, signals: DesignSignals, settings: Des
     draws = None if draws is None or not len(draws) else np.asarray(draws, float)
     tasks = [StartTask(problem, signals, settings, np.asarray(c, float), offset, k, origin, draws)
              for k, (origin, c, offset) in enumerate(start_points(signals, settings, warm))]
-    mean = None if draws is None else mean_score_function(problem, signals, settings, draws, info_fn)
+    mean = (None if draws is None and not settings.project
+            else mean_score_function(problem, signals, settings, draws, info_fn))
     what = ("criterion" if draws is None
             else f"mean criterion (plus the penalty on |E|) over the prior and {len(draws)} draws")
     t1 = time.perf_counter()
@@ -322,7 +339,7 @@ def _descend(value_and_grad, fixed, task: StartTask, on_iteration, t_start, mean
     for it in range(settings.iterations):
         k = it % len(points)
         v, g = value_and_grad(c, offset, *points[k], *fixed)
-        v = float(v) if len(points) == 1 else mean_score(c, offset, (k, float(v)))
+        v = float(v) if mean_score is None else mean_score(c, offset, (k, float(v)))
         history.append(v)
         finite = np.isfinite(v) and bool(jnp.all(jnp.isfinite(g)))
         if on_iteration is not None:

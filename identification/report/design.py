@@ -238,7 +238,8 @@ def _handed_back_lines(doc: dict) -> list[str]:
     lines = ["", "## The test handed back", "", hb["sentence"]]
     check = hb.get("limit_check")
     if check:
-        lines[-1] += (f" Its peak |E| over {check['n_angles']} shaft angles at the prior: "
+        lines[-1] += (f" Its peak |E| over {check['n_angles']} shaft angles at the prior (and "
+                      f"{check.get('n_refined', 0)} between its largest peaks): "
                       f"{check['peak_abs_e_mm']:.4f} mm, within the limit of {check['limit_mm']:g} mm less a margin "
                       f"of {1e3 * check['margin_mm']:.1f} um for the peaks between the angles"
                       if check["within"] else

@@ -104,9 +104,15 @@ def test_tiny_run_writes_the_design(prior_file, tmp_path, capsys):
     assert doc["limits"]["e_max_mm"] == pytest.approx(cli_design.E_MAX_FRACTION * 0.5)
     assert doc["end_stops_mm"] == pytest.approx(0.5) and 0 < doc["peak_abs_e_mm"] < 1.0
     assert all(0 < r["peak_abs_e_mm"] < 1.0 for r in doc["references"].values())
-    # the design starts from the best reference at 99 % of its amplitude (which costs up to ~0.06 at
-    # 40 ms); 3 steps need not win that back
-    best_ref = min(r["score"] for r in doc["references"].values())
-    assert doc["predicted_score"] <= best_ref + 0.1
+    # issue 39: the handed-back test is the best candidate on the mean score, within the limit over
+    # the judged angles, and named; every reference is held to the same limit
+    best_ref = min(c["mean_score"] for c in doc["candidates"] if c["kind"] == "reference")
+    hb = doc["handed_back"]
+    assert next(c for c in doc["candidates"] if c["label"] == hb["winner"])["mean_score"] <= best_ref
+    assert hb["limit_check"]["within"] and hb["limit_check"]["n_angles"] >= 32
+    assert hb["limit_check"]["peak_abs_e_mm"] <= doc["limits"]["e_max_mm"]
+    assert all(r["limit_check"]["within"] for r in doc["references"].values())
+    assert "is the best test found" in hb["sentence"]
     assert (out / "report.md").read_text().startswith("# Experiment design")
-    assert "predicted rel. stderr" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "predicted rel. stderr" in out and "is the best test found" in out and "peak |E| over 32" in out

@@ -80,23 +80,32 @@ def test_criterion_gradient_matches_central_differences(problem, compiled):
 
 @pytest.mark.slow
 def test_design_respects_limits(study, problem):
-    assert np.max(np.abs(study.design.x)) <= LIMITS.x_max * (1 + 1e-12)
-    assert np.max(np.abs(study.design.fc)) <= LIMITS.fc_max * (1 + 1e-12)
-    # |E| by the smooth penalty: within a few % of its limit, and off the end stops
-    assert study.prediction.e_peak < min(1.03 * problem.e_max, problem.prior.E_max)
+    assert np.max(np.abs(study.x)) <= LIMITS.x_max * (1 + 1e-12)
+    assert np.max(np.abs(study.fc)) <= LIMITS.fc_max * (1 + 1e-12)
+    # |E| held as a constraint (issue 39): the handed-back test keeps the limit less its
+    # margin over the judged shaft angles at the prior, and so does every reference
+    assert study.chosen.limit.within and study.chosen.limit.peak <= problem.e_max - study.chosen.limit.margin
+    assert len(study.chosen.limit.angles) >= 32
+    assert study.prediction.e_peak <= problem.e_max
+    for r in study.references.values():
+        assert r.limit.within, r.reference.label
 
 
 @pytest.mark.slow
-def test_design_beats_every_reference(study):
-    """On the score (the criterion plus the penalty on |E| beyond its limit) that ranks them."""
+def test_the_handed_back_test_is_never_worse_than_a_reference(study):
+    """Issue 39, item 3: on the descent's own criterion (the mean score over the prior and
+    its points), the handed-back test is at most every reference's, and it is named."""
     assert study.references, "no reference was scored"
-    for fam, r in study.references.items():
-        assert study.prediction.score < r.prediction.score, (fam, r.reference.label)
-    # it started from the best reference (at 99 % of its amplitude) and improved on it
+    refs = [c for c in study.candidates if c.kind == "reference"]
+    assert len(refs) == len(study.references)
+    for c in refs:
+        assert study.chosen.mean_score <= c.mean_score, c.label
+    assert study.gain["winner"] == study.chosen.label and "is the best test found" in study.gain["sentence"]
+    # the descent started from the best reference (at 99 % of its amplitude) and kept its best point
     best = min(study.references.values(), key=lambda r: r.prediction.score)
     assert study.design.starts[0].origin == best.reference.label
     hist = study.design.starts[0].history
-    assert min(hist) < hist[0] and study.design.criterion == min(hist)
+    assert study.design.criterion == min(hist)
 
 
 @pytest.mark.slow
@@ -158,17 +167,17 @@ def test_designed_test_fits_from_the_defaults_and_meets_its_predicted_stderr(stu
     truth = Params().replace(**TRUE_VALUES)
     t = LIMITS.times()
     theta0 = 1.0
-    u = PiecewiseLinearInputs.open_loop(jnp.asarray(t), jnp.asarray(study.design.x), jnp.asarray(study.design.fc),
+    u = PiecewiseLinearInputs.open_loop(jnp.asarray(t), jnp.asarray(study.x), jnp.asarray(study.fc),
                                         LIMITS.omega + 0.0 * jnp.asarray(t)).with_initial_angle(theta0)
     traj = simulate(u, truth, dt=study.dt / 4).check_finite()
-    cols = {"time_s": t, "x_mm": study.design.x * 1e3, "fc_N": study.design.fc, "speed_rpm": np.full_like(t, 3000.0),
+    cols = {"time_s": t, "x_mm": study.x * 1e3, "fc_N": study.fc, "speed_rpm": np.full_like(t, 3000.0),
             "y_mm": np.asarray(traj.state.Y) * 1e3, "p_bar": np.asarray(traj.state.P_v) / 1e5,
             "e_mm": np.asarray(traj.state.E) * 1e3}
     cols = add_noise(cols, {c: NOISE[c] for c in ("y_mm", "p_bar", "e_mm")}, np.random.default_rng(11))
     path = write_csv(tmp_path / "designed.csv", cols)
     result = fit(load_datasets([str(path)] + [str(p) for p in STEADY]), dt=study.dt)
     assert result.converged, result.message
-    at_bench = predict(problem, study.design.x, study.design.fc, theta0=theta0)
+    at_bench = predict(problem, study.x, study.fc, theta0=theta0)
     unc = result.uncertainty
     for i, n in enumerate(unc.names):
         pred = at_bench.stderr[n]
