@@ -1,6 +1,6 @@
 """Issue 39's "Done when": `ieha design` within the bench's |E| limit, never worse than a standard test.
 
-    python experiments/design_limit_study.py --out DIR [--prior P.json | --prior defaults] [--project]
+    python experiments/design_limit_study.py --out DIR [--prior P.json | --prior defaults]
                                              [--fine-angles 256] [-- ieha design options ...]
 
 Runs ``ieha design`` as the command does (its parser, its defaults, the two steady curves of
@@ -14,14 +14,13 @@ checks what the issue asks:
 * the winner's name, and the gain in words.
 
 It writes DIR/design/ (the command's files) and DIR/limit_study.json, and prints a summary.
-``--project`` runs the descent with every step projected onto the limit
-(`DescentSettings.project`) instead of restoring its result at the end.
+``-- --limit-route restore`` runs the descent steered by the penalty alone, its result
+restored at the end, instead of every step projected onto the limit (the default).
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import sys
 import time
@@ -47,7 +46,6 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", required=True)
     ap.add_argument("--prior", default="defaults", help="a fit's params.json, or 'defaults' (MODEL.md)")
-    ap.add_argument("--project", action="store_true")
     ap.add_argument("--fine-angles", type=int, default=256)
     ap.add_argument("rest", nargs=argparse.REMAINDER)
     a = ap.parse_args(argv)
@@ -65,7 +63,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(["design", "--out", str(out / "design"), "--overwrite", "--with", *STEADY, *rest]
                              + ([] if a.prior == "defaults" else ["--params", a.prior]))
     problem, limits, cov, sources = cli_design.build_problem(args)
-    settings = dataclasses.replace(cli_design.descent_settings(args), project=a.project)
+    settings = cli_design.descent_settings(args)
     t0 = time.perf_counter()
     study = run_design(problem, limits, settings, covariance=cov, robustness_draws=args.robust if cov else 0,
                        progress=lambda s: print("  ", s, file=sys.stderr, flush=True))
@@ -81,7 +79,7 @@ def main(argv=None) -> int:
                      "excess_fine_over_grid_um": 1e6 * (fine.peak - (c.limit.peak if c.limit else fine.peak))})
     ref_best = min((r for r in rows if r["kind"] == "reference" and r["admissible"]), key=lambda r: r["mean_score"])
     chosen = next(r for r in rows if r["label"] == study.chosen.label)
-    summary = {"prior": a.prior, "project": a.project, "wall_s": wall, "e_max_mm": 1e3 * problem.e_max,
+    summary = {"prior": a.prior, "project": settings.project, "wall_s": wall, "e_max_mm": 1e3 * problem.e_max,
                "winner": study.chosen.label, "winner_kind": study.chosen.kind, "sentence": study.gain["sentence"],
                "ratio": study.gain.get("ratio"), "duration_factor": study.gain.get("duration_factor"),
                "handed_back_mean_score": chosen["mean_score"], "best_reference": ref_best["label"],

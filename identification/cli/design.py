@@ -24,10 +24,14 @@ from .common import (EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, fail, positive_int, p
 
 PROG = "ieha design"
 DESCENT_DEFAULTS = {"iterations": 30, "learning_rate": 0.01, "warm_starts": 0, "screen": 200, "screen_draws": 8,
-                    "descent_draws": 7, "screen_references": True}
+                    "descent_draws": 7, "screen_references": True, "project": True}
 """The defaults of the descent's options (`identification.design.DescentSettings`' fields),
 chosen by measurement for ``ieha design`` (docs/design.md; the library's own defaults are
-plainer); kept here for the help text without importing JAX."""
+plainer); kept here for the help text without importing JAX. ``project``: every step is judged
+after its projection onto the limit on |E| (issue 39): measured at 260 ms on data/'s fit, the
+handed-back design's mean score -5.53 against -3.49 when the penalty alone steered the descent
+and its result was restored at the end (there the screened start won, -4.88), for 14.7 min
+against 7.9 (docs/design.md)."""
 E_MAX_FRACTION = 0.96
 """The default limit on |E| along a designed test, as a fraction of the prior's E_max (the
 end stops): 20 um inside them at E_max = 0.5 mm, where the stops' spring (MODEL.md's
@@ -100,6 +104,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--learning-rate", metavar="S", type=positive_number, default=argparse.SUPPRESS,
                    help="the descent's initial step in coefficient units (halved on overshoot; default %s)"
                         % DESCENT_DEFAULTS["learning_rate"])
+    p.add_argument("--limit-route", choices=("project", "restore"), default=argparse.SUPPRESS,
+                   help="how the descent meets the limit on |E|: project (default) judges every step after "
+                        "scaling its X to keep the limit; restore lets the penalty steer it and scales its result "
+                        "at the end (about half the time, a weaker design: docs/design.md)")
     p.add_argument("--warm-starts", metavar="N", type=_non_negative_int, default=argparse.SUPPRESS,
                    help="how many of the starts begin on the best references (default %s; 0: none, every start "
                         "is screened or random)" % DESCENT_DEFAULTS["warm_starts"])
@@ -266,6 +274,8 @@ def descent_settings(args):
     from ..design import DescentSettings
 
     chosen = {k: getattr(args, k, v) for k, v in DESCENT_DEFAULTS.items()}
+    if hasattr(args, "limit_route"):
+        chosen["project"] = args.limit_route == "project"
     return DescentSettings(starts=args.starts, seed=args.seed, **chosen,
                            **({} if args.fit_dt is None else {"dt": args.fit_dt}))
 
