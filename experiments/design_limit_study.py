@@ -37,8 +37,6 @@ import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
-import numpy as np  # noqa: E402
-
 STEADY = [str(ROOT / "data" / "flow_vs_speed.csv"), str(ROOT / "data" / "flow_vs_pressure.csv")]
 
 

@@ -320,7 +320,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _print_table(study) -> None:
     names = study.problem.free
-    tests = {"design": study.prediction}
+    tests = {"handed back": study.prediction}
     tests.update({fam: r.prediction for fam, r in study.references.items()})
     print(f"{'predicted rel. stderr [%]':<26}" + "".join(f"{k:>12}" for k in tests))
     for n in names:

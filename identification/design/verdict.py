@@ -95,6 +95,13 @@ def best_reference(candidates) -> Candidate | None:
 
 
 def gain(chosen: Candidate, candidates, n_points: int, drawn: bool = True) -> dict:
+    """The handed-back test against the best reference (`_gain`), its sentence capitalised."""
+    out = _gain(chosen, candidates, n_points, drawn)
+    out["sentence"] = out["sentence"][:1].upper() + out["sentence"][1:]
+    return out
+
+
+def _gain(chosen: Candidate, candidates, n_points: int, drawn: bool) -> dict:
     """The handed-back test against the best reference, in numbers and in words (module
     docstring): ``ratio`` (largest relative stderr, mean over the points, chosen / best
     reference), ``duration_factor`` (ratio^2), ``winner`` and ``sentence``; ``drawn``:

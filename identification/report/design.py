@@ -281,7 +281,7 @@ def report_markdown(doc: dict, plots) -> str:
                           f"{_angles_warning(doc, over['max'])}.")
     lines += _handed_back_lines(doc)
     lines += ["", "## Predicted relative standard errors [%]", ""]
-    header = ["parameter", "design"] + [refs[r]["label"] for r in refs]
+    header = ["parameter", "handed back" if doc.get("handed_back") else "design"] + [refs[r]["label"] for r in refs]
     rows = [[n, fmt(100 * doc["predicted_rel_stderr"][n], 3)]
             + [fmt(100 * refs[r]["predicted_rel_stderr"][n], 3) for r in refs] for n in names]
     rows.append(["criterion", fmt(doc["predicted_criterion"], 4)] + [fmt(refs[r]["criterion"], 4) for r in refs])

@@ -82,7 +82,7 @@ def test_the_best_admissible_candidate_is_handed_back_and_a_winning_reference_is
     assert chosen.label.startswith("chirp")
     g = gain(chosen, cands, 8)
     assert g["winner"] == chosen.label and g["winner_kind"] == "reference"
-    assert "the chirp at 0.9 of full level is the best test found" in g["sentence"]
+    assert g["sentence"].startswith("The chirp at 0.9 of full level is the best test found")
     assert g["ratio"] == pytest.approx(1.0)
 
 
@@ -96,6 +96,7 @@ def test_the_gain_in_words_reads_the_ratio_as_bench_time():
     g = gain(chosen, cands, 8)
     assert g["ratio"] == pytest.approx(0.02 / 0.028) and g["duration_factor"] == pytest.approx((0.02 / 0.028) ** 2)
     assert g["best_reference"].startswith("chirp")
+    assert g["sentence"].startswith("The design is the best test found")
     assert "the same precision as the chirp in 0.51x its duration" in g["sentence"]
     assert "1/sqrt(duration)" in g["sentence"]
 
