@@ -107,13 +107,16 @@ compiled = jax.jit(lambda p: simulate(u, p, dt=1e-5)).lower(Params()).compile()
 traj = compiled(Params())
 # XLA marks a while loop it compiles natively (a "small call") in the compiled program.
 native_loops = 'xla_cpu_small_call="true"' in compiled.as_text()
+"""
+GRADIENT = """
 value, grad = jax.jit(jax.value_and_grad(loss))(0.62)
 """
 
 
 @pytest.mark.slow
 def test_flag_takes_effect_in_quoted_extra_options():
-    # The flag merged into a user's quoted extra options must still reach XLA.
+    # The flag merged into a user's quoted extra options must still reach XLA (the
+    # simulation's program alone: its gradient's compile took half of this test's minute).
     flags = xla_flags_with_compiled_loops('--xla_backend_extra_options="xla_cpu_disable_slp_vectorizer"')
     out = _run(SCENARIO + "\nprint(native_loops)", xla_flags=flags)
     assert out.stdout.split()[-1] == "True"
@@ -124,7 +127,7 @@ def test_compiled_loops_agree_with_xla_default():
     # The same scenario with XLA's default (thunk) runtime in a fresh interpreter, and
     # with the natively compiled loops here: the same arithmetic in another order, so
     # equal to rounding (~1e-13 relative measured), far below the 1e-8 Newton tolerance.
-    out = _run(SCENARIO + textwrap.dedent("""
+    out = _run(SCENARIO + GRADIENT + textwrap.dedent("""
         import json
         print(json.dumps({"Y": np.asarray(traj.state.Y).tolist(), "P_v": np.asarray(traj.state.P_v).tolist(),
                           "iters": float(traj.newton_iterations), "value": float(value), "grad": float(grad),
@@ -132,7 +135,7 @@ def test_compiled_loops_agree_with_xla_default():
     """))
     ref = json.loads(out.stdout.strip().splitlines()[-1])
     scope = {}
-    exec(SCENARIO, scope)
+    exec(SCENARIO + GRADIENT, scope)
     traj, value, grad = scope["traj"], scope["value"], scope["grad"]
     # The two runs really differ in how XLA compiled the loops (not both default).
     assert scope["native_loops"] and not ref["native_loops"]

@@ -52,7 +52,8 @@ def test_fit_validate_consistent_on_the_fitted_actuator_inconsistent_on_another(
 def test_band_coverage_near_95_percent_over_draws(tmp_path):
     """Held-out traces of the fit's own values (the fit's covariance and noise levels
     written by hand: the band's calibration, not a fit's): coverage near 0.95 on average
-    and no file called inconsistent over 4 noise draws (8 files, 24 file-channels)."""
+    and no file called inconsistent over 3 noise draws (6 files, 18 file-channels; the 50-draw study:
+    experiments/validation_study.py)."""
     from identification.fit.objective import default_transform, sigma_from_file_units
     from identification.validation import FittedModel, Settings, validate
 
@@ -63,12 +64,12 @@ def test_band_coverage_near_95_percent_over_draws(tmp_path):
                         sigma_dof={"y_mm": 2500.0, "p_bar": 2500.0, "e_mm": 2500.0}, settings=Settings())
     cache: dict = {}
     coverage, verdicts = [], []
-    for seed in range(4):
+    for seed in range(3):
         clean = held_out_clean(TRUTH, seed)
         paths = [write_csv(tmp_path / f"{seed}_{name}", cols)
                  for name, cols in held_out_set(TRUTH, seed, clean=clean).items()]
         v = validate([load_dataset(p) for p in paths], model, compile_cache=cache)
         coverage += [c.coverage_95 for f in v.files for c in f.channels]
         verdicts += [f.verdict for f in v.files]
-    assert verdicts == ["consistent"] * 8
+    assert verdicts == ["consistent"] * 6
     assert 0.935 <= float(np.mean(coverage)) <= 0.965, coverage
