@@ -356,13 +356,14 @@ def _print_verdict(study) -> None:
         return
     first = candidates[0].limit
     where = "" if first is None else f" over {first.n_grid} shaft angles"
-    print(f"{'candidate':<48}{'X level':>9}{'peak |E|' + where + ' [mm]':>34}{'mean score':>12}"
-          f"{'largest rel. stderr [%]':>25}")
+    rows = [("candidate", "X level", f"peak |E|{where} [mm]", "mean score", "largest rel. stderr [%]")]
     for c in candidates:
         peak = "-" if c.limit is None else f"{1e3 * c.limit.peak:.4f}" + ("" if c.admissible else " (over)")
-        mark = " *" if c is study.chosen else ""
-        print(f"{(c.label + mark)[:48]:<48}{c.level:>9.3g}{peak:>34}{c.mean_score:>12.4g}"
-              f"{100 * c.mean_worst_rel_stderr:>25.3g}")
+        rows.append((c.label + (" *" if c is study.chosen else ""), f"{c.level:.3g}", peak, f"{c.mean_score:.4g}",
+                     f"{100 * c.mean_worst_rel_stderr:.3g}"))
+    widths = [max(len(r[k]) for r in rows) for k in range(len(rows[0]))]
+    for r in rows:  # columns two spaces apart, the label left and the numbers right
+        print("  ".join([r[0].ljust(widths[0])] + [cell.rjust(w) for cell, w in zip(r[1:], widths[1:])]))
     if study.chosen is not None and study.chosen.limit is not None:
         lim = study.chosen.limit
         print(f"handed back (*): peak |E| {1e3 * lim.peak:.4f} mm over {lim.n_grid} shaft angles at the prior "
