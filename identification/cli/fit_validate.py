@@ -58,9 +58,8 @@ def validate_after_fit(args, result, datasets: list, out: Path) -> None:
                                 source=str(out / "params.json"))
     v = run_validation(datasets, model, prog=PROG)
     try:
-        written, _ = write_validation(v, out, params=str(out / "params.json"), command=None, report=False)
+        written, _, plots = write_validation(v, out, params=str(out / "params.json"), command=None, report=False)
         report = out / "report.md"
-        plots = {f.path: p.name for f, p in zip(v.files, written[1:])}
         text = report.read_text(encoding="utf-8") if report.exists() else ""
         write_text_atomic(report, text.rstrip("\n") + "\n\n" + markdown_section(v, params="params.json", plots=plots))
     except OSError as exc:

@@ -106,11 +106,11 @@ def run_validation(datasets, model, prog: str = PROG, dt: float | None = None):
     """`identification.validation.validate` with progress lines; exit 1 or 2 as `CommandError`."""
     from ..fit import FitError
     from ..validation import validate
-    from ..validation.scoring import STEP_FACTOR
+    from ..validation.scoring import held_out_step
 
     s = model.settings
     status(prog, f"predicting {len(datasets)} held-out file(s) at the parameters of {model.source} "
-                 f"({', '.join(model.names)}), dt = {dt if dt is not None else s.dt * STEP_FACTOR:g} s; nuisance as the fit "
+                 f"({', '.join(model.names)}), dt = {held_out_step(model, dt):g} s; nuisance as the fit "
                  f"had it: phase {s.phase}, initial state "
                  f"{s.initial_state}" + (f", offsets on {', '.join(s.offsets)}" if s.offsets else "")
                  + (f", loss {s.loss}" if s.loss != "l2" else ""))
@@ -152,7 +152,7 @@ def run(args: argparse.Namespace) -> int:
         datasets = load_files(args.files)
         v = run_validation(datasets, model, dt=args.dt)
         try:
-            written, _ = write_validation(v, out, params=str(args.params),
+            written, _, _ = write_validation(v, out, params=str(args.params),
                                           command=["ieha", "validate", *map(str, args.files), "--params",
                                                    str(args.params), "--out", str(out)]
                                           + ([] if args.dt is None else ["--dt", f"{args.dt:g}"]))

@@ -151,9 +151,9 @@ def write_plots(v: Validation, out: Path) -> dict[str, str]:
 
 
 def write_validation(v: Validation, out: Path, *, params: str, command=None,
-                     report: bool = True) -> tuple[list[Path], dict]:
+                     report: bool = True) -> tuple[list[Path], dict, dict[str, str]]:
     """validation.json, the plots and (``report``) report.md into ``out``; returns the files
-    written and the document."""
+    written, the document and {file path: plot file name} (for a report written elsewhere)."""
     out.mkdir(parents=True, exist_ok=True)
     doc = validation_document(v, params=params, command=command)
     write_json_atomic(out / "validation.json", doc)
@@ -163,4 +163,4 @@ def write_validation(v: Validation, out: Path, *, params: str, command=None,
         text = "# ieha validate\n\n" + markdown_section(v, params=params, plots=plots)
         write_text_atomic(out / "report.md", text)
         written.append(out / "report.md")
-    return written, doc
+    return written, doc, plots

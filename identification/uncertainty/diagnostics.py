@@ -528,7 +528,7 @@ def diagnose(channels: Sequence[ChannelResiduals], remedies: Remedies = Remedies
 # --------------------------------------------------------------------------------------
 # From a fit
 # --------------------------------------------------------------------------------------
-def _file_name(experiment) -> str:
+def file_name(experiment) -> str:
     """The file name without folder (the experiment's name when it has no file)."""
     path = getattr(getattr(experiment, "dataset", None), "path", None)
     return str(path if path is not None else experiment.name).replace("\\", "/").rsplit("/", 1)[-1]
@@ -559,7 +559,7 @@ def fit_channels(result) -> list[ChannelResiduals]:
         trace = e.kind != "steady"
         keep = present(e.measured[c])  # the rows are the samples present (issue 38)
         channels.append(ChannelResiduals(
-            file=_file_name(e), channel=c, residuals=-r_si / unit, sigma=float(result.sigma[c]) / unit,
+            file=file_name(e), channel=c, residuals=-r_si / unit, sigma=float(result.sigma[c]) / unit,
             time=np.asarray(e.x, dtype=float)[keep] if trace else None,
             weights=None if weights is None else weights[rows],
             predicted=(np.asarray(e.measured[c], dtype=float)[keep] + r_si) / unit if trace else None,
@@ -591,5 +591,5 @@ def fit_diagnostics(result) -> Diagnostics:
 
 
 __all__ = ["ALPHA", "CHECKS", "ChannelResiduals", "Diagnostics", "FLAGS", "Remedies", "autocorrelations", "chi2_sf",
-           "diagnose", "diagnose_channel", "f_sf", "fit_channels", "fit_diagnostics", "fit_remedies", "lag_statistic",
+           "diagnose", "diagnose_channel", "f_sf", "file_name", "fit_channels", "fit_diagnostics", "fit_remedies", "lag_statistic",
            "ljung_box_p", "outlier_sigmas", "robust_scale", "start_misfit", "t_two_sided_p"]

@@ -1,9 +1,8 @@
 """Residuals and their derivatives along chosen directions, from one compiled program.
 
-The score tests of the mechanism variants (`variant_tests`) and the prediction bands of
-`identification.validation` need the Jacobian columns of parameters that the fit at hand
-did not fit (a variant's, or a held-out file's view of the fit's parameters), at one
-point. `directional_columns` gets them as forward derivatives (`jax.jvp`) of the residuals
+The score tests of the mechanism variants (`variant_tests`) need the Jacobian columns of
+parameters that the fit at hand did not fit (a variant's), at points off the fit's
+(each Stribeck velocity of a grid). `directional_columns` gets them as forward derivatives (`jax.jvp`) of the residuals
 of a problem that has those parameters free, called once per direction: measured on a set
 with three traces, this program compiles in 8.8 s and runs in 0.36 s a direction, where
 one vmapped over 8 directions took 25.5 s to compile and 3.1 s to run (issue 36).

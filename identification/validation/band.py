@@ -2,7 +2,8 @@
 issue 37): the fit's parameter covariance through the exact output Jacobian (the delta
 method in the fitted coordinates), plus the channel's noise variance where the fit has a
 noise level for it; the simulation starts at rest with the shaft at 0 (MODEL.md section 5),
-so there is no nuisance quantity to refit.
+so there is no nuisance quantity to refit. The Jacobian is the one `scoring` takes of
+held-out files (`scoring.parameter_jacobian`): one evaluation of the fit's own program.
 """
 
 from __future__ import annotations
@@ -13,11 +14,11 @@ import numpy as np
 
 from ..data.csv_files import CHANNEL_UNITS
 from ..data.experiments import make_experiment
+from ..fit.covariance import Z95
 from ..fit.objective import FitProblem
-from ..uncertainty.directional import directional_columns
+from .scoring import covariance_root, parameter_jacobian
 from .source import FittedModel
 
-Z95 = 1.959963984540054
 BAND_CHANNELS = ("e_mm", "y_mm", "p_bar")
 """The outputs of a trace that a sensor measures (MODEL.md section 5)."""
 
@@ -31,13 +32,11 @@ def simulation_band(trace, model: FittedModel, *, compile_cache: dict | None = N
     zeros = np.zeros(trace.n_samples)
     experiment = make_experiment(dataclasses.replace(trace, measured={c: zeros for c in BAND_CHANNELS}),
                                  dt=model.settings.dt)
-    problem = FitProblem.build([experiment], model.names, model.params, transforms=dict(model.transforms))
+    problem = FitProblem.build([experiment], (), model.params)
     sigma = {c: model.sigma.get(c, 1.0) for c in problem.channels}
-    k = len(model.names)
-    _, cols = directional_columns(problem, [model.u_hat] * k, np.eye(k), sigma, dt=model.settings.dt,
-                                  compile_cache=compile_cache, kind="simulation_band")
-    w, V = np.linalg.eigh(0.5 * (model.cov + model.cov.T))
-    B = cols @ (V * np.sqrt(np.clip(w, 0.0, None)))
+    _, cols = parameter_jacobian(problem, model, np.zeros(0), sigma, compile_cache=compile_cache,
+                                 say=lambda m: None, timings={})
+    B = cols @ covariance_root(model.cov)
     par_var = np.sum(B * B, axis=1)
     out = {}
     for _, c, sl in problem.blocks():

@@ -39,14 +39,15 @@ from ..data.experiments import make_experiment
 from ..data.gaps import present, sample_grid
 from ..fit import fit
 from ..fit.objective import FitProblem, initial_sigma
+from ..fit.covariance import Z95
 from ..fit.optimize import FIT_TOLERANCES
 from ..fit.setup import FitSetup, compile_residuals, phase_traces
-from ..uncertainty.diagnostics import UNIT_LABELS, ChannelResiduals, Remedies, diagnose_channel, outlier_sigmas
+from ..uncertainty.diagnostics import (UNIT_LABELS, ChannelResiduals, Remedies, diagnose_channel, file_name,
+                                      outlier_sigmas)
 from .checks import (ALPHA, MIN_SAMPLES, Check, correlation_check, input_check, mean_check, scale_check, verdicts,
                      whiten, with_bound)
 from .source import FittedModel
 
-Z95 = 1.959963984540054
 STEP_FACTOR = 0.5
 """The held-out files are simulated at this fraction of the fit's step unless told: the
 prediction should be MODEL.md's, not its integrator's. Measured (experiments/
@@ -217,22 +218,42 @@ class _Linearised:
     par_var: np.ndarray
 
 
-def _linearise(problem, u_n, sigma, result, model: FittedModel, timings: dict, compile_cache, say: Say) -> _Linearised:
-    # The fit's own program (`fit.setup.compile_residuals`) of the held-out files with the
-    # fit's parameters free: the band is one evaluation of its exact Jacobian, and the
-    # program is the one a fit of these files would use (the program store keeps it).
+def held_out_step(model: FittedModel, dt: float | None = None) -> float:
+    """The step the held-out files are simulated at [s]: ``dt``, else `STEP_FACTOR` times the fit's."""
+    return model.settings.dt * STEP_FACTOR if dt is None else float(dt)
+
+
+def covariance_root(cov: np.ndarray) -> np.ndarray:
+    """L with L L^T = cov (symmetrised, negative rounding clipped): what takes the parameters'
+    covariance through a Jacobian, J L (J L)^T = J cov J^T."""
+    w, V = np.linalg.eigh(0.5 * (cov + cov.T))
+    return V * np.sqrt(np.clip(w, 0.0, None))
+
+
+def parameter_jacobian(problem, model: FittedModel, u_n, sigma, *, compile_cache, say: Say,
+                       timings: dict) -> tuple[np.ndarray, np.ndarray]:
+    """(r, J): the noise-weighted residuals and exact Jacobian of ``problem`` at the fit's
+    parameters and the nuisance coordinates ``u_n``, the fit's parameters' columns first.
+
+    One evaluation of the fit's own program (`fit.setup.compile_residuals`) of these files
+    with the fit's parameters free: the program a fit of them would use (the program store
+    keeps it). ``timings`` receives "compile_s" and "band_s" (the evaluation)."""
     ext = dataclasses.replace(problem, free=model.names, transforms=dict(model.transforms))
     setup = FitSetup(problem=ext, notes=(), sigma_given=tuple(ext.channels), sigma_start=dict(sigma), method="lm",
                      tol=FIT_TOLERANCES, tol_first=FIT_TOLERANCES, dt=model.settings.dt)
     compiled = compile_residuals(setup, compile_cache, lambda m: say(f"prediction band: {m}"))
     timings["compile_s"] = compiled.compile_s
-    point = np.concatenate([model.u_hat, u_n])
-    k = len(model.names)
     t0 = time.perf_counter()
-    r, cols = compiled.residuals_and_jacobian(jnp.asarray(point), setup.sigma_vector(sigma))
+    r, cols = compiled.residuals_and_jacobian(jnp.asarray(np.concatenate([model.u_hat, u_n])),
+                                             setup.sigma_vector(sigma))
     r, cols = np.array(r, dtype=float), np.asarray(cols, dtype=float)
     timings["band_s"] = time.perf_counter() - t0
-    K = cols.shape[1]
+    return r, cols
+
+
+def _linearise(problem, u_n, sigma, result, model: FittedModel, timings: dict, compile_cache, say: Say) -> _Linearised:
+    r, cols = parameter_jacobian(problem, model, u_n, sigma, compile_cache=compile_cache, say=say, timings=timings)
+    k = len(model.names)
     blocks = {(i, c): sl for i, c, sl in problem.blocks()}
     indicators = []
     for o in (result.offsets if result is not None else ()):
@@ -241,19 +262,13 @@ def _linearise(problem, u_n, sigma, result, model: FittedModel, timings: dict, c
         col = np.zeros(len(r))
         col[sl] = 1.0
         indicators.append(col[:, None])
-    A = np.hstack([cols[:, k:], *indicators]) if (K > k or indicators) else np.zeros((len(r), 0))
+    A = np.hstack([cols[:, k:], *indicators])  # the nuisance columns and an indicator per offset
+    U_A = A
     if A.shape[1]:
         U, S, _ = np.linalg.svd(A, full_matrices=False)
-        U_A = U[:, S > S[0] * 1e-10] if S.size and S[0] > 0 else U[:, :0]
-    else:
-        U_A = A
+        U_A = U[:, S > S[0] * 1e-10] if S[0] > 0 else U[:, :0]
     g = cols[:, :k] - U_A @ (U_A.T @ cols[:, :k])
-    cov = model.cov
-    if cov.size and np.all(np.isfinite(cov)):
-        w, V = np.linalg.eigh(0.5 * (cov + cov.T))
-        B = g @ (V * np.sqrt(np.clip(w, 0.0, None)))
-    else:
-        B = np.full((len(r), k), np.nan)
+    B = g @ covariance_root(model.cov) if not model.undetermined else np.full((len(r), k), np.nan)
     return _Linearised(r, np.sum(U_A * U_A, axis=1), U_A, B, np.sum(B * B, axis=1))
 
 
@@ -325,7 +340,7 @@ def _diagnosed(channels: tuple[ChannelValidation, ...], e, model: FittedModel) -
     s = model.settings
     remedies = Remedies(offsets=frozenset(s.offsets), loss=s.loss, initial_state=s.initial_state,
                         sensor_lags=frozenset(g.channel for g in s.sensor_lags))
-    name = str(getattr(e.dataset, "path", e.name)).replace("\\", "/").rsplit("/", 1)[-1]
+    name = file_name(e)
     out, hints = [], []
     for c in channels:
         keep = present(e.measured[c.channel])
@@ -346,8 +361,7 @@ def validate(datasets, model: FittedModel, *, say: Say | None = None, compile_ca
     (`identification.data`); ``dt``: the simulation step [s] (default `STEP_FACTOR` times
     the fit's); a `ValueError` names what cannot be done with them."""
     say = say or (lambda s: None)
-    step = model.settings.dt * STEP_FACTOR if dt is None else float(dt)
-    model = dataclasses.replace(model, settings=dataclasses.replace(model.settings, dt=step))
+    model = dataclasses.replace(model, settings=dataclasses.replace(model.settings, dt=held_out_step(model, dt)))
     if not datasets:
         raise ValueError("no held-out files to validate")
     experiments = [make_experiment(d, dt=model.settings.dt) for d in datasets]
