@@ -2,7 +2,9 @@
 
 Multi-start, profile likelihood points and model variants are independent fits. They
 run through an `Executor`, whose only operation is ``map(fn, tasks)`` (results in
-task order), on one of three engines, in the manner of pyPESTO's ``engine/``:
+task order; ``on_done(k, result)``, where given, is called here as each task ends, in the
+order they end, so that a long batch can say how far it is), on one of three engines, in
+the manner of pyPESTO's ``engine/``:
 
 * `SerialExecutor`: in this process, one after the other (the reference; also what
   a single core gets);
@@ -48,7 +50,8 @@ class Executor(Protocol):
     name: str
     workers: int
 
-    def map(self, fn: Callable[[Any], Any], tasks: Sequence[Any]) -> list: ...
+    def map(self, fn: Callable[[Any], Any], tasks: Sequence[Any],
+            on_done: Callable[[int, Any], None] | None = None) -> list: ...
 
     def close(self) -> None: ...
 
@@ -59,8 +62,13 @@ class SerialExecutor:
     name = "serial"
     workers = 1
 
-    def map(self, fn, tasks):
-        return [fn(t) for t in tasks]
+    def map(self, fn, tasks, on_done=None):
+        out = []
+        for k, t in enumerate(tasks):
+            out.append(fn(t))
+            if on_done is not None:
+                on_done(k, out[-1])
+        return out
 
     def close(self):
         pass
@@ -77,8 +85,11 @@ class ProcessExecutor:
             max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"),
             initializer=initializer)
 
-    def map(self, fn, tasks):
-        return list(self._pool.map(fn, tasks))
+    def map(self, fn, tasks, on_done=None):
+        if on_done is None:
+            return list(self._pool.map(fn, tasks))
+        futures = {self._pool.submit(fn, t): k for k, t in enumerate(tasks)}
+        return _in_order(futures, concurrent.futures.as_completed(futures), on_done)
 
     def close(self):
         self._pool.shutdown(wait=True, cancel_futures=True)
@@ -104,16 +115,32 @@ class DaskExecutor:
         self._initializer = initializer
         self.workers = max(len(self._client.scheduler_info().get("workers", {})), 1)
 
-    def map(self, fn, tasks):
+    def map(self, fn, tasks, on_done=None):
         # pure=False: equal tasks are still separate runs (their results are not shared
         # by key), exactly as in the serial engine.
         futures = self._client.map(_call_initialised, [(self._initializer, fn, t) for t in tasks],
                                    pure=False)
-        return self._client.gather(futures)
+        if on_done is None:
+            return self._client.gather(futures)
+        from distributed import as_completed
+
+        return _in_order({f: k for k, f in enumerate(futures)}, as_completed(futures), on_done)
 
     def close(self):
         if self._own:
             self._client.close()
+
+
+def _in_order(index_of: dict, finished, on_done: Callable[[int, Any], None]) -> list:
+    """The results of the futures in ``index_of`` (future -> task index) in task order,
+    ``on_done`` called as each of ``finished`` (the futures in the order they end) ends;
+    a task's exception is raised when its future ends."""
+    out: dict[int, Any] = {}
+    for future in finished:
+        k = index_of[future]
+        out[k] = future.result()
+        on_done(k, out[k])
+    return [out[k] for k in range(len(index_of))]
 
 
 def _call_initialised(job):

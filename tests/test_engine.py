@@ -54,8 +54,11 @@ def test_serial_pool_and_dask_agree():
         dask = DaskExecutor(client, initializer=init_worker)
         assert dask.workers == 2
         got = dask.map(steady_flow_task, TASKS)
+        ended = []
+        again = dask.map(steady_flow_task, TASKS, on_done=lambda k, r: ended.append(k))
         dask.close()
-    assert _values(got) == serial
+    assert _values(got) == serial and _values(again) == serial
+    assert sorted(ended) == list(range(len(TASKS)))
     assert len({pid for *_, pid in got}) >= 1
 
 
@@ -72,3 +75,25 @@ def test_make_executor(monkeypatch):
 def test_results_keep_task_order():
     got = SerialExecutor().map(np.square, [3, 1, 2])
     assert got == [9, 1, 4]
+
+
+def sleep_then_square(x):
+    """A task that ends after 0.1 x seconds (the end order differs from the task order)."""
+    import time
+
+    time.sleep(0.1 * x)
+    return x * x
+
+
+def test_on_done_is_called_once_per_task_and_results_keep_task_order():
+    tasks = [3, 0, 1]
+    serial_seen = []
+    got = SerialExecutor().map(sleep_then_square, tasks, on_done=lambda k, r: serial_seen.append((k, r)))
+    assert got == [9, 0, 1] and serial_seen == [(0, 9), (1, 0), (2, 1)]
+    pool, seen = ProcessExecutor(2), []
+    try:
+        got = pool.map(sleep_then_square, tasks, on_done=lambda k, r: seen.append((k, r)))
+    finally:
+        pool.close()
+    assert got == [9, 0, 1]
+    assert sorted(seen) == [(0, 9), (1, 0), (2, 1)]

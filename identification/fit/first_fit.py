@@ -7,13 +7,16 @@ For each start point, in order:
    a wide basin); else, where shaft angles are fitted, the angle scan
    (`phase_scan.scanned_start`);
 2. *fit*: single shooting (Levenberg-Marquardt) from there;
-3. *fallback*: where the fit ends in a wrong basin (`wrong_basin`), multiple shooting
-   from the same start (half-length segments after multiple shooting) under a time budget
-   (`fallback_budget_s`). No test here tells a model misfit from a wrong basin: one that
-   called a channel misfit alike in 8 windows of its trace (within a factor 3) a misfit
-   called phase set P16's wrong basin one (a clean set; y_mm and e_mm 70 noise levels off
-   alike over the trace from MODEL.md's defaults), so the budget is what bounds a fallback
-   that cannot help.
+3. *fallback*: where the fit ends off the data (`wrong_basin`), multiple shooting from
+   the same start (half-length segments after multiple shooting) under a time budget
+   (`fallback_budget_s`), unless the misfit is the model's (`model_misfit`): when the
+   mechanism variants that the score tests call significant explain at least half of the
+   excess misfit (`variant_scores.MISFIT_SHARE`), no start mends it, and the fallback is
+   skipped with a note naming them. A misfit that no variant covers still reads as a wrong
+   basin, and the budget is what bounds a fallback that cannot help it. (Tried and
+   removed: a channel misfit alike in 8 windows of its trace, within a factor 3, called a
+   misfit; it called phase set P16's wrong basin one: y_mm and e_mm 70 noise levels off
+   alike over the trace from MODEL.md's defaults.)
 
 Every choice between two candidates, and between starts, is the higher
 `likelihood.fit_log_likelihood` (the noise levels profiled out), never the lower
@@ -33,7 +36,8 @@ import numpy as np
 
 from ieha_jax import PARAM_NAMES
 
-from . import phase_scan, shooting, tasks
+from . import phase_scan, shooting, tasks, variant_scores
+from .directional import directional_columns
 from .likelihood import fit_log_likelihood
 from .initial_state import THETA_SCAN
 from .objective import FitProblem, search_bounds
@@ -121,6 +125,24 @@ def _rows(setup: FitSetup, compiled: CompiledResiduals, result: OptimResult) -> 
     return np.asarray(compiled.residuals(jnp.asarray(result.u), setup.sigma_vector(setup.sigma_start)))
 
 
+def model_misfit(setup: FitSetup, result: OptimResult, compile_cache: dict | None = None,
+                 timings: dict | None = None) -> variant_scores.Misfit | None:
+    """What the mechanism variants explain of a first fit's misfit (`variant_scores.misfit_share`,
+    at the fit's starting noise levels); None where no variant can be tested: a fit with
+    sensor offsets or a robust loss (their residuals are not plain least squares), or
+    without its Jacobian."""
+    problem = setup.problem
+    variants = variant_scores.variants_to_test(problem)
+    if not variants or setup.model.active or result.J is None or result.r is None:
+        return None
+    ext = variant_scores.extended_problem(problem, variants)
+    points, tangents, labels = variant_scores.directions(problem, ext, np.asarray(result.u, dtype=float), variants)
+    _, columns = directional_columns(ext, points, tangents, setup.sigma_start, dt=setup.dt,
+                                     compile_cache=compile_cache, kind="variant_tests", timings=timings)
+    return variant_scores.misfit_share(np.asarray(result.J), np.asarray(result.r), columns, labels,
+                                       variant_scores.ALPHA / len(variants))
+
+
 def log_likelihood_of(setup: FitSetup, compiled: CompiledResiduals, result: OptimResult) -> float:
     """The first fit's candidate's log-likelihood at the starting noise levels (its
     weights; the estimated channels' noise profiled out, `likelihood`)."""
@@ -143,10 +165,12 @@ def fallback_budget_s(first_fit_s: float, budget_s: float | None) -> float:
 def first_fit(setup: FitSetup, optimise: Callable, *, starts: int, seed: int, say: Say, executor=None,
               on_iteration: Callable[[int, IterationInfo], None] | None = None, start: dict | None = None,
               shooting_segment_s: float = shooting.DEFAULT_SEGMENT_S, compiled: CompiledResiduals,
-              fallback_segment_s: float = 0.0, fallback_s: float | None = None) -> FirstFit:
+              fallback_segment_s: float = 0.0, fallback_s: float | None = None,
+              compile_cache: dict | None = None) -> FirstFit:
     """From every start, the steps of the module docstring; `FitError` when every start
     ends in NaN/inf. ``fallback_segment_s``: the plain fit's fallback segments (0: none);
-    ``fallback_s``: the fallback's time budget [s] (None: `fallback_budget_s`'s default).
+    ``fallback_s``: the fallback's time budget [s] (None: `fallback_budget_s`'s default);
+    ``compile_cache``: the caller's (`stages.fit`), for the score tests' program.
 
     With an ``executor`` and starts > 1, the single-shooting runs are its tasks
     (`tasks.run_start`) and ``on_iteration`` gets each start's history afterwards."""
@@ -173,8 +197,8 @@ def first_fit(setup: FitSetup, optimise: Callable, *, starts: int, seed: int, sa
     retry_s = _retry_segment(setup, built, shooting_segment_s, fallback_segment_s)
     if retry_s > 0:
         budget = fallback_budget_s(first_s, fallback_s)
-        fallen = [_shooting_fallback(setup, compiled, optimise, k, points[k], r, retry_s, say, built, budget, notes)
-                  for k, r in enumerate(results)]
+        fallen = [_shooting_fallback(setup, compiled, optimise, k, points[k], r, retry_s, say, built, budget, notes,
+                                     compile_cache) for k, r in enumerate(results)]
         results = [r for r, _ in fallen]
         compile_s += sum(c for _, c in fallen)
     lls = [log_likelihood_of(setup, compiled, r) for r in results]
@@ -209,16 +233,29 @@ def _merged(kept: OptimResult, *runs: OptimResult) -> OptimResult:
 
 def _shooting_fallback(setup: FitSetup, compiled: CompiledResiduals, optimise: Callable, k: int,
                        point: np.ndarray, result: OptimResult, segment_s: float, say: Say, built: dict,
-                       budget_s: float, notes: list[str]) -> tuple[OptimResult, float]:
-    """Step 4 of the module docstring: multiple shooting then single shooting from
-    ``point`` when ``result`` is in a wrong basin, within ``budget_s`` seconds; the
-    candidate of the higher likelihood, and the seconds spent compiling the segments
-    (``built``: the segments' programs by length, built once for all starts)."""
+                       budget_s: float, notes: list[str], compile_cache: dict | None = None) -> tuple[OptimResult, float]:
+    """Step 3 of the module docstring: multiple shooting then single shooting from
+    ``point`` when ``result`` is in a wrong basin and not a model misfit (`model_misfit`),
+    within ``budget_s`` seconds; the candidate of the higher likelihood, and the seconds
+    spent compiling (the segments, ``built``: their programs by length, built once for all
+    starts; the score tests' directions)."""
     if not any(e.simulation is not None for e in setup.problem.experiments) or not math.isfinite(result.cost):
         return result, 0.0
     why = wrong_basin(setup, compiled, result)
     if why is None:
         return result, 0.0
+    timings: dict = {}
+    misfit = model_misfit(setup, result, compile_cache, timings)
+    if misfit is not None and misfit.is_misfit:
+        names = ", ".join(misfit.variants)
+        say(f"single shooting ended off the data ({why}), and the score tests of the mechanism variants explain "
+            f"{100 * misfit.share:.0f} % of its excess misfit ({names}): a model misfit, not a wrong basin; "
+            "multiple shooting skipped")
+        notes.append(f"the model misfits the data: the mechanism variants {names} explain "
+                     f"{100 * misfit.share:.0f} % of the first fit's excess misfit (score tests), so the "
+                     f"multiple-shooting fallback, which mends a wrong basin and not a model, was skipped; try "
+                     f"--mechanisms {','.join(misfit.variants)}")
+        return result, timings.get("compile_s", 0.0)
     say(f"single shooting ended in a wrong basin ({why}, cost {result.cost:.6g}): multiple shooting from the "
         f"same start, {1e3 * segment_s:g} ms segments, within {budget_s:.0f} s")
     t0 = time.perf_counter()

@@ -26,6 +26,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import lm_step
+
 
 class IterationInfo(NamedTuple):
     iteration: int
@@ -263,65 +265,8 @@ def _gn_model(state: LMState, col: np.ndarray) -> LMModel:
                    negligible if np.any(negligible) else None)
 
 
-def _scaled_step(model: LMModel, damping: float) -> np.ndarray:
-    """y = D step for (J^T J + lambda D^2) step = -J^T r, in the SVD's coordinates."""
-    S, c, k = model.S[:model.rank], model.c[:model.rank], model.rank
-    w = -S * c / (S * S + damping) if damping > 0 else -c / S
-    return model.Vt[:k].T @ w
-
-
-def _lm_parameter(model: LMModel, radius: float) -> float:
-    """Moré's (1978) lmpar on the SVD: lambda = 0 when the Gauss-Newton step fits the
-    trust region, else the lambda with ||D step(lambda)|| within 10 % of the radius, by
-    the safeguarded Newton iteration on 1/||D step|| (nearly linear in lambda)."""
-    S, c = model.S[:model.rank], model.c[:model.rank]
-    w2 = (S * c) ** 2
-
-    def norm_and_slope(lam):
-        n = math.sqrt(float(np.sum(w2 / (S * S + lam) ** 2)))
-        return n, -float(np.sum(w2 / (S * S + lam) ** 3)) / max(n, 1e-300)
-
-    if model.rank == 0 or np.linalg.norm(_scaled_step(model, 0.0)) <= 1.1 * radius:
-        return 0.0
-    lo, hi = 0.0, math.sqrt(float(np.sum(w2))) / radius
-    lam = 0.0
-    for _ in range(60):
-        if not lo <= lam <= hi or lam == 0.0:
-            lam = max(math.sqrt(lo * hi), 1e-3 * hi)
-        n, slope = norm_and_slope(lam)
-        if abs(n - radius) <= 0.1 * radius:
-            break
-        lo, hi = (lam, hi) if n > radius else (lo, lam)
-        lam = lam - (n - radius) * n / (radius * slope)
-    return lam
-
-
-def _damped_step(model: LMModel, state: LMState, max_step: float) -> tuple[np.ndarray, float, float]:
-    """The step of the trust region, its lambda raised (by bisection in log lambda) to the
-    smallest that moves no coordinate by more than max_step: the old guard against
-    throwing a weakly determined parameter far away. Shrinking the radius instead in
-    proportion over-damps: the radius is dominated by the well-determined directions,
-    the largest coordinate by a weak one (measured on data/: 20 Jacobians instead of 13).
-    Returns (step, lambda, the radius of that step)."""
-    lam = _lm_parameter(model, state.radius)
-
-    def step_at(lam_):
-        return _scaled_step(model, lam_) / state.scaling
-
-    step = step_at(lam)
-    if step.size and float(np.max(np.abs(step))) > max_step:
-        lo = lam
-        hi = max(4.0 * lam, 1e-6 * float(model.S[0]) ** 2)
-        while float(np.max(np.abs(step_at(hi)))) > max_step and hi < 1e300:
-            lo, hi = hi, 4.0 * hi
-        for _ in range(40):  # to a few per cent in lambda
-            mid = math.sqrt(max(lo, 1e-300) * hi)
-            if hi / max(lo, 1e-300) < 1.05:
-                break
-            lo, hi = (mid, hi) if float(np.max(np.abs(step_at(mid)))) > max_step else (lo, mid)
-        lam, step = hi, step_at(hi)
-        return step, lam, min(state.radius, float(np.linalg.norm(step * state.scaling)))
-    return step, lam, state.radius
+# The step itself (Moré's lambda and the bound on one coordinate's change): `lm_step`.
+_scaled_step, _damped_step = lm_step.scaled_step, lm_step.damped_step
 
 
 def _trial(res_fn, res_jac_fn, state: LMState, model: LMModel, step, lam, sigma) -> tuple[LMTrial, int]:
@@ -469,7 +414,7 @@ def levenberg_marquardt(res_fn, res_jac_fn, u0, sigma, *, tol: Tolerances = Tole
     updated by Nielsen's factor after an accepted step (`_update`).
 
     An iteration: the scaling, the Gauss-Newton model, the convergence tests (`_converged`),
-    the trust-region step (`_damped_step`), its trial point, the radius update and the
+    the trust-region step (`lm_step.damped_step`), its trial point, the radius update and the
     acceptance (`_update`), the stall test (`_stalled`). Statuses: "converged" (a
     minimum: see `_converged`), "stalled" (a step too small to make progress where the
     undamped step is not small: not a minimum that the tolerances certify), "max_iter",

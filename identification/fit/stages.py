@@ -157,11 +157,11 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
         first = first_fit(setup, functools.partial(optimise, model=setup.model.first_fit_model()), starts=starts,
                           seed=seed, say=say, start=start, shooting_segment_s=shooting_segment_s,
                           on_iteration=on_iteration, compiled=compiled, fallback_segment_s=fallback_s,
-                          fallback_s=fallback_budget_s)
+                          fallback_s=fallback_budget_s, compile_cache=compile_cache)
         return _fit_with_model(setup, compiled, first, model_rounds(setup, optimise, first, say), t_f)
     first = first_fit(setup, optimise, starts=starts, seed=seed, say=say, executor=executor,
                       on_iteration=on_iteration, start=start, shooting_segment_s=shooting_segment_s, compiled=compiled,
-                      fallback_segment_s=fallback_s, fallback_s=fallback_budget_s)
+                      fallback_segment_s=fallback_s, fallback_s=fallback_budget_s, compile_cache=compile_cache)
     rounds = noise_rounds(setup, compiled, optimise, first, say)
     r_final, J_final, n_jac_final = linearise_at_optimum(setup, compiled, rounds)
     unc = uncertainty_at_optimum(setup, rounds, J_final)

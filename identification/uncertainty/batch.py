@@ -3,6 +3,7 @@ better balanced over the workers than two batches (`ieha fit --profile ... --com
 
 from __future__ import annotations
 
+import time
 from typing import Callable, Sequence
 
 from ..engine import Executor, SerialExecutor
@@ -31,7 +32,14 @@ def profile_and_compare(result, names: Sequence[str] | None, compare_too: bool, 
     say = progress or (lambda s: None)
     say(f"{len(chains)} profile chains, {len(variants)} models without a loss mechanism and {len(drops)} without a "
         f"mechanism variant on {ex.name} ({ex.workers} worker(s))")
-    done = ex.map(run_task, [*chains, *variants, *drops])
+    tasks = [*chains, *variants, *drops]
+    started, ended = time.perf_counter(), []
+
+    def finished(k: int, _result) -> None:
+        ended.append(k)
+        say(f"{len(ended)}/{len(tasks)} done: {task_label(tasks[k])} ({time.perf_counter() - started:.0f} s)")
+
+    done = ex.map(run_task, tasks, on_done=finished)
     profiles = assemble_profiles(spec, chains, done[:len(chains)], settings)
     k = len(chains) + len(variants)
     comps = {**comparisons(done[len(chains):k]), **variant_comparisons(done[k:], result)}
@@ -40,6 +48,13 @@ def profile_and_compare(result, names: Sequence[str] | None, compare_too: bool, 
     for c in comps.values():
         say(comparison_line(c))
     return profiles, comps
+
+
+def task_label(task) -> str:
+    """What a task of the batch is, in words (its progress line)."""
+    if isinstance(task, ChainTask):
+        return f"profile of {task.name}, {'up' if task.direction > 0 else 'down'}"
+    return f"the model without {task.name}"
 
 
 def run_task(task):

@@ -81,6 +81,7 @@ import numpy as np
 from ..data.gaps import present, sample_grid
 from .autocorrelation import autocorrelations, ljung_box_p, pairs_at_lag_one
 from .distributions import chi2_sf, f_sf, t_two_sided_p  # noqa: F401 - re-exported
+from .warning_text import SENTENCES, misfit_sentence
 
 ALPHA = 1e-3
 """p-value below which a check fires (see the module docstring for the false-alarm rate)."""
@@ -184,16 +185,6 @@ def _float(x) -> float | None:
         return None
     v = float(x)
     return v if math.isfinite(v) else None
-
-
-def _format_p(p: float) -> str:
-    return "p < 1e-300" if p < 1e-300 else f"p = {p:.1g}"
-
-
-def _format_z(z: float | None) -> str:
-    if z is None:  # an infinite z (residuals without spread) is stored as null
-        return "inf"
-    return f"{z:.0f}" if abs(z) >= 10 else f"{z:.1f}"
 
 
 # --------------------------------------------------------------------------------------
@@ -338,83 +329,6 @@ def _segment_statistics(r: np.ndarray, index: np.ndarray | None = None) -> dict[
 
 
 # --------------------------------------------------------------------------------------
-# Sentences
-# --------------------------------------------------------------------------------------
-def _where(c: ChannelResiduals) -> str:
-    return f"{c.file}, {c.channel}"
-
-
-def _where_measured(e: dict[str, Any], why: str) -> str:
-    """The note of a bias or correlation sentence when the start check moved the others on."""
-    if not e.get("from_sample"):
-        return ""
-    return f" (on the trace from {1e3 * e['from_s']:.3g} ms on, {why})"
-
-
-def _bias_sentence(c: ChannelResiduals, e: dict[str, Any], unit: str) -> str:
-    return (f"{_where(c)}: the residuals have a mean of {e['mean']:.3g} {unit} (z = {_format_z(e['mean_z'])})"
-            f"{_where_measured(e, 'after its start misfit')}: a sensor offset? try --offsets {c.channel}")
-
-
-GROSS_MISFIT_FACTOR = 5.0
-"""Correlated residuals whose error-bar factor reaches this mean the fit does not follow the
-trace at all, rather than a detail of the response it misses."""
-
-
-def _correlation_sentence(c: ChannelResiduals, e: dict[str, Any], unit: str) -> str:
-    factor = e["error_bar_factor"]
-    factor_text = f"{factor:.1f}" if factor is not None else "many"
-    head = (f"{_where(c)}: the residuals are correlated (lag-1 autocorrelation {e['r1']:.2f}, Ljung-Box "
-            f"{_format_p(e['corr_p'])})"
-            f"{_where_measured(e, 'where the tail of its start misfit may still reach')}: ")
-    if c.time is not None and "lag" in e.get("warned", ()):
-        return head + f"a sensor lag misfits the whole trace: try --sensor-lag {c.channel} (see its lag warning)"
-    if e.get("variants_found"):
-        return head + (f"the model lacks a mechanism that the score tests find: try --mechanisms "
-                       f"{','.join(e['variants_found'])} (see its warning)")
-    if c.time is not None and (factor is None or factor >= GROSS_MISFIT_FACTOR) and not e.get("initial_state_fitted"):
-        # A misfit this gross swamps the start and bias checks (the noise estimate absorbs it):
-        # the causes that wreck a whole trace come first.
-        return head + (f"the fit does not follow this trace (error bars optimistic by about {factor_text}x): a "
-                       f"recording that starts after the test began wrecks the whole trace's fit: try "
-                       f"--initial-state fit; a sensor offset can too (--offsets {c.channel})")
-    tested = e.get("variants_tested") or ()
-    covered = (f"; no mechanism variant covers it (the score tests of {', '.join(tested)} find none)" if tested
-               else "")
-    return head + (f"the model misses part of this response, and the error bars are optimistic by a factor of "
-                   f"about {factor_text}{covered}; no flag fixes this: compare the fitted and measured curves in "
-                   f"the report")
-
-
-def _outlier_sentence(c: ChannelResiduals, e: dict[str, Any], unit: str) -> str:
-    count = e["n_outliers"]
-    what = "residual lies" if count == 1 else "residuals lie"
-    return (f"{_where(c)}: {count} {what} beyond {e['outlier_sigmas']:.2g} sigma "
-            f"({e['outlier_sigmas'] * e['scale']:.3g} {unit}), the "
-            f"largest at {e['max_deviation_sigma']:.0f} sigma: spikes in the recording? try --loss huber")
-
-
-def _start_sentence(c: ChannelResiduals, e: dict[str, Any], unit: str) -> str:
-    return (f"{_where(c)}: the first {1e3 * e['start_window_s']:.3g} ms of the trace misfit "
-            f"{e['start_rms_ratio']:.2g} times the rest's noise (RMS, {_format_p(e['start_p'])}): did the "
-            f"recording start after the test? try --initial-state fit (this early misfit also biases and "
-            f"correlates the residuals of the whole trace; the other checks looked at it from "
-            f"{1e3 * e['from_s']:.3g} ms on)")
-
-
-def _lag_sentence(c: ChannelResiduals, e: dict[str, Any], unit: str) -> str:
-    return (f"{_where(c)}: the column reads like the fitted curve through a first-order lag of about "
-            f"{1e3 * e['lag_s']:.2g} ms (the lag divides the residuals' sum of squares by {e['lag_gain']:.3g}, "
-            f"{_format_p(e['lag_p'])}), as a transducer or its anti-alias filter lags; a late start would misfit "
-            f"the start only, spikes isolated samples (the other checks looked at the residuals with this lag "
-            f"taken out): try --sensor-lag {c.channel}")
-
-
-_SENTENCES = {"bias": _bias_sentence, "correlation": _correlation_sentence, "outliers": _outlier_sentence,
-              "start": _start_sentence, "lag": _lag_sentence}
-
-
-# --------------------------------------------------------------------------------------
 # One file-channel, all of them
 # --------------------------------------------------------------------------------------
 def _remedied(check: str, c: ChannelResiduals, remedies: Remedies) -> bool:
@@ -498,7 +412,13 @@ def diagnose_channel(c: ChannelResiduals, remedies: Remedies = Remedies()) -> tu
                           "variants_found": remedies.variants_found}
     else:
         sentence_entry = entry
-    sentences = [_SENTENCES[k](c, sentence_entry, entry["unit"])
+    if remedies.variants_found and warned:
+        # The score tests name a mechanism the model lacks: a misfit biases, correlates and
+        # spikes the residuals of every channel it reaches, so the remedies of an offset, a
+        # late start, a lag or spikes wait until the model has it (issue 35, item 3).
+        return entry, [misfit_sentence(c, {**sentence_entry, "deferred": [k for k in warned if k != "correlation"]},
+                                        entry["unit"], "correlation" in warned)]
+    sentences = [SENTENCES[k](c, sentence_entry, entry["unit"])
                  for k in ("lag", "start", "bias", "correlation", "outliers") if k in warned]
     return entry, sentences
 

@@ -99,6 +99,7 @@ def test_a_wrong_basin_after_multiple_shooting_is_shot_again_at_half_length(monk
                                                                                        for k in range(starts)])
     monkeypatch.setattr(stages, "_values", lambda problem, u: {})
     monkeypatch.setattr(stages, "log_likelihood_of", lambda setup, compiled, r: -r.cost)
+    monkeypatch.setattr(stages, "model_misfit", lambda *a, **k: None)  # no variant to test
     experiment = SimpleNamespace(simulation=object(), name="a.csv")
     problem = SimpleNamespace(experiments=[experiment], lags=(), initial=True)
     setup = SimpleNamespace(problem=problem, method="lm", sigma_start={}, tol_first=None,
@@ -111,3 +112,47 @@ def test_a_wrong_basin_after_multiple_shooting_is_shot_again_at_half_length(monk
     assert first.compile_s == 3.0
     assert sum("wrong basin" in line and "5 ms segments" in line for line in lines) == 2
 
+
+
+def test_a_misfit_that_the_variants_explain_skips_the_fallback(monkeypatch):
+    """A first fit off the data whose misfit the significant variants explain (at least
+    `MISFIT_SHARE` of it) is a model misfit: no multiple shooting is built or run, and the
+    note names the variants and the flag; one they explain less of still falls back."""
+    from types import SimpleNamespace
+
+    from identification.fit import first_fit as stages
+    from identification.fit import shooting
+    from identification.fit.variant_scores import MISFIT_SHARE, Misfit
+
+    built = []
+    monkeypatch.setattr(shooting, "build", lambda problem, segment_s: built.append(segment_s) or SimpleNamespace(
+        segment_s=segment_s, compile_s=0.0, traces=()))
+    monkeypatch.setattr(shooting, "shooting_fit", lambda sp, point, sigma, model=None, say=None, deadline=None:
+                        (point, None, 0.0))
+    monkeypatch.setattr(shooting, "best_phases", lambda sp, point, sigma: point)
+    monkeypatch.setattr(stages, "wrong_basin", lambda setup, compiled, r: "far")
+    monkeypatch.setattr(stages, "start_points", lambda problem, starts, seed, start: [np.zeros(2)])
+    monkeypatch.setattr(stages, "_values", lambda problem, u: {})
+    monkeypatch.setattr(stages, "log_likelihood_of", lambda setup, compiled, r: -r.cost)
+    experiment = SimpleNamespace(simulation=object(), name="a.csv")
+    setup = SimpleNamespace(problem=SimpleNamespace(experiments=[experiment], lags=(), initial=False),
+                            method="lm", sigma_start={}, tol_first=None,
+                            model=SimpleNamespace(first_fit_model=lambda: None, active=False))
+
+    def run(share):
+        built.clear()
+        monkeypatch.setattr(stages, "model_misfit",
+                            lambda *a, **k: Misfit(("stribeck", "turbulent_leak"), share))
+        lines = []
+        first = stages.first_fit(setup, lambda u, sigma, k, tol=None, deadline=None: OptimResult(
+            u, 50.0, True, "converged", "", 1, 1, 1, []), starts=1, seed=0, say=lines.append,
+            shooting_segment_s=0.0, fallback_segment_s=0.01, compiled=SimpleNamespace())
+        return first, lines
+
+    first, lines = run(MISFIT_SHARE + 0.3)
+    assert built == []
+    assert any("model misfit" in line and "multiple shooting skipped" in line for line in lines)
+    assert any("--mechanisms stribeck,turbulent_leak" in n for n in first.notes)
+    first, lines = run(MISFIT_SHARE - 0.3)
+    assert built == [0.01]
+    assert not any("--mechanisms" in n for n in first.notes)

@@ -502,3 +502,20 @@ def test_a_misfit_is_put_on_the_variant_found_or_said_to_be_covered_by_none():
                               1e-4 * rng.standard_normal(40), 0.01)
     none = " ".join(diagnose([steady], Remedies(variants_tested=("turbulent_leak", "fill_exponent"))).warnings)
     assert "no mechanism variant covers it (the score tests of turbulent_leak, fill_exponent find none)" in none
+
+
+def test_with_a_mechanism_found_the_offset_and_late_start_remedies_wait():
+    """Issue 35, item 3: where the score tests name a missing mechanism, a channel whose
+    mean and start checks fire (a misfit biases both) gets one sentence: the mechanism to
+    try, and those checks deferred until it is fitted, not `--offsets` or
+    `--initial-state fit` offered as cures; without a mechanism found, they are offered."""
+    rng = np.random.default_rng(3)
+    t = np.arange(3000) / 1e4
+    r = 0.05 * (3.0 + 4.0 * np.exp(-t / 0.004) + rng.standard_normal(t.size))
+    ch = ChannelResiduals("step.csv", "p_bar", r, 0.05, time=t)
+    plain = diagnose([ch], Remedies(variants_tested=("stribeck",))).warnings
+    assert any("try --offsets p_bar" in w for w in plain) and any("try --initial-state fit" in w for w in plain)
+    found = diagnose([ch], Remedies(variants_tested=("stribeck",), variants_found=("stribeck",))).warnings
+    assert len(found) == 1
+    assert "try --mechanisms stribeck" in found[0] and "look again after --mechanisms stribeck" in found[0]
+    assert "try --offsets" not in found[0] and "try --initial-state" not in found[0]

@@ -21,7 +21,8 @@ from identification.fit import fit
 from identification.fit.tasks import FitSpec
 from identification.uncertainty import profile_and_compare
 from identification.uncertainty.variant_comparison import reduced_spec
-from identification.uncertainty.variant_tests import davies_p, score_z, variants_to_test, variant_tests
+from identification.fit.variant_scores import davies_p, score_z, variants_to_test
+from identification.uncertainty.variant_tests import variant_tests
 
 
 def test_score_statistic_is_the_drop_in_rss_of_a_linear_model():

@@ -1,6 +1,6 @@
 """Residuals and their derivatives along chosen directions, from one compiled program.
 
-The score tests of the mechanism variants (`variant_tests`) need the Jacobian columns of
+The score tests of the mechanism variants (`variant_scores`) need the Jacobian columns of
 parameters that the fit at hand did not fit (a variant's), at points off the fit's
 (each Stribeck velocity of a grid). `directional_columns` gets them as forward derivatives (`jax.jvp`) of the residuals
 of a problem that has those parameters free, called once per direction: measured on a set
@@ -23,8 +23,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..fit import program_store
-from ..fit.objective import FitProblem, program_fingerprint
+from . import program_store
+from .objective import FitProblem, program_fingerprint
 
 
 def _directional(ext: FitProblem):
