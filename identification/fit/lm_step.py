@@ -2,8 +2,7 @@
 the trust region, and the bound on any one coordinate's change (``Tolerances.max_step``).
 
 Where the trust region's step moves a coordinate by more than ``max_step``, two steps
-within the bound are formed and the one whose Gauss-Newton model promises the larger
-decrease is taken:
+within the bound are formed:
 
 * *uniform*: lambda raised (by bisection in log lambda) to the smallest that keeps every
   coordinate within the bound: the old guard against throwing a weakly determined
@@ -11,7 +10,8 @@ decrease is taken:
 * *held*: the coordinates over the bound are held at the bound (each in its own step's
   sign) and the others take the model's minimiser at the trust region's lambda given
   those (a coordinate the re-solve pushes over the bound is held too, then the rest is
-  solved again). Only the offending coordinates are damped.
+  solved again). Only the offending coordinates are damped. It is taken where its
+  Gauss-Newton model promises at least `HELD_GAIN` times the uniform step's decrease.
 
 Why the second (issue 35): a nearly undetermined coordinate whose Gauss-Newton step is
 large makes the uniform step damp all the others. On a set whose truth has Stribeck
@@ -28,6 +28,16 @@ import numpy as np
 
 # ``model`` is an `optimize.LMModel` (the SVD of the scaled Jacobian) and ``state`` an
 # `optimize.LMState` throughout; they are not imported here, since optimize imports this.
+
+
+HELD_GAIN = 1.0
+"""The held step is taken where it promises at least this many times the uniform one's
+decrease: 1, whichever promises more. Measured against 2, in one run each beside the
+variant-free set's plain fit (40-46 s): on the Stribeck + turbulent set (variant_sets seed 2)
+the plain fit took 164 s (2: 212 s) and ``--mechanisms ... --compare`` 408 s, 8.9x the
+plain fit (2: 476 s, 12.0x; its model without b_v stopped 37,000 log-likelihood units
+short). The price is on data/: held steps promise 1.1-1.6x there and two of them are
+rejected, 15 Jacobians instead of 11 (the same estimates to 1e-7)."""
 
 
 def scaled_step(model, damping: float) -> np.ndarray:
@@ -121,7 +131,8 @@ def held_bounded(model, state, lam: float, max_step: float) -> np.ndarray | None
 
 def damped_step(model, state, max_step: float) -> tuple[np.ndarray, float, float]:
     """The trust region's step, within ``max_step`` on every coordinate (module
-    docstring: the uniform or the held step, whichever promises more). Returns (step,
+    docstring: the held step where it promises `HELD_GAIN` times the uniform one's
+    decrease, else the uniform step). Returns (step,
     lambda, the radius of that step)."""
     lam = lm_parameter(model, state.radius)
     step = scaled_step(model, lam) / state.scaling
@@ -132,6 +143,6 @@ def damped_step(model, state, max_step: float) -> tuple[np.ndarray, float, float
     if held is not None:
         y_held = held * state.scaling
         if (np.linalg.norm(y_held) <= 1.1 * state.radius
-                and predicted_decrease(model, y_held) > predicted_decrease(model, uniform * state.scaling)):
+                and predicted_decrease(model, y_held) >= HELD_GAIN * predicted_decrease(model, uniform * state.scaling)):
             return held, lam, min(state.radius, float(np.linalg.norm(y_held)))
     return uniform, lam_u, min(state.radius, float(np.linalg.norm(uniform * state.scaling)))

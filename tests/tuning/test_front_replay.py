@@ -2,8 +2,9 @@
 MODEL.md (tests/reference_numpy.py with k_ff; tests/tuning/replay.py): the issue's
 "done when" on the nominal model, 10 mm, X_max 1 mm, no load.
 
-Slow: it runs the front (two full tunings, jerk <= 200 and <= 1,100 m/s^3, 0.6 s moves)
-and replays each point from the files the command wrote (its reference CSV and
+Slow: it runs the front (two full tunings, jerk <= 200 and <= 1,100 m/s^3, 0.6 s moves,
+at the tuning's coarsest step, 0.2 ms: 334 s alone on the 2-core host, where the 0.1 ms
+front took 451 s in a slow-tier run; the replay is scipy's, independent of it) and replays each point from the files the command wrote (its reference CSV and
 parameter file) with scipy's Radau. ``IEHA_FRONT_DIR=DIR`` replays an existing run's
 DIR/gains.json instead of running one (e.g. the run of docs/tuning.md).
 """
@@ -30,7 +31,7 @@ def front_dir(tmp_path_factory):
         return Path(given)
     out = tmp_path_factory.mktemp("front") / "tune"
     rc = main(["tune", "--out", str(out), "--move-mm", "10", "--reference", "scurve", "--duration-s", "0.6",
-               "--pareto", "2", "--pareto-jerk", "200,1100", "--baseline", "none"])
+               "--pareto", "2", "--pareto-jerk", "200,1100", "--baseline", "none", "--dt-s", "2e-4"])
     assert rc == 0
     return out
 
