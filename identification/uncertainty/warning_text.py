@@ -97,13 +97,15 @@ DEFERRED_REMEDY = {"bias": "offset (--offsets)", "start": "late-start (--initial
 
 def misfit_sentence(c, e: dict[str, Any], unit: str, correlated: bool) -> str:
     """A channel's one sentence where the score tests found a missing mechanism: the
-    correlation sentence (which names it), and the other checks that fired, deferred."""
+    correlation sentence (which names it; the lag's own sentence is among the deferred),
+    and the other checks that fired, deferred."""
     found = ",".join(e["variants_found"])
-    head = (_correlation_sentence(c, e, unit) if correlated else
+    head = (_correlation_sentence(c, {**e, "warned": ["correlation"]}, unit) if correlated else
             f"{_where(c)}: the model lacks a mechanism that the score tests find: try --mechanisms {found} "
             "(see its warning)")
     if not e["deferred"]:
         return head
     checks = ", ".join(DEFERRED_REMEDY[k] for k in e["deferred"])
-    return head + (f"; the {checks} check{'s' if len(e['deferred']) > 1 else ''} fired too, but a model that "
-                   f"misfits biases them: look again after --mechanisms {found}")
+    several = len(e["deferred"]) > 1
+    return head + (f"; the {checks} check{'s' if several else ''} fired too, but a model that misfits biases "
+                   f"{'them' if several else 'it'}: look again after --mechanisms {found}")

@@ -519,3 +519,14 @@ def test_with_a_mechanism_found_the_offset_and_late_start_remedies_wait():
     assert len(found) == 1
     assert "try --mechanisms stribeck" in found[0] and "look again after --mechanisms stribeck" in found[0]
     assert "try --offsets" not in found[0] and "try --initial-state" not in found[0]
+
+
+def test_with_a_mechanism_found_a_lag_is_deferred_too():
+    """A channel whose lag check fires gets the mechanism's sentence where the score tests
+    found one, not "try --sensor-lag" (the lag deferred with the others)."""
+    ch = _lagged_channel(0)
+    entry, plain = diagnose_channel(ch, Remedies(variants_tested=("stribeck",)))
+    assert "lag" in entry["warned"] and any("try --sensor-lag p_bar" in w for w in plain)
+    _, found = diagnose_channel(ch, Remedies(variants_tested=("stribeck",), variants_found=("stribeck",)))
+    assert len(found) == 1 and "try --mechanisms stribeck" in found[0]
+    assert "try --sensor-lag" not in found[0] and "sensor-lag (--sensor-lag)" in found[0]
