@@ -126,15 +126,17 @@ def _rows(setup: FitSetup, compiled: CompiledResiduals, result: OptimResult) -> 
 
 
 def model_misfit(setup: FitSetup, result: OptimResult, compile_cache: dict | None = None,
-                 timings: dict | None = None) -> variant_scores.Misfit | None:
+                 timings: dict | None = None, say: Callable[[], None] | None = None) -> variant_scores.Misfit | None:
     """What the mechanism variants explain of a first fit's misfit (`variant_scores.misfit_share`,
     at the fit's starting noise levels); None where no variant can be tested: a fit with
     sensor offsets or a robust loss (their residuals are not plain least squares), or
-    without its Jacobian."""
+    without its Jacobian. ``say``: called once before the tests' program is compiled or run."""
     problem = setup.problem
     variants = variant_scores.variants_to_test(problem)
     if not variants or setup.model.active or result.J is None or result.r is None:
         return None
+    if say is not None:
+        say()
     ext = variant_scores.extended_problem(problem, variants)
     points, tangents, labels = variant_scores.directions(problem, ext, np.asarray(result.u, dtype=float), variants)
     _, columns = directional_columns(ext, points, tangents, setup.sigma_start, dt=setup.dt,
@@ -245,12 +247,13 @@ def _shooting_fallback(setup: FitSetup, compiled: CompiledResiduals, optimise: C
     if why is None:
         return result, 0.0
     timings: dict = {}
-    misfit = model_misfit(setup, result, compile_cache, timings)
+    misfit = model_misfit(setup, result, compile_cache, timings,
+                          say=lambda: say(f"single shooting ended off the data ({why}): the score tests of the "
+                                          "mechanism variants first, to tell a model misfit from a wrong basin ..."))
     if misfit is not None and misfit.is_misfit:
         names = ", ".join(misfit.variants)
-        say(f"single shooting ended off the data ({why}), and the score tests of the mechanism variants explain "
-            f"{100 * misfit.share:.0f} % of its excess misfit ({names}): a model misfit, not a wrong basin; "
-            "multiple shooting skipped")
+        say(f"the score tests of the mechanism variants explain {100 * misfit.share:.0f} % of the first fit's "
+            f"excess misfit ({names}): a model misfit, not a wrong basin; multiple shooting skipped")
         notes.append(f"the model misfits the data: the mechanism variants {names} explain "
                      f"{100 * misfit.share:.0f} % of the first fit's excess misfit (score tests), so the "
                      f"multiple-shooting fallback, which mends a wrong basin and not a model, was skipped; try "
