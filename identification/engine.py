@@ -124,7 +124,9 @@ class DaskExecutor:
             return self._client.gather(futures)
         from distributed import as_completed
 
-        return _in_order({f: k for k, f in enumerate(futures)}, as_completed(futures), on_done)
+        # as_completed finds its event loop on the default client unless given one, and
+        # this executor's client is not made the default (set_as_default=False).
+        return _in_order({f: k for k, f in enumerate(futures)}, as_completed(futures, loop=self._client.loop), on_done)
 
     def close(self):
         if self._own:

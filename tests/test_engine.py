@@ -50,13 +50,17 @@ def test_serial_pool_and_dask_agree():
         pool.close()
     assert _values(got_pool) == serial
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                      dashboard_address=None) as cluster, Client(cluster) as client:
-        dask = DaskExecutor(client, initializer=init_worker)
-        assert dask.workers == 2
-        got = dask.map(steady_flow_task, TASKS)
-        ended = []
-        again = dask.map(steady_flow_task, TASKS, on_done=lambda k, r: ended.append(k))
-        dask.close()
+                      dashboard_address=None) as cluster:
+        with Client(cluster) as client:
+            dask = DaskExecutor(client, initializer=init_worker)
+            assert dask.workers == 2
+            got = dask.map(steady_flow_task, TASKS)
+            dask.close()
+        # By address, as `ieha fit --scheduler` makes it, with no default client about: its
+        # own (on_done's as_completed once looked for a default client and found none).
+        by_address, ended = DaskExecutor(cluster.scheduler_address, initializer=init_worker), []
+        again = by_address.map(steady_flow_task, TASKS, on_done=lambda k, r: ended.append(k))
+        by_address.close()
     assert _values(got) == serial and _values(again) == serial
     assert sorted(ended) == list(range(len(TASKS)))
     assert len({pid for *_, pid in got}) >= 1
