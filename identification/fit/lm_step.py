@@ -30,14 +30,15 @@ import numpy as np
 # `optimize.LMState` throughout; they are not imported here, since optimize imports this.
 
 
-HELD_GAIN = 1.0
+HELD_GAIN = 2.0
 """The held step is taken where it promises at least this many times the uniform one's
-decrease: 1, whichever promises more. Measured against 2, in one run each beside the
-variant-free set's plain fit (40-46 s): on the Stribeck + turbulent set (variant_sets seed 2)
-the plain fit took 164 s (2: 212 s) and ``--mechanisms ... --compare`` 408 s, 8.9x the
-plain fit (2: 476 s, 12.0x; its model without b_v stopped 37,000 log-likelihood units
-short). The price is on data/: held steps promise 1.1-1.6x there and two of them are
-rejected, 15 Jacobians instead of 11 (the same estimates to 1e-7)."""
+decrease. Measured: on a Stribeck set's crawl it promised 8-23x at the first steps (the
+cost from 2.5e5 to 3.5e4 in 8 iterations instead of 6.4e4 in 60); on data/ 1.1-1.6x.
+Taken wherever it promised more (a gain of 1), data/ took 15 Jacobians instead of 11, and
+clean phase set P4 ended with b_e undetermined through the fallback in 624 s, where 2 and
+the uniform step alone fit it in 10-11 s, max |z| 1.89. With 1 the Stribeck + turbulent
+set's plain fit took 164 s and its ``--compare`` run 8.9x the variant-free plain fit; with
+2, 212 s and 12.0x (one run each, docs/model-structure.md)."""
 
 
 def scaled_step(model, damping: float) -> np.ndarray:
