@@ -199,7 +199,7 @@ MISFIT_SHARE = 0.5
 the score tests call significant explain at least this share of its excess misfit
 (`misfit_share`). Measured at single shooting's first fit from MODEL.md's defaults, by
 model-free noise levels (experiments/misfit_test.py, docs/architecture.md): 0.84-0.98 on
-sets whose truth has Stribeck friction, turbulent leakage or both; 0.009 and 0.12 on the
+sets whose truth has Stribeck friction, turbulent leakage or both; 0.010 and 0.031 on the
 wrong basins of clean phase sets P16 and P5, where every variant reads significant (a
 residual of 100-240 noise levels correlates with any direction) yet explains little."""
 
