@@ -37,7 +37,6 @@ import numpy as np
 from ieha_jax import PARAM_NAMES
 
 from . import phase_scan, shooting, tasks, variant_scores
-from .directional import directional_columns
 from .likelihood import fit_log_likelihood
 from .initial_state import THETA_SCAN
 from .objective import FitProblem, search_bounds
@@ -131,16 +130,13 @@ def model_misfit(setup: FitSetup, result: OptimResult, compile_cache: dict | Non
     at the fit's starting noise levels); None where no variant can be tested: a fit with
     sensor offsets or a robust loss (their residuals are not plain least squares), or
     without its Jacobian. ``say``: called once before the tests' program is compiled or run."""
-    problem = setup.problem
-    variants = variant_scores.variants_to_test(problem)
-    if not variants or setup.model.active or result.J is None or result.r is None:
+    if (not variant_scores.variants_to_test(setup.problem) or setup.model.active or result.J is None
+            or result.r is None):
         return None
     if say is not None:
         say()
-    ext = variant_scores.extended_problem(problem, variants)
-    points, tangents, labels = variant_scores.directions(problem, ext, np.asarray(result.u, dtype=float), variants)
-    _, columns = directional_columns(ext, points, tangents, setup.sigma_start, dt=setup.dt,
-                                     compile_cache=compile_cache, kind="variant_tests", timings=timings)
+    variants, labels, _, columns = variant_scores.variant_columns(
+        setup.problem, result.u, setup.sigma_start, dt=setup.dt, compile_cache=compile_cache, timings=timings)
     return variant_scores.misfit_share(np.asarray(result.J), np.asarray(result.r), columns, labels,
                                        variant_scores.ALPHA / len(variants))
 

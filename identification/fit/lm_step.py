@@ -24,6 +24,7 @@ iteration cap (60 iterations, the cost falling 2-4 % per iteration).
 from __future__ import annotations
 
 import math
+
 import numpy as np
 
 # ``model`` is an `optimize.LMModel` (the SVD of the scaled Jacobian) and ``state`` an
@@ -133,8 +134,7 @@ def held_bounded(model, state, lam: float, max_step: float) -> np.ndarray | None
 def damped_step(model, state, max_step: float) -> tuple[np.ndarray, float, float]:
     """The trust region's step, within ``max_step`` on every coordinate (module
     docstring: the held step where it promises `HELD_GAIN` times the uniform one's
-    decrease, else the uniform step). Returns (step,
-    lambda, the radius of that step)."""
+    decrease, else the uniform step). Returns (step, lambda, the radius of that step)."""
     lam = lm_parameter(model, state.radius)
     step = scaled_step(model, lam) / state.scaling
     if not (step.size and float(np.max(np.abs(step))) > max_step):

@@ -281,8 +281,7 @@ def _trial(res_fn, res_jac_fn, state: LMState, model: LMModel, step, lam, sigma)
         r_new, J_new, n_jac = np.asarray(res_fn(jnp.asarray(u_new), sigma)), None, 0
     with np.errstate(over="ignore"):  # an overflowing trial is rejected, not an error
         cost_new = 0.5 * float(r_new @ r_new) if np.all(np.isfinite(r_new)) else math.inf
-    Jy = model.S * (model.Vt @ (step * state.scaling))
-    predicted = -float(model.c @ Jy) - 0.5 * float(Jy @ Jy)
+    predicted = lm_step.predicted_decrease(model, step * state.scaling)
     rho = (state.cost - cost_new) / predicted if predicted > 0 else -1.0
     return LMTrial(u_new, step, r_new, J_new, cost_new, predicted, rho, lam), n_jac
 

@@ -88,7 +88,7 @@ class FitResult:
     u (physical and nuisance coordinates), before sensor offsets and robust weights: what
     the score tests of the mechanism variants project on (`uncertainty.variant_tests`)."""
     variant_tests: tuple = ()
-    """`uncertainty.variant_tests.VariantTest` of each inactive variant, where they ran."""
+    """`fit.variant_scores.VariantTest` of each inactive variant, where they ran."""
 
     @property
     def warnings(self) -> list[str]:

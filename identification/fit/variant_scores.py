@@ -42,6 +42,7 @@ import numpy as np
 
 from ieha_jax import MECHANISMS, VARIANT_PARAMS
 
+from .directional import directional_columns
 from .objective import FitProblem, default_transform
 from .transforms import Transform
 
@@ -125,11 +126,32 @@ def directions(problem: FitProblem, ext: FitProblem, u_hat: np.ndarray, variants
     return np.asarray(points), np.asarray(tangents), labels
 
 
-def score_z(A: np.ndarray, r: np.ndarray, columns: np.ndarray) -> np.ndarray:
-    """z = j^T M r / sqrt(j^T M j) of each column j (module docstring); M projects off A
-    (by its SVD, so a rank-deficient A, an undetermined parameter, is handled)."""
+def variant_columns(problem: FitProblem, u_hat: np.ndarray, sigma: dict[str, float], *, dt: float,
+                    compile_cache: dict | None = None, timings: dict | None = None):
+    """(variants, labels, r, columns): the inactive variants the files inform, and at the
+    fit ``u_hat`` the noise-weighted residuals (``sigma``) with the variants' score
+    directions (`directions`, `directional.directional_columns`); None where no variant
+    can be tested. ``timings``: as `directional_columns`'."""
+    variants = variants_to_test(problem)
+    if not variants:
+        return None
+    ext = extended_problem(problem, variants)
+    points, tangents, labels = directions(problem, ext, np.asarray(u_hat, dtype=float), variants)
+    r, columns = directional_columns(ext, points, tangents, sigma, dt=dt, compile_cache=compile_cache,
+                                     kind="variant_tests", timings=timings)
+    return variants, labels, r, columns
+
+
+def _range_basis(A: np.ndarray) -> np.ndarray:
+    """An orthonormal basis of A's range, by its SVD: a rank-deficient A (an undetermined
+    parameter) keeps only its resolved directions."""
     U, S, _ = np.linalg.svd(A, full_matrices=False)
-    U = U[:, S > S[0] * 1e-12] if S.size else U
+    return U[:, S > S[0] * 1e-12] if S.size else U
+
+
+def score_z(A: np.ndarray, r: np.ndarray, columns: np.ndarray) -> np.ndarray:
+    """z = j^T M r / sqrt(j^T M j) of each column j (module docstring); M projects off A."""
+    U = _range_basis(A)
     Mr = r - U @ (U.T @ r)
     MJ = columns - U @ (U.T @ columns)
     v = np.sum(MJ * MJ, axis=0)
@@ -227,8 +249,7 @@ def misfit_share(A: np.ndarray, r: np.ndarray, columns: np.ndarray, labels, thre
     chosen = tuple(t.name for t in tests if t.significant)
     if not chosen:
         return Misfit((), 0.0)
-    U, S, _ = np.linalg.svd(A, full_matrices=False)
-    U = U[:, S > S[0] * 1e-12] if S.size else U
+    U = _range_basis(A)
     Mr = r - U @ (U.T @ r)
     MJ = columns - U @ (U.T @ columns)
     z = score_z(A, r, columns)

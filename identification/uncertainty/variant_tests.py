@@ -15,12 +15,7 @@ import time
 
 import numpy as np
 
-from ..fit.directional import directional_columns
-from ..fit.variant_scores import (ALPHA, FLAG, MEANING, STRIBECK_GRID, Say, VariantTest, davies_p, directions,
-                                  extended_problem, forward_tests, score_z, variants_to_test)
-
-__all__ = ["ALPHA", "FLAG", "MEANING", "STRIBECK_GRID", "VariantTest", "davies_p", "extended_problem",
-           "forward_tests", "score_z", "variant_tests", "variants_to_test"]
+from ..fit.variant_scores import ALPHA, Say, VariantTest, forward_tests, variant_columns
 
 
 def _projector_parts(result, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -42,16 +37,14 @@ def variant_tests(result, *, alpha: float = ALPHA, say: Say | None = None,
                   compile_cache: dict | None = None) -> tuple[VariantTest, ...]:
     """The score test of every inactive variant that the files inform, at the fit's
     optimum (module docstring); () where none applies or the fit kept no Jacobian."""
-    problem = result.problem
-    variants = variants_to_test(problem)
-    if not variants or result.jacobian is None:
+    if result.jacobian is None:
         return ()
     say = say or (lambda s: None)
     t0 = time.perf_counter()
-    ext = extended_problem(problem, variants)
-    points, tangents, labels = directions(problem, ext, np.asarray(result.u, dtype=float), variants)
-    r, J_cols = directional_columns(ext, points, tangents, result.sigma, dt=result.dt, compile_cache=compile_cache,
-                                    kind="variant_tests")
+    found = variant_columns(result.problem, result.u, result.sigma, dt=result.dt, compile_cache=compile_cache)
+    if found is None:
+        return ()
+    variants, labels, r, J_cols = found
     A, root_w = _projector_parts(result, r)
     tests = forward_tests(A * root_w[:, None], r * root_w, J_cols * root_w[:, None], labels,
                           alpha / len(variants))
