@@ -4,16 +4,19 @@ at most 30 % of its wall time, compile included).
 Each mode runs in a fresh process without any compilation cache (IEHA_CACHE_DIR=off, as a
 first run on new files), alternated ``--rounds`` times (the machine is noisy), on a
 variant-free set of `identification.data.variant_sets` (two steady curves, a step, a
-sine-force trace, a slow sweep) written once:
+sine-force trace, a slow sweep) written once, or on the CSV files of ``--files``:
 
 * ``plain``: `identification.fit.fit` alone;
-* ``tests``: the fit, then `variant_tests` (as ``ieha fit`` runs them);
-* ``cli``: ``ieha fit FILES`` itself; its wall time with the tests' seconds (its "score
-  tests ... in X s" line) taken out is the plain command's.
+* ``after``: the fit, then `variant_tests`, their program compiled when they start;
+* ``ahead``: what ``ieha fit`` runs: the fit with ``variant_tests_ahead`` (the tests'
+  program compiled in a thread from the moment the fit's own program is lowered, while
+  XLA compiles that), then `variant_tests` from the same cache.
 
-Measured once (this 2-core host, 2026-12-23) with a third mode that compiled the tests'
-program in a thread while the fit ran: 1.40x the plain fit, as running them after it
-(1.40x), since the fit's XLA loop then lost a core; it was removed.
+The last column is (fit + tests) / the fastest plain fit.
+
+Measured before (this 2-core host, 2026-12-23) with the tests' thread started with the fit
+itself: 1.40x the plain fit on the design set, as running them after it (1.40x): the two
+tracings then competed for the GIL, and the compile for a core with the fit's iterations.
 
     PYTHONPATH=. python experiments/benchmarks/bench_variant_tests.py [--rounds 2] [--files DIR]
 """
@@ -28,7 +31,7 @@ import tempfile
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 REPO = os.path.abspath(os.path.join(HERE, "..", ".."))
-MODES = ("plain", "tests", "cli")
+MODES = ("plain", "after", "ahead")
 
 
 def child(folder: str, mode: str) -> None:
@@ -46,28 +49,13 @@ def child(folder: str, mode: str) -> None:
     from identification.uncertainty.variant_tests import variant_tests
 
     datasets = load_datasets(sorted(glob.glob(os.path.join(folder, "*.csv"))))
+    cache: dict = {}
     t0 = time.perf_counter()
-    result = fit(datasets)
+    result = fit(datasets, compile_cache=cache, variant_tests_ahead=mode == "ahead")
     t1 = time.perf_counter()
-    tests = variant_tests(result) if mode == "tests" else ()
+    tests = variant_tests(result, compile_cache=cache) if mode != "plain" else ()
     t2 = time.perf_counter()
     print(f"{t1 - t0:.2f} {t2 - t1:.2f} {len(tests)}")
-
-
-def cli_run(folder: str, env: dict) -> tuple[float, float]:
-    """(wall time of ``ieha fit`` without its score tests, the tests' seconds)."""
-    import glob
-    import re
-    import time
-
-    out = tempfile.mkdtemp(prefix="bench_variant_tests_out_")
-    t0 = time.perf_counter()
-    run = subprocess.run([sys.executable, "-m", "identification.cli.main", "fit",
-                          *sorted(glob.glob(os.path.join(folder, "*.csv"))), "--out", os.path.join(out, "fit")],
-                         capture_output=True, text=True, env=env, cwd=REPO, check=True)
-    wall = time.perf_counter() - t0
-    tests = float(re.search(r"score tests of .* in ([0-9.]+) s", run.stderr).group(1))
-    return wall - tests, tests
 
 
 def main(argv=None) -> int:
@@ -87,21 +75,17 @@ def main(argv=None) -> int:
     times: dict[str, list[tuple[float, float]]] = {m: [] for m in MODES}
     for k in range(args.rounds):
         for mode in MODES:
-            if mode == "cli":
-                f, t = cli_run(folder, env)
-            else:
-                out = subprocess.run([sys.executable, __file__, "--child", folder, mode], capture_output=True,
-                                     text=True, env=env, cwd=REPO, check=True).stdout.split()
-                f, t = float(out[0]), float(out[1])
+            out = subprocess.run([sys.executable, __file__, "--child", folder, mode], capture_output=True,
+                                 text=True, env=env, cwd=REPO, check=True).stdout.split()
+            f, t = float(out[0]), float(out[1])
             times[mode].append((f, t))
             print(f"round {k + 1} {mode}: fit {f:.1f} s, tests {t:.1f} s", flush=True)
     plain = min(f for f, _ in times["plain"])
-    print("\n| mode | fit (cli: the command less the tests) [s] | tests [s] | tests over the plain fit |")
+    print("\n| mode | fit [s] | tests [s] | (fit + tests) / plain fit |")
     print("|---|---|---|---|")
     for mode in MODES:
         f, t = min(times[mode], key=lambda ft: ft[0] + ft[1])
-        base = f if mode == "cli" else plain
-        print(f"| {mode} | {f:.1f} | {t:.1f} | {t / base:.2f} |")
+        print(f"| {mode} | {f:.1f} | {t:.1f} | {(f + t) / plain:.2f} |")
     return 0
 
 

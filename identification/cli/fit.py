@@ -504,6 +504,9 @@ def _fit(experiments, args: argparse.Namespace, *, free, fixed, sigma_file, offs
     from ..fit.objective import sigma_from_file_units
 
     iteration_log = []
+    # One cache for the fit and the score tests after it: the fit compiles the tests'
+    # program beside its own (variant_tests_ahead), and the tests find it there.
+    programs: dict = {}
 
     def on_iteration(k, info):
         iteration_log.append((k, info))
@@ -515,7 +518,8 @@ def _fit(experiments, args: argparse.Namespace, *, free, fixed, sigma_file, offs
                              starts=args.starts, dt=args.dt, seed=args.seed,
                              base=Params(mechanisms=getattr(args, "mechanism_names", ())),
                              progress=lambda message: status(PROG, message), on_iteration=on_iteration,
-                             executor=executor, **_nuisance_options(fitting.fit, args, offsets))
+                             executor=executor, compile_cache=programs, variant_tests_ahead=True,
+                             **_nuisance_options(fitting.fit, args, offsets))
     except fitting.FitError as exc:
         raise CommandError(f"the fit failed: {exc}. Nothing written. Check the data and the fixed values, or try "
                            "other starts (--starts) or fewer free parameters", EXIT_FAILED) from None
@@ -524,7 +528,7 @@ def _fit(experiments, args: argparse.Namespace, *, free, fixed, sigma_file, offs
     if not (math.isfinite(result.cost) and np.all(np.isfinite(result.uncertainty.values))):
         raise CommandError("the fit produced NaN/inf (cost or parameter values); nothing written. Check the data "
                            "and the fixed values, or try other starts (--starts)", EXIT_FAILED)
-    return fit_extras.with_variant_tests(result), iteration_log
+    return fit_extras.with_variant_tests(result, programs), iteration_log
 
 
 def _announce_result(result) -> None:

@@ -159,14 +159,16 @@ def fit_executor(ex):
     return None if ex is None or isinstance(ex, SerialExecutor) else ex
 
 
-def with_variant_tests(result):
+def with_variant_tests(result, compile_cache: dict | None = None):
     """The fit with the score tests of the mechanism variants it lacks (issue 36; every
-    ``ieha fit`` runs them, `uncertainty.variant_tests`)."""
+    ``ieha fit`` runs them, `uncertainty.variant_tests`), their program taken from
+    ``compile_cache`` where the fit compiled it ahead."""
     from dataclasses import replace
 
     from ..uncertainty.variant_tests import variant_tests
 
-    return replace(result, variant_tests=variant_tests(result, say=lambda message: status(PROG, message)))
+    return replace(result, variant_tests=variant_tests(result, say=lambda message: status(PROG, message),
+                                                       compile_cache=compile_cache))
 
 
 def run_extras(args, result, datasets=None, *, say=None, executor=None) -> dict | None:

@@ -4,8 +4,12 @@ The score tests of the mechanism variants (`variant_scores`) need the Jacobian c
 parameters that the fit at hand did not fit (a variant's), at points off the fit's
 (each Stribeck velocity of a grid). `directional_columns` gets them as forward derivatives (`jax.jvp`) of the residuals
 of a problem that has those parameters free, called once per direction: measured on a set
-with three traces, this program compiles in 8.8 s and runs in 0.36 s a direction, where
+with three traces, this program compiled in 8.8 s and ran in 0.36 s a direction, where
 one vmapped over 8 directions took 25.5 s to compile and 3.1 s to run (issue 36).
+
+`compile_ahead` starts that compile in a thread of its own, so that it runs beside the
+fit's (the score tests of a finished fit then find it done; issue 36, whose cap on what the
+tests add to a plain fit's wall time includes their compile).
 
 The program is built on every file's whole grid (a missing sample's row is 0, issue 38),
 so that it depends on the files' shapes only, as its key says; the rows present are taken
@@ -15,8 +19,10 @@ these kinds and lengths (a noise study, and the program store across sessions).
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import hashlib
+import threading
 import time
 
 import jax
@@ -46,22 +52,57 @@ def present_rows(problem: FitProblem) -> np.ndarray:
                                           for i, c, _ in dataclasses.replace(problem, full_grid=True).blocks()]))
 
 
+def _program_inputs(ext: FitProblem, point, tangent, sigma: dict[str, float], dt: float):
+    """(ext on its whole grid, noise vector, data, example arguments, program key)."""
+    ext = dataclasses.replace(ext, full_grid=True)
+    sig = jnp.asarray([sigma[c] for c in ext.channels])
+    data = ext.measured_data()
+    args = (jnp.asarray(point), jnp.asarray(tangent), sig, data)
+    return ext, sig, data, args
+
+
+COMPILE_THREAD_NAME = "ieha-directional-compile"
+
+
+def compile_ahead(ext: FitProblem, point, tangent, sigma: dict[str, float], *, dt: float, compile_cache: dict,
+                  kind: str = "directional") -> None:
+    """Start compiling (or loading from the program store) the program of
+    `directional_columns` for ``ext`` in a thread of its own; ``compile_cache`` then holds a
+    `concurrent.futures.Future` of it, which `directional_columns` waits for. Only the
+    shapes of ``point``, ``tangent`` and ``sigma``'s channels matter. The thread is not a
+    daemon: the interpreter waits for a compile in flight."""
+    ext, _sig, _data, args = _program_inputs(ext, point, tangent, sigma, dt)
+    key = _program_key(kind, ext, args, dt)
+    if key in compile_cache:
+        return
+    future: concurrent.futures.Future = concurrent.futures.Future()
+    compile_cache[key] = future
+
+    def work():
+        try:
+            future.set_result(program_store.load_or_compile(jax.jit(_directional(ext)), key, args))
+        except BaseException as exc:  # noqa: BLE001 - handed to whoever waits for the program
+            future.set_exception(exc)
+
+    threading.Thread(target=work, name=COMPILE_THREAD_NAME).start()
+
+
 def directional_columns(ext: FitProblem, points, tangents, sigma: dict[str, float], *, dt: float,
                         compile_cache: dict | None = None, kind: str = "directional",
                         timings: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(r, columns): the noise-weighted residuals at ``points[0]`` and, per direction k, the
     derivative of the residuals at ``points[k]`` along ``tangents[k]`` (columns, one per
     direction), on the samples present. ``sigma``: SI noise level per channel of ``ext``;
-    ``timings`` receives the compile's seconds (0 for a program served by the cache or the
-    store) as "compile_s"."""
-    ext = dataclasses.replace(ext, full_grid=True)
+    ``timings`` receives the seconds spent compiling or waiting for a compile started by
+    `compile_ahead` (0 for a program served by the cache or the store) as "compile_s"."""
+    ext, sig, data, args = _program_inputs(ext, points[0], tangents[0], sigma, dt)
     rows = present_rows(ext)
-    sig = jnp.asarray([sigma[c] for c in ext.channels])
-    data = ext.measured_data()
-    args = (jnp.asarray(points[0]), jnp.asarray(tangents[0]), sig, data)
     key = _program_key(kind, ext, args, dt)
     program = (compile_cache or {}).get(key)
     started = time.perf_counter()
+    if isinstance(program, concurrent.futures.Future):
+        program = program.result()
+        compile_cache[key] = program
     if program is None:
         program = program_store.load_or_compile(jax.jit(_directional(ext)), key, args)
         if compile_cache is not None:

@@ -50,20 +50,28 @@ SAVE_THREAD_NAME = "ieha-program-store-save"
 """The name of the threads that keep a freshly compiled program (`load_or_compile`)."""
 
 
-def load_or_compile(fn, fingerprint: str, args):
+def load_or_compile(fn, fingerprint: str, args, on_lowered=None):
     """The stored program of the fingerprint for these example arguments, or ``fn`` (jitted)
     lowered and compiled for them, and kept when a store is in use (`for_store`, `save`).
+    ``on_lowered``: called once the program is traced and lowered, before XLA compiles it
+    (which leaves the GIL: another thread may trace then), or once it is loaded.
 
     The keeping runs in a thread of its own (not a daemon: the interpreter waits for it, and
     so does the ``ieha`` command before it ends): `save`'s check runs the program twice and
     serialises it, ~1 s of a cold fit that the fit's first iterations now overlap (they wait
     on XLA, which leaves the GIL; issue 15)."""
+    lowered = on_lowered or (lambda: None)
     program = load(fingerprint, args)
     if program is not None:
+        lowered()
         return program
     if store_dir() is None:
-        return fn.lower(*args).compile()
-    program = for_store(fn, fingerprint).lower(*args).compile(COMPILE_OPTIONS)
+        lowering = fn.lower(*args)
+        lowered()
+        return lowering.compile()
+    lowering = for_store(fn, fingerprint).lower(*args)
+    lowered()
+    program = lowering.compile(COMPILE_OPTIONS)
     threading.Thread(target=save, args=(fingerprint, program, args), name=SAVE_THREAD_NAME).start()
     return program
 

@@ -207,10 +207,12 @@ def _free_set(experiments, free, fixed: dict, mechanisms=()) -> tuple[Sequence[s
 
 # --- 2. the compiled residuals ------------------------------------------------------
 
-def compile_residuals(setup: FitSetup, compile_cache: dict | None, say: Say) -> CompiledResiduals:
+def compile_residuals(setup: FitSetup, compile_cache: dict | None, say: Say,
+                      on_lowered: Callable[[], None] | None = None) -> CompiledResiduals:
     """The residual functions of the problem, compiled once (or taken from the cache), on its
     padded twin (`buckets`: files of similar lengths share the program); the functions drop
-    the padded rows after each call, so they compute the problem's own (r, J)."""
+    the padded rows after each call, so they compute the problem's own (r, J).
+    ``on_lowered``: as `program_store.load_or_compile`'s (called at once for a cached program)."""
     problem = setup.problem
     padding = buckets.padding_of(problem)
     twin = padding.problem
@@ -223,6 +225,8 @@ def compile_residuals(setup: FitSetup, compile_cache: dict | None, say: Say) -> 
     key = program_fingerprint(twin, setup.method, setup.dt)
     if compile_cache is not None and key in compile_cache:
         raw_res, raw_jac = compile_cache[key]
+        if on_lowered is not None:
+            on_lowered()
     else:
         args = (jnp.asarray(u0), setup.sigma_vector(setup.sigma_start), data)
         # Levenberg-Marquardt evaluates residuals and Jacobian together at every trial
@@ -231,7 +235,7 @@ def compile_residuals(setup: FitSetup, compile_cache: dict | None, say: Say) -> 
         # Loaded from the program store (issue 15) when a session compiled these kinds and
         # lengths of files before: no tracing; else traced, lowered, compiled and kept.
         fn = res_jac_fn if setup.method == "lm" else res_fn
-        program = program_store.load_or_compile(fn, f"{key}:{setup.method == 'lm'}", args)
+        program = program_store.load_or_compile(fn, f"{key}:{setup.method == 'lm'}", args, on_lowered)
         raw_res, raw_jac = (None, program) if setup.method == "lm" else (program, None)
         if compile_cache is not None:
             compile_cache[key] = (raw_res, raw_jac)

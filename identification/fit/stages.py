@@ -38,6 +38,7 @@ from ieha_jax import Params
 
 from ..data.csv_files import CHANNEL_UNIT_LABELS
 from ..data.experiments import CHANNEL_SI, FIT_DT
+from . import variant_scores
 from .covariance import Uncertainty, analyse
 from .first_fit import FirstFit, first_fit
 from .likelihood import problem_log_likelihood, raw_by_channel
@@ -86,7 +87,7 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
         loss_scale: float | None = None, initial_state: str = "rest", sensor_lags: Sequence = (),
         executor=None, start: dict[str, float] | None = None,
         shooting_segment_s: float | None = None, phase: str = "fit",
-        fallback_budget_s: float | None = None) -> FitResult:
+        fallback_budget_s: float | None = None, variant_tests_ahead: bool = False) -> FitResult:
     """Fit the free parameters to the datasets by weighted least squares.
 
     Args:
@@ -133,6 +134,10 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
         model-free noise level), the candidate of the higher likelihood kept (`first_fit`).
       fallback_budget_s: the time budget of that fallback [s] (None: the larger of 60 s
         and 3x the first fit's time, `first_fit.fallback_budget_s`).
+      variant_tests_ahead: compile the program of the variants' score tests
+        (`variant_scores.compile_columns_ahead`) in a thread beside the fit's own compile,
+        into ``compile_cache`` (which it needs): `uncertainty.variant_tests` of the result
+        with that cache, and the first fit's misfit test, then find it compiled.
     """
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
@@ -144,7 +149,11 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
     setup = build_setup(datasets, free=free, fixed=fixed, sigma=sigma, method=method, dt=dt, base=base, tol=tol,
                         offsets=offsets, loss=loss, loss_scale=loss_scale, initial_state=initial_state,
                         sensor_lags=sensor_lags, phase=phase)
-    compiled = compile_residuals(setup, compile_cache, say)
+    if variant_tests_ahead and compile_cache is None:
+        raise ValueError("variant_tests_ahead needs a compile_cache to hold the tests' program")
+    ahead = (functools.partial(variant_scores.compile_columns_ahead, setup.problem, setup.sigma_start, dt=dt,
+                               compile_cache=compile_cache) if variant_tests_ahead else None)
+    compiled = compile_residuals(setup, compile_cache, say, on_lowered=ahead)
     t_f = time.perf_counter()
     fallback_s = 0.0
     if shooting_segment_s is None:

@@ -42,10 +42,13 @@ import numpy as np
 
 from ieha_jax import MECHANISMS, VARIANT_PARAMS
 
-from .directional import directional_columns
+from .directional import compile_ahead, directional_columns
 from .objective import FitProblem, default_transform
 from .transforms import Transform
 
+PROGRAM_KIND = "variant_tests"
+"""The key prefix of the tests' program (`directional`): the first fit's misfit test and
+the finished fit's tests share it."""
 ALPHA = 1e-3
 """Significance of a variant, before the correction for the number tested (issue 36)."""
 STRIBECK_GRID = tuple(float(v) for v in np.geomspace(2e-3, 2e-2, 6))
@@ -138,8 +141,22 @@ def variant_columns(problem: FitProblem, u_hat: np.ndarray, sigma: dict[str, flo
     ext = extended_problem(problem, variants)
     points, tangents, labels = directions(problem, ext, np.asarray(u_hat, dtype=float), variants)
     r, columns = directional_columns(ext, points, tangents, sigma, dt=dt, compile_cache=compile_cache,
-                                     kind="variant_tests", timings=timings)
+                                     kind=PROGRAM_KIND, timings=timings)
     return variants, labels, r, columns
+
+
+def compile_columns_ahead(problem: FitProblem, sigma: dict[str, float], *, dt: float, compile_cache: dict) -> None:
+    """Start compiling the program of `variant_columns` for ``problem`` in a thread
+    (`directional.compile_ahead`), into ``compile_cache``: a later `variant_columns` of the
+    same problem with that cache waits for it instead of compiling. Nothing where no
+    variant can be tested. Its point is the problem's start (the program depends on the
+    shapes alone)."""
+    variants = variants_to_test(problem)
+    if not variants:
+        return
+    ext = extended_problem(problem, variants)
+    points, tangents, _ = directions(problem, ext, problem.start_coords(), variants)
+    compile_ahead(ext, points[0], tangents[0], sigma, dt=dt, compile_cache=compile_cache, kind=PROGRAM_KIND)
 
 
 def _range_basis(A: np.ndarray) -> np.ndarray:

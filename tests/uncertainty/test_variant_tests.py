@@ -90,6 +90,36 @@ def test_no_variant_is_called_on_section_3_data(laminar):
     assert tests and not any(t.significant for t in tests)
 
 
+def test_the_tests_program_compiled_ahead_is_the_one_they_run(turbulent, monkeypatch):
+    """``variant_tests_ahead``: the tests' program is compiled once, in its own thread,
+    while the fit runs, and the tests of the result find it: the same statistics as the
+    tests compiled after the fit."""
+    import threading
+
+    from identification.fit import directional, program_store
+
+    after = variant_tests(fit(turbulent))
+    compiles = []
+    load_or_compile = program_store.load_or_compile
+
+    def counted(fn, key, args, on_lowered=None):
+        if key.startswith("variant_tests"):
+            compiles.append(threading.current_thread().name)
+        return load_or_compile(fn, key, args, on_lowered)
+
+    monkeypatch.setattr(program_store, "load_or_compile", counted)
+    cache: dict = {}
+    result = fit(turbulent, compile_cache=cache, variant_tests_ahead=True)
+    ahead = variant_tests(result, compile_cache=cache)
+    assert compiles == [directional.COMPILE_THREAD_NAME]
+    assert [t.name for t in ahead] == [t.name for t in after]
+    for a, b in zip(ahead, after):
+        assert a.statistic == pytest.approx(b.statistic, rel=1e-9, abs=1e-9)
+        assert a.significant == b.significant
+    with pytest.raises(ValueError, match="compile_cache"):
+        fit(turbulent, variant_tests_ahead=True)
+
+
 def test_a_fit_with_every_variant_already_active_has_none_to_test(laminar):
     result = fit(laminar, base=Params(mechanisms=("turbulent_leak", "fill_exponent")))
     assert variant_tests(result) == ()
