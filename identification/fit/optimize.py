@@ -46,7 +46,8 @@ class OptimResult:
     converged: bool
     status: str
     """"converged", "stalled" (no progress possible, no minimum certified: see
-    `levenberg_marquardt`), "max_iter", "budget" (a time budget ran out) or "nan"."""
+    `levenberg_marquardt`), "max_iter", "budget" (a time budget ran out), "reweigh" (the
+    cost stopped falling at provisional noise levels) or "nan"."""
     message: str
     iterations: int
     n_evaluations: int
@@ -385,6 +386,20 @@ def _lost_sensitivity(state: LMState, model: LMModel) -> bool:
     return bool(np.any(model.negligible & (state.seen > NEGLIGIBLE_COLUMN * float(np.max(state.seen)))))
 
 
+REWEIGH_STEPS = 3
+"""`levenberg_marquardt`'s ``reweigh_rtol`` looks at the cost over this many accepted steps."""
+
+
+def _stopped_paying(history: list[IterationInfo], rtol: float) -> str | None:
+    """Why a fit at provisional noise levels should stop for new ones: its last
+    `REWEIGH_STEPS` accepted steps lowered the cost by less than ``rtol`` of it."""
+    costs = [h.cost for h in history if h.accepted]
+    if len(costs) <= REWEIGH_STEPS or not costs[-REWEIGH_STEPS - 1] - costs[-1] < rtol * costs[-1]:
+        return None
+    return (f"the last {REWEIGH_STEPS} steps lowered the cost by less than {rtol:.0e} of it: the noise "
+            "levels are re-estimated first")
+
+
 def _stalled(state: LMState, model: LMModel, step, tol: Tolerances, accepted: bool = False) -> str | None:
     """Why no further progress can be made away from a minimum, or None: the damped step
     (or the trust region) fell below xtol while the undamped step is not small. An
@@ -407,7 +422,8 @@ def _stalled(state: LMState, model: LMModel, step, tol: Tolerances, accepted: bo
 
 def levenberg_marquardt(res_fn, res_jac_fn, u0, sigma, *, tol: Tolerances = Tolerances(),
                         callback: Callable[[IterationInfo], None] | None = None,
-                        initial: tuple | None = None, deadline: float | None = None) -> OptimResult:
+                        initial: tuple | None = None, deadline: float | None = None,
+                        reweigh_rtol: float | None = None) -> OptimResult:
     """Minimise 0.5 ||r(u)||^2 by Levenberg-Marquardt with exact Jacobians, as a trust
     region with Moré's (1978) scaling and lambda (MINPACK's lmder, on an SVD), the radius
     updated by Nielsen's factor after an accepted step (`_update`).
@@ -423,6 +439,8 @@ def levenberg_marquardt(res_fn, res_jac_fn, u0, sigma, *, tol: Tolerances = Tole
     after new noise levels rescales the last ones), saving their evaluation.
     ``res_fn`` None: every trial point is evaluated by ``res_jac_fn`` (one compiled
     function instead of two). ``deadline``: a `time.perf_counter` time; past it, status "budget".
+    ``reweigh_rtol``: for a fit at noise levels that are to be re-estimated from its
+    residuals: status "reweigh" once the cost stops falling (`_stopped_paying`).
     """
     t0 = time.perf_counter()
     state = _lm_start(res_jac_fn, u0, sigma, initial)
@@ -467,6 +485,10 @@ def levenberg_marquardt(res_fn, res_jac_fn, u0, sigma, *, tol: Tolerances = Tole
             break
         if deadline is not None and time.perf_counter() > deadline:
             status, message = "budget", f"stopped at its time budget after {it} iterations"
+            break
+        reason = None if reweigh_rtol is None else _stopped_paying(history, reweigh_rtol)
+        if reason is not None:
+            status, message = "reweigh", reason
             break
     return OptimResult(state.u, state.cost, status == "converged", status, message, it, state.n_evaluations,
                        state.n_jacobians, history, state.r, state.J)

@@ -203,9 +203,10 @@ def run_start(task: StartTask):
 
 
 def refit_holding(res_jac: Callable, sigma_vec, u_start, held: dict[int, float], tol: Tolerances,
-                  initial: tuple | None = None):
+                  initial: tuple | None = None, reweigh_rtol: float | None = None):
     """Levenberg-Marquardt on the coordinates not in ``held`` ({index: value}), the held
-    ones fixed: the full (r, J) with J's held columns dropped. Returns (full u, result)."""
+    ones fixed: the full (r, J) with J's held columns dropped. Returns (full u, result).
+    ``reweigh_rtol``: as `optimize.levenberg_marquardt`'s."""
     u_base = np.array(u_start, dtype=float)
     for i, v in held.items():
         u_base[i] = v
@@ -222,7 +223,8 @@ def refit_holding(res_jac: Callable, sigma_vec, u_start, held: dict[int, float],
         ok = bool(np.all(np.isfinite(r)))
         out = _Evaluated(0.5 * float(r @ r) if ok else math.nan, ok, "converged" if ok else "nan", r)
         return u_base, out
-    out = levenberg_marquardt(None, reduced, u_base[keep], sigma_vec, tol=tol, initial=initial)
+    out = levenberg_marquardt(None, reduced, u_base[keep], sigma_vec, tol=tol, initial=initial,
+                              reweigh_rtol=reweigh_rtol)
     u = u_base.copy()
     u[keep] = np.asarray(out.u, dtype=float)
     return u, out

@@ -107,6 +107,16 @@ NOISE_RTOL = 0.01
 """The reduced models' noise re-estimation has settled when no sigma moves by more (as
 `fit.stages.SIGMA_RTOL`)."""
 MAX_NOISE_ROUNDS = 4
+REWEIGH_RTOL = 1e-4
+"""A reduced model's round at noise levels not yet its own (the full fit's, then each
+round's re-estimate until they settle) ends once the cost stops falling: its last three
+steps lowered it by less than this fraction (`optimize.levenberg_marquardt`'s
+``reweigh_rtol``); the round at settled levels runs to the tolerances. Measured on the
+variant set of docs/model-structure.md (seed 2): without it, the first round of the model
+without stribeck zig-zagged through the iteration cap at the full fit's weights, its
+residuals 2.3 noise levels (a large-residual problem, where the Gauss-Newton model
+misjudges the curvature along the slow sweep's shaft angle), and the next rounds at
+re-estimated levels converged in 6-17 iterations."""
 
 
 # --- model comparison ------------------------------------------------------------------
@@ -157,18 +167,24 @@ def fit_variant(task: VariantTask) -> VariantFit:
 
 def refit_with_noise(p, spec, held: dict, n_fitted: int):
     """Levenberg-Marquardt from ``spec.u_hat`` with the ``held`` coordinates fixed, the
-    estimated channels' noise re-estimated in rounds (as `fit.stages.noise_rounds`);
+    estimated channels' noise re-estimated in rounds (as `fit.stages.noise_rounds`; a round
+    at levels not yet settled ends once its cost stops falling, `REWEIGH_RTOL`);
     returns (u, the last optimiser result, rounds, -2 log L of its residuals)."""
     problem = p.setup.problem
     sigma = dict(spec.sigma)
     u, initial, rounds, out = np.asarray(spec.u_hat), None, 0, None
+    provisional = bool(spec.estimated)  # the full fit's noise levels, not this model's
     for rounds in range(1, MAX_NOISE_ROUNDS + 1):
-        u, out = refit_holding(p.residuals_and_jacobian, p.sigma_vector(sigma), u, held, spec.tol, initial)
-        if not spec.estimated or out.status == "nan" or rounds == MAX_NOISE_ROUNDS:
+        last = rounds == MAX_NOISE_ROUNDS
+        u, out = refit_holding(p.residuals_and_jacobian, p.sigma_vector(sigma), u, held, spec.tol, initial,
+                               reweigh_rtol=REWEIGH_RTOL if provisional and not last else None)
+        if not spec.estimated or out.status == "nan" or last:
             break
         new = sigma_from_residuals(problem, raw_by_channel(problem, np.asarray(out.r), sigma), n_fitted)
-        if max(abs(new[c] / sigma[c] - 1.0) for c in spec.estimated) < NOISE_RTOL:
+        settled = max(abs(new[c] / sigma[c] - 1.0) for c in spec.estimated) < NOISE_RTOL
+        if settled and out.status != "reweigh":
             break
+        provisional = not settled  # settled after a cut round: one more to the tolerances
         new = {**sigma, **{c: new[c] for c in spec.estimated}}
         # r and J are linear in 1 / sigma: the next round starts from them reweighted.
         ratio = problem.residual_scale(sigma) / problem.residual_scale(new)

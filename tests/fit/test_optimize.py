@@ -97,3 +97,28 @@ def test_the_svd_of_a_tall_jacobian_by_qr_first_matches_the_direct_svd():
         signs = np.sign(np.sum(Vt[:k] * Vt0[:k], axis=1))
         np.testing.assert_allclose(Vt[:k] * signs[:, None], Vt0[:k], atol=1e-10)
         np.testing.assert_allclose(c[:k] * signs, (U0.T @ r)[:k], rtol=1e-10, atol=1e-12)
+
+
+def test_a_fit_at_provisional_noise_levels_stops_once_its_cost_stops_falling():
+    """``reweigh_rtol``: status "reweigh" (not converged) as soon as the last
+    REWEIGH_STEPS accepted steps lowered the cost by less than that share of it; a level
+    no step falls below leaves the fit as it was."""
+    from identification.fit.optimize import REWEIGH_STEPS
+
+    x = np.linspace(0.0, 5.0, 50)
+    y = _model(jnp.asarray(TRUE_U), jnp.asarray(x)) + 0.01 * np.random.default_rng(0).normal(size=x.size)
+    _, res_jac = make_residual_functions(_residuals)
+    res_jac_fn = bind_data(res_jac, {"x": jnp.asarray(x), "y": jnp.asarray(y)})
+    start = jnp.asarray([5.0, 0.1, 0.1, 2.0])  # a slow approach to a local minimum (cost 2.4e4)
+    plain = levenberg_marquardt(None, res_jac_fn, start, SIGMA)
+    accepted = [h.cost for h in plain.history if h.accepted]
+    assert plain.status == "converged" and len(accepted) > REWEIGH_STEPS + 1
+    # the first point where the rule holds at 1e-2
+    k = next(k for k in range(REWEIGH_STEPS, len(accepted))
+             if accepted[k - REWEIGH_STEPS] - accepted[k] < 1e-2 * accepted[k])
+    cut = levenberg_marquardt(None, res_jac_fn, start, SIGMA, reweigh_rtol=1e-2)
+    assert cut.status == "reweigh" and not cut.converged
+    assert [h.cost for h in cut.history if h.accepted] == accepted[:k + 1]
+    never = levenberg_marquardt(None, res_jac_fn, start, SIGMA, reweigh_rtol=1e-300)
+    np.testing.assert_array_equal(never.u, plain.u)
+    assert never.status == "converged"
