@@ -388,6 +388,17 @@ def _lost_sensitivity(state: LMState, model: LMModel) -> bool:
 
 REWEIGH_STEPS = 3
 """`levenberg_marquardt`'s ``reweigh_rtol`` looks at the cost over this many accepted steps."""
+REWEIGH_RTOL = 1e-4
+"""The ``reweigh_rtol`` of a fit at noise levels that its residuals are to re-estimate (a
+noise round whose levels moved by more than their tolerance; a reduced model of a
+comparison at the full fit's levels): it ends once its last `REWEIGH_STEPS` steps lowered
+the cost by less than this fraction, and the round at settled levels runs to the
+tolerances. At unsettled levels a misfitting model is a large-residual problem, where the
+Gauss-Newton model misjudges the curvature along a weakly determined coordinate (a slow
+sweep's shaft angle) and the fit crawls or zig-zags to its iteration cap. Measured on the
+variant set of docs/model-structure.md (seed 2): the reduced model without stribeck ran its
+first round through the cap (60 iterations) and converged in 6-17 iterations a round at
+re-estimated levels; cut, it took 38 s instead of 97 s, with the same LR to 6 digits."""
 
 
 def _stopped_paying(history: list[IterationInfo], rtol: float) -> str | None:

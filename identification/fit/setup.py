@@ -254,17 +254,19 @@ def compile_residuals(setup: FitSetup, compile_cache: dict | None, say: Say,
 
 def run_optimiser(setup: FitSetup, compiled: CompiledResiduals, on_iteration, u_start, sigma: dict[str, float],
               start_index: int, *, tol: Tolerances, initial: tuple | None = None,
-              model: ResidualModel | None = None, deadline: float | None = None) -> OptimResult:
+              model: ResidualModel | None = None, deadline: float | None = None,
+              reweigh_rtol: float | None = None) -> OptimResult:
     """One run of the chosen optimiser from u_start with the residuals weighted by sigma
     (and transformed by ``model``, by default the setup's: offsets, robust loss);
-    ``deadline``: a `time.perf_counter` time at which Levenberg-Marquardt stops."""
+    ``deadline``: a `time.perf_counter` time at which Levenberg-Marquardt stops;
+    ``reweigh_rtol``: as `optimize.levenberg_marquardt`'s."""
     cb = (lambda info: on_iteration(start_index, info)) if on_iteration else None
     s = setup.sigma_vector(sigma)
     model = setup.model if model is None else model
     if setup.method == "lm":
         res_jac = model.wrap(compiled.residuals_and_jacobian) if model.active else compiled.residuals_and_jacobian
         return levenberg_marquardt(None, res_jac, u_start, s, tol=tol, callback=cb, initial=initial,
-                                   deadline=deadline)
+                                   deadline=deadline, reweigh_rtol=reweigh_rtol)
     if setup.method == "adam":
         return adam(compiled.plain_residuals, u_start, s, tol=tol, callback=cb)
     return lbfgs(compiled.plain_residuals, u_start, s, tol=tol, callback=cb)

@@ -46,7 +46,7 @@ from .nuisance import full_covariance, initial_estimates, marginal_jacobian
 from .objective import (FitProblem, noise_floor, noise_floor_warnings, sigma_from_residuals,
                         sigma_to_file_units)
 from .offsets import offset_estimates
-from .optimize import FIT_TOLERANCES, IterationInfo, OptimResult, Tolerances
+from .optimize import FIT_TOLERANCES, REWEIGH_RTOL, IterationInfo, OptimResult, Tolerances
 from .residual_model import DOWN_WEIGHTED, ResidualModel, next_round
 from .result import FitError, FitResult, OffsetEstimate
 from .robust import mad_sigma, rho, variance_factor as robust_variance_factor
@@ -185,12 +185,17 @@ def noise_rounds(setup: FitSetup, compiled: CompiledResiduals, optimise: Callabl
                  say: Say) -> NoiseRounds:
     """Alternate the noise estimate sigma_c^2 = RSS_c / N_c (of the estimated channels)
     with a re-fit, until no sigma moves by more than `SIGMA_RTOL` (at most
-    `MAX_SIGMA_ROUNDS`); a loose first fit is re-fitted at least once."""
+    `MAX_SIGMA_ROUNDS` re-fits to the tolerances); a loose first fit is re-fitted at least
+    once. A re-fit at levels that moved by more than `SIGMA_RTOL` ends once its cost stops
+    falling (`optimize.REWEIGH_RTOL`; in the first `MAX_SIGMA_ROUNDS` - 1 rounds, outside the
+    cap), and is then re-fitted at least once too."""
     fitted, sigma = first.best, setup.sigma_start
     sigma_of_fit = sigma
     refits: list[OptimResult] = []
     loose = setup.tol_first is not setup.tol
-    for round_no in range(1, MAX_SIGMA_ROUNDS + 1) if setup.estimated else ():
+    round_no = precise = 0
+    while setup.estimated and precise < MAX_SIGMA_ROUNDS:
+        round_no += 1
         r = fitted.r if fitted.r is not None else np.asarray(
             compiled.residuals(jnp.asarray(fitted.u), setup.sigma_vector(sigma)))
         new = sigma_from_residuals(setup.problem, raw_by_channel(setup.problem, r, sigma), len(setup.problem.free))
@@ -199,9 +204,12 @@ def noise_rounds(setup: FitSetup, compiled: CompiledResiduals, optimise: Callabl
         say(_noise_round_line(round_no, sigma, setup.estimated, change))
         if change < SIGMA_RTOL and not loose:
             break
+        provisional = change >= SIGMA_RTOL and round_no < MAX_SIGMA_ROUNDS
         fitted = optimise(fitted.u, sigma, first.best_index, tol=setup.tol,
-                          initial=reweighted(setup.problem, fitted, sigma_of_fit, sigma))
-        loose = False
+                          initial=reweighted(setup.problem, fitted, sigma_of_fit, sigma),
+                          reweigh_rtol=REWEIGH_RTOL if provisional else None)
+        loose = fitted.status == "reweigh"
+        precise += not loose
         sigma_of_fit = sigma
         refits.append(fitted)
         if fitted.status == "nan":
@@ -243,22 +251,31 @@ def model_rounds(setup: FitSetup, optimise: Callable, first: FirstFit, say: Say)
     """`noise_rounds` with a `ResidualModel`: each round re-estimates the noise levels
     (root mean square, or median absolute residual for a robust loss) from the last
     fit's residuals and re-fits (from its residuals and Jacobian rescaled where the
-    model is linear), until they settle."""
+    model is linear), until they settle; least squares at levels that moved ends a round
+    once its cost stops falling, as in `noise_rounds`."""
     model, sigma = setup.model, setup.sigma_start
     fitted, sigma_of_fit, refits = first.best, sigma, []
     fitted_by = setup.model.first_fit_model()  # what produced fitted.r (`fit`'s first stage)
     estimate = _estimator(setup)
     blocks = setup.problem.blocks()
-    for round_no in range(1, (MAX_ROBUST_ROUNDS if model.robust else MAX_SIGMA_ROUNDS) + 1):
+    cap = MAX_ROBUST_ROUNDS if model.robust else MAX_SIGMA_ROUNDS
+    cut, round_no, precise = False, 0, 0
+    while precise < cap:  # the cap counts the re-fits to the tolerances (`noise_rounds`)
+        round_no += 1
         z = fitted_by.residuals_of(fitted.r)
         sigma, moved = next_round(model, z, sigma_of_fit, blocks, setup.estimated, estimate, SIGMA_RTOL)
         if setup.estimated:
             say(_model_round_line(round_no, sigma, setup.estimated, model, z, moved))
-        if moved <= 1.0 and refits:
+        if moved <= 1.0 and refits and not cut:
             break
         ratio = setup.problem.residual_scale(sigma_of_fit) / setup.problem.residual_scale(sigma)
+        # least squares at levels that moved (`noise_rounds`): the round ends once its cost stops falling
+        provisional = moved > 1.0 and round_no < cap and not model.robust
         fitted = optimise(fitted.u, sigma, first.best_index, tol=setup.tol,
-                          initial=model.carry(fitted.r, fitted.J, ratio) if refits or not model.robust else None)
+                          initial=model.carry(fitted.r, fitted.J, ratio) if refits or not model.robust else None,
+                          reweigh_rtol=REWEIGH_RTOL if provisional else None)
+        cut = fitted.status == "reweigh"
+        precise += not cut
         sigma_of_fit, fitted_by = sigma, model
         refits.append(fitted)
         if fitted.status == "nan":

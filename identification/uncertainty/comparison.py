@@ -41,6 +41,7 @@ import numpy as np
 from ..engine import Executor, SerialExecutor
 from ..fit.likelihood import log_likelihood, raw_by_channel
 from ..fit.objective import sigma_from_residuals
+from ..fit.optimize import REWEIGH_RTOL
 from ..fit.tasks import FitSpec, prepared, refit_holding
 
 Progress = Callable[[str], None]
@@ -107,16 +108,6 @@ NOISE_RTOL = 0.01
 """The reduced models' noise re-estimation has settled when no sigma moves by more (as
 `fit.stages.SIGMA_RTOL`)."""
 MAX_NOISE_ROUNDS = 4
-REWEIGH_RTOL = 1e-4
-"""A reduced model's round at noise levels not yet its own (the full fit's, then each
-round's re-estimate until they settle) ends once the cost stops falling: its last three
-steps lowered it by less than this fraction (`optimize.levenberg_marquardt`'s
-``reweigh_rtol``); the round at settled levels runs to the tolerances. Measured on the
-variant set of docs/model-structure.md (seed 2): without it, the first round of the model
-without stribeck zig-zagged through the iteration cap at the full fit's weights, its
-residuals 2.3 noise levels (a large-residual problem, where the Gauss-Newton model
-misjudges the curvature along the slow sweep's shaft angle), and the next rounds at
-re-estimated levels converged in 6-17 iterations."""
 
 
 # --- model comparison ------------------------------------------------------------------
