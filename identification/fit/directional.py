@@ -52,13 +52,13 @@ def present_rows(problem: FitProblem) -> np.ndarray:
                                           for i, c, _ in dataclasses.replace(problem, full_grid=True).blocks()]))
 
 
-def _program_inputs(ext: FitProblem, point, tangent, sigma: dict[str, float], dt: float):
+def _program_inputs(kind: str, ext: FitProblem, point, tangent, sigma: dict[str, float], dt: float):
     """(ext on its whole grid, noise vector, data, example arguments, program key)."""
     ext = dataclasses.replace(ext, full_grid=True)
     sig = jnp.asarray([sigma[c] for c in ext.channels])
     data = ext.measured_data()
     args = (jnp.asarray(point), jnp.asarray(tangent), sig, data)
-    return ext, sig, data, args
+    return ext, sig, data, args, _program_key(kind, ext, args, dt)
 
 
 COMPILE_THREAD_NAME = "ieha-directional-compile"
@@ -71,8 +71,7 @@ def compile_ahead(ext: FitProblem, point, tangent, sigma: dict[str, float], *, d
     `concurrent.futures.Future` of it, which `directional_columns` waits for. Only the
     shapes of ``point``, ``tangent`` and ``sigma``'s channels matter. The thread is not a
     daemon: the interpreter waits for a compile in flight."""
-    ext, _sig, _data, args = _program_inputs(ext, point, tangent, sigma, dt)
-    key = _program_key(kind, ext, args, dt)
+    ext, _sig, _data, args, key = _program_inputs(kind, ext, point, tangent, sigma, dt)
     if key in compile_cache:
         return
     future: concurrent.futures.Future = concurrent.futures.Future()
@@ -95,9 +94,8 @@ def directional_columns(ext: FitProblem, points, tangents, sigma: dict[str, floa
     direction), on the samples present. ``sigma``: SI noise level per channel of ``ext``;
     ``timings`` receives the seconds spent compiling or waiting for a compile started by
     `compile_ahead` (0 for a program served by the cache or the store) as "compile_s"."""
-    ext, sig, data, args = _program_inputs(ext, points[0], tangents[0], sigma, dt)
+    ext, sig, data, args, key = _program_inputs(kind, ext, points[0], tangents[0], sigma, dt)
     rows = present_rows(ext)
-    key = _program_key(kind, ext, args, dt)
     program = (compile_cache or {}).get(key)
     started = time.perf_counter()
     if isinstance(program, concurrent.futures.Future):

@@ -129,17 +129,26 @@ def directions(problem: FitProblem, ext: FitProblem, u_hat: np.ndarray, variants
     return np.asarray(points), np.asarray(tangents), labels
 
 
+def _score_directions(problem: FitProblem, u_hat):
+    """(variants, extended problem, points, tangents, labels) of the inactive variants the
+    files inform, at ``u_hat`` (`extended_problem`, `directions`); None where there are none."""
+    variants = variants_to_test(problem)
+    if not variants:
+        return None
+    ext = extended_problem(problem, variants)
+    return (variants, ext, *directions(problem, ext, np.asarray(u_hat, dtype=float), variants))
+
+
 def variant_columns(problem: FitProblem, u_hat: np.ndarray, sigma: dict[str, float], *, dt: float,
                     compile_cache: dict | None = None, timings: dict | None = None):
     """(variants, labels, r, columns): the inactive variants the files inform, and at the
     fit ``u_hat`` the noise-weighted residuals (``sigma``) with the variants' score
     directions (`directions`, `directional.directional_columns`); None where no variant
     can be tested. ``timings``: as `directional_columns`'."""
-    variants = variants_to_test(problem)
-    if not variants:
+    found = _score_directions(problem, u_hat)
+    if found is None:
         return None
-    ext = extended_problem(problem, variants)
-    points, tangents, labels = directions(problem, ext, np.asarray(u_hat, dtype=float), variants)
+    variants, ext, points, tangents, labels = found
     r, columns = directional_columns(ext, points, tangents, sigma, dt=dt, compile_cache=compile_cache,
                                      kind=PROGRAM_KIND, timings=timings)
     return variants, labels, r, columns
@@ -151,12 +160,10 @@ def compile_columns_ahead(problem: FitProblem, sigma: dict[str, float], *, dt: f
     same problem with that cache waits for it instead of compiling. Nothing where no
     variant can be tested. Its point is the problem's start (the program depends on the
     shapes alone)."""
-    variants = variants_to_test(problem)
-    if not variants:
-        return
-    ext = extended_problem(problem, variants)
-    points, tangents, _ = directions(problem, ext, problem.start_coords(), variants)
-    compile_ahead(ext, points[0], tangents[0], sigma, dt=dt, compile_cache=compile_cache, kind=PROGRAM_KIND)
+    found = _score_directions(problem, problem.start_coords())
+    if found is not None:
+        _, ext, points, tangents, _ = found
+        compile_ahead(ext, points[0], tangents[0], sigma, dt=dt, compile_cache=compile_cache, kind=PROGRAM_KIND)
 
 
 def _range_basis(A: np.ndarray) -> np.ndarray:
