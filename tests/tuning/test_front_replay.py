@@ -3,9 +3,10 @@ MODEL.md (tests/reference_numpy.py with k_ff; tests/tuning/replay.py): the issue
 "done when" on the nominal model, 10 mm, X_max 1 mm, no load.
 
 Slow: it runs the front (two full tunings, jerk <= 200 and <= 1,100 m/s^3, 0.6 s moves,
-at the tuning's coarsest step, 0.2 ms: 334 s alone on the 2-core host, where the 0.1 ms
-front took 451 s in a slow-tier run; the replay is scipy's, independent of it) and replays each point from the files the command wrote (its reference CSV and
-parameter file) with scipy's Radau. ``IEHA_FRONT_DIR=DIR`` replays an existing run's
+at the tuning's coarsest step, 0.2 ms) and replays each point from the files the command
+wrote (its reference CSV and parameter file) with scipy's Radau, independent of the
+tuning: 75 s alone on the 2-core host (the replay at `REPLAY_RTOL`; at 1e-6 the fixture
+took 289 s in a slow-tier run). ``IEHA_FRONT_DIR=DIR`` replays an existing run's
 DIR/gains.json instead of running one (e.g. the run of docs/tuning.md).
 """
 
@@ -22,6 +23,13 @@ from identification.cli import main
 from replay import replay_move
 
 pytestmark = pytest.mark.slow
+
+REPLAY_RTOL = 1e-4
+"""Radau's tolerance here, looser than `replay_move`'s 1e-6, which the 5 % criteria do not
+need. Measured on a front of the same command (30 iterations a tuning): the jerk-200
+point's replay took 25 s at 1e-4 against 257 s at 1e-6 (the jerk-1100 point 11 s against
+13-28 s), its settling time, peak jerk and overshoot moving by 1e-5, 3e-6 and 1e-3 of
+themselves."""
 
 
 @pytest.fixture(scope="module")
@@ -45,7 +53,7 @@ def replays(front_dir):
         params = json.loads((front_dir / point["params_json"]).read_text())
         gains = {k: params[k] for k in ("k_p", "k_i", "k_ff", "X_max")}
         move = doc["scenario"]["move_m"]
-        r = replay_move(data["time_s"], data["yref_mm"] * 1e-3, gains, move, F_c=data["fc_N"])
+        r = replay_move(data["time_s"], data["yref_mm"] * 1e-3, gains, move, F_c=data["fc_N"], rtol=REPLAY_RTOL)
         out.append((point, r["metrics"]))
     return doc, out
 
