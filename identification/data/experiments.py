@@ -36,6 +36,7 @@ import numpy as np
 from ieha_jax import (Params, PiecewiseLinearInputs, delivered_flow, simulate, simulate_sequence,
                       substeps_for)
 
+from .csv_table import DataError
 from .measured_inputs import handled_speed
 
 FIT_DT = 5e-6
@@ -128,11 +129,36 @@ def steady_experiment(curve) -> Experiment:
 
 _STATE_OF_CHANNEL = {"y_mm": "Y", "p_bar": "P_v", "e_mm": "E"}
 
+MAX_SAMPLE_INTERVAL_S = 0.01
+"""A trace sampled more sparsely than this (its median interval) is refused for a fit,
+a validation or a design: the model's transients (the valve and the pressures, within
+milliseconds; the position loop within tens) fall between its samples, which cannot
+inform them, while every interval is simulated in steps of ``dt`` (at `FIT_DT`, 2,000 an
+interval here). Measured: a 10 s trace of 10 samples at rest (1 Hz) beside data/'s
+flow curve took 6.5 s an iteration (1.8e6 steps) and had not ended after 36 iterations
+(250 s), its shaft angle and the friction undetermined by anything in it."""
+
+
+def check_sampling(trace, *, max_interval_s: float = MAX_SAMPLE_INTERVAL_S) -> None:
+    """`DataError` for a trace whose median sample interval exceeds ``max_interval_s``."""
+    t = np.asarray(trace.t, float)
+    if t.size < 2:
+        return
+    median = float(np.median(np.diff(t)))
+    if median > max_interval_s:
+        raise DataError(trace.path, f"sampled every {median:.3g} s (the median interval), more sparsely than "
+                                    f"every {max_interval_s:g} s: the model's transients (milliseconds) fall "
+                                    "between the samples, which cannot inform them; record a transient at "
+                                    f"{1 / max_interval_s:g} Hz or faster, or give steady states as a steady "
+                                    "flow curve (speed_rpm, pressure_bar, eccentricity_mm, flow_lpm)", column="time_s")
+
 
 def trace_experiment(trace, *, dt: float = FIT_DT, method: str = "sdirk2") -> Experiment:
     """A transient or closed-loop trace predicted by the simulator from rest, its speed
     column as `measured_inputs.handled_speed` reads it (a set point as is; a noisy column
-    smoothed or, constant within its noise, its mean)."""
+    smoothed or, constant within its noise, its mean); `check_sampling`'s `DataError` for
+    a trace sampled too sparsely to inform the model."""
+    check_sampling(trace)
     omega, handling = handled_speed(np.asarray(trace.t), np.asarray(trace.omega))
     inputs = (trace if handling.action == "as is" else dataclasses.replace(trace, omega=omega)).inputs()
     channels = [c for c in _STATE_OF_CHANNEL if c in trace.measured]

@@ -18,6 +18,7 @@ from cli_support import run_cli
 
 ODD = Path(__file__).resolve().parents[1] / "data" / "odd"
 TRACE = Path(__file__).resolve().parents[2] / "data" / "valve_step.csv"
+FLOW = Path(__file__).resolve().parents[2] / "data" / "flow_vs_speed.csv"
 
 REFUSED_CSV = {  # file -> words of the reason
     "empty.csv": "the file is empty",
@@ -42,6 +43,9 @@ REFUSED_CSV = {  # file -> words of the reason
     "negative_speed.csv": "shaft speed",
     "steady_flow_against_eccentricity.csv": "direction of E",
     "short_step_time_gap.csv": "a gap in time",
+}
+FIT_REFUSED_CSV = {  # traces that `ieha simulate` draws and a fit refuses
+    "sparse_samples_at_rest.csv": "sampled every 1 s",
 }
 VALID_STEADY_CSV = ("bom_crlf_steady.csv", "latin1_extra_column_steady.csv")
 GAPPY_TRACES = ("nan_cell.csv",)
@@ -72,15 +76,37 @@ def check_refused(argv, named: str, words: str, out: Path) -> str:
 
 
 def test_the_corpus_is_complete():
-    listed = (set(REFUSED_CSV) | set(VALID_STEADY_CSV) | set(BAD_PARAMS) | set(SHORT_TRACES) | set(GAPPY_TRACES)
+    listed = (set(REFUSED_CSV) | set(FIT_REFUSED_CSV) | set(VALID_STEADY_CSV) | set(BAD_PARAMS) | set(SHORT_TRACES) | set(GAPPY_TRACES)
               | {"closed_loop_noise_free.csv", "README.md"})
     assert {p.name for p in ODD.iterdir()} == listed
 
 
-@pytest.mark.parametrize("name", sorted(REFUSED_CSV))
+@pytest.mark.parametrize("name", sorted(REFUSED_CSV) + sorted(FIT_REFUSED_CSV))
 def test_fit_refuses_an_odd_file(tmp_path, name):
     out = tmp_path / "out"
-    check_refused(["fit", ODD / name, "--out", out], str(ODD / name), REFUSED_CSV[name], out)
+    words = REFUSED_CSV.get(name) or FIT_REFUSED_CSV[name]
+    check_refused(["fit", ODD / name, "--out", out], str(ODD / name), words, out)
+
+
+@pytest.mark.parametrize("name", sorted(FIT_REFUSED_CSV))
+def test_validate_and_a_joint_fit_refuse_a_sparse_trace(tmp_path, name):
+    """Issue 35: a 10 s trace of 10 samples at rest (1 Hz) beside a flow curve ran a fit
+    past 400 s (1.8e6 steps an evaluation); refused, it ends at once, beside other files
+    too, and so does a validation of it (`data.experiments.check_sampling`)."""
+    out = tmp_path / "out"
+    check_refused(["fit", FLOW, ODD / name, "--out", out], str(ODD / name), FIT_REFUSED_CSV[name], out)
+    fitted = tmp_path / "fitted"
+    assert run_cli(["fit", FLOW, "--out", fitted])[0] == 0
+    check_refused(["validate", ODD / name, "--params", fitted / "params.json", "--out", tmp_path / "val"], str(ODD / name),
+                  FIT_REFUSED_CSV[name], tmp_path / "val")
+
+
+@pytest.mark.parametrize("name", sorted(FIT_REFUSED_CSV))
+def test_simulate_draws_a_trace_that_a_fit_refuses(tmp_path, name):
+    out = tmp_path / "sim.csv"
+    code, _, err = run_cli(["simulate", ODD / name, "--out", out])
+    assert code == 0 and "Traceback" not in err, err
+    assert out.is_file()
 
 
 @pytest.mark.parametrize("name", sorted(REFUSED_CSV) + list(VALID_STEADY_CSV))
