@@ -1,7 +1,7 @@
 """Issue 24's stress sets (`identification.data.stress_sets`), fitted as a user remedies
 real bench files (offsets, Huber loss, fitted initial states: the multiple-shooting first
-fit): every loss parameter within `Z_LIMIT` standard errors of the truth. Two of the sets
-run here (each is a generation at 2.5e-6 s and a fit of its own shapes, ~1.5 min on the
+fit): every loss parameter within `Z_LIMIT` standard errors of the truth. One of the sets
+runs here (each is a generation at 2.5e-6 s and a fit of its own shapes, ~1.5 min on the
 2-core machine); `experiments/stress_suite.py` runs them all (docs/multiple-shooting.md)."""
 
 from __future__ import annotations
@@ -30,10 +30,11 @@ def test_the_suite_spans_what_the_issue_asks_for():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["S7", "S9"])
+@pytest.mark.parametrize("name", ["S7"])
 def test_a_stress_set_recovers_every_parameter_within_the_limit(name, tmp_path):
-    """S7: both traces late and phased, truth T2; S9: a closed loop at 5 kHz, late and
-    phased, beside a late sine, truth T3."""
+    """S7: both traces late and phased, truth T2. (S9, a closed loop at 5 kHz late and
+    phased beside a late sine, took 151 s of a slow tier that ran 20 min 41 s in all on the
+    2-core host; it runs in `experiments/stress_suite.py` with the others.)"""
     s = BY_NAME[name]
     files = s.write(tmp_path / name)
     res = fit(load_datasets(files), offsets=("p_bar", "e_mm"), loss="huber", initial_state="fit")
