@@ -260,6 +260,15 @@ def _shooting_fallback(setup: FitSetup, compiled: CompiledResiduals, optimise: C
     t0 = time.perf_counter()
     entered, compile_s = shooting_starts(setup, [point], segment_s, say, compiled, built,
                                          deadline=t0 + budget_s)
+    if time.perf_counter() - t0 - compile_s > budget_s:
+        # Spent before single shooting could start from the segments' solution: a run from
+        # the same start again would repeat the first fit (measured: a 1 s budget on a 5 s
+        # trace at 10 kHz overran by 135 s, 8 multiple-shooting Jacobians in the angle scan
+        # and 72 s in one iteration, before this check and the scan's own).
+        notes.append(f"the multiple-shooting fallback was cut short at its time budget of {budget_s:.0f} s "
+                     "(--fallback-budget-s) before single shooting could start from it; the first fit is kept")
+        say("multiple shooting used up its time budget: the first fit is kept")
+        return result, compile_s
     again = optimise(entered[0], setup.sigma_start, k, tol=setup.tol_first,
                      deadline=t0 + budget_s + compile_s)
     if time.perf_counter() - t0 - compile_s > budget_s:
@@ -310,9 +319,15 @@ def shooting_starts(setup: FitSetup, points: list[np.ndarray], segment_s: float,
     for k, point in enumerate(points):
         if len(points) > 1:
             say(f"multiple shooting from start {k + 1}/{len(points)}")
-        point = shooting.best_phases(sp, point, setup.sigma_start)
+        end = None if deadline is None else deadline + compile_s
+        point = shooting.best_phases(sp, point, setup.sigma_start, deadline=end)
+        if end is not None and time.perf_counter() > end:
+            say("multiple shooting: its time budget ran out in the scan of the shaft angles, before its "
+                "first round")
+            out.append(point)
+            continue
         u, _, worst = shooting.shooting_fit(sp, point, setup.sigma_start, model=setup.model.first_fit_model(),
-                                            say=say, deadline=None if deadline is None else deadline + compile_s)
+                                            say=say, deadline=end)
         out.append(u if np.all(np.isfinite(u)) else point)
     say(f"multiple shooting done in {time.perf_counter() - t0 - compile_s:.1f} s (and {compile_s:.1f} s "
         "of compile)")

@@ -55,6 +55,7 @@ from ..data.gaps import present, present_index
 from .objective import SEARCH_BOUNDS
 from .initial_state import COORD_SCALES, initial_state_guess, quasi_static_phi, scan_angles
 from .optimize import OptimResult, Tolerances, levenberg_marquardt
+from .phase_scan import theta_columns
 from .robust import mad_sigma
 
 DEFAULT_SEGMENT_S = 10e-3
@@ -571,17 +572,14 @@ def shooting_fit(sp: ShootingProblem, u_single: np.ndarray, sigma_si: dict, *, m
     return u[:sp.n_single], out, worst
 
 
-def best_phases(sp: ShootingProblem, u_single: np.ndarray, sigma_si: dict) -> np.ndarray:
-    """u_single with each fitted trace's shaft phase the best of `initial_state.scan_angles`
-    by the multiple-shooting cost of its own rows (the cost is periodic in the phase, and a
-    step from the wrong half-turn climbs the wrong side)."""
+def best_phases(sp: ShootingProblem, u_single: np.ndarray, sigma_si: dict, deadline=None) -> np.ndarray:
+    """u_single with each fitted trace's shaft phase the best of `initial_state.scan_angles` by
+    the multiple-shooting cost of its own rows (periodic in the phase: a step from the wrong
+    half-turn climbs the wrong side); u_single as it is where the scan passes ``deadline``."""
     problem = sp.problem
     u = np.asarray(u_single, dtype=float).copy()
-    theta_at, rows_of = {}, {}
-    k = problem.n_free
-    for b in problem.initial:
-        theta_at[b.experiment] = k + b.fields.index("theta")
-        k += b.size
+    theta_at = {b.experiment: col for b, col in zip(problem.initial, theta_columns(problem))}
+    rows_of = {}
     if not theta_at:
         return u
     for e, _, sl in problem.blocks():
@@ -589,6 +587,8 @@ def best_phases(sp: ShootingProblem, u_single: np.ndarray, sigma_si: dict) -> np
     angles = scan_angles()
     costs = {e: [] for e in theta_at}
     for a in angles:
+        if deadline is not None and time.perf_counter() > deadline:
+            return np.asarray(u_single, dtype=float)
         v = u.copy()
         v[list(theta_at.values())] = a
         r = residuals_and_jacobian(sp, sp.start(v), sigma_si, 0.0)[0]

@@ -93,7 +93,7 @@ def test_a_wrong_basin_after_multiple_shooting_is_shot_again_at_half_length(monk
 
     monkeypatch.setattr(shooting, "build", build)
     monkeypatch.setattr(shooting, "shooting_fit", shooting_fit)
-    monkeypatch.setattr(shooting, "best_phases", lambda sp, point, sigma: point)
+    monkeypatch.setattr(shooting, "best_phases", lambda sp, point, sigma, deadline=None: point)
     monkeypatch.setattr(stages, "wrong_basin", lambda setup, compiled, r: "far" if r.cost > 10 else None)
     monkeypatch.setattr(stages, "start_points", lambda problem, starts, seed, start: [np.full(2, float(k))
                                                                                        for k in range(starts)])
@@ -129,7 +129,7 @@ def test_a_misfit_that_the_variants_explain_skips_the_fallback(monkeypatch):
         segment_s=segment_s, compile_s=0.0, traces=()))
     monkeypatch.setattr(shooting, "shooting_fit", lambda sp, point, sigma, model=None, say=None, deadline=None:
                         (point, None, 0.0))
-    monkeypatch.setattr(shooting, "best_phases", lambda sp, point, sigma: point)
+    monkeypatch.setattr(shooting, "best_phases", lambda sp, point, sigma, deadline=None: point)
     monkeypatch.setattr(stages, "wrong_basin", lambda setup, compiled, r: "far")
     monkeypatch.setattr(stages, "start_points", lambda problem, starts, seed, start: [np.zeros(2)])
     monkeypatch.setattr(stages, "_values", lambda problem, u: {})
@@ -156,3 +156,41 @@ def test_a_misfit_that_the_variants_explain_skips_the_fallback(monkeypatch):
     first, lines = run(MISFIT_SHARE - 0.3)
     assert built == [0.01]
     assert not any("--mechanisms" in n for n in first.notes)
+
+
+def test_a_fallback_whose_budget_runs_out_before_its_first_round_keeps_the_first_fit(monkeypatch):
+    """Issue 35: a 1 s budget on a 5 s trace at 10 kHz overran by 135 s (the segments'
+    angle scan, then one round's first iteration). The scan gets the deadline; spent there,
+    no round starts and single shooting is not run again from the same start: the first
+    fit is kept, with a note naming the budget."""
+    from types import SimpleNamespace
+
+    from identification.fit import first_fit as stages
+    from identification.fit import shooting
+
+    rounds, scans, runs = [], [], []
+    monkeypatch.setattr(shooting, "build", lambda problem, segment_s: SimpleNamespace(
+        segment_s=segment_s, compile_s=0.0, traces=()))
+    monkeypatch.setattr(shooting, "shooting_fit", lambda *a, **k: rounds.append(1) or (a[1], None, 0.0))
+    monkeypatch.setattr(shooting, "best_phases", lambda sp, point, sigma, deadline=None: scans.append(deadline)
+                        or point)
+    monkeypatch.setattr(stages, "wrong_basin", lambda setup, compiled, r: "far")
+    monkeypatch.setattr(stages, "model_misfit", lambda *a, **k: None)
+    monkeypatch.setattr(stages, "start_points", lambda problem, starts, seed, start: [np.zeros(2)])
+    monkeypatch.setattr(stages, "_values", lambda problem, u: {})
+    monkeypatch.setattr(stages, "log_likelihood_of", lambda setup, compiled, r: -r.cost)
+    experiment = SimpleNamespace(simulation=object(), name="a.csv")
+    setup = SimpleNamespace(problem=SimpleNamespace(experiments=[experiment], lags=(), initial=False),
+                            method="lm", sigma_start={}, tol_first=None,
+                            model=SimpleNamespace(first_fit_model=lambda: None, active=False))
+
+    def optimise(u, sigma, k, tol=None, deadline=None):
+        runs.append(deadline)
+        return OptimResult(u, 50.0, False, "max_iter", "", 60, 60, 60, [])
+
+    first = stages.first_fit(setup, optimise, starts=1, seed=0, say=lambda s: None, shooting_segment_s=0.0,
+                             fallback_segment_s=0.01, fallback_s=0.0, compiled=SimpleNamespace())
+    assert len(scans) == 1 and scans[0] is not None  # the scan had the deadline
+    assert rounds == [] and runs == [None]  # no round, no second single shooting
+    assert first.best.cost == 50.0 and first.best.n_jacobians == 60
+    assert any("cut short at its time budget of 0 s" in n and "first fit is kept" in n for n in first.notes)
