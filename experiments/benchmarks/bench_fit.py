@@ -33,6 +33,11 @@ Section "realistic" (issue 24): the remedied fit of data/realistic (``--offsets 
 initial-state starts) and by this tree (the multiple-shooting first fit), side by side in
 one run, wall and CPU seconds, and how far their parameters differ.
 
+Section "phase" (issue 35): the plain fit of data/ (the shaft angles fitted, their scan's
+8 evaluations from the residual-only program) beside ``--phase zero``, in this process
+with its programs compiled (best of 3 each): the fit's own seconds (`FitResult.fit_s`) and
+the scan's.
+
 Section "latency" (issue 15): the previous approach (the source at ``--previous``, by
 default the main branch before issue 15, extracted with ``git archive``) and this tree,
 side by side in one run, each in fresh processes with its own fresh compilation cache:
@@ -67,7 +72,6 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "..", "tests"))
 from reference_numpy import NumpyIEHA  # noqa: E402
 
 from identification.data.csv_files import load_datasets
-from identification.data.experiments import FIT_DT
 from identification.fit.stages import fit
 from identification.fit.optimize import bind_data, make_residual_functions
 
@@ -356,11 +360,45 @@ def realistic_section(previous: str) -> None:
         print(f"| {label} | {kind} | {wall:.1f} | {cpu:.1f} | {comp:.1f} | {fit_s:.1f} | {cost} | {diff:.2e} |")
 
 
+def phase_section(datasets, repeats: int = 3) -> None:
+    """Issue 35: seconds fitting data/ with the shaft angles fitted and with --phase zero."""
+    from identification.fit import phase_scan
+
+    scanned = phase_scan.scanned_start
+    spent: list[float] = []
+
+    def timed(*args):
+        t0 = time.perf_counter()
+        out = scanned(*args)
+        spent.append(time.perf_counter() - t0)
+        return out
+
+    phase_scan.scanned_start = timed
+    cache: dict = {}
+    rows = []
+    try:
+        for phase in ("fit", "zero"):
+            fit(datasets, phase=phase, compile_cache=cache, variant_tests_ahead=True)  # compiles
+            runs = []
+            for _ in range(repeats):
+                spent.clear()
+                res = fit(datasets, phase=phase, compile_cache=cache, variant_tests_ahead=True)
+                runs.append((res.fit_s, sum(spent), res.n_jacobians))
+            rows.append((phase, min(runs)))
+    finally:
+        phase_scan.scanned_start = scanned
+    print("| data/ | fitting (best of 3) | of it, the angle scan | Jacobians |")
+    print("|---|---|---|---|")
+    for phase, (fit_s, scan_s, n_jac) in rows:
+        print(f"| --phase {phase} | {fit_s:.2f} s | {scan_s:.2f} s | {n_jac} |")
+    print(f"ratio fitted / zero: {rows[0][1][0] / rows[1][1][0]:.2f}")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--radau-iterations", type=int, default=1,
                     help="Jacobian evaluations that comparator (a) is allowed before extrapolating")
-    ap.add_argument("--section", choices=("all", "fit", "profile", "latency", "report-child", "realistic"),
+    ap.add_argument("--section", choices=("all", "fit", "profile", "latency", "report-child", "realistic", "phase"),
                     default="all",
                     help="fit: the comparators; profile: the profile engines (issue 14); all: both; "
                          "latency: issue 15's latencies, previous vs new (report-child: its helper)")
@@ -379,6 +417,9 @@ def main(argv=None):
         return
     files = sorted(glob.glob(os.path.join(os.path.dirname(__file__), "..", "..", "data", "*.csv")))
     datasets = load_datasets(files)
+    if args.section == "phase":
+        phase_section(datasets)
+        return
     if args.section == "profile":
         res = fit(datasets, progress=lambda s: print("  " + s, flush=True))
         profile_section(datasets, res, args.workers)

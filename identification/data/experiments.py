@@ -153,6 +153,46 @@ def check_sampling(trace, *, max_interval_s: float = MAX_SAMPLE_INTERVAL_S) -> N
                                     "flow curve (speed_rpm, pressure_bar, eccentricity_mm, flow_lpm)", column="time_s")
 
 
+STILL_POSITION_CHANNELS = ("y_mm", "e_mm")
+"""The channels `check_positions_move` looks at: MODEL.md moves the barrel (E) towards
+the spool whenever the valve opens, and the rod (Y) with the pump's flow."""
+
+STILL_MOVE_M = 1e-4
+"""`check_positions_move` refuses a channel that never changes where the model, at the
+fit's starting parameters, moves it by more than this [m] (0.1 mm: ten steps of a
+sensor read to 0.01 mm, so that a coarse reading that stays in one step is not taken for
+a stuck sensor). Below it a still reading can be the truth: in the 40-row valve step of
+tests/data/odd/short_step_row_dropped.csv the model moves the rod by 0.019 mm, and a fit
+holds it still to round-off; in still_rod_valve_sine.csv, by 0.76 mm."""
+
+
+def check_positions_move(experiment: "Experiment", params: Params) -> None:
+    """`DataError` for a trace whose measured ``y_mm`` or ``e_mm`` has one value at every
+    sample present while the model at ``params`` moves it by more than `STILL_MOVE_M`: a
+    stuck or disconnected sensor, or a column written as a constant. The model could only
+    misfit the channel, and with no scatter in it the channel's noise level is its floor:
+    a 5 s trace at 10 kHz with y_mm at 0 while x_mm swings +-0.1 mm ran its first fit to
+    the 60-iteration cap (285 s), at a cost still falling by 1e-6 an iteration toward a
+    closed valve, and then into the fallback (over 15 minutes in all)."""
+    still = []
+    for c in STILL_POSITION_CHANNELS:
+        values = np.asarray(experiment.measured.get(c, ()), float)
+        values = values[np.isfinite(values)]
+        if values.size >= 2 and np.ptp(values) == 0.0:
+            still.append((c, float(values[0]), values.size))
+    if not still or experiment.simulation is None:
+        return
+    predicted = experiment.predict(params)  # one simulation, only for a channel that never moves
+    for c, value, n in still:
+        moves = float(np.ptp(np.asarray(predicted[c], float)))
+        if moves > STILL_MOVE_M:
+            raise DataError(experiment.name, f"{c} is {value / CHANNEL_SI[c]:.6g} mm at all {n} samples, while "
+                                             f"the model moves {'Y' if c == 'y_mm' else 'E'} by {moves * 1e3:.3g} "
+                                             "mm over this trace at the fit's starting parameters: a stuck or "
+                                             "disconnected sensor? The model can only misfit this channel; "
+                                             "check the sensor, or leave the column out", column=c)
+
+
 def trace_experiment(trace, *, dt: float = FIT_DT, method: str = "sdirk2") -> Experiment:
     """A transient or closed-loop trace predicted by the simulator from rest, its speed
     column as `measured_inputs.handled_speed` reads it (a set point as is; a noisy column

@@ -8,7 +8,11 @@ so the angle needs a first guess from around the turn.
 `scanned_start` takes, for each trace, the best of `initial_state.THETA_SCAN` angles by
 that trace's own log-likelihood (`likelihood`, its channels' noise profiled out; one
 evaluation an angle, every trace's angle moving together, since each trace's residuals
-depend on its own angle alone). By the weighted cost at the starting noise levels (the
+depend on its own angle alone). The evaluations run the residuals alone
+(`setup.CompiledResiduals.scan_residuals`, compiled beside the fit's program): on data/
+the scan took 0.62 s instead of 2.44 s through the Jacobian's program, and the fit 3.45 s
+instead of 5.61 s, against 2.38 s with the angles held at 0 (`bench_fit.py --section
+phase`, one run on the 2-core host). By the weighted cost at the starting noise levels (the
 scan before issue 35) phase set P10's sine at 4.40 rad got 3.93, and its first fit ran to
 the iteration cap and into the multiple-shooting fallback (67 s); by its likelihood it gets
 4.71, and the fit converges in 9 s.
@@ -70,11 +74,12 @@ def scanned_start(setup, compiled, u: np.ndarray) -> tuple[np.ndarray, np.ndarra
     cols = theta_columns(problem)
     angles = scan_angles()
     s = setup.sigma_vector(setup.sigma_start)
+    residuals = compiled.scan_residuals or compiled.residuals
     lls = []
     for a in angles:
         v = np.asarray(u, float).copy()
         v[cols] = a
-        r = np.asarray(compiled.residuals(jnp.asarray(v), s))
+        r = np.asarray(residuals(jnp.asarray(v), s))
         lls.append(trace_log_likelihoods(problem, setup.model.first_fit_model(), r))
     best = angles[np.argmax(np.array(lls), axis=0)]
     out = np.asarray(u, float).copy()

@@ -13,8 +13,10 @@ executor tasks that rebuild a fit in a worker process (`tasks`) need them.
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import functools
+import threading
 import time
 from typing import Callable, Sequence
 
@@ -23,7 +25,7 @@ import jax.numpy as jnp
 from ieha_jax import PARAM_NAMES, VARIANT_PARAM_NAMES, VARIANT_PARAMS, Params
 
 from ..data.csv_files import gap_notes
-from ..data.experiments import Experiment, make_experiment
+from ..data.experiments import Experiment, check_positions_move, make_experiment
 from . import buckets, program_store
 from .initial_state import initial_coords, phase_coords
 from .objective import FitProblem, default_free, initial_sigma, program_fingerprint
@@ -82,6 +84,9 @@ class CompiledResiduals:
     plain_residuals: Callable
     """Not compiled: the first-order methods differentiate it in reverse mode."""
     compile_s: float
+    scan_residuals: Callable | None = None
+    """The residuals alone, for the shaft-angle scan (`phase_scan`; None: ``residuals``),
+    compiled in a thread beside the fit's own program (`_compile_scan_ahead`)."""
 
 
 # --- 1. the problem -----------------------------------------------------------------
@@ -102,6 +107,8 @@ def build_setup(datasets: Sequence, *, free, fixed, sigma, method: str, dt: floa
     experiments = [d if isinstance(d, Experiment) else make_experiment(d, dt=dt) for d in datasets]
     if not experiments:
         raise ValueError("no datasets to fit")
+    for e in experiments:
+        check_positions_move(e, base)
     free, notes = _free_set(experiments, free, fixed or {}, base.mechanisms)
     problem = FitProblem.build(experiments, free, base)
     if initial_state not in ("rest", "fit"):
@@ -223,12 +230,16 @@ def compile_residuals(setup: FitSetup, compile_cache: dict | None, say: Say,
         f"{len(problem.free)} free parameters) ...")
     data = twin.measured_data()
     key = program_fingerprint(twin, setup.method, setup.dt)
+    args = (jnp.asarray(u0), setup.sigma_vector(setup.sigma_start), data)
+    scan: dict = {}
+    if setup.method == "lm" and problem.initial and not problem.fitted_states:
+        on_lowered = functools.partial(_compile_scan_ahead, res_fn, f"{key}:scan", args, compile_cache, scan,
+                                       on_lowered)
     if compile_cache is not None and key in compile_cache:
         raw_res, raw_jac = compile_cache[key]
         if on_lowered is not None:
             on_lowered()
     else:
-        args = (jnp.asarray(u0), setup.sigma_vector(setup.sigma_start), data)
         # Levenberg-Marquardt evaluates residuals and Jacobian together at every trial
         # point (`levenberg_marquardt` with res_fn=None), so only that function is
         # compiled (no second simulation per accepted step); the others need the residuals.
@@ -245,11 +256,50 @@ def compile_residuals(setup: FitSetup, compile_cache: dict | None, say: Say,
         compiled_res = buckets.real_residuals_only(bind_data(raw_res, data), padding)
     else:
         compiled_res = lambda u, s: compiled_jac(u, s)[0]  # noqa: E731
+    scan_res = None
+    if "program" in scan:  # waited for here, so that compile_s counts it (it ran beside the fit's)
+        program = scan["program"]
+        program = program.result() if isinstance(program, concurrent.futures.Future) else program
+        if compile_cache is not None:
+            compile_cache[f"{key}:scan"] = program
+        scan_res = buckets.real_residuals_only(bind_data(program, data), padding)
     compile_s = time.perf_counter() - t_c
     say(f"compiled in {compile_s:.1f} s")
     # Unpadded for reverse mode (the first-order methods): no cotangent through the padding.
     return CompiledResiduals(compiled_res, compiled_jac, real(bind_data(res_jac_fn, data)),
-                             bind_data(problem.residuals, problem.measured_data()), compile_s)
+                             bind_data(problem.residuals, problem.measured_data()), compile_s, scan_res)
+
+
+SCAN_THREAD_NAME = "ieha-scan-compile"
+
+
+def _compile_scan_ahead(res_fn, key: str, args, compile_cache: dict | None, scan: dict,
+                        then: Callable[[], None] | None) -> None:
+    """Put into ``scan["program"]`` (and ``compile_cache[key]``) the residuals alone,
+    compiled (or loaded from the program store) in a thread of its own: the shaft-angle
+    scan's 8 evaluations are simulations without the Jacobian's tangents. Called once the
+    fit's own program is lowered (XLA then leaves the GIL); ``then`` (the score tests'
+    compile, `variant_scores.compile_columns_ahead`) is called once the scan's program is
+    lowered in turn, so that no two tracings compete for the GIL."""
+    held = None if compile_cache is None else compile_cache.get(key)
+    if held is not None:
+        scan["program"] = held
+        if then is not None:
+            then()
+        return
+    future: concurrent.futures.Future = concurrent.futures.Future()
+    scan["program"] = future
+    if compile_cache is not None:
+        compile_cache[key] = future
+
+    def work():
+        try:
+            future.set_result(program_store.load_or_compile(res_fn, key, args, then))
+        except BaseException as exc:  # noqa: BLE001 - handed to the scan, which waits for the program
+            future.set_exception(exc)
+
+    threading.Thread(target=work, name=SCAN_THREAD_NAME).start()
+
 
 
 def run_optimiser(setup: FitSetup, compiled: CompiledResiduals, on_iteration, u_start, sigma: dict[str, float],

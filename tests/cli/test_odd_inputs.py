@@ -46,6 +46,7 @@ REFUSED_CSV = {  # file -> words of the reason
 }
 FIT_REFUSED_CSV = {  # traces that `ieha simulate` draws and a fit refuses
     "sparse_samples_at_rest.csv": "sampled every 1 s",
+    "still_rod_valve_sine.csv": "y_mm is 0 mm at all 1001 samples",
 }
 VALID_STEADY_CSV = ("bom_crlf_steady.csv", "latin1_extra_column_steady.csv")
 GAPPY_TRACES = ("nan_cell.csv",)
@@ -88,7 +89,7 @@ def test_fit_refuses_an_odd_file(tmp_path, name):
     check_refused(["fit", ODD / name, "--out", out], str(ODD / name), words, out)
 
 
-@pytest.mark.parametrize("name", sorted(FIT_REFUSED_CSV))
+@pytest.mark.parametrize("name", ["sparse_samples_at_rest.csv"])
 def test_validate_and_a_joint_fit_refuse_a_sparse_trace(tmp_path, name):
     """Issue 35: a 10 s trace of 10 samples at rest (1 Hz) beside a flow curve ran a fit
     past 400 s (1.8e6 steps an evaluation); refused, it ends at once, beside other files

@@ -175,3 +175,38 @@ def test_a_speed_offset_beside_the_phase_of_a_noisy_speed(files, tmp_path, monke
     fd = (np.asarray(f(jnp.asarray(u + e))) - np.asarray(f(jnp.asarray(u - e)))) / 2e-4
     assert np.max(np.abs(fd)) > 1e-3
     np.testing.assert_allclose(col, fd, rtol=1e-5, atol=1e-6 * float(np.max(np.abs(fd))))
+
+
+def test_the_angle_scan_runs_the_residual_program_compiled_beside_the_fits(files, monkeypatch):
+    """Issue 35: the scan's 8 evaluations take the residuals alone, from a program compiled
+    in its own thread once the fit's program is lowered (`setup.SCAN_THREAD_NAME`); its
+    residuals are the Jacobian program's to round-off, so the scan picks the same angles.
+    A second setup with the same compile cache finds that program and starts no thread."""
+    import threading
+
+    from identification.fit import phase_scan, program_store, setup as setup_module
+
+    steady, step, _ = files
+    s = _setup(load_datasets([steady, step]))
+    threads = []
+    load_or_compile = program_store.load_or_compile
+
+    def counted(fn, key, args, on_lowered=None):
+        threads.append((key.rsplit(":", 1)[-1], threading.current_thread().name))
+        return load_or_compile(fn, key, args, on_lowered)
+
+    monkeypatch.setattr(program_store, "load_or_compile", counted)
+    cache: dict = {}
+    compiled = setup_module.compile_residuals(s, cache, lambda line: None)
+    assert ("scan", setup_module.SCAN_THREAD_NAME) in threads and ("True", "MainThread") in threads
+    u0 = s.problem.start_coords()
+    sig = s.sigma_vector(s.sigma_start)
+    r_scan = np.asarray(compiled.scan_residuals(jnp.asarray(u0), sig))
+    r_jac = np.asarray(compiled.residuals(jnp.asarray(u0), sig))
+    np.testing.assert_allclose(r_scan, r_jac, rtol=1e-9, atol=1e-9 * float(np.max(np.abs(r_jac))))
+    angles = phase_scan.scanned_start(s, compiled, u0)[1]
+    plain = dataclasses.replace(compiled, scan_residuals=None)
+    np.testing.assert_array_equal(phase_scan.scanned_start(s, plain, u0)[1], angles)
+    threads.clear()
+    again = setup_module.compile_residuals(s, cache, lambda line: None)
+    assert threads == [] and again.scan_residuals is not None
