@@ -260,13 +260,13 @@ def _shooting_fallback(setup: FitSetup, compiled: CompiledResiduals, optimise: C
     t0 = time.perf_counter()
     entered, compile_s = shooting_starts(setup, [point], segment_s, say, compiled, built,
                                          deadline=t0 + budget_s)
-    if time.perf_counter() - t0 - compile_s > budget_s:
-        # Spent before single shooting could start from the segments' solution: a run from
-        # the same start again would repeat the first fit (measured: a 1 s budget on a 5 s
-        # trace at 10 kHz overran by 135 s, 8 multiple-shooting Jacobians in the angle scan
-        # and 72 s in one iteration, before this check and the scan's own).
+    if np.array_equal(entered[0], np.asarray(point, dtype=float)):
+        # The budget ran out before the first round: single shooting from the same start
+        # again would repeat the first fit (measured: a 1 s budget on a 5 s trace at 10 kHz
+        # overran by 135 s, 8 multiple-shooting Jacobians in the angle scan and 72 s in one
+        # round's first iteration, before this check and the scan's own).
         notes.append(f"the multiple-shooting fallback was cut short at its time budget of {budget_s:.0f} s "
-                     "(--fallback-budget-s) before single shooting could start from it; the first fit is kept")
+                     "(--fallback-budget-s) before its first round; the first fit is kept")
         say("multiple shooting used up its time budget: the first fit is kept")
         return result, compile_s
     again = optimise(entered[0], setup.sigma_start, k, tol=setup.tol_first,

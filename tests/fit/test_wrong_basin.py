@@ -163,6 +163,7 @@ def test_a_fallback_whose_budget_runs_out_before_its_first_round_keeps_the_first
     angle scan, then one round's first iteration). The scan gets the deadline; spent there,
     no round starts and single shooting is not run again from the same start: the first
     fit is kept, with a note naming the budget."""
+    import time
     from types import SimpleNamespace
 
     from identification.fit import first_fit as stages
@@ -194,3 +195,12 @@ def test_a_fallback_whose_budget_runs_out_before_its_first_round_keeps_the_first
     assert rounds == [] and runs == [None]  # no round, no second single shooting
     assert first.best.cost == 50.0 and first.best.n_jacobians == 60
     assert any("cut short at its time budget of 0 s" in n and "first fit is kept" in n for n in first.notes)
+    # A budget spent in the rounds themselves: single shooting still starts from where they ended.
+    monkeypatch.setattr(shooting, "best_phases", lambda sp, point, sigma, deadline=None: point)
+    monkeypatch.setattr(shooting, "shooting_fit", lambda *a, **k: rounds.append(time.sleep(0.3))
+                        or (a[1] + 1.0, None, 0.0))
+    runs.clear()
+    first = stages.first_fit(setup, optimise, starts=1, seed=0, say=lambda s: None, shooting_segment_s=0.0,
+                             fallback_segment_s=0.01, fallback_s=0.1, compiled=SimpleNamespace())
+    assert rounds == [None] and len(runs) == 2 and runs[1] is not None
+    assert any("cut short at its time budget of 0 s" in n and "before its first round" not in n for n in first.notes)
