@@ -301,7 +301,6 @@ def _compile_scan_ahead(res_fn, key: str, args, compile_cache: dict | None, scan
     threading.Thread(target=work, name=SCAN_THREAD_NAME).start()
 
 
-
 def run_optimiser(setup: FitSetup, compiled: CompiledResiduals, on_iteration, u_start, sigma: dict[str, float],
               start_index: int, *, tol: Tolerances, initial: tuple | None = None,
               model: ResidualModel | None = None, deadline: float | None = None,
