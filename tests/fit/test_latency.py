@@ -204,7 +204,8 @@ def test_files_of_lengths_in_one_bucket_share_one_program_and_get_their_own_resi
     cache: dict = {}
     for setup in (a, b):
         _assert_own_residuals(setup, compile_residuals(setup, cache, lambda s: None))
-    assert len(cache) == 1
+    # one fit's program and one angle scan's residual program (`setup._compile_scan_ahead`)
+    assert len(cache) == 2 and sum(k.endswith(":scan") for k in cache) == 1, sorted(cache)
     other = _lm_setup(_files(tmp_path / "c", 3, step_at=0.002, amplitude=0.3, samples=141))
     assert _fingerprint(other.problem, "lm", DT) != _fingerprint(a.problem, "lm", DT)
 

@@ -150,7 +150,8 @@ def test_removing_samples_moves_the_fit_no_more_than_the_information_lost(tmp_pa
     """The property of issue 38 on data/: e_mm of sine_force.csv on every 5th row only (a
     2 kHz barrel sensor), and p_bar of valve_step.csv with 30 % of its samples dropped at
     random, the first among them. Every estimate stays within 4 sqrt(SE_gappy^2 - SE_full^2)
-    + 0.05 SE_full of the full files' fit. One compiled program serves the three fits."""
+    + 0.05 SE_full of the full files' fit. One compiled program (and one angle scan's) serves
+    the three fits."""
     names = ["flow_vs_pressure.csv", "flow_vs_speed.csv", "sine_force.csv", "valve_step.csv"]
     cache: dict = {}
     full = fit(load_datasets([DATA / n for n in names]), compile_cache=cache)
@@ -163,7 +164,8 @@ def test_removing_samples_moves_the_fit_no_more_than_the_information_lost(tmp_pa
         paths = [_with_gaps(DATA / n, folder, channel, missing) if n == name else DATA / n for n in names]
         gappy = fit(load_datasets(paths), compile_cache=cache)
         assert gappy.converged, (case, gappy.message)
-        assert len(cache) == 1, "a file with gaps compiled a program of its own"
+        # the fit's program and the angle scan's (`setup._compile_scan_ahead`), both shared
+        assert len(cache) == 2, f"a file with gaps compiled a program of its own: {sorted(cache)}"
         n_present = count_present(load_dataset(paths[names.index(name)]).measured[channel])
         assert gappy.problem.channel_counts()[channel] == full.problem.channel_counts()[channel] - (
             load_dataset(DATA / name).n_samples - n_present)
