@@ -22,7 +22,6 @@ from __future__ import annotations
 import concurrent.futures
 import dataclasses
 import hashlib
-import threading
 import time
 
 import jax
@@ -74,16 +73,8 @@ def compile_ahead(ext: FitProblem, point, tangent, sigma: dict[str, float], *, d
     ext, _sig, _data, args, key = _program_inputs(kind, ext, point, tangent, sigma, dt)
     if key in compile_cache:
         return
-    future: concurrent.futures.Future = concurrent.futures.Future()
-    compile_cache[key] = future
-
-    def work():
-        try:
-            future.set_result(program_store.load_or_compile(jax.jit(_directional(ext)), key, args))
-        except BaseException as exc:  # noqa: BLE001 - handed to whoever waits for the program
-            future.set_exception(exc)
-
-    threading.Thread(target=work, name=COMPILE_THREAD_NAME).start()
+    compile_cache[key] = program_store.load_or_compile_in_thread(jax.jit(_directional(ext)), key, args,
+                                                                 COMPILE_THREAD_NAME)
 
 
 def directional_columns(ext: FitProblem, points, tangents, sigma: dict[str, float], *, dt: float,

@@ -21,6 +21,7 @@ is kept only after a copy loaded back reproduced its output (`save`).
 
 from __future__ import annotations
 
+import concurrent.futures
 import functools
 import hashlib
 import os
@@ -74,6 +75,23 @@ def load_or_compile(fn, fingerprint: str, args, on_lowered=None):
     program = lowering.compile(COMPILE_OPTIONS)
     threading.Thread(target=save, args=(fingerprint, program, args), name=SAVE_THREAD_NAME).start()
     return program
+
+
+def load_or_compile_in_thread(fn, fingerprint: str, args, thread_name: str,
+                              on_lowered=None) -> concurrent.futures.Future:
+    """`load_or_compile` in a thread of its own named ``thread_name`` (not a daemon: the
+    interpreter waits for a compile in flight): a `concurrent.futures.Future` of the
+    program, or of the exception that stopped it, for whoever waits for it."""
+    future: concurrent.futures.Future = concurrent.futures.Future()
+
+    def work():
+        try:
+            future.set_result(load_or_compile(fn, fingerprint, args, on_lowered))
+        except BaseException as exc:  # noqa: BLE001 - handed to whoever waits for the program
+            future.set_exception(exc)
+
+    threading.Thread(target=work, name=thread_name).start()
+    return future
 
 
 def for_store(fn, fingerprint: str):

@@ -16,7 +16,6 @@ from __future__ import annotations
 import concurrent.futures
 import dataclasses
 import functools
-import threading
 import time
 from typing import Callable, Sequence
 
@@ -287,18 +286,9 @@ def _compile_scan_ahead(res_fn, key: str, args, compile_cache: dict | None, scan
         if then is not None:
             then()
         return
-    future: concurrent.futures.Future = concurrent.futures.Future()
-    scan["program"] = future
+    scan["program"] = program_store.load_or_compile_in_thread(res_fn, key, args, SCAN_THREAD_NAME, then)
     if compile_cache is not None:
-        compile_cache[key] = future
-
-    def work():
-        try:
-            future.set_result(program_store.load_or_compile(res_fn, key, args, then))
-        except BaseException as exc:  # noqa: BLE001 - handed to the scan, which waits for the program
-            future.set_exception(exc)
-
-    threading.Thread(target=work, name=SCAN_THREAD_NAME).start()
+        compile_cache[key] = scan["program"]
 
 
 def run_optimiser(setup: FitSetup, compiled: CompiledResiduals, on_iteration, u_start, sigma: dict[str, float],
