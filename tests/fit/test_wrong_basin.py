@@ -114,6 +114,21 @@ def test_a_wrong_basin_after_multiple_shooting_is_shot_again_at_half_length(monk
 
 
 
+def _one_start_off_the_data(monkeypatch, stages):
+    """A one-trace setup whose single start (at 0) every first fit leaves off the data
+    (`wrong_basin` "far"), the candidates chosen by minus their cost."""
+    from types import SimpleNamespace
+
+    monkeypatch.setattr(stages, "wrong_basin", lambda setup, compiled, r: "far")
+    monkeypatch.setattr(stages, "start_points", lambda problem, starts, seed, start: [np.zeros(2)])
+    monkeypatch.setattr(stages, "_values", lambda problem, u: {})
+    monkeypatch.setattr(stages, "log_likelihood_of", lambda setup, compiled, r: -r.cost)
+    experiment = SimpleNamespace(simulation=object(), name="a.csv")
+    return SimpleNamespace(problem=SimpleNamespace(experiments=[experiment], lags=(), initial=False),
+                           method="lm", sigma_start={}, tol_first=None,
+                           model=SimpleNamespace(first_fit_model=lambda: None, active=False))
+
+
 def test_a_misfit_that_the_variants_explain_skips_the_fallback(monkeypatch):
     """A first fit off the data whose misfit the significant variants explain (at least
     `MISFIT_SHARE` of it) is a model misfit: no multiple shooting is built or run, and the
@@ -130,14 +145,7 @@ def test_a_misfit_that_the_variants_explain_skips_the_fallback(monkeypatch):
     monkeypatch.setattr(shooting, "shooting_fit", lambda sp, point, sigma, model=None, say=None, deadline=None:
                         (point, None, 0.0))
     monkeypatch.setattr(shooting, "best_phases", lambda sp, point, sigma, deadline=None: point)
-    monkeypatch.setattr(stages, "wrong_basin", lambda setup, compiled, r: "far")
-    monkeypatch.setattr(stages, "start_points", lambda problem, starts, seed, start: [np.zeros(2)])
-    monkeypatch.setattr(stages, "_values", lambda problem, u: {})
-    monkeypatch.setattr(stages, "log_likelihood_of", lambda setup, compiled, r: -r.cost)
-    experiment = SimpleNamespace(simulation=object(), name="a.csv")
-    setup = SimpleNamespace(problem=SimpleNamespace(experiments=[experiment], lags=(), initial=False),
-                            method="lm", sigma_start={}, tol_first=None,
-                            model=SimpleNamespace(first_fit_model=lambda: None, active=False))
+    setup = _one_start_off_the_data(monkeypatch, stages)
 
     def run(share):
         built.clear()
@@ -175,15 +183,8 @@ def test_a_fallback_whose_budget_runs_out_before_its_first_round_keeps_the_first
     monkeypatch.setattr(shooting, "shooting_fit", lambda *a, **k: rounds.append(1) or (a[1], None, 0.0))
     monkeypatch.setattr(shooting, "best_phases", lambda sp, point, sigma, deadline=None: scans.append(deadline)
                         or point)
-    monkeypatch.setattr(stages, "wrong_basin", lambda setup, compiled, r: "far")
     monkeypatch.setattr(stages, "model_misfit", lambda *a, **k: None)
-    monkeypatch.setattr(stages, "start_points", lambda problem, starts, seed, start: [np.zeros(2)])
-    monkeypatch.setattr(stages, "_values", lambda problem, u: {})
-    monkeypatch.setattr(stages, "log_likelihood_of", lambda setup, compiled, r: -r.cost)
-    experiment = SimpleNamespace(simulation=object(), name="a.csv")
-    setup = SimpleNamespace(problem=SimpleNamespace(experiments=[experiment], lags=(), initial=False),
-                            method="lm", sigma_start={}, tol_first=None,
-                            model=SimpleNamespace(first_fit_model=lambda: None, active=False))
+    setup = _one_start_off_the_data(monkeypatch, stages)
 
     def optimise(u, sigma, k, tol=None, deadline=None):
         runs.append(deadline)
