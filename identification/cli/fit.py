@@ -566,7 +566,7 @@ def _write_outputs(result, out: Path, *, fixed, command, iteration_log) -> dict:
 def _warn(result, doc: dict) -> None:
     """The identifiability warnings, the residual diagnostics' sentences, and a banner when
     the fit did not converge."""
-    for w in [*result.uncertainty.warnings, *doc["diagnostics"]["warnings"]]:
+    for w in [*result.uncertainty.warnings, *doc["sensitivity"]["warnings"], *doc["diagnostics"]["warnings"]]:
         status(PROG, f"warning: {w}")
     if not result.converged:
         bar = "!" * 78

@@ -104,7 +104,12 @@ SETS = (
               rates={SINE: 1.5e4, STEP: 5e3}, late={SINE: 0.035}, phases={SINE: 0.7}),
     StressSet("S11", "sine and step 20 kHz, 30 and 15 ms late (S2 at data/'s truth)", "T0", 21,
               rates={SINE: 2e4, STEP: 2e4}, late={SINE: 0.03, STEP: 0.015}),
+    StressSet("S12", "sine 10 kHz, 40 ms late (issue 35's held-out set)", "T1", 50, late={SINE: 0.04}),
+    StressSet("S13", "sine 10 kHz, 40 ms late (issue 35's held-out set)", "T2", 51, late={SINE: 0.04}),
+    StressSet("S14", "sine 10 kHz, 40 ms late (issue 35's held-out set)", "T0", 52, late={SINE: 0.04}),
 )
-"""Rates 2-20 kHz, 5-60 ms late, unknown phases, two late traces, a closed loop, four truths."""
+"""Rates 2-20 kHz, 5-60 ms late, unknown phases, two late traces, a closed loop, four truths;
+S12-S14 the design of issue 35's realistic held-out set (its remedied fit within 60 s and 3x
+its plain fit: docs/real-bench-data.md)."""
 
 BY_NAME = {s.name: s for s in SETS}

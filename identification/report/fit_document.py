@@ -23,7 +23,8 @@ from ieha_jax import param_info
 
 from ..data.csv_files import CHANNEL_UNIT_LABELS, CHANNEL_UNITS, CHANNELS
 from ..data.gaps import present
-from ..uncertainty.diagnostics import Diagnostics, fit_diagnostics
+from ..uncertainty.diagnostics import Diagnostics, file_name, fit_diagnostics
+from ..uncertainty.sensitivity import GROWTH_LIMIT, chaos_warnings, sensitivity_growth
 from ..fit.objective import sigma_to_file_units
 from ..fit.residual_model import DOWN_WEIGHTED
 from .common import json_number, json_safe, slug
@@ -205,9 +206,9 @@ def _cost_definition(loss: str) -> str:
     return f"sum({loss} rho((prediction - measurement - offset) / sigma_channel, scale))"
 
 
-def _warnings(result, cov_finite: bool, diagnostics: Diagnostics) -> list[str]:
-    """Convergence, then identifiability (the uncertainty's), the covariance, then the residual
-    diagnostics' sentences."""
+def _warnings(result, cov_finite: bool, diagnostics: Diagnostics, chaotic: list[str]) -> list[str]:
+    """Convergence, then identifiability (the uncertainty's), the covariance, the chaotic
+    traces (`sensitivity_document`), then the residual diagnostics' sentences."""
     warnings = list(result.uncertainty.warnings)
     if not result.converged:
         warnings.insert(0, f"the fit did not converge ({result.status}: {result.message}); the values are "
@@ -216,7 +217,18 @@ def _warnings(result, cov_finite: bool, diagnostics: Diagnostics) -> list[str]:
         warnings.append("the covariance has undetermined directions (null entries): it cannot be sampled "
                         "by ieha tune --robust; fix the undetermined parameters and fit again")
     found = [t.sentence() for t in getattr(result, "variant_tests", ()) if t.significant]
-    return warnings + found + list(diagnostics.warnings)
+    # A chaotic trace's misfit is named first: the remedies the other sentences name cannot mend it.
+    return warnings + list(chaotic) + found + list(diagnostics.warnings)
+
+
+def sensitivity_document(result, diagnostics: Diagnostics) -> dict[str, Any]:
+    """The ``"sensitivity"`` block: each trace's growth of its Jacobian rows from its second
+    quarter to its last (`uncertainty.sensitivity`), the limit, and the sentences for the
+    chaotic traces that the fit misfits."""
+    misfit = {e["file"] for e in diagnostics.entries if e.get("warned")}
+    return {"growth": {file_name(result.problem.experiments[i]): (g if math.isfinite(g) else None)
+                       for i, g in sensitivity_growth(result).items()},
+            "limit": GROWTH_LIMIT, "warnings": chaos_warnings(result, misfit)}
 
 
 def params_document(result, *, fixed: dict[str, float] | None = None,
@@ -262,6 +274,7 @@ def params_document(result, *, fixed: dict[str, float] | None = None,
     sig_file = sigma_to_file_units(result.sigma)
     counts = result.problem.channel_counts()
     diagnostics = fit_diagnostics(result)
+    sensitivity = sensitivity_document(result, diagnostics)
     best = best_start_index(result)
     V = unc.singular_vectors
     doc = {
@@ -307,8 +320,9 @@ def params_document(result, *, fixed: dict[str, float] | None = None,
         **({"sensor": sensor_document(result)} if getattr(result, "sensor_lags", ()) else {}),
         "loss": loss_document(result),
         "diagnostics": diagnostics.to_json(),
+        "sensitivity": sensitivity,
         "variant_tests": {t.name: t.as_json() for t in getattr(result, "variant_tests", ())},
-        "warnings": _warnings(result, cov_finite, diagnostics),
+        "warnings": _warnings(result, cov_finite, diagnostics, sensitivity["warnings"]),
         "notes": list(result.notes),
         "starts": [
             {"index": s.index, "start": s.start, "cost": s.cost, "converged": s.converged,
