@@ -25,9 +25,15 @@ transient). Measured at the fits' ends (2026-12-24):
   - The same truth and seed with both angles at 0 converge in 12 s. The sine cut to its
     first 70 ms converges (94 s), its growth 39x.
 
-`GROWTH_LIMIT` (10) lies between the two kinds. The sentence is given only where the
+* A fit wrecked by a defect can end where the model is chaotic: data/realistic's plain fit
+  (its sine recorded 25 ms late, offsets, spikes) ends at its iteration cap with its sine
+  at 11.6x. Its remedied fit converges at the truth, and data/realistic2's plain fit
+  (converged) grows 1.41x and 2.16x.
+
+`GROWTH_LIMIT` (10) lies between the clean sets and P16. The sentence is given only where the
 trace's residuals misfit as well (the fit did not converge, or a residual check fired on
-the trace): a chaotic trace that the fit follows needs no remedy.
+the trace): a chaotic trace that the fit follows needs no remedy. It asks to mend the
+defects that other warnings name first, since a wrecked fit can trip it.
 """
 
 from __future__ import annotations
@@ -78,9 +84,11 @@ def chaos_warnings(result, misfit_files: set[str]) -> list[str]:
         out.append(
             f"{name}: the trace's sensitivity to the parameters grows {g:.0f}x from its second quarter to its "
             f"last (the Jacobian's rows): its trajectory is chaotic at the fitted parameters, so that a change "
-            f"far below a standard error moves its late samples by many noise levels, and the fit cannot follow "
-            f"it. No flag that the other warnings name can mend that. Fit a shorter stretch of it (its first "
-            f"{1e3 * duration / 3:.0f} ms, say), or record a test that the actuator damps")
+            f"far below a standard error moves its late samples by many noise levels, and single shooting cannot "
+            f"follow it from here. Where another warning names a defect of this file (a late start, an offset, "
+            f"spikes), mend that first: a fit wrecked by a defect can end where the model is chaotic. Where none "
+            f"does, or the mended fit still says this, fit a shorter stretch of the trace (its first "
+            f"{1e3 * duration / 3:.0f} ms, say) or record a test that the actuator damps")
     return out
 
 

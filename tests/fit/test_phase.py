@@ -144,6 +144,10 @@ def test_the_fit_recovers_the_phase_that_theta_zero_misses(files):
         z = (r.uncertainty.values[i] - TRUE[n]) / r.uncertainty.stderr[i]
         assert abs(z) < 3.5 or not np.isfinite(r.uncertainty.stderr[i]), (n, z)
     assert r.status == "converged", r.message
+    # a clean step's sensitivity stays of one size: far from the chaotic-trace limit
+    from identification.uncertainty.sensitivity import GROWTH_LIMIT, sensitivity_growth
+    growth = sensitivity_growth(r)
+    assert len(growth) == 1 and all(g < GROWTH_LIMIT / 3 for g in growth.values()), growth
 
 
 @pytest.mark.slow
