@@ -15,7 +15,9 @@ the trace's last quarter, against its second quarter (the first quarter holds th
 transient). Measured at the fits' ends (2026-12-24):
 
 * data/ and phase sets P1, P6, P10, P12, P14 (converged, within 3.5 standard errors):
-  0.72-1.24 on every trace.
+  0.72-1.24 on every trace. Plain fits of sets that misfit without chaos: the variant set
+  (`variant_sets` seed 2, Stribeck friction and turbulent leakage that the model lacks)
+  0.41-1.35, data/realistic2 1.41 and 2.16, stress set S12 1.15 and 1.25.
 * Phase set P16 (truth T6, b_e 0.2 N s/m; its sine 0.2 s at 20 kHz from 2.0 rad):
   - At its truth, a change of C_d by 0.1 % moves p_bar by 0.04, 0.9 and 9 bar RMS over
     the sine's three thirds (noise 0.05 bar).
