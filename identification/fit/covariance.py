@@ -19,7 +19,7 @@ import dataclasses
 
 import numpy as np
 
-from .objective import FitProblem
+from .objective import SEARCH_BOUNDS, FitProblem
 
 Z95 = 1.959963984540054
 WEAK_RELATIVE_SE = 0.5
@@ -42,6 +42,17 @@ class Uncertainty:
     singular_vectors: np.ndarray
     """Right singular vectors (columns), in the fitted coordinates."""
     warnings: list[str]
+
+
+ZERO_FACTOR = 1e3
+"""A log-fitted parameter with an infinite standard error at a value this far below its
+plausible range (`objective.SEARCH_BOUNDS`) went to 0: its truth may be 0 (phase set P1
+with F_C = 0 in its truth ends at F_C = 4e-8 N, its plausible range starting at 0.1 N)."""
+
+
+def _went_to_zero(problem: FitProblem, name: str, value: float) -> bool:
+    return (problem.transforms[name].kind == "log" and name in SEARCH_BOUNDS
+            and value < SEARCH_BOUNDS[name][0] / ZERO_FACTOR)
 
 
 def _undetermined_directions(names, s, V, determined, bad_dirs) -> list[str]:
@@ -106,7 +117,14 @@ def analyse(problem: FitProblem, u: np.ndarray, J: np.ndarray) -> Uncertainty:
     np.fill_diagonal(corr, 1.0)
     for i, n in enumerate(names):
         rel = stderr[i] / abs(values[i]) if values[i] != 0 else np.inf
-        if not np.isfinite(rel):
+        if not np.isfinite(rel) and _went_to_zero(problem, n, values[i]):
+            lo = SEARCH_BOUNDS[n][0]
+            warnings.append(
+                f"{n}: went to 0 ({values[i]:.3g} SI, far below its plausible range from {lo:g}): the data are "
+                f"fitted as well without it, so its log coordinate has no error bar and its interval says "
+                f"nothing; --compare re-fits with {n} = 0 and tests it by likelihood ratio (or fit with "
+                f"--fix {n}=0)")
+        elif not np.isfinite(rel):
             warnings.append(f"{n}: not determined by the supplied data (infinite standard error)")
         elif rel > WEAK_RELATIVE_SE:
             warnings.append(

@@ -91,26 +91,44 @@ BASIN_SCALE = 3.0
 level, `objective.initial_sigma`) above this is off the data (`wrong_basin`). At the
 optimum the scale is ~1 (data/: 0.98-1.05); in a wrong basin it is tens to hundreds (a
 designed test fitted from the defaults: 40 on p_bar). The median keeps spikes out."""
-def _off_data(setup: FitSetup, r: np.ndarray) -> list[tuple[float, str, str, slice]]:
-    """(scale, file, channel, rows) of every transient channel fitted above `BASIN_SCALE`."""
+ON_DATA_SCALE = 1.2
+"""A first fit that did not converge, or whose loss parameter ran off (`shooting.ran_off`),
+is still on the data where every transient channel's robust scale (as `BASIN_SCALE`'s) is
+within this: its stall is a flat direction or a bound (a parameter whose truth is 0), which
+the fallback cannot change (`wrong_basin`); a parameter run off is fitted again from its
+plausible range instead (`_from_the_range`), a single-shooting fit. Measured (2026-12-24): phase set P1 with F_C 0
+in its truth stalls with F_C at 4e-8 N and scales 1.00-1.07; the fallback took 94 s more
+and ended at the same likelihood. The first fits that the fallback mends are at 1.3-143
+(P5), a converged right one (P11) at 0.90-1.15."""
+
+
+def _scales(setup: FitSetup, r: np.ndarray) -> list[tuple[float, str, str, slice]]:
+    """(scale, file, channel, rows) of every transient channel, the largest scale first."""
     out = []
     for i, c, sl in setup.problem.blocks():
         if setup.problem.experiments[i].simulation is None or c == "flow_lpm" or sl.stop <= sl.start:
             continue
-        scale = mad_sigma(r[sl])
-        if scale > BASIN_SCALE:
-            out.append((scale, Path(setup.problem.experiments[i].name).name, c, sl))
+        out.append((mad_sigma(r[sl]), Path(setup.problem.experiments[i].name).name, c, sl))
     return sorted(out, key=lambda w: -w[0])
+
+
+def _off_data(setup: FitSetup, r: np.ndarray) -> list[tuple[float, str, str, slice]]:
+    """(scale, file, channel, rows) of every transient channel fitted above `BASIN_SCALE`."""
+    return [w for w in _scales(setup, r) if w[0] > BASIN_SCALE]
 
 
 def wrong_basin(setup: FitSetup, compiled: CompiledResiduals, result: OptimResult) -> str | None:
     """Why a single-shooting first fit is not at the optimum's basin (None: no sign of it):
     not converged, a loss parameter run off along a flat direction (`shooting.ran_off`),
-    or a transient trace's channel fitted far worse than its noise (`BASIN_SCALE`)."""
-    if not result.converged:
-        return f"it did not converge ({result.status})"
+    or a transient trace's channel fitted far worse than its noise (`BASIN_SCALE`). The
+    first two are no sign where every transient channel is on the data (`ON_DATA_SCALE`)."""
     off = shooting.ran_off(setup.problem, result.u)
-    if off:
+    if not result.converged or off:
+        scales = _scales(setup, _rows(setup, compiled, result))
+        if scales and scales[0][0] <= ON_DATA_SCALE:
+            return None
+        if not result.converged:
+            return f"it did not converge ({result.status})"
         return ", ".join(f"{n} ran off to {v:.3g}" for n, v in off.items())
     worst = _off_data(setup, _rows(setup, compiled, result))
     if not worst:
@@ -241,7 +259,11 @@ def _shooting_fallback(setup: FitSetup, compiled: CompiledResiduals, optimise: C
         return result, 0.0
     why = wrong_basin(setup, compiled, result)
     if why is None:
-        return result, 0.0
+        off = shooting.ran_off(setup.problem, result.u)
+        if not result.converged or off:
+            say(f"single shooting ended {result.status} with every trace channel within {ON_DATA_SCALE:g} noise "
+                "levels: on the data (a flat direction or a bound), no multiple-shooting fallback")
+        return (_from_the_range(setup, compiled, optimise, k, result, say) if off else result), 0.0
     timings: dict = {}
     misfit = model_misfit(setup, result, compile_cache, timings,
                           say=lambda: say(f"single shooting ended off the data ({why}): the score tests of the "
@@ -280,6 +302,22 @@ def _shooting_fallback(setup: FitSetup, compiled: CompiledResiduals, optimise: C
         f"first fit's {ll0:.6g}; kept the "
         + (f"fit from the {1e3 * segment_s:g} ms segments" if better is again else "first fit"))
     return _merged(better, result, again), compile_s
+
+
+def _from_the_range(setup: FitSetup, compiled: CompiledResiduals, optimise: Callable, k: int,
+                    result: OptimResult, say: Say) -> OptimResult:
+    """A first fit on the data with a loss parameter run off (`shooting.ran_off`: its truth
+    may be 0, or a flat direction took it there) fitted again from that parameter's plausible
+    range (`shooting.into_search_bounds`); the candidate of the higher likelihood. Phase
+    set P1 with F_C = 0 in its truth: F_C runs off to 4e-8 N again, the same likelihood."""
+    reset = shooting.into_search_bounds(setup.problem, result.u,
+                                        lambda line: say(line.replace("multiple shooting: ", "single shooting: ", 1)))
+    again = optimise(reset, setup.sigma_start, k, tol=setup.tol_first)
+    ll0, ll1 = log_likelihood_of(setup, compiled, result), log_likelihood_of(setup, compiled, again)
+    better = again if ll1 > ll0 else result
+    say(f"from the plausible range: {again.status}, log-likelihood {ll1:.6g} against {ll0:.6g}; kept the "
+        + ("new fit" if better is again else "first fit"))
+    return _merged(better, result, again)
 
 
 def shooting_starts(setup: FitSetup, points: list[np.ndarray], segment_s: float, say: Say,

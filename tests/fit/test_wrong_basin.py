@@ -7,13 +7,14 @@ import dataclasses
 
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from ieha_jax import Params
 from identification.data.csv_files import load_datasets
 from identification.data.synthetic import NOISE, TRUE_VALUES, add_noise, trace_columns, write_csv
 from identification.fit.optimize import FIT_TOLERANCES, OptimResult
 from identification.fit.setup import build_setup, compile_residuals
-from identification.fit.first_fit import BASIN_SCALE, wrong_basin
+from identification.fit.first_fit import BASIN_SCALE, ON_DATA_SCALE, wrong_basin
 
 
 def _setup(tmp_path):
@@ -42,16 +43,44 @@ def test_the_optimum_passes_and_a_wrong_basin_or_an_unconverged_fit_does_not(tmp
     assert why is not None and "step.csv" in why and "times its noise level" in why
     scale = float(why.split(" is fitted at ")[1].split(" times")[0])
     assert scale > BASIN_SCALE
-    why = wrong_basin(setup, compiled, _result(setup, compiled, TRUE_VALUES, converged=False))
+    why = wrong_basin(setup, compiled, _result(setup, compiled, far, converged=False))
     assert why is not None and "did not converge" in why
 
 
-def test_a_converged_fit_with_a_parameter_run_off_is_a_wrong_basin(tmp_path):
-    """b_e at 1e-8 (a stationary point at the end of its log coordinate's flat direction)
-    with the step still fitted: the fit says converged, but not at the optimum."""
+def test_an_unconverged_or_run_off_fit_on_the_data_is_no_wrong_basin(tmp_path):
+    """Every trace channel within `ON_DATA_SCALE` noise levels: a stall or a parameter at
+    the end of its log coordinate's flat direction (b_e at 1e-8, the step still fitted) is
+    the data's, not a basin's; off the data the same parameter is a wrong basin."""
     setup, compiled = _setup(tmp_path)
-    why = wrong_basin(setup, compiled, _result(setup, compiled, {**TRUE_VALUES, "b_e": 1e-8}))
-    assert why is not None and "b_e ran off to 1e-08" in why
+    assert wrong_basin(setup, compiled, _result(setup, compiled, TRUE_VALUES, converged=False)) is None
+    ran_off = {**TRUE_VALUES, "b_e": 1e-8}
+    assert wrong_basin(setup, compiled, _result(setup, compiled, ran_off)) is None
+    res = _result(setup, compiled, ran_off)
+    why = wrong_basin(setup, compiled, dataclasses.replace(res, r=1.5 * res.r))  # 1.5 noise levels off
+    assert why is not None and "b_e ran off to 1e-08" in why and ON_DATA_SCALE < 1.5
+
+
+def test_a_run_off_fit_on_the_data_is_fitted_again_from_the_range(tmp_path):
+    """`first_fit._from_the_range`: single shooting again from b_e's plausible range, the
+    candidate of the higher likelihood kept, both runs counted."""
+    from identification.fit import first_fit
+
+    setup, compiled = _setup(tmp_path)
+    first = _result(setup, compiled, {**TRUE_VALUES, "b_e": 1e-8})
+    truth = _result(setup, compiled, TRUE_VALUES)
+    starts, lines = [], []
+
+    def optimise(u, sigma, k, tol):
+        starts.append(np.asarray(u))
+        return truth
+
+    kept, compile_s = first_fit._shooting_fallback(setup, compiled, optimise, 0, first.u, first, 0.01, lines.append,
+                                                   {}, 60.0, [])
+    lo = setup.problem.transforms["b_e"].to_coord(first_fit.shooting.SEARCH_BOUNDS["b_e"][0])
+    assert len(starts) == 1 and starts[0][setup.problem.free.index("b_e")] == pytest.approx(lo)
+    assert np.array_equal(kept.u, truth.u) and kept.n_jacobians == 2 and compile_s == 0.0
+    assert any(s.startswith("single shooting: b_e ran off") for s in lines), lines
+    assert any("from the plausible range" in s and "kept the new fit" in s for s in lines), lines
 
 
 def test_spikes_alone_do_not_make_a_wrong_basin(tmp_path):
@@ -101,7 +130,7 @@ def test_a_wrong_basin_after_multiple_shooting_is_shot_again_at_half_length(monk
     monkeypatch.setattr(stages, "log_likelihood_of", lambda setup, compiled, r: -r.cost)
     monkeypatch.setattr(stages, "model_misfit", lambda *a, **k: None)  # no variant to test
     experiment = SimpleNamespace(simulation=object(), name="a.csv")
-    problem = SimpleNamespace(experiments=[experiment], lags=(), initial=True)
+    problem = SimpleNamespace(experiments=[experiment], lags=(), initial=True, free=())
     setup = SimpleNamespace(problem=problem, method="lm", sigma_start={}, tol_first=None,
                             model=SimpleNamespace(first_fit_model=lambda: None, active=False))
     lines = []
@@ -124,7 +153,7 @@ def _one_start_off_the_data(monkeypatch, stages):
     monkeypatch.setattr(stages, "_values", lambda problem, u: {})
     monkeypatch.setattr(stages, "log_likelihood_of", lambda setup, compiled, r: -r.cost)
     experiment = SimpleNamespace(simulation=object(), name="a.csv")
-    return SimpleNamespace(problem=SimpleNamespace(experiments=[experiment], lags=(), initial=False),
+    return SimpleNamespace(problem=SimpleNamespace(experiments=[experiment], lags=(), initial=False, free=()),
                            method="lm", sigma_start={}, tol_first=None,
                            model=SimpleNamespace(first_fit_model=lambda: None, active=False))
 
