@@ -69,7 +69,16 @@ def run_set(s, out: Path, phase: str = "fit", say=None) -> dict:
             "converged": bool(res.converged), "status": res.status,
             "log_likelihood": getattr(res, "log_likelihood", None), "warnings": list(res.warnings),
             "wall_s": wall, "cpu_s": cpu, "fit_s": float(res.fit_s), "compile_s": float(res.compile_s),
+            "chaotic": chaotic_traces(res),
             "passes": bool(abs(z[worst]) <= Z_LIMIT and angles_ok and res.converged)}
+
+
+def chaotic_traces(res) -> list[str]:
+    """The traces whose sensitivity grows beyond the chaotic-trace limit at the fit's end
+    (`identification.uncertainty.sensitivity`)."""
+    from identification.uncertainty.sensitivity import GROWTH_LIMIT, sensitivity_growth
+
+    return [Path(res.problem.experiments[i].name).name for i, g in sensitivity_growth(res).items() if g > GROWTH_LIMIT]
 
 
 def table(rows: list[dict], zero: dict[str, dict]) -> str:
@@ -82,7 +91,8 @@ def table(rows: list[dict], zero: dict[str, dict]) -> str:
         lines.append(f"| {r['set']} | {r['what']} | {r['truth']} | {r['max_abs_z']:.2f} ({r['worst']}) | "
                      f"{worst['error_rad']:.3g} / {worst['allowed_rad']:.3g} | "
                      f"{'yes' if r['converged'] else r['status']} | {r['wall_s']:.0f} | "
-                     f"{zero_wall} | {'yes' if r['passes'] else '**no**'} |")
+                     f"{zero_wall} | {'yes' if r['passes'] else '**no**'}"
+                     + (f" (chaotic: {', '.join(r['chaotic'])})" if r.get("chaotic") else "") + " |")
     return "\n".join(lines)
 
 
