@@ -74,11 +74,10 @@ def run_set(s, out: Path, phase: str = "fit", say=None) -> dict:
 
 
 def chaotic_traces(res) -> list[str]:
-    """The traces whose sensitivity grows beyond the chaotic-trace limit at the fit's end
-    (`identification.uncertainty.sensitivity`)."""
-    from identification.uncertainty.sensitivity import GROWTH_LIMIT, sensitivity_growth
+    """The traces called chaotic at the fit's end (`identification.uncertainty.sensitivity`)."""
+    from identification.uncertainty.sensitivity import chaotic_traces as chaotic
 
-    return [Path(res.problem.experiments[i].name).name for i, g in sensitivity_growth(res).items() if g > GROWTH_LIMIT]
+    return [Path(res.problem.experiments[i].name).name for i in chaotic(res)]
 
 
 def table(rows: list[dict], zero: dict[str, dict]) -> str:

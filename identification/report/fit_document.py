@@ -24,7 +24,8 @@ from ieha_jax import param_info
 from ..data.csv_files import CHANNEL_UNIT_LABELS, CHANNEL_UNITS, CHANNELS
 from ..data.gaps import present
 from ..uncertainty.diagnostics import Diagnostics, file_name, fit_diagnostics
-from ..uncertainty.sensitivity import GROWTH_LIMIT, chaos_warnings, sensitivity_growth
+from ..uncertainty.sensitivity import (GROWTH_LIMIT, MIN_TURNS, STEP_GROWTH, chaos_warnings, chaotic_traces,
+                                      sensitivity_growth)
 from ..fit.objective import sigma_to_file_units
 from ..fit.residual_model import DOWN_WEIGHTED
 from .common import json_number, json_safe, slug
@@ -223,12 +224,13 @@ def _warnings(result, cov_finite: bool, diagnostics: Diagnostics, chaotic: list[
 
 def sensitivity_document(result, diagnostics: Diagnostics) -> dict[str, Any]:
     """The ``"sensitivity"`` block: each trace's growth of its Jacobian rows from its second
-    quarter to its last (`uncertainty.sensitivity`), the limit, and the sentences for the
-    chaotic traces that the fit misfits."""
+    quarter to its last (`uncertainty.sensitivity`), the criteria, the traces called chaotic,
+    and the sentences for those that the fit misfits."""
     misfit = {e["file"] for e in diagnostics.entries if e.get("warned")}
-    return {"growth": {file_name(result.problem.experiments[i]): (g if math.isfinite(g) else None)
-                       for i, g in sensitivity_growth(result).items()},
-            "limit": GROWTH_LIMIT, "warnings": chaos_warnings(result, misfit)}
+    name = lambda i: file_name(result.problem.experiments[i])  # noqa: E731
+    return {"growth": {name(i): (g if math.isfinite(g) else None) for i, g in sensitivity_growth(result).items()},
+            "limit": GROWTH_LIMIT, "step_growth": STEP_GROWTH, "min_turns": MIN_TURNS,
+            "chaotic": [name(i) for i in chaotic_traces(result)], "warnings": chaos_warnings(result, misfit)}
 
 
 def params_document(result, *, fixed: dict[str, float] | None = None,

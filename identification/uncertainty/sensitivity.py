@@ -27,15 +27,19 @@ transient). Measured at the fits' ends (2026-12-24):
   - The same truth and seed with both angles at 0 converge in 12 s. The sine cut to its
     first 70 ms converges (94 s), its growth 39x.
 
-* A fit wrecked by a defect can end where the model is chaotic: data/realistic's plain fit
-  (its sine recorded 25 ms late, offsets, spikes) ends at its iteration cap with its sine
-  at 11.6x. Its remedied fit converges at the truth, and data/realistic2's plain fit
-  (converged) grows 1.41x and 2.16x.
+* A fit wrecked by a defect can end where the model is nearly chaotic: data/realistic's
+  plain fit (its sine recorded 25 ms late, offsets, spikes) ends at its iteration cap with
+  its sine's quarters at 1.23x and 11.6x the second's, a late jump.
+* A short step's response still building up grows as well: the odd corpus's 40-row step
+  (4 ms, 0.2 shaft turns) at its fit's end, 7.5x and 24x.
 
-`GROWTH_LIMIT` (10) lies between the clean sets and P16. The sentence is given only where the
-trace's residuals misfit as well (the fit did not converge, or a residual check fired on
-the trace): a chaotic trace that the fit follows needs no remedy. It asks to mend the
-defects that other warnings name first, since a wrecked fit can trip it.
+A trace is called chaotic (`chaotic_traces`) where its sensitivity grows more than
+`GROWTH_LIMIT` (10x) from its second quarter to its last, more than `STEP_GROWTH` (2x) from
+each quarter to the next, and over at least `MIN_TURNS` (4) shaft turns: P16's sine (9.6x,
+36x, 10 turns) and none of the others. The sentence is given only where the fit misfits
+the trace as well (it did not converge, or a residual check fired on the trace): a chaotic
+trace that the fit follows needs no remedy. It asks to mend the defects that other warnings
+name first.
 """
 
 from __future__ import annotations
@@ -48,39 +52,72 @@ from .diagnostics import file_name
 
 GROWTH_LIMIT = 10.0
 """A trace whose sensitivity grows by more than this from its second quarter to its last
-is called chaotic (module docstring: 0.72-1.24 on clean sets, 39 or more on P16's sine)."""
+is called chaotic (module docstring: 0.72-2.16 on clean and misfitting sets, 36 on P16's sine)."""
+STEP_GROWTH = 2.0
+"""... growing by more than this from each quarter to the next (sustained, not one late jump:
+data/realistic's wrecked plain fit 1.2x then 9.4x; P16's sine 9.6x then 3.7x)."""
+MIN_TURNS = 4.0
+"""... over at least this many shaft turns (the barrel's cos(theta) forcing repeats once a
+turn): a short step's response still building up grows too (the odd corpus's 40-row step,
+0.2 turns: 7.5x then 3.2x, 24x in all); P16's sine spans 10 turns."""
+
+
+def _quarters(result) -> dict[int, np.ndarray]:
+    """{experiment index: the RMS norm of its Jacobian rows over the free parameters in
+    each quarter of the trace, over the second quarter's}."""
+    J = getattr(result, "jacobian", None)
+    if J is None:
+        return {}
+    J = np.asarray(J, dtype=float)
+    n_free = result.problem.n_free
+    sums: dict[int, np.ndarray] = {}
+    for i, _c, rows in result.problem.blocks():
+        if result.problem.experiments[i].kind == "steady" or rows.stop - rows.start < 8:
+            continue
+        norms2 = np.sum(J[rows, :n_free] ** 2, axis=1)
+        q = np.array([float(np.mean(part)) for part in np.array_split(norms2, 4)])
+        sums[i] = sums.get(i, np.zeros(4)) + q
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return {i: np.sqrt(q / q[1]) for i, q in sums.items()}
 
 
 def sensitivity_growth(result) -> dict[int, float]:
     """{experiment index: the RMS norm of its Jacobian rows over the free parameters in its
     last quarter, against its second quarter} of each trace of a fit whose result keeps the
     Jacobian (``FitResult.jacobian``); {} without one."""
-    J = getattr(result, "jacobian", None)
-    if J is None:
-        return {}
-    J = np.asarray(J, dtype=float)
-    n_free = result.problem.n_free
-    quarters: dict[int, np.ndarray] = {}
-    for i, _c, rows in result.problem.blocks():
-        if result.problem.experiments[i].kind == "steady" or rows.stop - rows.start < 8:
-            continue
-        norms2 = np.sum(J[rows, :n_free] ** 2, axis=1)
-        q = np.array([float(np.mean(part)) for part in np.array_split(norms2, 4)])
-        quarters[i] = quarters.get(i, np.zeros(4)) + q
+    return {i: (float(q[3]) if np.isfinite(q).all() else math.nan) for i, q in _quarters(result).items()}
+
+
+def shaft_turns(experiment) -> float:
+    """The shaft turns over a trace (the integral of its speed input / 2 pi); inf where its
+    inputs do not say."""
+    inputs = getattr(experiment, "inputs", None)
+    t, omega = getattr(inputs, "t", None), getattr(inputs, "omega", None)
+    if t is None or omega is None:
+        return math.inf
+    t, omega = np.asarray(t, dtype=float), np.broadcast_to(np.asarray(omega, dtype=float), np.shape(t))
+    return float(np.sum(0.5 * (omega[1:] + omega[:-1]) * np.diff(t)) / (2.0 * math.pi))
+
+
+def chaotic_traces(result) -> dict[int, float]:
+    """{experiment index: growth} of the traces whose sensitivity grows beyond `GROWTH_LIMIT`,
+    by more than `STEP_GROWTH` each quarter, over at least `MIN_TURNS` shaft turns."""
     out = {}
-    for i, q in quarters.items():
-        out[i] = math.sqrt(q[3] / q[1]) if q[1] > 0 and np.isfinite(q).all() else math.nan
+    for i, q in _quarters(result).items():
+        if not np.isfinite(q).all() or not q[3] > GROWTH_LIMIT:
+            continue
+        if q[2] > STEP_GROWTH and q[3] / q[2] > STEP_GROWTH and shaft_turns(result.problem.experiments[i]) >= MIN_TURNS:
+            out[i] = float(q[3])
     return out
 
 
 def chaos_warnings(result, misfit_files: set[str]) -> list[str]:
-    """A sentence for each trace whose sensitivity grows beyond `GROWTH_LIMIT` and whose
-    fit misfits: the fit did not converge, or its file is in ``misfit_files`` (those on
+    """A sentence for each chaotic trace (`chaotic_traces`) whose fit misfits: the fit did not converge, or its file is in ``misfit_files`` (those on
     which a residual check fired)."""
     out = []
-    for i, g in sorted(sensitivity_growth(result).items()):
+    for i, g in sorted(chaotic_traces(result).items()):
         name = file_name(result.problem.experiments[i])
-        if not g > GROWTH_LIMIT or (result.converged and name not in misfit_files):
+        if result.converged and name not in misfit_files:
             continue
         duration = float(np.ptp(np.asarray(result.problem.experiments[i].x, dtype=float)))
         out.append(
@@ -94,4 +131,5 @@ def chaos_warnings(result, misfit_files: set[str]) -> list[str]:
     return out
 
 
-__all__ = ["GROWTH_LIMIT", "chaos_warnings", "sensitivity_growth"]
+__all__ = ["GROWTH_LIMIT", "MIN_TURNS", "STEP_GROWTH", "chaos_warnings", "chaotic_traces", "sensitivity_growth",
+           "shaft_turns"]

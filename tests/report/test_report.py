@@ -56,7 +56,8 @@ def test_document_lists_every_parameter(steady_result):
     doc = _strict_json(text)
     # every parameter of the model (MODEL.md v1.1: no variant, so none of section 6's)
     assert list(doc["parameters"]) == list(Params().active_names) and doc["mechanisms"] == []
-    assert doc["sensitivity"] == {"growth": {}, "limit": 10.0, "warnings": []}  # steady curves only: no trace
+    assert doc["sensitivity"] == {"growth": {}, "limit": 10.0, "step_growth": 2.0, "min_turns": 4.0, "chaotic": [],
+                                  "warnings": []}  # steady curves only: no trace
     for name, e in doc["parameters"].items():
         assert set(e) >= {"value", "stderr", "ci95", "unit", "free"}
         assert e["unit"] == param_info(name)["unit"]

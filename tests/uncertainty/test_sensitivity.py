@@ -9,16 +9,21 @@ import types
 import numpy as np
 import pytest
 
-from identification.uncertainty.sensitivity import GROWTH_LIMIT, chaos_warnings, sensitivity_growth
+from identification.uncertainty.sensitivity import (GROWTH_LIMIT, MIN_TURNS, chaos_warnings, chaotic_traces,
+                                                    sensitivity_growth, shaft_turns)
 
 
-def _result(rows_of: dict[str, np.ndarray], converged: bool = True, steady: tuple[str, ...] = ()):
+def _result(rows_of: dict[str, np.ndarray], converged: bool = True, steady: tuple[str, ...] = (),
+            duration: float = 0.2, omega: float = 314.159):
     """A stand-in for a FitResult: one experiment per entry, one channel each, the given
-    Jacobian rows (n samples x 2 free parameters) stacked in block order."""
+    Jacobian rows (n samples x 2 free parameters) stacked in block order; each trace
+    ``duration`` long at shaft speed ``omega`` [rad/s] (0.2 s at 3000 rpm: 10 turns)."""
     experiments, blocks, start = [], [], 0
     for k, (name, J) in enumerate(rows_of.items()):
         n = J.shape[0]
-        experiments.append(types.SimpleNamespace(name=name, dataset=None, x=np.linspace(0.0, 0.2, n),
+        t = np.linspace(0.0, duration, n)
+        experiments.append(types.SimpleNamespace(name=name, dataset=None, x=t,
+                                                 inputs=types.SimpleNamespace(t=t, omega=np.full(n, omega)),
                                                  kind="steady" if name in steady else "trace"))
         blocks.append((k, "p_bar", slice(start, start + n)))
         start += n
@@ -60,3 +65,16 @@ def test_a_chaotic_trace_is_named_only_where_the_fit_misfits_it():
         assert len(out) == 1 and out[0].startswith("sine.csv: ") and "chaotic" in out[0]
         assert "first 67 ms" in out[0]
     assert chaos_warnings(_result(chaotic), {"step.csv"}) == []  # the misfit is elsewhere
+
+
+def test_growth_that_is_not_sustained_or_too_short_is_not_chaos():
+    t = np.linspace(0.0, 1.0, 400)[:, None]
+    late_jump = np.hstack([t, t]) ** 0 * np.where(t > 0.75, 30.0, 1.0)  # one late jump, 1x then 30x
+    assert sensitivity_growth(_result({"sine.csv": late_jump}))[0] > GROWTH_LIMIT
+    assert chaotic_traces(_result({"sine.csv": late_jump})) == {}
+    short = _result({"step.csv": _rows(1000.0, n=40)}, duration=0.004)  # 0.2 turns
+    turns = shaft_turns(short.problem.experiments[0])
+    assert turns == pytest.approx(0.2, rel=1e-3) and turns < MIN_TURNS
+    short.converged = False
+    assert chaotic_traces(short) == {} and chaos_warnings(short, set()) == []
+    assert set(chaotic_traces(_result({"sine.csv": _rows(1000.0)}))) == {0}
