@@ -96,9 +96,9 @@ ON_DATA_SCALE = 1.2
 is still on the data where every transient channel's robust scale (as `BASIN_SCALE`'s) is
 within this: its stall is a flat direction or a bound (a parameter whose truth is 0), which
 the fallback cannot change (`wrong_basin`); a parameter run off is fitted again from its
-plausible range instead (`_from_the_range`), a single-shooting fit. Measured (2026-12-24): phase set P1 with F_C 0
-in its truth stalls with F_C at 4e-8 N and scales 1.00-1.07; the fallback took 94 s more
-and ended at the same likelihood. The first fits that the fallback mends are at 1.3-143
+plausible range instead (`_from_the_range`), a single-shooting fit. Measured (2026-12-24):
+phase set P1 with F_C 0 in its truth stalls with F_C at 4e-8 N and scales 1.00-1.07; the
+fallback took 94 s more and ended at the same likelihood. The first fits that the fallback mends are at 1.3-143
 (P5), a converged right one (P11) at 0.90-1.15."""
 
 

@@ -106,14 +106,15 @@ def chaotic_traces(result) -> dict[int, float]:
     for i, q in _quarters(result).items():
         if not np.isfinite(q).all() or not q[3] > GROWTH_LIMIT:
             continue
-        if q[2] > STEP_GROWTH and q[3] / q[2] > STEP_GROWTH and shaft_turns(result.problem.experiments[i]) >= MIN_TURNS:
+        sustained = q[2] > STEP_GROWTH and q[3] / q[2] > STEP_GROWTH
+        if sustained and shaft_turns(result.problem.experiments[i]) >= MIN_TURNS:
             out[i] = float(q[3])
     return out
 
 
 def chaos_warnings(result, misfit_files: set[str]) -> list[str]:
-    """A sentence for each chaotic trace (`chaotic_traces`) whose fit misfits: the fit did not converge, or its file is in ``misfit_files`` (those on
-    which a residual check fired)."""
+    """A sentence for each chaotic trace (`chaotic_traces`) whose fit misfits: the fit did
+    not converge, or its file is in ``misfit_files`` (those on which a residual check fired)."""
     out = []
     for i, g in sorted(chaotic_traces(result).items()):
         name = file_name(result.problem.experiments[i])
