@@ -23,7 +23,7 @@ transient). Measured at the fits' ends (2026-12-24):
     the sine's three thirds (noise 0.05 bar).
   - Halving the simulation step moves p_bar by 0.11 bar RMS.
   - Fits from MODEL.md's defaults, from its truth and with the angles given as an
-    encoder column all end at the iteration cap, 8-21 standard errors off at worst.
+    encoder column all end at the iteration cap or stalled, 8-37 standard errors off at worst.
   - The same truth and seed with both angles at 0 converge in 12 s. The sine cut to its
     first 70 ms converges (94 s), its growth 39x.
 
@@ -35,8 +35,8 @@ transient). Measured at the fits' ends (2026-12-24):
 
 A trace is called chaotic (`chaotic_traces`) where its sensitivity grows more than
 `GROWTH_LIMIT` (10x) from its second quarter to its last, more than `STEP_GROWTH` (2x) from
-each quarter to the next, and over at least `MIN_TURNS` (4) shaft turns: P16's sine (9.6x,
-36x, 10 turns) and none of the others. The sentence is given only where the fit misfits
+each quarter to the next, and over at least `MIN_TURNS` (4) shaft turns: P16's sine (its
+third and last quarters at 9.6x and 36x the second's, 10 turns) and none of the others. The sentence is given only where the fit misfits
 the trace as well (it did not converge, or a residual check fired on the trace): a chaotic
 trace that the fit follows needs no remedy. It asks to mend the defects that other warnings
 name first.
