@@ -172,6 +172,7 @@ def test_phase_and_closed_loop_options_resimulate_from_their_record():
         realistic_datasets(1, phases={name: 1.0})
 
 
+@pytest.mark.slow  # 8-10 s: the fast tier stays under 3 min on the 2-core host
 def test_a_late_start_is_centred_where_fixed_point_passes_fall_short():
     """30 ms late on data/'s truth, Y at the first kept sample moves with the rest position
     at a slope of ~1.12, so plain fixed-point passes shrink the miss only ~8x each (two left

@@ -66,6 +66,7 @@ def test_guess_is_close_to_the_true_state(tmp_path):
         rest_errors, guess_errors)
 
 
+@pytest.mark.slow  # 8-10 s: the fast tier stays under 3 min on the 2-core host
 def test_guess_ignores_a_spike_and_removes_known_offsets(tmp_path):
     """A 2.5 bar spike on the fourth pressure sample (inside the fitted window) moves the
     guess by less than a tenth of the tolerances (the fit leaves the spike out), and

@@ -108,6 +108,7 @@ def test_profiles_and_starts_share_one_problem_builder(datasets):
     assert tasks.prepared(task.problem) is tasks.prepared(tasks.FitSpec.of(res))
 
 
+@pytest.mark.slow  # 8-10 s: the fast tier stays under 3 min on the 2-core host
 def test_cli_starts_on_two_workers_equal_the_serial_run(tmp_path):
     """``ieha fit --starts 3 --workers 2``: the starts run on the pool that the command
     builds for them (and closes), with the parameters and starts of ``--workers 1``."""
