@@ -40,10 +40,10 @@ import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
-from identification.data import load_datasets  # noqa: E402
-from identification.data.phase_sets import BY_NAME, SETS, Z_LIMIT  # noqa: E402
 import numpy as np  # noqa: E402
 
+from identification.data import load_datasets  # noqa: E402
+from identification.data.phase_sets import BY_NAME, SETS, Z_LIMIT  # noqa: E402
 from identification.fit import fit  # noqa: E402
 from stress_suite import new_name  # noqa: E402 (experiments/ is the script's own folder on sys.path)
 
@@ -64,7 +64,8 @@ def run_set(s, out: Path, phase: str = "fit", say=None) -> dict:
     mahalanobis2 = float(zv @ np.linalg.solve(corr, zv)) if np.all(np.isfinite(corr)) and np.all(np.isfinite(zv)) \
         else float("inf")
     return {"set": s.name, "what": s.what, "truth": s.truth, "seed": s.seed, "phase": phase,
-            "files": [str(f) for f in files], "z": z, "max_abs_z": abs(z[worst]), "worst": worst, "mahalanobis2": mahalanobis2,
+            "files": [str(f) for f in files], "z": z, "max_abs_z": abs(z[worst]), "worst": worst,
+            "mahalanobis2": mahalanobis2,
             "angles": {f: {"error_rad": d, "allowed_rad": tol} for f, (d, tol) in angles.items()},
             "converged": bool(res.converged), "status": res.status,
             "log_likelihood": getattr(res, "log_likelihood", None), "warnings": list(res.warnings),

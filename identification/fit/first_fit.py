@@ -98,8 +98,8 @@ within this: its stall is a flat direction or a bound (a parameter whose truth i
 the fallback cannot change (`wrong_basin`); a parameter run off is fitted again from its
 plausible range instead (`_from_the_range`), a single-shooting fit. Measured (2026-12-24):
 phase set P1 with F_C 0 in its truth stalls with F_C at 4e-8 N and scales 1.00-1.07; the
-fallback took 94 s more and ended at the same likelihood. The first fits that the fallback mends are at 1.3-143
-(P5), a converged right one (P11) at 0.90-1.15."""
+fallback took 94 s more and ended at the same likelihood. The first fits that the fallback
+mends are at 1.3-143 (P5), a converged right one (P11) at 0.90-1.15."""
 
 
 def _scales(setup: FitSetup, r: np.ndarray) -> list[tuple[float, str, str, slice]]:
@@ -296,12 +296,19 @@ def _shooting_fallback(setup: FitSetup, compiled: CompiledResiduals, optimise: C
     if time.perf_counter() - t0 - compile_s > budget_s:
         notes.append(f"the multiple-shooting fallback was cut short at its time budget of {budget_s:.0f} s "
                      "(--fallback-budget-s)")
-    ll0, ll1 = log_likelihood_of(setup, compiled, result), log_likelihood_of(setup, compiled, again)
-    better = again if ll1 > ll0 else result
+    better, ll0, ll1 = _likelier(setup, compiled, result, again)
     say(f"after multiple shooting: cost {again.cost:.6g}, {again.status}, log-likelihood {ll1:.6g} against the "
         f"first fit's {ll0:.6g}; kept the "
         + (f"fit from the {1e3 * segment_s:g} ms segments" if better is again else "first fit"))
     return _merged(better, result, again), compile_s
+
+
+def _likelier(setup: FitSetup, compiled: CompiledResiduals, first: OptimResult,
+              again: OptimResult) -> tuple[OptimResult, float, float]:
+    """(the candidate of the higher likelihood, ``again`` only where strictly higher; the
+    first's log-likelihood; again's), by `log_likelihood_of`."""
+    ll0, ll1 = log_likelihood_of(setup, compiled, first), log_likelihood_of(setup, compiled, again)
+    return (again if ll1 > ll0 else first), ll0, ll1
 
 
 def _from_the_range(setup: FitSetup, compiled: CompiledResiduals, optimise: Callable, k: int,
@@ -310,11 +317,9 @@ def _from_the_range(setup: FitSetup, compiled: CompiledResiduals, optimise: Call
     may be 0, or a flat direction took it there) fitted again from that parameter's plausible
     range (`shooting.into_search_bounds`); the candidate of the higher likelihood. Phase
     set P1 with F_C = 0 in its truth: F_C runs off to 4e-8 N again, the same likelihood."""
-    reset = shooting.into_search_bounds(setup.problem, result.u,
-                                        lambda line: say(line.replace("multiple shooting: ", "single shooting: ", 1)))
+    reset = shooting.into_search_bounds(setup.problem, result.u, say, stage="single shooting")
     again = optimise(reset, setup.sigma_start, k, tol=setup.tol_first)
-    ll0, ll1 = log_likelihood_of(setup, compiled, result), log_likelihood_of(setup, compiled, again)
-    better = again if ll1 > ll0 else result
+    better, ll0, ll1 = _likelier(setup, compiled, result, again)
     say(f"from the plausible range: {again.status}, log-likelihood {ll1:.6g} against {ll0:.6g}; kept the "
         + ("new fit" if better is again else "first fit"))
     return _merged(better, result, again)

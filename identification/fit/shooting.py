@@ -502,15 +502,15 @@ def ran_off(problem, u: np.ndarray) -> dict[str, float]:
     return out
 
 
-def into_search_bounds(problem, u: np.ndarray, say: Callable[[str], None]) -> np.ndarray:
-    """u with each parameter that ran off (`ran_off`) put back at its plausible range's
-    nearer end, from where the next round returns to the data's value. Single shooting is
-    not held: a true value beyond the range is still reached."""
+def into_search_bounds(problem, u: np.ndarray, say: Callable[[str], None],
+                       stage: str = "multiple shooting") -> np.ndarray:
+    """u with each parameter that ran off (`ran_off`) put back at its plausible range's nearer end
+    (said as ``stage``'s), from where the next round returns to the data's value (not held)."""
     u = np.asarray(u, dtype=float).copy()
     for n, v in ran_off(problem, u).items():
         lo, hi = SEARCH_BOUNDS[n]
         w = min(max(v, lo), hi)
-        say(f"multiple shooting: {n} ran off to {v:.3g}, beyond its plausible range [{lo:g}, {hi:g}]; back at {w:g}")
+        say(f"{stage}: {n} ran off to {v:.3g}, beyond its plausible range [{lo:g}, {hi:g}]; back at {w:g}")
         u[problem.free.index(n)] = float(problem.transforms[n].to_coord(w))
     return u
 

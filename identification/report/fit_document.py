@@ -227,10 +227,11 @@ def sensitivity_document(result, diagnostics: Diagnostics) -> dict[str, Any]:
     quarter to its last (`uncertainty.sensitivity`), the criteria, the traces called chaotic,
     and the sentences for those that the fit misfits."""
     misfit = {e["file"] for e in diagnostics.entries if e.get("warned")}
+    chaotic = chaotic_traces(result)
     name = lambda i: file_name(result.problem.experiments[i])  # noqa: E731
     return {"growth": {name(i): (g if math.isfinite(g) else None) for i, g in sensitivity_growth(result).items()},
             "limit": GROWTH_LIMIT, "step_growth": STEP_GROWTH, "min_turns": MIN_TURNS,
-            "chaotic": [name(i) for i in chaotic_traces(result)], "warnings": chaos_warnings(result, misfit)}
+            "chaotic": [name(i) for i in chaotic], "warnings": chaos_warnings(result, misfit, chaotic)}
 
 
 def params_document(result, *, fixed: dict[str, float] | None = None,

@@ -36,10 +36,10 @@ transient). Measured at the fits' ends (2026-12-24):
 A trace is called chaotic (`chaotic_traces`) where its sensitivity grows more than
 `GROWTH_LIMIT` (10x) from its second quarter to its last, more than `STEP_GROWTH` (2x) from
 each quarter to the next, and over at least `MIN_TURNS` (4) shaft turns: P16's sine (its
-third and last quarters at 9.6x and 36x the second's, 10 turns) and none of the others. The sentence is given only where the fit misfits
-the trace as well (it did not converge, or a residual check fired on the trace): a chaotic
-trace that the fit follows needs no remedy. It asks to mend the defects that other warnings
-name first.
+third and last quarters at 9.6x and 36x the second's, 10 turns) and none of the others.
+The sentence is given only where the fit misfits the trace as well (it did not converge,
+or a residual check fired on the trace): a chaotic trace that the fit follows needs no
+remedy. It asks to mend the defects that other warnings name first.
 """
 
 from __future__ import annotations
@@ -112,11 +112,12 @@ def chaotic_traces(result) -> dict[int, float]:
     return out
 
 
-def chaos_warnings(result, misfit_files: set[str]) -> list[str]:
-    """A sentence for each chaotic trace (`chaotic_traces`) whose fit misfits: the fit did
-    not converge, or its file is in ``misfit_files`` (those on which a residual check fired)."""
+def chaos_warnings(result, misfit_files: set[str], chaotic: dict[int, float] | None = None) -> list[str]:
+    """A sentence for each chaotic trace (``chaotic``, default `chaotic_traces` of the result)
+    whose fit misfits: the fit did not converge, or its file is in ``misfit_files`` (those on
+    which a residual check fired)."""
     out = []
-    for i, g in sorted(chaotic_traces(result).items()):
+    for i, g in sorted((chaotic_traces(result) if chaotic is None else chaotic).items()):
         name = file_name(result.problem.experiments[i])
         if result.converged and name not in misfit_files:
             continue
