@@ -104,8 +104,11 @@ def sheets(draw) -> Sheet:
         cols["flow_lpm"] = draw(with_gaps([repr(sign * draw(st.floats(0.0, 100.0))) for _ in range(n)]))
     else:
         t = [draw(st.floats(-100.0, 100.0))]
-        for _ in range(n - 1):  # steps from 0.1 ms to 10 s: irregular sampling and gaps
-            t.append(t[-1] + draw(st.floats(1e-4, 10.0)))
+        # Irregular steps from 20 us to 10 s, each within 5x of the trace's own interval: a
+        # longer pause is refused as a gap in time (`csv_files.TIME_GAP_FACTOR`, tests/data/test_gaps.py).
+        base = draw(st.floats(1e-4, 2.0))
+        for _ in range(n - 1):
+            t.append(t[-1] + base * draw(st.floats(0.2, 5.0)))
         cols["time_s"] = [repr(v) for v in t]
         command = "x_mm" if kind == "transient" else "yref_mm"
         cols[command] = draw(numbers(-5.0, 5.0, n))
