@@ -107,6 +107,7 @@ def solvers(variants=False):
         out["variant: geodesic accel."] = (patched(run_project, _geodesic), DEFAULT)
         out["variant: radius factor 100"] = (patched(run_project, _factor_100), DEFAULT)
         out["variant: MINPACK radius update"] = (patched(run_project, _minpack_update), DEFAULT)
+        out["variant: no crawl Hessian"] = (patched(run_project, _no_crawl_hessian), DEFAULT)
     out["MINPACK lm"] = (run_scipy("lm"), None)
     out["MINPACK lm tight"] = (run_scipy("lm", True), None)
     out["scipy trf"] = (run_scipy("trf"), None)
@@ -119,13 +120,20 @@ def solvers(variants=False):
 def patched(run, patch):
     def wrapped(*args):
         saved = {k: getattr(opt, k) for k in ("_damped_step", "_update", "_stalled", "_trial", "RADIUS_FACTOR")}
+        crawl_steps = opt.curvature.CRAWL_STEPS
         patch()
         try:
             return run(*args)
         finally:
             for k, v in saved.items():
                 setattr(opt, k, v)
+            opt.curvature.CRAWL_STEPS = crawl_steps
     return wrapped
+
+
+def _no_crawl_hessian():
+    """Gauss-Newton steps throughout: the Hessian never formed after a crawl (`curvature`)."""
+    opt.curvature.CRAWL_STEPS = 10 ** 9
 
 
 def _factor_100():

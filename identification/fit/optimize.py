@@ -7,6 +7,8 @@
   `jax.jacfwd` with the residuals from the same pass). It says "converged" only where the undamped
   Gauss-Newton step is small in standard errors, and "stalled" where it can make no progress short
   of that (issue 23; measured on the NIST StRD suite: experiments/benchmarks/bench_optimize.py).
+  Where it crawls (a misfitting model: a large-residual problem) it forms the cost's Hessian once
+  and steps, and tests, with Newton's model while that predicts better (`curvature`).
 * `adam`, `lbfgs`: optax's Adam and L-BFGS on the cost 0.5 ||r||^2 (reverse mode).
 
 All return an `OptimResult`; a progress callback receives one `IterationInfo` per
@@ -26,7 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import lm_step
+from . import curvature, lm_step
 
 
 class IterationInfo(NamedTuple):
@@ -183,6 +185,9 @@ class LMModel(NamedTuple):
     negligible: np.ndarray | None = None
     """Which Jacobian columns are below `NEGLIGIBLE_COLUMN` of the largest: left out of
     the model (None: none)."""
+    newton: bool = False
+    """Whether the model is J^T J + M with the Hessian formed after a crawl (`curvature`):
+    its step and ``decrement`` are then Newton's."""
 
 
 class LMTrial(NamedTuple):
@@ -370,7 +375,8 @@ def _converged(state: LMState, model: LMModel, tol: Tolerances) -> str | None:
     if not model.decrement <= threshold:
         return None
     cosine = np.abs(state.J.T @ state.r) / np.maximum(model.columns, 1e-300) / math.sqrt(max(2.0 * state.cost, 1e-300))
-    small = (f"the Gauss-Newton step is {_se_distance(model, state):.1e} standard errors "
+    small = (f"the {'Newton' if model.newton else 'Gauss-Newton'} step is {_se_distance(model, state):.1e} "
+             "standard errors "
              f"(< {math.sqrt(2.0 * threshold / max(s2, 1e-300)):.0e})")
     if float(np.max(cosine, initial=0.0)) < tol.gtol:
         return small + " and the gradient is below gtol"
@@ -439,9 +445,10 @@ def levenberg_marquardt(res_fn, res_jac_fn, u0, sigma, *, tol: Tolerances = Tole
     region with Moré's (1978) scaling and lambda (MINPACK's lmder, on an SVD), the radius
     updated by Nielsen's factor after an accepted step (`_update`).
 
-    An iteration: the scaling, the Gauss-Newton model, the convergence tests (`_converged`),
-    the trust-region step (`lm_step.damped_step`), its trial point, the radius update and the
-    acceptance (`_update`), the stall test (`_stalled`). Statuses: "converged" (a
+    An iteration: the scaling, the Gauss-Newton model (Newton's where the Hessian formed
+    after a crawl predicted the last step better: `curvature`), the convergence tests
+    (`_converged`), the trust-region step (`lm_step.damped_step`), its trial point, the radius
+    update and the acceptance (`_update`), the crawl and the stall tests (`_stalled`). Statuses: "converged" (a
     minimum: see `_converged`), "stalled" (a step too small to make progress where the
     undamped step is not small: not a minimum that the tolerances certify), "max_iter",
     "nan".
@@ -461,7 +468,8 @@ def levenberg_marquardt(res_fn, res_jac_fn, u0, sigma, *, tol: Tolerances = Tole
                            0, state.n_evaluations, state.n_jacobians, [])
     history: list[IterationInfo] = []
     status, message = "max_iter", f"stopped after {tol.max_iter} iterations without meeting the tolerances"
-    it = 0
+    it = crawl = 0
+    M, use_M = None, False  # the Hessian's correction to J^T J, once a crawl formed it (`curvature`)
     for it in range(1, tol.max_iter + 1):
         col = np.linalg.norm(state.J, axis=0)  # once an iteration: scaling, model, tests
         state = state._replace(scaling=_more_scaling(col, state.scaling),
@@ -470,15 +478,26 @@ def levenberg_marquardt(res_fn, res_jac_fn, u0, sigma, *, tol: Tolerances = Tole
             dnorm = float(np.linalg.norm(state.u * state.scaling))
             state = state._replace(radius=RADIUS_FACTOR * (dnorm if dnorm > 0 else 1.0))
         model = _gn_model(state, col)
-        reason = _converged(state, model, tol)
+        # Newton's model where the Hessian formed after a crawl predicted the last step better (`curvature`).
+        step_model = (curvature.augmented(model, state.scaling, M) if use_M else None) or model
+        reason = _converged(state, step_model, tol)
         if reason is not None:
             status, message = "converged", reason
             it -= 1
             break
-        step, lam, radius = _damped_step(model, state, tol.max_step)
-        trial, n_jac_trial = _trial(res_fn, res_jac_fn, state, model, step, lam, sigma)
-        state = _update(res_jac_fn, state, trial, radius, state.n_jacobians + n_jac_trial, sigma)
+        if crawl >= curvature.CRAWL_STEPS and M is None:  # the cost's own curvature, once (`curvature`)
+            M, n = curvature.correction(res_jac_fn, state.u, sigma, state.r, state.J, _variance(state))
+            state = state._replace(n_evaluations=state.n_evaluations + n, n_jacobians=state.n_jacobians + n)
+            use_M = M is not None
+            M = np.zeros((state.u.shape[0],) * 2) if M is None else M
+            step_model = (curvature.augmented(model, state.scaling, M) if use_M else None) or model
+        step, lam, radius = _damped_step(step_model, state, tol.max_step)
+        trial, n_jac_trial = _trial(res_fn, res_jac_fn, state, step_model, step, lam, sigma)
+        before, state = state, _update(res_jac_fn, state, trial, radius, state.n_jacobians + n_jac_trial, sigma)
         accepted = state.u is trial.u
+        if M is not None and math.isfinite(trial.cost):  # the model that predicted this step better, next
+            use_M = curvature.predicted_better(lm_step.predicted_decrease(model, step * before.scaling),
+                                               step, M, before.cost - trial.cost)
         if accepted and not _all_finite(state.r, state.J):
             status, message = "nan", "the Jacobian became NaN/inf during the search"
             history.append(IterationInfo(it, state.cost, float(np.linalg.norm(step)), math.nan,
@@ -490,6 +509,7 @@ def levenberg_marquardt(res_fn, res_jac_fn, u0, sigma, *, tol: Tolerances = Tole
         history.append(info)
         if callback is not None:
             callback(info)
+        crawl = curvature.crawling(history, _variance(state), crawl)
         reason = _stalled(state, model, step, tol, accepted)
         if reason is not None:
             status, message = "stalled", reason

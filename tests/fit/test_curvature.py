@@ -1,0 +1,86 @@
+"""The crawl remedy of Levenberg-Marquardt (`curvature`): the Hessian by forward
+differences of the exact gradient, the model with it in `lm_step`'s form, the crawl
+test, and a large-residual problem (Dennis & Schnabel 1983, example 10.2.4: r = (x + 1,
+lam x^2 + x - 1), minimum at x = 0 with residuals (1, -1), so S = -2 lam there) where
+Gauss-Newton converges only linearly."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from identification.fit import curvature, lm_step
+from identification.fit.optimize import IterationInfo, LMState, _gn_model, levenberg_marquardt
+
+
+def _dennis_schnabel(lam, copies=1000):
+    # Copies of the residuals: small standard errors, so that the stopping test is tight.
+    f = lambda x: jnp.tile(jnp.array([x[0] + 1.0, lam * x[0] ** 2 + x[0] - 1.0, x[1] - 2.0]), copies)  # noqa: E731
+    fj = jax.jit(lambda x: (f(x), jax.jacfwd(f)(x)))
+    return lambda u, s: fj(u)
+
+
+def test_the_correction_is_the_second_order_term_of_the_residuals():
+    lam = 0.9
+    fn = _dennis_schnabel(lam)
+    u = np.array([0.3, 1.0])
+    r, J = (np.asarray(a) for a in fn(jnp.asarray(u), None))
+    M, n = curvature.correction(fn, u, None, r, J, variance=1.0)
+    assert n == 2
+    # S = sum_i r_i Hess(r_i): only r_2 = lam x^2 + x - 1 has one, 2 lam in (0, 0).
+    expected = np.array([[2.0 * lam * float(np.sum(r[1::3])), 0.0], [0.0, 0.0]])
+    # A forward difference 0.01 standard errors long: first order in that step.
+    np.testing.assert_allclose(M, expected, atol=1e-2 * abs(expected[0, 0]))
+
+
+def test_the_augmented_model_steps_to_the_newton_point():
+    rng = np.random.default_rng(3)
+    J, r = rng.normal(size=(40, 3)), rng.normal(size=40)
+    A = rng.normal(size=(3, 3))
+    M = A @ A.T
+    col = np.linalg.norm(J, axis=0)
+    state = LMState(np.zeros(3), r, J, 0.5 * float(r @ r), 0.0, 1.0, col, 1, 1, np.inf)
+    model = curvature.augmented(_gn_model(state, col), col, M)
+    step = lm_step.scaled_step(model, 0.0) / col
+    np.testing.assert_allclose(step, -np.linalg.solve(J.T @ J + M, J.T @ r), rtol=1e-10)
+    # Its predicted decrease is the quadratic's with J^T J + M.
+    y = step * col
+    quadratic = -float((J.T @ r) @ step) - 0.5 * float(step @ (J.T @ J + M) @ step)
+    assert lm_step.predicted_decrease(model, y) == pytest.approx(quadratic, rel=1e-10)
+
+
+def test_no_correction_for_many_coordinates_or_an_unresolved_one():
+    p = curvature.MAX_COORDINATES + 1
+    J, r = np.eye(p + 3, p), np.ones(p + 3)
+    assert curvature.correction(None, np.zeros(p), None, r, J, 1.0) == (None, 0)
+    J[:, 0] = 0.0  # singular J^T J: no standard errors to size the differences
+    assert curvature.correction(None, np.zeros(3), None, r[:6], J[:6, :3], 1.0)[0] is None
+
+
+def _info(k, cost, accepted=True):
+    return IterationInfo(k, cost, 0.1, 1.0, 1.0, accepted, 0.0)
+
+
+def test_the_crawl_counts_small_accepted_steps_in_a_row():
+    history = [_info(1, 100.0), _info(2, 99.99)]
+    assert curvature.crawling(history, variance=1.0, run=0) == 1
+    history.append(_info(3, 99.0, accepted=False))  # a rejection leaves the count
+    assert curvature.crawling(history, 1.0, 1) == 1
+    history.append(_info(4, 99.98))
+    assert curvature.crawling(history, 1.0, 1) == 2
+    history.append(_info(5, 90.0))  # a real decrease ends the crawl
+    assert curvature.crawling(history, 1.0, 2) == 0
+
+
+@pytest.mark.parametrize("lam", [-0.8, 0.9])
+def test_a_large_residual_problem_converges_nearer_and_in_fewer_jacobians(lam, monkeypatch):
+    fn = _dennis_schnabel(lam)
+    with_remedy = levenberg_marquardt(None, fn, jnp.array([1.0, 0.0]), None)
+    monkeypatch.setattr(curvature, "CRAWL_STEPS", 10 ** 9)
+    without = levenberg_marquardt(None, fn, jnp.array([1.0, 0.0]), None)
+    assert with_remedy.status == without.status == "converged"
+    # Measured: 15 against 26 Jacobians (lam = -0.8), 22 against 37 (0.9).
+    assert with_remedy.n_jacobians < 0.8 * without.n_jacobians
+    assert abs(float(with_remedy.u[0])) < 0.5 * abs(float(without.u[0]))
