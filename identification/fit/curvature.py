@@ -13,7 +13,8 @@ errors) raised the cost, the Newton step lowered it as its quadratic predicted, 
 digits.
 
 So a fit that crawls (`CRAWL_STEPS` accepted steps in a row, each lowering the cost by less
-than `CRAWL_REDUCTION` of the residual variance, short of convergence) forms the Hessian
+than `CRAWL_REDUCTION` of the residual variance or damped by the trust region with less
+than `CRAWL_RHO` of the decrease its model promised, short of convergence) forms the Hessian
 once, by forward differences of the exact gradient J^T r (one residual-and-Jacobian
 evaluation a coordinate), and keeps M = H - J^T J: the steps from then on use J^T J + M,
 in the form of `lm_step`'s model, while it predicts the last step better than Gauss-Newton
@@ -39,22 +40,28 @@ CRAWL_STEPS = 4
 CRAWL_REDUCTION = 0.05
 """A step that lowers the cost by less than this times the residual variance moves the
 parameters by less than about 0.3 standard errors; `CRAWL_STEPS` of them in a row that
-are no convergence are a crawl."""
+are no convergence are a crawl. Alone (without `CRAWL_RHO`) it let the variant set's noise
+rounds crawl at 0.05-0.4 variances a step, the damping steady at 5-6, for 18 and 32
+iterations before forming the Hessian: its plain fit took 95 s instead of 63 s."""
+CRAWL_RHO = 0.75
+"""Below this ratio of actual to predicted decrease, a damped step's model misjudged the
+curvature at the scale of the step (Nielsen's radius then holds still or shrinks). With
+it the StRD suite takes 2024 Jacobians instead of 1854 (1797 without the Hessian), 54/54."""
 MAX_COORDINATES = 16
 STEP_SE = 1e-2
 """The forward difference's step on each coordinate, in its standard errors."""
 
 
-def crawling(history, variance: float, run: int) -> int:
-    """The crawl's length after the last iteration in ``history``: ``run`` + 1 after an
-    accepted step that lowered the cost by less than `CRAWL_REDUCTION` x ``variance``, 0
-    after a larger one; unchanged after a rejected step."""
-    if len(history) < 2 or not history[-1].accepted:
+def crawling(run: int, accepted: bool, reduction: float, rho: float, damping: float, variance: float) -> int:
+    """The crawl's length after a step: ``run`` + 1 after an accepted step that lowered
+    the cost by less than `CRAWL_REDUCTION` x ``variance``, or that the trust region
+    damped (``damping`` > 0) while the model promised more than `CRAWL_RHO` times too
+    much; 0 after any other accepted step; unchanged after a rejected one."""
+    if not accepted:
         return run
-    previous = next((h.cost for h in reversed(history[:-1]) if h.accepted), None)
-    if previous is None:
-        return run
-    return run + 1 if previous - history[-1].cost < CRAWL_REDUCTION * variance else 0
+    small = reduction < CRAWL_REDUCTION * variance
+    overpromised = damping > 0 and rho < CRAWL_RHO
+    return run + 1 if small or overpromised else 0
 
 
 def correction(res_jac_fn, u: np.ndarray, sigma, r: np.ndarray, J: np.ndarray,

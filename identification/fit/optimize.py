@@ -509,7 +509,7 @@ def levenberg_marquardt(res_fn, res_jac_fn, u0, sigma, *, tol: Tolerances = Tole
         history.append(info)
         if callback is not None:
             callback(info)
-        crawl = curvature.crawling(history, _variance(state), crawl)
+        crawl = curvature.crawling(crawl, accepted, before.cost - trial.cost, trial.rho, lam, _variance(state))
         reason = _stalled(state, model, step, tol, accepted)
         if reason is not None:
             status, message = "stalled", reason

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from identification.fit import curvature, lm_step
-from identification.fit.optimize import IterationInfo, LMState, _gn_model, levenberg_marquardt
+from identification.fit.optimize import LMState, _gn_model, levenberg_marquardt
 
 
 def _dennis_schnabel(lam, copies=1000):
@@ -59,19 +59,13 @@ def test_no_correction_for_many_coordinates_or_an_unresolved_one():
     assert curvature.correction(None, np.zeros(3), None, r[:6], J[:6, :3], 1.0)[0] is None
 
 
-def _info(k, cost, accepted=True):
-    return IterationInfo(k, cost, 0.1, 1.0, 1.0, accepted, 0.0)
-
-
-def test_the_crawl_counts_small_accepted_steps_in_a_row():
-    history = [_info(1, 100.0), _info(2, 99.99)]
-    assert curvature.crawling(history, variance=1.0, run=0) == 1
-    history.append(_info(3, 99.0, accepted=False))  # a rejection leaves the count
-    assert curvature.crawling(history, 1.0, 1) == 1
-    history.append(_info(4, 99.98))
-    assert curvature.crawling(history, 1.0, 1) == 2
-    history.append(_info(5, 90.0))  # a real decrease ends the crawl
-    assert curvature.crawling(history, 1.0, 2) == 0
+def test_the_crawl_counts_small_or_overpromised_accepted_steps_in_a_row():
+    crawl = curvature.crawling
+    assert crawl(0, True, 0.01, 0.9, 1.0, variance=1.0) == 1  # a small decrease
+    assert crawl(1, True, 5.0, 0.5, 3.0, 1.0) == 2  # damped, and half the promise
+    assert crawl(2, False, -1.0, -0.5, 3.0, 1.0) == 2  # a rejection leaves the count
+    assert crawl(2, True, 5.0, 0.5, 0.0, 1.0) == 0  # an undamped step is Gauss-Newton's rate
+    assert crawl(2, True, 5.0, 0.9, 3.0, 1.0) == 0  # a model that kept its promise
 
 
 @pytest.mark.parametrize("lam", [-0.8, 0.9])
