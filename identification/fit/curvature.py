@@ -112,6 +112,12 @@ def augmented(model, scaling: np.ndarray, M: np.ndarray):
     return model._replace(S=root, Vt=Q.T, c=c, rank=p, decrement=0.5 * float(c @ c), newton=True)
 
 
+def step_model(model, scaling: np.ndarray, M: np.ndarray | None):
+    """The model the next step takes: `augmented` with ``M``, or ``model`` itself where
+    ``M`` is None or the augmented model cannot be formed."""
+    return (None if M is None else augmented(model, scaling, M)) or model
+
+
 def predicted_better(gn_predicted: float, step: np.ndarray, M: np.ndarray, actual: float) -> bool:
     """NL2SOL's choice (Dennis, Gay & Welsch 1981) for the next step, after every step
     whichever model took it: whether the model with M (whose quadratic is Gauss-Newton's

@@ -469,7 +469,7 @@ def levenberg_marquardt(res_fn, res_jac_fn, u0, sigma, *, tol: Tolerances = Tole
     history: list[IterationInfo] = []
     status, message = "max_iter", f"stopped after {tol.max_iter} iterations without meeting the tolerances"
     it = crawl = 0
-    M, use_M = None, False  # the Hessian's correction to J^T J, once a crawl formed it (`curvature`)
+    M, use_M, formed = None, False, False  # the Hessian's correction to J^T J, once a crawl formed it (`curvature`)
     for it in range(1, tol.max_iter + 1):
         col = np.linalg.norm(state.J, axis=0)  # once an iteration: scaling, model, tests
         state = state._replace(scaling=_more_scaling(col, state.scaling),
@@ -479,18 +479,17 @@ def levenberg_marquardt(res_fn, res_jac_fn, u0, sigma, *, tol: Tolerances = Tole
             state = state._replace(radius=RADIUS_FACTOR * (dnorm if dnorm > 0 else 1.0))
         model = _gn_model(state, col)
         # Newton's model where the Hessian formed after a crawl predicted the last step better (`curvature`).
-        step_model = (curvature.augmented(model, state.scaling, M) if use_M else None) or model
+        step_model = curvature.step_model(model, state.scaling, M if use_M else None)
         reason = _converged(state, step_model, tol)
         if reason is not None:
             status, message = "converged", reason
             it -= 1
             break
-        if crawl >= curvature.CRAWL_STEPS and M is None:  # the cost's own curvature, once (`curvature`)
+        if crawl >= curvature.CRAWL_STEPS and not formed:  # the cost's own curvature, once (`curvature`)
             M, n = curvature.correction(res_jac_fn, state.u, sigma, state.r, state.J, _variance(state))
             state = state._replace(n_evaluations=state.n_evaluations + n, n_jacobians=state.n_jacobians + n)
-            use_M = M is not None
-            M = np.zeros((state.u.shape[0],) * 2) if M is None else M
-            step_model = (curvature.augmented(model, state.scaling, M) if use_M else None) or model
+            formed, use_M = True, M is not None
+            step_model = curvature.step_model(model, state.scaling, M if use_M else None)
         step, lam, radius = _damped_step(step_model, state, tol.max_step)
         trial, n_jac_trial = _trial(res_fn, res_jac_fn, state, step_model, step, lam, sigma)
         before, state = state, _update(res_jac_fn, state, trial, radius, state.n_jacobians + n_jac_trial, sigma)
