@@ -65,12 +65,16 @@ def crawling(run: int, accepted: bool, reduction: float, rho: float, damping: fl
 
 
 def correction(res_jac_fn, u: np.ndarray, sigma, r: np.ndarray, J: np.ndarray,
-               variance: float) -> tuple[np.ndarray | None, int]:
-    """(M = H - J^T J, the evaluations it took): H by forward differences of the gradient
-    J^T r, STEP_SE standard errors on each coordinate, symmetrised. None where the
-    coordinates are too many or unresolved, or an evaluation is not finite."""
+               variance: float, groups: np.ndarray | None = None) -> tuple[np.ndarray | None, int]:
+    """(M = H - J^T J in parts, the evaluations it took): H by forward differences of the
+    gradient J^T r, STEP_SE standard errors on each coordinate, symmetrised; one part
+    (p, p) for each group of rows (``groups``: the group index of every row, None: one
+    group), which sum to M. None where the coordinates are too many or unresolved, or an
+    evaluation is not finite."""
     p = u.shape[0]
     JTJ = J.T @ J
+    groups = np.zeros(len(r), dtype=int) if groups is None or len(groups) != len(r) else np.asarray(groups)
+    n_groups = int(groups.max(initial=0)) + 1
     if p > MAX_COORDINATES:
         return None, 0
     try:
@@ -79,8 +83,9 @@ def correction(res_jac_fn, u: np.ndarray, sigma, r: np.ndarray, J: np.ndarray,
         return None, 0
     if not np.all(np.isfinite(se) & (se > 0)):
         return None, 0
-    g = J.T @ r
-    H = np.empty((p, p))
+    rows = [groups == k for k in range(n_groups)]
+    g = np.stack([J[k].T @ r[k] for k in rows])
+    H = np.empty((n_groups, p, p))
     for j in range(p):
         h = STEP_SE * float(se[j])
         u_j = u.copy()
@@ -88,8 +93,15 @@ def correction(res_jac_fn, u: np.ndarray, sigma, r: np.ndarray, J: np.ndarray,
         r_j, J_j = (np.asarray(a) for a in res_jac_fn(jnp.asarray(u_j), sigma))
         if not (np.all(np.isfinite(r_j)) and np.all(np.isfinite(J_j))):
             return None, j + 1
-        H[:, j] = (J_j.T @ r_j - g) / h
-    return 0.5 * (H + H.T) - JTJ, p
+        H[:, :, j] = (np.stack([J_j[k].T @ r_j[k] for k in rows]) - g) / h
+    return 0.5 * (H + H.transpose(0, 2, 1)) - np.stack([J[k].T @ J[k] for k in rows]), p
+
+
+def rescaled(parts: np.ndarray | None, weights: np.ndarray) -> np.ndarray | None:
+    """The parts of M (`correction`) for residuals whose rows of group k are multiplied by
+    ``weights[k]``: S = sum_i r_i Hess(r_i) scales by the square of its rows' weight (a
+    re-fit at new noise levels: `stages.noise_rounds`), with no evaluation."""
+    return None if parts is None else parts * (np.asarray(weights, dtype=float) ** 2)[:, None, None]
 
 
 def augmented(model, scaling: np.ndarray, M: np.ndarray):

@@ -9,7 +9,8 @@
   of that (issue 23; measured on the NIST StRD suite: experiments/benchmarks/bench_optimize.py).
   Where it crawls (a misfitting model: a large-residual problem) it forms the cost's Hessian once
   and steps, and tests, with Newton's model while that predicts better (`curvature`).
-* `adam`, `lbfgs`: optax's Adam and L-BFGS on the cost 0.5 ||r||^2 (reverse mode).
+* `first_order.adam`, `first_order.lbfgs`: optax's Adam and L-BFGS on the cost
+  0.5 ||r||^2 (reverse mode).
 
 All return an `OptimResult`; a progress callback receives one `IterationInfo` per
 iteration (the CLI prints them). A NaN or inf in the residuals at the start, or a
@@ -60,6 +61,9 @@ class OptimResult:
     """Residuals at ``u`` (Levenberg-Marquardt only)."""
     J: np.ndarray | None = None
     """Their Jacobian at ``u`` (Levenberg-Marquardt only)."""
+    curvature: np.ndarray | None = None
+    """The parts of the Hessian's correction M (`curvature.correction`) that the last steps
+    could use: formed after a crawl, or carried in (Levenberg-Marquardt only)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -440,7 +444,8 @@ def _stalled(state: LMState, model: LMModel, step, tol: Tolerances, accepted: bo
 def levenberg_marquardt(res_fn, res_jac_fn, u0, sigma, *, tol: Tolerances = Tolerances(),
                         callback: Callable[[IterationInfo], None] | None = None,
                         initial: tuple | None = None, deadline: float | None = None,
-                        reweigh_rtol: float | None = None) -> OptimResult:
+                        reweigh_rtol: float | None = None, row_groups: np.ndarray | None = None,
+                        carried: np.ndarray | None = None) -> OptimResult:
     """Minimise 0.5 ||r(u)||^2 by Levenberg-Marquardt with exact Jacobians, as a trust
     region with Moré's (1978) scaling and lambda (MINPACK's lmder, on an SVD), the radius
     updated by Nielsen's factor after an accepted step (`_update`).
@@ -459,6 +464,9 @@ def levenberg_marquardt(res_fn, res_jac_fn, u0, sigma, *, tol: Tolerances = Tole
     function instead of two). ``deadline``: a `time.perf_counter` time; past it, status "budget".
     ``reweigh_rtol``: for a fit at noise levels that are to be re-estimated from its
     residuals: status "reweigh" once the cost stops falling (`_stopped_paying`).
+    ``row_groups``: the group of every residual row, whose parts of the Hessian's correction
+    the result returns apart; ``carried``: such parts from a fit of the same residuals
+    reweighted (`curvature.rescaled`), the step's model from the first step on.
     """
     t0 = time.perf_counter()
     state = _lm_start(res_jac_fn, u0, sigma, initial)
@@ -469,7 +477,10 @@ def levenberg_marquardt(res_fn, res_jac_fn, u0, sigma, *, tol: Tolerances = Tole
     history: list[IterationInfo] = []
     status, message = "max_iter", f"stopped after {tol.max_iter} iterations without meeting the tolerances"
     it = crawl = 0
-    M, use_M, formed = None, False, False  # the Hessian's correction to J^T J, once a crawl formed it (`curvature`)
+    # The Hessian's correction to J^T J, carried in or once a crawl formed it (`curvature`).
+    parts, formed = carried, False
+    M = None if parts is None else parts.sum(axis=0)
+    use_M = M is not None
     for it in range(1, tol.max_iter + 1):
         col = np.linalg.norm(state.J, axis=0)  # once an iteration: scaling, model, tests
         state = state._replace(scaling=_more_scaling(col, state.scaling),
@@ -486,9 +497,10 @@ def levenberg_marquardt(res_fn, res_jac_fn, u0, sigma, *, tol: Tolerances = Tole
             it -= 1
             break
         if crawl >= curvature.CRAWL_STEPS and not formed:  # the cost's own curvature, once (`curvature`)
-            M, n = curvature.correction(res_jac_fn, state.u, sigma, state.r, state.J, _variance(state))
+            new, n = curvature.correction(res_jac_fn, state.u, sigma, state.r, state.J, _variance(state), row_groups)
             state = state._replace(n_evaluations=state.n_evaluations + n, n_jacobians=state.n_jacobians + n)
-            formed, use_M = True, M is not None
+            formed, use_M = True, new is not None or use_M
+            parts, M = (parts, M) if new is None else (new, new.sum(axis=0))
             step_model = curvature.step_model(model, state.scaling, M if use_M else None)
         step, lam, radius = _damped_step(step_model, state, tol.max_step)
         trial, n_jac_trial = _trial(res_fn, res_jac_fn, state, step_model, step, lam, sigma)
@@ -521,76 +533,4 @@ def levenberg_marquardt(res_fn, res_jac_fn, u0, sigma, *, tol: Tolerances = Tole
             status, message = "reweigh", reason
             break
     return OptimResult(state.u, state.cost, status == "converged", status, message, it, state.n_evaluations,
-                       state.n_jacobians, history, state.r, state.J)
-
-
-def _optax_minimise(res_fn, u0, sigma, optimizer, *, max_iter, tol: Tolerances, callback, use_value_fn):
-    import optax
-
-    def cost_fn(u):
-        r = res_fn(u, sigma)
-        return 0.5 * jnp.sum(r * r)
-
-    value_and_grad = jax.jit(jax.value_and_grad(cost_fn))
-    t0 = time.perf_counter()
-    u = jnp.asarray(u0, dtype=float)
-    state = optimizer.init(u)
-    history = []
-    best_u, best_cost = np.asarray(u), math.inf
-    status, message = "max_iter", f"stopped after {max_iter} iterations"
-    n_eval = 0
-
-    @jax.jit
-    def update(u, state, g, value):
-        if use_value_fn:
-            updates, state = optimizer.update(g, state, u, value=value, grad=g, value_fn=cost_fn)
-        else:
-            updates, state = optimizer.update(g, state, u)
-        return optax.apply_updates(u, updates), state, updates
-
-    prev = None
-    it = 0
-    for it in range(1, max_iter + 1):
-        value, g = value_and_grad(u)
-        n_eval += 1
-        value = float(value)
-        if not (math.isfinite(value) and bool(jnp.all(jnp.isfinite(g)))):
-            status, message = "nan", "the cost or its gradient became NaN/inf"
-            break
-        if value < best_cost:
-            best_u, best_cost = np.asarray(u), value
-        u_next, state, upd = update(u, state, g, value)
-        step_norm = float(jnp.linalg.norm(upd))
-        info = IterationInfo(it, value, step_norm, float(jnp.max(jnp.abs(g))), math.nan, True,
-                             time.perf_counter() - t0)
-        history.append(info)
-        if callback is not None:
-            callback(info)
-        if float(jnp.max(jnp.abs(g))) < tol.gtol * max(1.0, value):
-            status, message = "converged", "gradient below gtol"
-            break
-        if prev is not None and abs(prev - value) < tol.ftol * max(abs(value), 1e-300) and step_norm < 1e-6:
-            status, message = "converged", "relative cost change below ftol"
-            break
-        prev = value
-        u = u_next
-    if status == "nan" and not math.isfinite(best_cost):
-        return OptimResult(np.asarray(u0), math.nan, False, "nan", message, it, n_eval, n_eval, history)
-    return OptimResult(best_u, best_cost, status == "converged", status, message, it, n_eval, n_eval, history)
-
-
-def adam(res_fn, u0, sigma, *, learning_rate=0.05, max_iter=300, tol: Tolerances = Tolerances(), callback=None):
-    """optax Adam with a cosine-decay schedule on the cost."""
-    import optax
-
-    sched = optax.cosine_decay_schedule(learning_rate, max_iter, alpha=0.01)
-    return _optax_minimise(res_fn, u0, sigma, optax.adam(sched), max_iter=max_iter, tol=tol,
-                           callback=callback, use_value_fn=False)
-
-
-def lbfgs(res_fn, u0, sigma, *, max_iter=150, tol: Tolerances = Tolerances(), callback=None):
-    """optax L-BFGS with its zoom line search on the cost."""
-    import optax
-
-    return _optax_minimise(res_fn, u0, sigma, optax.lbfgs(), max_iter=max_iter, tol=tol,
-                           callback=callback, use_value_fn=True)
+                       state.n_jacobians, history, state.r, state.J, parts)

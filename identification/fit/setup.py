@@ -20,6 +20,7 @@ import time
 from typing import Callable, Sequence
 
 import jax.numpy as jnp
+import numpy as np
 
 from ieha_jax import PARAM_NAMES, VARIANT_PARAM_NAMES, VARIANT_PARAMS, Params
 
@@ -27,8 +28,9 @@ from ..data.csv_files import gap_notes
 from ..data.experiments import Experiment, check_positions_move, make_experiment
 from . import buckets, program_store
 from .initial_state import initial_coords, phase_coords
+from .first_order import adam, lbfgs
 from .objective import FitProblem, default_free, initial_sigma, program_fingerprint
-from .optimize import (OptimResult, Tolerances, adam, bind_data, lbfgs, levenberg_marquardt,
+from .optimize import (OptimResult, Tolerances, bind_data, levenberg_marquardt,
                        make_residual_functions)
 from .residual_model import ResidualModel
 
@@ -65,6 +67,15 @@ class FitSetup:
     @property
     def estimated(self) -> tuple[str, ...]:
         return tuple(c for c in self.problem.channels if c not in self.sigma_given)
+
+    @functools.cached_property
+    def row_groups(self) -> np.ndarray:
+        """The channel of every residual row, as its index in `FitProblem.channels` (the
+        groups whose noise level weights them: `curvature.rescaled`)."""
+        groups = np.zeros(sum(sl.stop - sl.start for _, _, sl in self.problem.blocks()), dtype=int)
+        for _, c, sl in self.problem.blocks():
+            groups[sl] = self.problem.channels.index(c)
+        return groups
 
     def sigma_vector(self, sigma: dict[str, float]) -> jnp.ndarray:
         """Noise levels as the residual functions take them (over `FitProblem.channels`)."""
@@ -294,18 +305,19 @@ def _compile_scan_ahead(res_fn, key: str, args, compile_cache: dict | None, scan
 def run_optimiser(setup: FitSetup, compiled: CompiledResiduals, on_iteration, u_start, sigma: dict[str, float],
               start_index: int, *, tol: Tolerances, initial: tuple | None = None,
               model: ResidualModel | None = None, deadline: float | None = None,
-              reweigh_rtol: float | None = None) -> OptimResult:
+              reweigh_rtol: float | None = None, carried: np.ndarray | None = None) -> OptimResult:
     """One run of the chosen optimiser from u_start with the residuals weighted by sigma
     (and transformed by ``model``, by default the setup's: offsets, robust loss);
     ``deadline``: a `time.perf_counter` time at which Levenberg-Marquardt stops;
-    ``reweigh_rtol``: as `optimize.levenberg_marquardt`'s."""
+    ``reweigh_rtol``, ``carried``: as `optimize.levenberg_marquardt`'s."""
     cb = (lambda info: on_iteration(start_index, info)) if on_iteration else None
     s = setup.sigma_vector(sigma)
     model = setup.model if model is None else model
     if setup.method == "lm":
         res_jac = model.wrap(compiled.residuals_and_jacobian) if model.active else compiled.residuals_and_jacobian
         return levenberg_marquardt(None, res_jac, u_start, s, tol=tol, callback=cb, initial=initial,
-                                   deadline=deadline, reweigh_rtol=reweigh_rtol)
+                                   deadline=deadline, reweigh_rtol=reweigh_rtol, row_groups=setup.row_groups,
+                                   carried=carried)
     if setup.method == "adam":
         return adam(compiled.plain_residuals, u_start, s, tol=tol, callback=cb)
     return lbfgs(compiled.plain_residuals, u_start, s, tol=tol, callback=cb)

@@ -38,7 +38,7 @@ from ieha_jax import Params
 
 from ..data.csv_files import CHANNEL_UNIT_LABELS
 from ..data.experiments import CHANNEL_SI, FIT_DT
-from . import variant_scores
+from . import curvature, variant_scores
 from .covariance import Uncertainty, analyse
 from .first_fit import FirstFit, first_fit
 from .likelihood import problem_log_likelihood, raw_by_channel
@@ -207,7 +207,8 @@ def noise_rounds(setup: FitSetup, compiled: CompiledResiduals, optimise: Callabl
         provisional = change >= SIGMA_RTOL and round_no < MAX_SIGMA_ROUNDS
         fitted = optimise(fitted.u, sigma, first.best_index, tol=setup.tol,
                           initial=reweighted(setup.problem, fitted, sigma_of_fit, sigma),
-                          reweigh_rtol=REWEIGH_RTOL if provisional else None)
+                          reweigh_rtol=REWEIGH_RTOL if provisional else None,
+                          carried=carried_curvature(setup.problem, fitted, sigma_of_fit, sigma))
         loose = fitted.status == "reweigh"
         precise += not loose
         sigma_of_fit = sigma
@@ -236,6 +237,16 @@ def reweighted(problem: FitProblem, fitted: OptimResult, sigma_from: dict[str, f
         return None
     w = problem.residual_scale(sigma_from) / problem.residual_scale(sigma_to)
     return fitted.r * w, fitted.J * w[:, None]
+
+
+def carried_curvature(problem: FitProblem, fitted: OptimResult, sigma_from: dict[str, float],
+                      sigma_to: dict[str, float]) -> np.ndarray | None:
+    """The Hessian's correction that ``fitted``'s Levenberg-Marquardt formed after a crawl,
+    in its parts by channel (`setup.FitSetup.row_groups`), as sigma_to weights the
+    residuals (`curvature.rescaled`): the next round starts with Newton's model instead
+    of crawling again to form it."""
+    return curvature.rescaled(getattr(fitted, "curvature", None),
+                              [sigma_from[c] / sigma_to[c] for c in problem.channels])
 
 
 def _noise_round_line(round_no: int, sigma: dict[str, float], estimated, change: float) -> str:
@@ -273,7 +284,8 @@ def model_rounds(setup: FitSetup, optimise: Callable, first: FirstFit, say: Say)
         provisional = moved > 1.0 and round_no < cap and not model.robust
         fitted = optimise(fitted.u, sigma, first.best_index, tol=setup.tol,
                           initial=model.carry(fitted.r, fitted.J, ratio) if refits or not model.robust else None,
-                          reweigh_rtol=REWEIGH_RTOL if provisional else None)
+                          reweigh_rtol=REWEIGH_RTOL if provisional else None,
+                          carried=None if model.robust else carried_curvature(setup.problem, fitted, sigma_of_fit, sigma))
         cut = fitted.status == "reweigh"
         precise += not cut
         sigma_of_fit, fitted_by = sigma, model

@@ -203,10 +203,12 @@ def run_start(task: StartTask):
 
 
 def refit_holding(res_jac: Callable, sigma_vec, u_start, held: dict[int, float], tol: Tolerances,
-                  initial: tuple | None = None, reweigh_rtol: float | None = None):
+                  initial: tuple | None = None, reweigh_rtol: float | None = None,
+                  row_groups=None, carried=None):
     """Levenberg-Marquardt on the coordinates not in ``held`` ({index: value}), the held
     ones fixed: the full (r, J) with J's held columns dropped. Returns (full u, result).
-    ``reweigh_rtol``: as `optimize.levenberg_marquardt`'s."""
+    ``reweigh_rtol``, ``row_groups``, ``carried``: as `optimize.levenberg_marquardt`'s (the
+    carried parts of the same held set's last run)."""
     u_base = np.array(u_start, dtype=float)
     for i, v in held.items():
         u_base[i] = v
@@ -224,7 +226,7 @@ def refit_holding(res_jac: Callable, sigma_vec, u_start, held: dict[int, float],
         out = _Evaluated(0.5 * float(r @ r) if ok else math.nan, ok, "converged" if ok else "nan", r)
         return u_base, out
     out = levenberg_marquardt(None, reduced, u_base[keep], sigma_vec, tol=tol, initial=initial,
-                              reweigh_rtol=reweigh_rtol)
+                              reweigh_rtol=reweigh_rtol, row_groups=row_groups, carried=carried)
     u = u_base.copy()
     u[keep] = np.asarray(out.u, dtype=float)
     return u, out

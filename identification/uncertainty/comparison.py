@@ -42,6 +42,7 @@ from ..engine import Executor, SerialExecutor
 from ..fit.likelihood import log_likelihood, raw_by_channel
 from ..fit.objective import sigma_from_residuals
 from ..fit.optimize import REWEIGH_RTOL
+from ..fit.stages import carried_curvature
 from ..fit.tasks import FitSpec, prepared, refit_holding
 
 Progress = Callable[[str], None]
@@ -163,12 +164,13 @@ def refit_with_noise(p, spec, held: dict, n_fitted: int):
     returns (u, the last optimiser result, rounds, -2 log L of its residuals)."""
     problem = p.setup.problem
     sigma = dict(spec.sigma)
-    u, initial, rounds, out = np.asarray(spec.u_hat), None, 0, None
+    u, initial, carried, rounds, out = np.asarray(spec.u_hat), None, None, 0, None
     provisional = bool(spec.estimated)  # the full fit's noise levels, not this model's
     for rounds in range(1, MAX_NOISE_ROUNDS + 1):
         last = rounds == MAX_NOISE_ROUNDS
         u, out = refit_holding(p.residuals_and_jacobian, p.sigma_vector(sigma), u, held, spec.tol, initial,
-                               reweigh_rtol=REWEIGH_RTOL if provisional and not last else None)
+                               reweigh_rtol=REWEIGH_RTOL if provisional and not last else None,
+                               row_groups=p.setup.row_groups, carried=carried)
         if not spec.estimated or out.status == "nan" or last:
             break
         new = sigma_from_residuals(problem, raw_by_channel(problem, np.asarray(out.r), sigma), n_fitted)
@@ -180,6 +182,7 @@ def refit_with_noise(p, spec, held: dict, n_fitted: int):
         # r and J are linear in 1 / sigma: the next round starts from them reweighted.
         ratio = problem.residual_scale(sigma) / problem.residual_scale(new)
         initial = None if out.J is None else (np.asarray(out.r) * ratio, np.asarray(out.J) * ratio[:, None])
+        carried = carried_curvature(problem, out, sigma, new)  # the Hessian after a crawl, reweighted too
         sigma = new
     # -2 log L of the raw residuals: independent of the sigma that weighted the last fit.
     if out.status == "nan":

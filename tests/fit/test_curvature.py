@@ -27,12 +27,52 @@ def test_the_correction_is_the_second_order_term_of_the_residuals():
     fn = _dennis_schnabel(lam)
     u = np.array([0.3, 1.0])
     r, J = (np.asarray(a) for a in fn(jnp.asarray(u), None))
-    M, n = curvature.correction(fn, u, None, r, J, variance=1.0)
-    assert n == 2
+    parts, n = curvature.correction(fn, u, None, r, J, variance=1.0)
+    assert n == 2 and parts.shape == (1, 2, 2)
+    M = parts[0]
     # S = sum_i r_i Hess(r_i): only r_2 = lam x^2 + x - 1 has one, 2 lam in (0, 0).
     expected = np.array([[2.0 * lam * float(np.sum(r[1::3])), 0.0], [0.0, 0.0]])
     # A forward difference 0.01 standard errors long: first order in that step.
     np.testing.assert_allclose(M, expected, atol=1e-2 * abs(expected[0, 0]))
+
+
+def _weighted_dennis_schnabel(lam, copies=1000):
+    # The example's three residuals as three channels, each divided by its noise level.
+    f = lambda x, s: jnp.tile(jnp.array([x[0] + 1.0, lam * x[0] ** 2 + x[0] - 1.0, x[1] - 2.0]) / s, copies)  # noqa: E731
+    return jax.jit(lambda x, s: (f(x, s), jax.jacfwd(f)(x, s))), np.tile(np.arange(3), copies)
+
+
+def test_the_parts_by_channel_sum_to_the_correction_and_rescale_with_the_noise_levels():
+    fn, groups = _weighted_dennis_schnabel(0.9)
+    u, s1, s2 = np.array([0.3, 1.0]), jnp.array([1.0, 1.0, 1.0]), jnp.array([0.5, 2.0, 1.0])
+    r, J = (np.asarray(a) for a in fn(jnp.asarray(u), s1))
+    parts, _ = curvature.correction(fn, u, s1, r, J, 1.0, groups)
+    whole, _ = curvature.correction(fn, u, s1, r, J, 1.0)
+    assert parts.shape == (3, 2, 2)
+    np.testing.assert_allclose(parts.sum(axis=0), whole[0], atol=1e-9 * np.abs(whole).max())
+    # S = sum_i r_i Hess(r_i) at other noise levels, with no evaluation: each channel's
+    # part times (sigma_from / sigma_to)^2, as the differences at those levels give it.
+    r2, J2 = (np.asarray(a) for a in fn(jnp.asarray(u), s2))
+    at_s2, _ = curvature.correction(fn, u, s2, r2, J2, 1.0, groups)
+    np.testing.assert_allclose(curvature.rescaled(parts, np.asarray(s1 / s2)), at_s2,
+                               atol=1e-2 * np.abs(at_s2).max())
+    assert curvature.rescaled(None, np.ones(3)) is None
+
+
+@pytest.mark.parametrize("lam", [-0.8, 0.9])
+def test_a_refit_at_new_noise_levels_starts_with_the_carried_correction(lam):
+    fn, groups = _weighted_dennis_schnabel(lam)
+    s1, s2 = jnp.array([1.0, 1.0, 1.0]), jnp.array([1.0, 0.7, 1.0])
+    first = levenberg_marquardt(None, fn, jnp.array([1.0, 0.0]), s1, row_groups=groups)
+    assert first.curvature is not None and first.curvature.shape == (3, 2, 2)  # formed after its crawl
+    carried = curvature.rescaled(first.curvature, np.asarray(s1 / s2))
+    again = levenberg_marquardt(None, fn, first.u, s2, row_groups=groups, carried=carried)
+    fresh = levenberg_marquardt(None, fn, first.u, s2, row_groups=groups)
+    assert again.status == fresh.status == "converged"
+    # The same optimum within the tolerance (1e-2 standard errors, about 1e-2 x 0.01 here),
+    # the carried parts returned for the next round.
+    assert float(again.u[0]) == pytest.approx(float(fresh.u[0]), abs=1e-3)
+    assert again.curvature is not None
 
 
 def test_the_augmented_model_steps_to_the_newton_point():
