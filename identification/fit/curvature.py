@@ -24,6 +24,11 @@ where the Gauss-Newton step is not (the variant set's first fit sat at its optim
 Gauss-Newton step of 20-32 standard errors; its Newton step, 0.7, lowered the cost by 0.98
 where the quadratic predicted 0.82); the error bars stay with J^T J. Not formed for more than
 `MAX_COORDINATES` coordinates (multiple shooting's segment states: one Jacobian each).
+
+M is kept in parts by channel (`correction`'s groups), and a re-fit at new noise levels
+starts with them rescaled (`rescaled`) instead of crawling again to form it: on the variant
+set its plain fit then took 45-47 s instead of 58-63 s, 45 iterations instead of 65
+(docs/architecture.md).
 """
 
 from __future__ import annotations
