@@ -8,11 +8,12 @@ Runs `identification.fit.fit` on the files (default data/*.csv) under `sys.setpr
 and records, for every Python call into a function defined under identification/, that
 function's module. Consecutive calls in the same module are one visit. Printed:
 
-* the modules visited, and the visits that return to a module the fit had already left;
-* the same with every optimiser run taken as one visit (everything under a call of
+* for the calls down to depth 1 (the stages that `fit` calls), 2, 3 and every depth: the
+  modules visited, and the visits that return to a module the fit had already left, with
+  every optimiser run taken as one visit (everything under a call of
   `optimize.levenberg_marquardt`, whose iterations step through lm_step and curvature by
-  design): the stages' own back-and-forth;
-* the module pairs crossed most often in that second count.
+  design);
+* the module pairs crossed most often at each depth.
 
 The compile is done first, outside the trace (a fit of the same files with a compile
 cache), so that the trace sees the fit's own control flow and not jax's tracing.
@@ -40,11 +41,11 @@ PACKAGE = str(ROOT / "identification")
 OPTIMISER = ("identification.fit.optimize", "levenberg_marquardt")
 
 
-def trace(run) -> tuple[list[str], list[str]]:
-    """(visits, visits with each optimiser run as one) of the `identification` modules
-    while ``run()`` runs."""
-    calls: list[tuple[str, bool]] = []  # (module, inside an optimiser run)
-    depth = {"optimiser": 0}
+def trace(run) -> list[tuple[str, int, bool]]:
+    """(module, depth, inside an optimiser run) of every call into `identification` while
+    ``run()`` runs; depth 0 is `fit` itself, 1 the functions it calls, and so on."""
+    calls: list[tuple[str, int, bool]] = []
+    state = {"depth": -1, "optimiser": 0}
 
     def profile(frame, event, arg):
         code = frame.f_code
@@ -53,19 +54,19 @@ def trace(run) -> tuple[list[str], list[str]]:
         module = frame.f_globals.get("__name__", "?")
         is_optimiser = (module, code.co_name) == OPTIMISER
         if event == "call":
-            calls.append((module, depth["optimiser"] > 0))
-            depth["optimiser"] += is_optimiser
-        elif event == "return" and is_optimiser:
-            depth["optimiser"] -= 1
+            state["depth"] += 1
+            calls.append((module, state["depth"], state["optimiser"] > 0))
+            state["optimiser"] += is_optimiser
+        elif event == "return":
+            state["depth"] -= 1
+            state["optimiser"] -= is_optimiser
 
     sys.setprofile(profile)
     try:
         run()
     finally:
         sys.setprofile(None)
-    visits = _collapse(m for m, _ in calls)
-    coarse = _collapse(m for m, inside in calls if not inside)
-    return visits, coarse
+    return calls
 
 
 def _collapse(modules) -> list[str]:
@@ -92,16 +93,17 @@ def main() -> None:
     datasets = [load_dataset(f) for f in args.files]
     cache: dict = {}
     fit(datasets, compile_cache=cache)  # compiled outside the trace
-    visits, coarse = trace(lambda: fit(datasets, compile_cache=cache))
+    calls = trace(lambda: fit(datasets, compile_cache=cache))
     short = lambda m: m.removeprefix("identification.")  # noqa: E731
     print(f"files: {', '.join(Path(f).name for f in args.files)}")
-    print(f"every call: {len(set(visits))} modules, {len(visits)} visits, {returns(visits)} returns to a module left before")
-    print(f"each optimiser run as one visit: {len(set(coarse))} modules, {len(coarse)} visits, "
-          f"{returns(coarse)} returns")
-    print("modules: " + ", ".join(sorted(short(m) for m in set(coarse))))
-    pairs = collections.Counter(tuple(sorted((short(a), short(b)))) for a, b in zip(coarse, coarse[1:]))
-    print("most crossed: " + "; ".join(f"{a} <-> {b} {n}x" for (a, b), n in pairs.most_common(8)))
-
+    for depth in (1, 2, 3, None):
+        chosen = [m for m, d, inside in calls if not inside and (depth is None or d <= depth)]
+        visits = _collapse(chosen)
+        label = "every depth" if depth is None else f"calls to depth {depth}"
+        print(f"{label} (each optimiser run one visit): {len(set(visits))} modules, {len(visits)} visits, "
+              f"{returns(visits)} returns to a module left before")
+        pairs = collections.Counter(tuple(sorted((short(a), short(b)))) for a, b in zip(visits, visits[1:]))
+        print("    most crossed: " + "; ".join(f"{a} <-> {b} {n}x" for (a, b), n in pairs.most_common(5)))
 
 if __name__ == "__main__":
     main()
