@@ -42,7 +42,7 @@ from ..engine import Executor, SerialExecutor
 from ..fit.likelihood import log_likelihood, raw_by_channel
 from ..fit.objective import sigma_from_residuals
 from ..fit.optimize import REWEIGH_RTOL
-from ..fit.stages import carried_curvature
+from ..fit.stages import carried_curvature, reweighted
 from ..fit.tasks import FitSpec, prepared, refit_holding
 
 Progress = Callable[[str], None]
@@ -179,10 +179,9 @@ def refit_with_noise(p, spec, held: dict, n_fitted: int):
             break
         provisional = not settled  # settled after a cut round: one more to the tolerances
         new = {**sigma, **{c: new[c] for c in spec.estimated}}
-        # r and J are linear in 1 / sigma: the next round starts from them reweighted.
-        ratio = problem.residual_scale(sigma) / problem.residual_scale(new)
-        initial = None if out.J is None else (np.asarray(out.r) * ratio, np.asarray(out.J) * ratio[:, None])
-        carried = carried_curvature(problem, out, sigma, new)  # the Hessian after a crawl, reweighted too
+        # r and J are linear in 1 / sigma: the next round starts from them reweighted, and
+        # from the Hessian's correction after a crawl, reweighted too (`stages`).
+        initial, carried = reweighted(problem, out, sigma, new), carried_curvature(problem, out, sigma, new)
         sigma = new
     # -2 log L of the raw residuals: independent of the sigma that weighted the last fit.
     if out.status == "nan":
