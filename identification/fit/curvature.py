@@ -28,7 +28,9 @@ where the quadratic predicted 0.82); the error bars stay with J^T J. Not formed 
 M is kept in parts by channel (`correction`'s groups), and a re-fit at new noise levels
 starts with them rescaled (`rescaled`) instead of crawling again to form it: on the variant
 set its plain fit then took 45-47 s instead of 58-63 s, 45 iterations instead of 65
-(docs/architecture.md).
+(docs/architecture.md). A carried M takes the steps from the first one; the model's choice
+after each step drops it where it predicts worse, and no run ends before a step of its
+own unless the gradient test holds (`optimize._converged`).
 """
 
 from __future__ import annotations
@@ -105,8 +107,12 @@ def correction(res_jac_fn, u: np.ndarray, sigma, r: np.ndarray, J: np.ndarray,
 def rescaled(parts: np.ndarray | None, weights: np.ndarray) -> np.ndarray | None:
     """The parts of M (`correction`) for residuals whose rows of group k are multiplied by
     ``weights[k]``: S = sum_i r_i Hess(r_i) scales by the square of its rows' weight (a
-    re-fit at new noise levels: `stages.noise_rounds`), with no evaluation."""
-    return None if parts is None else parts * (np.asarray(weights, dtype=float) ** 2)[:, None, None]
+    re-fit at new noise levels: `stages.noise_rounds`), with no evaluation. None where the
+    parts are not one for each weight (formed without those groups)."""
+    weights = np.asarray(weights, dtype=float)
+    if parts is None or parts.shape[0] != weights.size:  # formed without these groups: not carried
+        return None
+    return parts * (weights ** 2)[:, None, None]
 
 
 def augmented(model, scaling: np.ndarray, M: np.ndarray):

@@ -62,8 +62,8 @@ class OptimResult:
     J: np.ndarray | None = None
     """Their Jacobian at ``u`` (Levenberg-Marquardt only)."""
     curvature: np.ndarray | None = None
-    """The parts of the Hessian's correction M (`curvature.correction`) that the last steps
-    could use: formed after a crawl, or carried in (Levenberg-Marquardt only)."""
+    """The parts of the Hessian's correction M (`curvature.correction`), formed after a crawl
+    or carried in, whichever model the last step preferred (Levenberg-Marquardt only)."""
 
 
 @dataclasses.dataclass(frozen=True)

@@ -60,7 +60,7 @@ def test_the_parts_by_channel_sum_to_the_correction_and_rescale_with_the_noise_l
 
 
 @pytest.mark.parametrize("lam", [-0.8, 0.9])
-def test_a_refit_at_new_noise_levels_starts_with_the_carried_correction(lam):
+def test_a_refit_at_new_noise_levels_steps_with_the_carried_correction_from_its_first_step(lam):
     fn, groups = _weighted_dennis_schnabel(lam)
     s1, s2 = jnp.array([1.0, 1.0, 1.0]), jnp.array([1.0, 0.7, 1.0])
     first = levenberg_marquardt(None, fn, jnp.array([1.0, 0.0]), s1, row_groups=groups)
@@ -69,10 +69,43 @@ def test_a_refit_at_new_noise_levels_starts_with_the_carried_correction(lam):
     again = levenberg_marquardt(None, fn, first.u, s2, row_groups=groups, carried=carried)
     fresh = levenberg_marquardt(None, fn, first.u, s2, row_groups=groups)
     assert again.status == fresh.status == "converged"
-    # The same optimum within the tolerance (1e-2 standard errors, about 1e-2 x 0.01 here),
-    # the carried parts returned for the next round.
-    assert float(again.u[0]) == pytest.approx(float(fresh.u[0]), abs=1e-3)
-    assert again.curvature is not None
+    # Both reach the optimum within the tolerance (1e-2 standard errors, about 1e-4 here).
+    assert float(again.u[0]) == pytest.approx(float(fresh.u[0]), abs=3e-4)
+    if lam > 0:
+        # M was formed far from this optimum (measured: its Newton step is damped and
+        # rejected, and the model's choice then goes back to Gauss-Newton): only the
+        # optimum is asserted.
+        return
+    # Its first step is Newton's with J^T J + M, the fresh run's Gauss-Newton's.
+    r, J = (np.asarray(a) for a in fn(jnp.asarray(first.u), s2))
+    newton = np.linalg.solve(J.T @ J + carried.sum(axis=0), J.T @ r)
+    gauss_newton = np.linalg.solve(J.T @ J, J.T @ r)
+    assert again.history[0].damping == fresh.history[0].damping == 0.0
+    assert again.history[0].step_norm == pytest.approx(float(np.linalg.norm(newton)), rel=1e-6)
+    assert fresh.history[0].step_norm == pytest.approx(float(np.linalg.norm(gauss_newton)), rel=1e-6)
+    assert abs(again.history[0].step_norm / fresh.history[0].step_norm - 1.0) > 0.05
+
+
+def test_a_carried_correction_far_off_still_ends_at_the_optimum():
+    fn, groups = _weighted_dennis_schnabel(0.9)
+    s = jnp.ones(3)
+    fresh = levenberg_marquardt(None, fn, jnp.array([0.5, 2.0]), s, row_groups=groups)
+    # A correction far too stiff: its Newton step from (0.5, 2) is ~0; the convergence test
+    # still needs a step of the run's own (or a small gradient), so it does not stop there.
+    bogus = np.broadcast_to(1e9 * np.eye(2), (3, 2, 2)).copy()
+    carried = levenberg_marquardt(None, fn, jnp.array([0.5, 2.0]), s, row_groups=groups, carried=bogus)
+    assert carried.iterations >= 1 and carried.status == "converged"
+    # Measured: 39 iterations against 18, ending 1.3e-3 from the fresh run's optimum, 0.07
+    # of x's standard error (0.018): a tiny first step cannot tell the stiff model from
+    # Gauss-Newton, so it is kept, and slows the run (docs/architecture.md).
+    assert float(carried.u[0]) == pytest.approx(float(fresh.u[0]), abs=0.1 * 0.018)
+
+
+def test_parts_formed_without_the_groups_are_not_carried():
+    fn, groups = _weighted_dennis_schnabel(0.9)
+    whole = levenberg_marquardt(None, fn, jnp.array([1.0, 0.0]), jnp.ones(3)).curvature  # no row groups
+    assert whole is not None and whole.shape == (1, 2, 2)
+    assert curvature.rescaled(whole, np.array([1.0, 2.0, 1.0])) is None
 
 
 def test_the_augmented_model_steps_to_the_newton_point():
