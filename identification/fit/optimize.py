@@ -500,7 +500,8 @@ def levenberg_marquardt(res_fn, res_jac_fn, u0, sigma, *, tol: Tolerances = Tole
             new, n = curvature.correction(res_jac_fn, state.u, sigma, state.r, state.J, _variance(state), row_groups)
             state = state._replace(n_evaluations=state.n_evaluations + n, n_jacobians=state.n_jacobians + n)
             formed, use_M = True, new is not None or use_M
-            parts, M = (parts, M) if new is None else (new, new.sum(axis=0))
+            parts = parts if new is None else new
+            M = None if parts is None else parts.sum(axis=0)
             step_model = curvature.step_model(model, state.scaling, M if use_M else None)
         step, lam, radius = _damped_step(step_model, state, tol.max_step)
         trial, n_jac_trial = _trial(res_fn, res_jac_fn, state, step_model, step, lam, sigma)

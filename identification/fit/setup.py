@@ -72,8 +72,9 @@ class FitSetup:
     def row_groups(self) -> np.ndarray:
         """The channel of every residual row, as its index in `FitProblem.channels` (the
         groups whose noise level weights them: `curvature.rescaled`)."""
-        groups = np.zeros(sum(sl.stop - sl.start for _, _, sl in self.problem.blocks()), dtype=int)
-        for _, c, sl in self.problem.blocks():
+        blocks = self.problem.blocks()
+        groups = np.zeros(sum(sl.stop - sl.start for _, _, sl in blocks), dtype=int)
+        for _, c, sl in blocks:
             groups[sl] = self.problem.channels.index(c)
         return groups
 

@@ -245,8 +245,7 @@ def carried_curvature(problem: FitProblem, fitted: OptimResult, sigma_from: dict
     in its parts by channel (`setup.FitSetup.row_groups`), as sigma_to weights the
     residuals (`curvature.rescaled`): the next round starts with Newton's model instead
     of crawling again to form it."""
-    return curvature.rescaled(getattr(fitted, "curvature", None),
-                              [sigma_from[c] / sigma_to[c] for c in problem.channels])
+    return curvature.rescaled(fitted.curvature, [sigma_from[c] / sigma_to[c] for c in problem.channels])
 
 
 def _noise_round_line(round_no: int, sigma: dict[str, float], estimated, change: float) -> str:

@@ -240,3 +240,4 @@ class _Evaluated:
     r: np.ndarray
     J: np.ndarray | None = None
     iterations: int = 0
+    curvature: None = None  # no optimiser ran: no Hessian's correction to carry

@@ -69,7 +69,7 @@ def test_a_refit_at_new_noise_levels_steps_with_the_carried_correction_from_its_
     again = levenberg_marquardt(None, fn, first.u, s2, row_groups=groups, carried=carried)
     fresh = levenberg_marquardt(None, fn, first.u, s2, row_groups=groups)
     assert again.status == fresh.status == "converged"
-    # Both reach the optimum within the tolerance (1e-2 standard errors, about 1e-4 here).
+    # Both reach the optimum within the tolerance (1e-2 standard errors, about 2e-4 here).
     assert float(again.u[0]) == pytest.approx(float(fresh.u[0]), abs=3e-4)
     if lam > 0:
         # M was formed far from this optimum (measured: its Newton step is damped and
