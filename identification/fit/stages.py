@@ -1,23 +1,27 @@
 """The whole identification: datasets in, parameters with error bars out (issue 3).
 
-`fit` runs these stages in this order:
+`fit` is a pipeline: the first two stages build a `FitState`, and each stage after them
+takes it and returns it with its own product (the last returns the `FitResult`). Every
+fit, with or without offsets, a robust loss, fitted initial states, shaft angles or
+lags, runs the same stages:
 
 1. `setup.build_setup`: the experiments, the free parameters, the problem
-   (`objective.FitProblem`) and the noise levels to start from;
+   (`objective.FitProblem`), its `ResidualModel` (offsets, loss) and the noise levels to
+   start from;
 2. `setup.compile_residuals`: the residual function with its exact Jacobian, compiled once;
-3. `first_fit.first_fit`: from every start, the shaft-angle scan or multiple shooting,
-   single shooting and the multiple-shooting fallback (that module's docstring),
-   each choice between candidates, and the best start, by likelihood (`likelihood`);
-4. `noise_rounds`: unless given, the noise levels, by alternating the fit with the
-   maximum-likelihood update sigma_c^2 = RSS_c / N_c until they settle; each re-fit
-   starts from the last residuals and Jacobian reweighted (`reweighted`): no simulation;
-5. `linearise_at_optimum`, `uncertainty_at_optimum`: the error bars at the optimum;
-6. `assemble_result`: the `FitResult`.
+3. `fit_from_starts` (`first_fit.first_fit`): from every start, the shaft-angle scan or
+   multiple shooting, single shooting and the multiple-shooting fallback (that module's
+   docstring), each choice between candidates, and the best start, by likelihood
+   (`likelihood`);
+4. `noise_rounds`: unless given, the noise levels, by alternating the fit with their
+   update (maximum likelihood, or the median absolute residual under a robust loss)
+   until they settle; each re-fit starts from the last residuals and Jacobian reweighted
+   (`reweighted`): no simulation;
+5. `conclude`: the error bars at the optimum and the `FitResult`.
 
 Sensor offsets and fitted initial states are further coordinates of the problem
 (`setup.build_setup`, `FitProblem`); per-sample robust weights are further factors of the
-residuals' divisor (`FitProblem.residual_scale`, which `reweighted` rescales by) with
-their update rounds beside `noise_rounds` (`model_rounds`).
+residuals' divisor (`FitProblem.residual_scale`, which `reweighted` rescales by).
 
 It returns data; progress goes out through the ``progress`` and ``on_iteration``
 callbacks, and printing is the caller's.
@@ -78,6 +82,22 @@ class NoiseRounds:
     """The cap on the rounds where they reached it before the noise levels settled, else 0."""
 
 
+@dataclasses.dataclass(frozen=True)
+class FitState:
+    """What one fit carries from stage to stage (`fit`): each stage takes it and returns
+    it with its own product filled in."""
+
+    setup: FitSetup
+    compiled: CompiledResiduals
+    optimise: Callable
+    """`setup.run_optimiser` bound to the setup, the compiled residuals and the callback."""
+    say: Say
+    started_s: float
+    """`time.perf_counter` when the first fit began (the fit's own time is counted from it)."""
+    first: FirstFit | None = None
+    rounds: NoiseRounds | None = None
+
+
 def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[str, float] | None = None,
         sigma: dict[str, float] | None = None, method: str = "lm", starts: int = 1, dt: float = FIT_DT,
         seed: int = 0, base: Params | None = None, tol: Tolerances = FIT_TOLERANCES,
@@ -119,7 +139,7 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
         theta(0) = 0 (MODEL.md section 1). Fitted with ``method`` "lm" only.
       executor: an `engine.Executor` for the starts (``starts`` > 1) of a plain fit, each
         a task with the serial run's result (`first_fit`); the rest runs here (with
-        offsets, a robust loss or fitted initial states every start runs here).
+        offsets, a robust loss, fitted initial states or shaft angles every start runs here).
       start: {name: value} of the first start (a previous fit's values, ``ieha fit
         --start``); the names not given keep their base values.
       shooting_segment_s: segment length of the multiple-shooting first fit [s]
@@ -145,80 +165,101 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
         raise ValueError("starts must be at least 1")
     if shooting_segment_s is not None and not shooting_segment_s >= 0:
         raise ValueError(f"the shooting segment must be a length of 0 s or more, not {shooting_segment_s}")
+    if variant_tests_ahead and compile_cache is None:
+        raise ValueError("variant_tests_ahead needs a compile_cache to hold the tests' program")
     say = progress or (lambda s: None)
     setup = build_setup(datasets, free=free, fixed=fixed, sigma=sigma, method=method, dt=dt, base=base, tol=tol,
                         offsets=offsets, loss=loss, loss_scale=loss_scale, initial_state=initial_state,
                         sensor_lags=sensor_lags, phase=phase)
-    if variant_tests_ahead and compile_cache is None:
-        raise ValueError("variant_tests_ahead needs a compile_cache to hold the tests' program")
     ahead = (functools.partial(variant_scores.compile_columns_ahead, setup.problem, setup.sigma_start, dt=dt,
                                compile_cache=compile_cache) if variant_tests_ahead else None)
     compiled = compile_residuals(setup, compile_cache, say, on_lowered=ahead)
-    t_f = time.perf_counter()
-    fallback_s = 0.0
+    state = FitState(setup, compiled, functools.partial(run_optimiser, setup, compiled, on_iteration), say,
+                     time.perf_counter())
+    state = fit_from_starts(state, starts=starts, seed=seed, executor=executor, on_iteration=on_iteration,
+                            start=start, shooting_segment_s=shooting_segment_s, fallback_budget_s=fallback_budget_s,
+                            compile_cache=compile_cache)
+    return conclude(noise_rounds(state))
+
+
+# --- 3. the first fit ---------------------------------------------------------------
+
+def fit_from_starts(state: FitState, *, starts: int, seed: int, executor, on_iteration, start,
+                    shooting_segment_s: float | None, fallback_budget_s: float | None,
+                    compile_cache: dict | None) -> FitState:
+    """`first_fit.first_fit` from every start. Its runs are least squares with the setup's
+    offsets: from the defaults a robust loss sits in its linear arms (slow steps), so the
+    noise rounds fit the loss itself. Multiple shooting enters with fitted initial states;
+    else single shooting does, with multiple shooting as its fallback (`fit`'s
+    ``shooting_segment_s``)."""
+    setup = state.setup
+    fallback_segment_s = 0.0
     if shooting_segment_s is None:
         shooting_segment_s = DEFAULT_SEGMENT_S if setup.problem.fitted_states else 0.0
-        fallback_s = 0.0 if setup.problem.fitted_states else DEFAULT_SEGMENT_S
-    optimise = functools.partial(run_optimiser, setup, compiled, on_iteration)
-    if setup.model.active or setup.problem.initial or setup.problem.lags:
-        # The first fit is least squares (from the defaults a robust loss sits in its
-        # linear arms: slow steps); the rounds then fit the loss itself.
-        first = first_fit(setup, functools.partial(optimise, model=setup.model.first_fit_model()), starts=starts,
-                          seed=seed, say=say, start=start, shooting_segment_s=shooting_segment_s,
-                          on_iteration=on_iteration, compiled=compiled, fallback_segment_s=fallback_s,
-                          fallback_s=fallback_budget_s, compile_cache=compile_cache)
-        return _fit_with_model(setup, compiled, first, model_rounds(setup, optimise, first, say), t_f)
-    first = first_fit(setup, optimise, starts=starts, seed=seed, say=say, executor=executor,
-                      on_iteration=on_iteration, start=start, shooting_segment_s=shooting_segment_s, compiled=compiled,
-                      fallback_segment_s=fallback_s, fallback_s=fallback_budget_s, compile_cache=compile_cache)
-    rounds = noise_rounds(setup, compiled, optimise, first, say)
-    r_final, J_final, n_jac_final = linearise_at_optimum(setup, compiled, rounds)
-    unc = uncertainty_at_optimum(setup, rounds, J_final)
-    return assemble_result(setup, first, rounds, unc, r_final, n_jacobians_final=n_jac_final,
-                           compile_s=compiled.compile_s + first.compile_s,
-                           fit_s=time.perf_counter() - t_f - first.compile_s, jacobian=J_final)
+        fallback_segment_s = 0.0 if setup.problem.fitted_states else DEFAULT_SEGMENT_S
+    # The starts are an executor's tasks only where nothing stands between the compiled
+    # residuals and the optimiser and u holds the physical coordinates alone (`tasks`).
+    plain = not (setup.model.active or setup.problem.initial or setup.problem.lags)
+    first = first_fit(setup, functools.partial(state.optimise, model=setup.model.first_fit_model()),
+                      starts=starts, seed=seed, say=state.say, executor=executor if plain else None,
+                      on_iteration=on_iteration, start=start, shooting_segment_s=shooting_segment_s,
+                      compiled=state.compiled, fallback_segment_s=fallback_segment_s, fallback_s=fallback_budget_s,
+                      compile_cache=compile_cache)
+    return dataclasses.replace(state, first=first)
 
 
 # --- 4. the noise rounds ------------------------------------------------------------
 
-def noise_rounds(setup: FitSetup, compiled: CompiledResiduals, optimise: Callable, first: FirstFit,
-                 say: Say) -> NoiseRounds:
-    """Alternate the noise estimate sigma_c^2 = RSS_c / N_c (of the estimated channels)
-    with a re-fit, until no sigma moves by more than `SIGMA_RTOL` (at most
-    `MAX_SIGMA_ROUNDS` re-fits to the tolerances); a loose first fit is re-fitted at least
-    once. A re-fit at levels that moved by more than `SIGMA_RTOL` ends once its cost stops
-    falling (`optimize.REWEIGH_RTOL`; in the first `MAX_SIGMA_ROUNDS` - 1 rounds, outside the
-    cap), and is then re-fitted at least once too."""
-    fitted, sigma = first.best, setup.sigma_start
-    sigma_of_fit = sigma
-    refits: list[OptimResult] = []
-    loose = setup.tol_first is not setup.tol
+def noise_rounds(state: FitState) -> FitState:
+    """Alternate the noise estimate of the estimated channels (`_estimator`: maximum
+    likelihood, sigma_c^2 = RSS_c / N_c, or the median absolute residual for a robust
+    loss) with a re-fit, until no sigma moves by more than `SIGMA_RTOL` (at most
+    `MAX_SIGMA_ROUNDS` re-fits to the tolerances, `MAX_ROBUST_ROUNDS` with a robust loss:
+    IRLS converges linearly).
+
+    A re-fit is owed, whatever the noise levels do, after a first fit at the loose
+    tolerances (`setup.FitSetup.tol_first`) or of least squares before a robust loss, and
+    after a re-fit cut short. Least squares at levels that moved by more than `SIGMA_RTOL`
+    ends once its cost stops falling (`optimize.REWEIGH_RTOL`; in the rounds before the
+    cap), and is then re-fitted to the tolerances. Each re-fit starts from the last
+    residuals and Jacobian reweighted (`ResidualModel.carry`: linear in 1 / sigma, so no
+    simulation; not under a robust loss) and the Hessian's correction carried
+    (`carried_curvature`)."""
+    setup, first, say = state.setup, state.first, state.say
+    model, problem = setup.model, setup.problem
+    fitted, sigma_of_fit, refits = first.best, setup.sigma_start, []
+    fitted_by = model.first_fit_model()  # what produced fitted.r (`fit_from_starts`)
+    estimate, blocks = _estimator(setup), problem.blocks()
+    cap = MAX_ROBUST_ROUNDS if model.robust else MAX_SIGMA_ROUNDS
+    owed = setup.tol_first is not setup.tol or model.robust
     round_no = precise = 0
-    while setup.estimated and precise < MAX_SIGMA_ROUNDS:
+    while precise < cap:  # the cap counts the re-fits to the tolerances
         round_no += 1
-        r = fitted.r if fitted.r is not None else np.asarray(
-            compiled.residuals(jnp.asarray(fitted.u), setup.sigma_vector(sigma)))
-        new = sigma_from_residuals(setup.problem, raw_by_channel(setup.problem, r, sigma), len(setup.problem.free))
-        change = max(abs(new[c] / sigma[c] - 1.0) for c in setup.estimated)
-        sigma = {**sigma, **{c: new[c] for c in setup.estimated}}
-        say(_noise_round_line(round_no, sigma, setup.estimated, change))
-        if change < SIGMA_RTOL and not loose:
+        r = fitted.r if fitted.r is not None else np.asarray(  # the first-order methods return none
+            state.compiled.residuals(jnp.asarray(fitted.u), setup.sigma_vector(sigma_of_fit)))
+        sigma, moved = next_round(model, fitted_by.residuals_of(r), sigma_of_fit, blocks, setup.estimated,
+                                  estimate, SIGMA_RTOL)
+        if setup.estimated:
+            say(_round_line(round_no, sigma, setup.estimated, model, fitted_by.residuals_of(r), moved))
+        if moved <= 1.0 and not owed:
             break
-        provisional = change >= SIGMA_RTOL and round_no < MAX_SIGMA_ROUNDS
-        fitted = optimise(fitted.u, sigma, first.best_index, tol=setup.tol,
-                          initial=reweighted(setup.problem, fitted, sigma_of_fit, sigma),
-                          reweigh_rtol=REWEIGH_RTOL if provisional else None,
-                          carried=carried_curvature(setup.problem, fitted, sigma_of_fit, sigma))
-        loose = fitted.status == "reweigh"
-        precise += not loose
-        sigma_of_fit = sigma
+        ratio = problem.residual_scale(sigma_of_fit) / problem.residual_scale(sigma)
+        provisional = moved > 1.0 and round_no < cap and not model.robust
+        fitted = state.optimise(fitted.u, sigma, first.best_index, tol=setup.tol,
+                                initial=model.carry(fitted.r, fitted.J, ratio) if refits or not model.robust else None,
+                                reweigh_rtol=REWEIGH_RTOL if provisional else None,
+                                carried=None if model.robust else carried_curvature(problem, fitted, sigma_of_fit,
+                                                                                    sigma))
+        owed = fitted.status == "reweigh"
+        precise += not owed
+        sigma_of_fit, fitted_by = sigma, model
         refits.append(fitted)
         if fitted.status == "nan":
             raise FitError(f"the fit became NaN/inf while re-estimating the noise: {fitted.message}")
     else:
-        if setup.estimated:
-            return _capped(NoiseRounds(fitted, sigma_of_fit, sigma, tuple(refits)), MAX_SIGMA_ROUNDS, say)
-    return NoiseRounds(fitted, sigma_of_fit, sigma, tuple(refits))
+        rounds = _capped(NoiseRounds(fitted, sigma_of_fit, sigma, tuple(refits), model), cap, say)
+        return dataclasses.replace(state, rounds=rounds)
+    return dataclasses.replace(state, rounds=NoiseRounds(fitted, sigma_of_fit, sigma, tuple(refits), model))
 
 
 def _capped(rounds: NoiseRounds, cap: int, say: Say) -> NoiseRounds:
@@ -248,55 +289,6 @@ def carried_curvature(problem: FitProblem, fitted: OptimResult, sigma_from: dict
     return curvature.rescaled(fitted.curvature, [sigma_from[c] / sigma_to[c] for c in problem.channels])
 
 
-def _noise_round_line(round_no: int, sigma: dict[str, float], estimated, change: float) -> str:
-    shown = sigma_to_file_units({c: sigma[c] for c in estimated})
-    return (f"noise estimate round {round_no}: "
-            + ", ".join(f"{c}={shown[c]:.4g} {CHANNEL_UNIT_LABELS[c]}" for c in estimated)
-            + f" (max change {100 * change:.1f} %)")
-
-
-# --- 4'. with sensor offsets or a robust loss ------------------------------------------
-
-def model_rounds(setup: FitSetup, optimise: Callable, first: FirstFit, say: Say) -> NoiseRounds:
-    """`noise_rounds` with a `ResidualModel`: each round re-estimates the noise levels
-    (root mean square, or median absolute residual for a robust loss) from the last
-    fit's residuals and re-fits (from its residuals and Jacobian rescaled where the
-    model is linear), until they settle; least squares at levels that moved ends a round
-    once its cost stops falling, as in `noise_rounds`."""
-    model, sigma = setup.model, setup.sigma_start
-    fitted, sigma_of_fit, refits = first.best, sigma, []
-    fitted_by = setup.model.first_fit_model()  # what produced fitted.r (`fit`'s first stage)
-    estimate = _estimator(setup)
-    blocks = setup.problem.blocks()
-    cap = MAX_ROBUST_ROUNDS if model.robust else MAX_SIGMA_ROUNDS
-    cut, round_no, precise = False, 0, 0
-    while precise < cap:  # the cap counts the re-fits to the tolerances (`noise_rounds`)
-        round_no += 1
-        z = fitted_by.residuals_of(fitted.r)
-        sigma, moved = next_round(model, z, sigma_of_fit, blocks, setup.estimated, estimate, SIGMA_RTOL)
-        if setup.estimated:
-            say(_model_round_line(round_no, sigma, setup.estimated, model, z, moved))
-        if moved <= 1.0 and refits and not cut:
-            break
-        ratio = setup.problem.residual_scale(sigma_of_fit) / setup.problem.residual_scale(sigma)
-        # least squares at levels that moved (`noise_rounds`): the round ends once its cost stops falling
-        provisional = moved > 1.0 and round_no < cap and not model.robust
-        fitted = optimise(fitted.u, sigma, first.best_index, tol=setup.tol,
-                          initial=model.carry(fitted.r, fitted.J, ratio) if refits or not model.robust else None,
-                          reweigh_rtol=REWEIGH_RTOL if provisional else None,
-                          carried=None if model.robust else carried_curvature(setup.problem, fitted, sigma_of_fit, sigma))
-        cut = fitted.status == "reweigh"
-        precise += not cut
-        sigma_of_fit, fitted_by = sigma, model
-        refits.append(fitted)
-        if fitted.status == "nan":
-            raise FitError(f"the fit became NaN/inf while re-estimating the noise: {fitted.message}")
-    else:
-        return _capped(NoiseRounds(fitted, sigma_of_fit, sigma, tuple(refits), model),
-                       MAX_ROBUST_ROUNDS if model.robust else MAX_SIGMA_ROUNDS, say)
-    return NoiseRounds(fitted, sigma_of_fit, sigma, tuple(refits), model)
-
-
 def _estimator(setup: FitSetup) -> Callable:
     """The noise levels (SI) from unweighted residuals per channel: maximum likelihood
     (each offset costs its channel a degree of freedom), or the median absolute residual
@@ -307,7 +299,7 @@ def _estimator(setup: FitSetup) -> Callable:
     return lambda raw: sigma_from_residuals(problem, raw, len(problem.start_coords()) + len(model.offsets))
 
 
-def _model_round_line(round_no: int, sigma, estimated, model: ResidualModel, z, moved: float) -> str:
+def _round_line(round_no: int, sigma, estimated, model: ResidualModel, z, moved: float) -> str:
     shown = sigma_to_file_units({c: sigma[c] for c in estimated})
     parts = [f"{c}={shown[c]:.4g} {CHANNEL_UNIT_LABELS[c]}" for c in estimated]
     if model.robust:
@@ -317,18 +309,17 @@ def _model_round_line(round_no: int, sigma, estimated, model: ResidualModel, z, 
             + f" (max change {100 * SIGMA_RTOL * moved:.1f} %)")
 
 
-def _fit_with_model(setup: FitSetup, compiled: CompiledResiduals, first: FirstFit, rounds: NoiseRounds,
-                    t_f: float) -> FitResult:
-    """Stages 5-6 with a `ResidualModel`, after its rounds (`model_rounds`): the error
-    bars from the projected Jacobian (the offsets' marginal covariance; the robust
-    sandwich), the offsets' values and errors, and the result."""
-    model = rounds.model
-    s = setup.sigma_vector(rounds.sigma)
-    r_raw, J_raw = (np.asarray(a) for a in compiled.residuals_and_jacobian(jnp.asarray(rounds.fitted.u), s))
-    if not (np.all(np.isfinite(r_raw)) and np.all(np.isfinite(J_raw))):
-        raise FitError("the residuals or the Jacobian are NaN/inf at the optimum")
+# --- 5-6. the uncertainty and the result ---------------------------------------------
+
+def conclude(state: FitState) -> FitResult:
+    """The error bars at the optimum (`linearise_at_optimum`) from the projected Jacobian
+    (the nuisance coordinates' span projected out, `nuisance.marginal_jacobian`; the offsets'
+    marginal covariance; the robust sandwich), the offsets', initial states' and sensor
+    lags' values and errors, and the `FitResult`."""
+    setup, rounds, first = state.setup, state.rounds, state.first
+    model, problem = rounds.model, setup.problem
+    r_raw, J_raw, n_jacobians = linearise_at_optimum(setup, state.compiled, rounds)
     z, J_proj, w = model.projected(r_raw, J_raw)
-    problem = setup.problem
     n_fitted = J_raw.shape[1] + len(model.offsets)
     J_eff = model.covariance_rows(z, J_proj, n_fitted)
     unc = uncertainty_at_optimum(setup, rounds, marginal_jacobian(J_eff, problem.n_free))
@@ -337,27 +328,26 @@ def _fit_with_model(setup: FitSetup, compiled: CompiledResiduals, first: FirstFi
     found = offset_estimates(r_raw, J_raw, model.offsets, unit, cov_all, w,
                              robust_variance_factor(z, model.loss, model.scale, n_fitted))
     offsets = tuple(OffsetEstimate(b.experiment, b.channel, v, se) for b, (v, se) in zip(model.offsets, found))
-    result = assemble_result(setup, first, rounds, unc, z, n_jacobians_final=1,
-                             compile_s=compiled.compile_s + first.compile_s,
-                             fit_s=time.perf_counter() - t_f - first.compile_s, jacobian=J_raw)
-    initial = initial_estimates(problem, rounds.fitted.u, cov_all)
+    result = assemble_result(setup, first, rounds, unc, z, n_jacobians_final=n_jacobians,
+                             compile_s=state.compiled.compile_s + first.compile_s,
+                             fit_s=time.perf_counter() - state.started_s - first.compile_s, jacobian=J_raw)
     return dataclasses.replace(result, cost=float(np.sum(rho(z, model.loss, model.scale))), loss=model.loss,
-                               initial_state="fit" if problem.fitted_states else "rest", initial_states=initial,
+                               initial_state="fit" if problem.fitted_states else "rest",
+                               initial_states=initial_estimates(problem, rounds.fitted.u, cov_all),
                                sensor_lags=lag_estimates(problem, rounds.fitted.u, cov_all),
                                loss_scale=model.scale, offsets=offsets,
                                sample_weights=w if model.robust else None)
 
 
-# --- 5. the uncertainty -------------------------------------------------------------
-
 def linearise_at_optimum(setup: FitSetup, compiled: CompiledResiduals,
                          rounds: NoiseRounds) -> tuple[np.ndarray, np.ndarray, int]:
-    """Residuals and Jacobian at the optimum weighted by the final noise levels, and the
-    Jacobians evaluated for them (0 where the optimiser returned one); `FitError` where
-    they are not finite."""
+    """The standardised residuals and their Jacobian at the optimum, weighted by the final
+    noise levels, before the residual model (offsets, robust loss), and the Jacobians
+    evaluated for them: the optimiser's own, reweighted (`reweighted`), where it saw
+    them untransformed (0), else one evaluation. `FitError` where they are not finite."""
     fitted = rounds.fitted
     n_jacobians = 0
-    if fitted.J is not None:
+    if fitted.J is not None and not rounds.model.active:
         r, J = reweighted(setup.problem, fitted, rounds.sigma_of_fit, rounds.sigma)
     else:
         jac = compiled.residuals_and_jacobian or compiled.jitted_residuals_and_jacobian
@@ -380,8 +370,6 @@ def uncertainty_at_optimum(setup: FitSetup, rounds: NoiseRounds, J: np.ndarray) 
     floors = [*floors, *speeds]
     return dataclasses.replace(unc, warnings=[*floors, *unc.warnings]) if floors else unc
 
-
-# --- 6. the result ------------------------------------------------------------------
 
 def assemble_result(setup: FitSetup, first: FirstFit, rounds: NoiseRounds, unc: Uncertainty,
                     r_final: np.ndarray, *, n_jacobians_final: int, compile_s: float, fit_s: float,
@@ -410,6 +398,3 @@ def _cap_notes(rounds: NoiseRounds) -> list[str]:
     return [f"the noise rounds stopped at their cap of {rounds.capped} before the noise levels settled (to "
             f"{100 * SIGMA_RTOL:g} %): the noise levels and error bars are those of the last round"]
 
-
-def _values(problem: FitProblem, u) -> dict[str, float]:
-    return {n: float(problem.transforms[n].to_value(u[i])) for i, n in enumerate(problem.free)}

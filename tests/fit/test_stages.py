@@ -231,3 +231,18 @@ def test_fitted_values_move_less_than_a_tenth_of_a_standard_error_when_dt_halves
     for i, n in enumerate(a.uncertainty.names):
         move = abs(b.uncertainty.values[i] - a.uncertainty.values[i]) / a.uncertainty.stderr[i]
         assert move < 0.1, (n, move)
+
+
+@pytest.mark.parametrize("loss, offsets, refits", [("l2", (), False), ("l2", ("flow_lpm",), False),
+                                                   ("huber", (), True)])
+def test_a_refit_runs_only_where_one_is_owed(tmp_path, clean_columns, loss, offsets, refits):
+    """Issue 35, item 4: one noise loop for every fit (`stages.noise_rounds`). With every
+    noise level given, the first fit runs to the tolerances and is the fit, with offsets
+    (a residual model) or without; a least-squares first fit before a robust loss is owed
+    a re-fit under the loss."""
+    steady = {k: v for k, v in clean_columns.items() if k != "step.csv"}
+    ds = _write(tmp_path, steady, np.random.default_rng(3), NOISE)
+    sigma = {"flow_lpm": NOISE["flow_lpm"] / 60000.0}
+    r = fit(ds, sigma=sigma, loss=loss, offsets=offsets, dt=DT)
+    assert r.converged, r.message
+    assert (len(r.history) > r.starts[0].iterations) == refits, (len(r.history), r.starts[0].iterations)
