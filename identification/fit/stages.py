@@ -1,7 +1,7 @@
 """The whole identification: datasets in, parameters with error bars out (issue 3).
 
-`fit` is a pipeline: the first two stages build a `FitState`, and each stage after them
-takes it and returns it with its own product (the last returns the `FitResult`). Every
+`fit` is a pipeline: after the first two stages it builds a `FitState`, and each stage
+after them takes it and returns it with its own product (the last returns the `FitResult`). Every
 fit, with or without offsets, a robust loss, fitted initial states, shaft angles or
 lags, runs the same stages:
 
@@ -16,12 +16,12 @@ lags, runs the same stages:
 4. `noise_rounds`: unless given, the noise levels, by alternating the fit with their
    update (maximum likelihood, or the median absolute residual under a robust loss)
    until they settle; each re-fit starts from the last residuals and Jacobian reweighted
-   (`reweighted`): no simulation;
+   (`ResidualModel.carry`; not under a robust loss): no simulation;
 5. `conclude`: the error bars at the optimum and the `FitResult`.
 
-Sensor offsets and fitted initial states are further coordinates of the problem
-(`setup.build_setup`, `FitProblem`); per-sample robust weights are further factors of the
-residuals' divisor (`FitProblem.residual_scale`, which `reweighted` rescales by).
+Fitted initial states, shaft angles and sensor lags are further coordinates of the
+problem (`setup.build_setup`, `FitProblem`); sensor offsets are eliminated and a robust
+loss applied between the compiled residuals and the optimiser (`ResidualModel.apply`).
 
 It returns data; progress goes out through the ``progress`` and ``on_iteration``
 callbacks, and printing is the caller's.
@@ -139,7 +139,8 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
         theta(0) = 0 (MODEL.md section 1). Fitted with ``method`` "lm" only.
       executor: an `engine.Executor` for the starts (``starts`` > 1) of a plain fit, each
         a task with the serial run's result (`first_fit`); the rest runs here (with
-        offsets, a robust loss, fitted initial states or shaft angles every start runs here).
+        offsets, a robust loss, fitted initial states, shaft angles or sensor lags every
+        start runs here).
       start: {name: value} of the first start (a previous fit's values, ``ieha fit
         --start``); the names not given keep their base values.
       shooting_segment_s: segment length of the multiple-shooting first fit [s]
@@ -223,24 +224,25 @@ def noise_rounds(state: FitState) -> FitState:
     ends once its cost stops falling (`optimize.REWEIGH_RTOL`; in the rounds before the
     cap), and is then re-fitted to the tolerances. Each re-fit starts from the last
     residuals and Jacobian reweighted (`ResidualModel.carry`: linear in 1 / sigma, so no
-    simulation; not under a robust loss) and the Hessian's correction carried
-    (`carried_curvature`)."""
+    simulation) and the Hessian's correction carried (`carried_curvature`), both only under
+    least squares (a robust loss's rows are not linear in 1 / sigma)."""
     setup, first, say = state.setup, state.first, state.say
     model, problem = setup.model, setup.problem
-    fitted, sigma_of_fit, refits = first.best, setup.sigma_start, []
+    fitted, refits = first.best, []
+    sigma = sigma_of_fit = setup.sigma_start
     fitted_by = model.first_fit_model()  # what produced fitted.r (`fit_from_starts`)
     estimate, blocks = _estimator(setup), problem.blocks()
     cap = MAX_ROBUST_ROUNDS if model.robust else MAX_SIGMA_ROUNDS
     owed = setup.tol_first is not setup.tol or model.robust
     round_no = precise = 0
-    while precise < cap:  # the cap counts the re-fits to the tolerances
+    while (setup.estimated or owed) and precise < cap:  # the cap counts the re-fits to the tolerances
         round_no += 1
         r = fitted.r if fitted.r is not None else np.asarray(  # the first-order methods return none
             state.compiled.residuals(jnp.asarray(fitted.u), setup.sigma_vector(sigma_of_fit)))
-        sigma, moved = next_round(model, fitted_by.residuals_of(r), sigma_of_fit, blocks, setup.estimated,
-                                  estimate, SIGMA_RTOL)
+        z = fitted_by.residuals_of(r)
+        sigma, moved = next_round(model, z, sigma_of_fit, blocks, setup.estimated, estimate, SIGMA_RTOL)
         if setup.estimated:
-            say(_round_line(round_no, sigma, setup.estimated, model, fitted_by.residuals_of(r), moved))
+            say(_round_line(round_no, sigma, setup.estimated, model, z, moved))
         if moved <= 1.0 and not owed:
             break
         ratio = problem.residual_scale(sigma_of_fit) / problem.residual_scale(sigma)
@@ -256,10 +258,10 @@ def noise_rounds(state: FitState) -> FitState:
         refits.append(fitted)
         if fitted.status == "nan":
             raise FitError(f"the fit became NaN/inf while re-estimating the noise: {fitted.message}")
-    else:
-        rounds = _capped(NoiseRounds(fitted, sigma_of_fit, sigma, tuple(refits), model), cap, say)
-        return dataclasses.replace(state, rounds=rounds)
-    return dataclasses.replace(state, rounds=NoiseRounds(fitted, sigma_of_fit, sigma, tuple(refits), model))
+    rounds = NoiseRounds(fitted, sigma_of_fit, sigma, tuple(refits), model)
+    if precise >= cap:
+        rounds = _capped(rounds, cap, say)
+    return dataclasses.replace(state, rounds=rounds)
 
 
 def _capped(rounds: NoiseRounds, cap: int, say: Say) -> NoiseRounds:
@@ -309,7 +311,7 @@ def _round_line(round_no: int, sigma, estimated, model: ResidualModel, z, moved:
             + f" (max change {100 * SIGMA_RTOL * moved:.1f} %)")
 
 
-# --- 5-6. the uncertainty and the result ---------------------------------------------
+# --- 5. the uncertainty and the result ------------------------------------------------
 
 def conclude(state: FitState) -> FitResult:
     """The error bars at the optimum (`linearise_at_optimum`) from the projected Jacobian

@@ -246,3 +246,24 @@ def test_a_refit_runs_only_where_one_is_owed(tmp_path, clean_columns, loss, offs
     r = fit(ds, sigma=sigma, loss=loss, offsets=offsets, dt=DT)
     assert r.converged, r.message
     assert (len(r.history) > r.starts[0].iterations) == refits, (len(r.history), r.starts[0].iterations)
+
+
+def test_the_jacobian_reported_at_the_optimum_is_the_one_there(tmp_path, clean_columns):
+    """Issue 35, item 4: where the optimiser saw the residuals untransformed (least squares,
+    no offsets; here with the step's shaft angle fitted), `stages.conclude` takes its last
+    Jacobian reweighted to the final noise levels instead of evaluating it again: it must
+    be the Jacobian at the optimum under those levels."""
+    import jax.numpy as jnp
+
+    from identification.fit.optimize import FIT_TOLERANCES
+    from identification.fit.setup import build_setup, compile_residuals
+
+    ds = _write(tmp_path, clean_columns, np.random.default_rng(4), NOISE)
+    cache: dict = {}
+    r = fit(ds, dt=DT, compile_cache=cache)
+    setup = build_setup(ds, free=None, fixed=None, sigma=None, method="lm", dt=DT, base=None, tol=FIT_TOLERANCES)
+    assert setup.problem.initial and not setup.model.active  # the angle is a coordinate; nothing between
+    compiled = compile_residuals(setup, cache, lambda s: None)
+    res, J = (np.asarray(a) for a in compiled.residuals_and_jacobian(jnp.asarray(r.u), setup.sigma_vector(r.sigma)))
+    np.testing.assert_allclose(r.jacobian, J, rtol=1e-9, atol=1e-9 * np.abs(J).max())
+    assert r.cost == pytest.approx(0.5 * float(res @ res), rel=1e-9)
