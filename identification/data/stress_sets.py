@@ -34,13 +34,17 @@ SINE, STEP, LOOP = "sine_force.csv", "valve_step.csv", "position_step.csv"
 
 def set_files(where: Path, make: Callable[[], dict[str, dict]], comment: str) -> list[Path]:
     """A set's CSV files in ``where``: read if there, else ``make()``'s {file name: columns}
-    written with ``comment`` (never overwritten)."""
+    written with ``comment`` (never overwritten); sorted by name either way, the order of
+    ``ieha fit DIR/*.csv``, so that a rerun fits what the first run fitted. (The order of
+    the experiments reaches the fit, the cause not isolated: stress set S6 in make()'s
+    order ended at its iteration cap, 2.03 standard errors off at worst; sorted it
+    converged, 2.02 off.)"""
     where = Path(where)
     where.mkdir(parents=True, exist_ok=True)
     existing = sorted(where.glob("*.csv"))
     if existing:
         return existing
-    return [write_csv(where / name, cols, comment=comment) for name, cols in make().items()]
+    return sorted(write_csv(where / name, cols, comment=comment) for name, cols in make().items())
 
 
 def z_scores(truth: dict[str, float], uncertainty) -> dict[str, float]:
