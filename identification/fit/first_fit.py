@@ -7,8 +7,8 @@ For each start point, in order:
    a wide basin); else, where shaft angles are fitted, the angle scan
    (`phase_scan.scanned_start`);
 2. *fit*: single shooting (Levenberg-Marquardt) from there;
-3. *fallback*: where the fit ends off the data (`wrong_basin`), multiple shooting from
-   the same start (half-length segments after multiple shooting) under a time budget
+3. *fallback*: where single shooting entered and the fit ends off the data
+   (`wrong_basin`), multiple shooting from the same start under a time budget
    (`fallback_budget_s`), unless the misfit is the model's (`model_misfit`): when the
    mechanism variants that the score tests call significant explain at least half of the
    excess misfit (`variant_scores.MISFIT_SHARE`), no start mends it, and the fallback is
@@ -16,7 +16,12 @@ For each start point, in order:
    basin, and the budget is what bounds a fallback that cannot help it. (Tried and
    removed: a channel misfit alike in 8 windows of its trace, within a factor 3, called a
    misfit; it called phase set P16's wrong basin one: y_mm and e_mm 70 noise levels off
-   alike over the trace from MODEL.md's defaults.)
+   alike over the trace from MODEL.md's defaults.) Where multiple shooting entered, its
+   fit is the first fit and has no fallback. (Removed: a second multiple shooting with
+   segments half as long where that fit ended off the data. Stress set S6 once needed it
+   (37.6 standard errors off without it, docs/multiple-shooting.md); on this code it ran
+   for none of the 14 stress sets and none of 11 random starts of data/realistic's basin
+   test, those that needed it once among them: docs/architecture.md.)
 
 Every choice between two candidates, and between starts, is the higher
 `likelihood.fit_log_likelihood` (the noise levels profiled out), never the lower
@@ -210,10 +215,10 @@ def first_fit(setup: FitSetup, optimise: Callable, *, starts: int, seed: int, sa
             results.append(optimise(us, setup.sigma_start, k, tol=setup.tol_first))
     first_s = (time.perf_counter() - t0) / max(len(results), 1)
     notes: list[str] = []
-    retry_s = _retry_segment(setup, built, shooting_segment_s, fallback_segment_s)
-    if retry_s > 0:
+    segment_s = _fallback_segment(setup, built, fallback_segment_s)
+    if segment_s > 0:
         budget = fallback_budget_s(first_s, fallback_s)
-        fallen = [_shooting_fallback(setup, compiled, optimise, k, points[k], r, retry_s, say, built, budget, notes,
+        fallen = [_shooting_fallback(setup, compiled, optimise, k, points[k], r, segment_s, say, built, budget, notes,
                                      compile_cache) for k, r in enumerate(results)]
         results = [r for r, _ in fallen]
         compile_s += sum(c for _, c in fallen)
@@ -227,15 +232,12 @@ def first_fit(setup: FitSetup, optimise: Callable, *, starts: int, seed: int, sa
     return FirstFit(tuple(results), tuple(reports), best, compile_s, tuple(dict.fromkeys(notes)))
 
 
-def _retry_segment(setup: FitSetup, built: dict, shooting_segment_s: float, fallback_segment_s: float) -> float:
-    """The fallback's segment length [s]: half the first multiple shooting's (a start it led
-    to a wrong basin: its first penalty round ended in a local minimum of the segments'
-    problem, docs/multiple-shooting.md: stress set S6); the plain fit's fallback segments;
-    0 (none) with fitted sensor lags or a residual model (multiple shooting holds those
-    coordinates out of its vector) or a first-order method."""
-    if built:
-        return 0.5 * shooting_segment_s
-    if setup.method == "lm" and not setup.problem.lags and not setup.model.active:
+def _fallback_segment(setup: FitSetup, entered_by: dict, fallback_segment_s: float) -> float:
+    """The fallback's segment length [s]: ``fallback_segment_s`` where single shooting
+    entered; 0 (none) where multiple shooting did (``entered_by``: its programs), with
+    fitted sensor lags or a residual model (multiple shooting holds those coordinates out
+    of its vector) or a first-order method."""
+    if not entered_by and setup.method == "lm" and not setup.problem.lags and not setup.model.active:
         return fallback_segment_s
     return 0.0
 

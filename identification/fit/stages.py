@@ -145,9 +145,7 @@ def fit(datasets: Sequence, *, free: Sequence[str] | None = None, fixed: dict[st
         --start``); the names not given keep their base values.
       shooting_segment_s: segment length of the multiple-shooting first fit [s]
         (`shooting`); 0 starts single shooting from the start points directly; None
-        (default): `shooting.DEFAULT_SEGMENT_S` with fitted initial states (a start
-        whose first fit then ends in a wrong basin is shot again with segments half as
-        long, the lower cost kept: `first_fit`); else single
+        (default): `shooting.DEFAULT_SEGMENT_S` with fitted initial states; else single
         shooting first (a trace that starts at rest has a known first state, and single
         shooting from the defaults reaches data/'s optimum in seconds), and multiple
         shooting from the same start only where that fit ends in a wrong basin

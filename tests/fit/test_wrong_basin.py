@@ -92,11 +92,11 @@ def test_spikes_alone_do_not_make_a_wrong_basin(tmp_path):
     assert wrong_basin(setup, compiled, dataclasses.replace(res, r=r)) is None
 
 
-def test_a_wrong_basin_after_multiple_shooting_is_shot_again_at_half_length(monkeypatch):
-    """`first_fit.first_fit` on the multiple-shooting path: a start whose single-shooting fit
-    ends in a wrong basin is fitted again from the same start by multiple shooting of
-    half the segment length (its program built once for every start, its compile
-    counted), and the lower cost of the two kept; a start at the optimum is left alone."""
+def test_a_wrong_basin_after_multiple_shooting_is_not_shot_again(monkeypatch):
+    """`first_fit.first_fit` on the multiple-shooting path: multiple shooting is the first
+    fit, so a start whose single-shooting fit then ends in a wrong basin keeps it. No
+    program of half-length segments is built and no second multiple shooting runs (the
+    retry that did was removed: it ran for none of the stress sets, docs/architecture.md)."""
     from types import SimpleNamespace
 
     from identification.fit import first_fit as stages
@@ -112,8 +112,8 @@ def test_a_wrong_basin_after_multiple_shooting_is_shot_again_at_half_length(monk
     def shooting_fit(sp, point, sigma, model=None, say=None, deadline=None):
         return point + sp.segment_s, None, 0.0  # the start marked by its segment length
 
-    # start 0 reaches the optimum; start 1 ends in a wrong basin from the 10 ms segments,
-    # start 2 too, and its retry at 5 ms is worse still (the first fit kept)
+    # start 0 reaches the optimum; starts 1 and 2 end in a wrong basin from the 10 ms
+    # segments (the 5 ms costs are what a retry would have found)
     costs = {(0, 0.01): 1.0, (1, 0.01): 50.0, (1, 0.005): 1.0, (2, 0.01): 50.0, (2, 0.005): 80.0}
 
     def optimise(u, sigma, k, tol=None, deadline=None):
@@ -136,10 +136,11 @@ def test_a_wrong_basin_after_multiple_shooting_is_shot_again_at_half_length(monk
     lines = []
     first = stages.first_fit(setup, optimise, starts=3, seed=0, say=lines.append, shooting_segment_s=0.01,
                              compiled=SimpleNamespace(residuals_and_jacobian=None))
-    assert built == [0.01, 0.005]  # the shorter program built once, for starts 1 and 2
-    assert [r.cost for r in first.results] == [1.0, 1.0, 50.0]
-    assert first.compile_s == 3.0
-    assert sum("wrong basin" in line and "5 ms segments" in line for line in lines) == 2
+    assert built == [0.01]  # the entry's program only
+    assert [r.cost for r in first.results] == [1.0, 50.0, 50.0]
+    assert first.compile_s == 1.5
+    assert not any("wrong basin" in line for line in lines), lines
+    assert first.best_index == 0
 
 
 
