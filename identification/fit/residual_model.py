@@ -89,13 +89,6 @@ class ResidualModel:
             return self.apply(np.asarray(r), np.asarray(J))
         return transformed
 
-    def carry(self, r, J, ratio: np.ndarray):
-        """Transformed residuals and Jacobian under new noise levels (``ratio`` = s_old /
-        s_new per row), or None where the transformation is not linear (robust)."""
-        if self.robust or J is None:
-            return None
-        return r * ratio, J * ratio[:, None]
-
     def covariance_rows(self, z_projected: np.ndarray, J_projected: np.ndarray, n_fitted: int) -> np.ndarray:
         """Rows whose Gram matrix is the inverse covariance (`robust.covariance_rows`)."""
         return robust.covariance_rows(z_projected, J_projected, self.loss, self.scale, n_fitted)

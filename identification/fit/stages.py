@@ -16,7 +16,7 @@ lags, runs the same stages:
 4. `noise_rounds`: unless given, the noise levels, by alternating the fit with their
    update (maximum likelihood, or the median absolute residual under a robust loss)
    until they settle; each re-fit starts from the last residuals and Jacobian reweighted
-   (`ResidualModel.carry`; not under a robust loss): no simulation;
+   (`reweighted`; not under a robust loss): no simulation;
 5. `conclude`: the error bars at the optimum and the `FitResult`.
 
 Fitted initial states, shaft angles and sensor lags are further coordinates of the
@@ -221,7 +221,7 @@ def noise_rounds(state: FitState) -> FitState:
     after a re-fit cut short. Least squares at levels that moved by more than `SIGMA_RTOL`
     ends once its cost stops falling (`optimize.REWEIGH_RTOL`; in the rounds before the
     cap), and is then re-fitted to the tolerances. Each re-fit starts from the last
-    residuals and Jacobian reweighted (`ResidualModel.carry`: linear in 1 / sigma, so no
+    residuals and Jacobian reweighted (`reweighted`: linear in 1 / sigma, so no
     simulation) and the Hessian's correction carried (`carried_curvature`), both only under
     least squares (a robust loss's rows are not linear in 1 / sigma)."""
     setup, first, say = state.setup, state.first, state.say
@@ -243,13 +243,12 @@ def noise_rounds(state: FitState) -> FitState:
             say(_round_line(round_no, sigma, setup.estimated, model, z, moved))
         if moved <= 1.0 and not owed:
             break
-        ratio = problem.residual_scale(sigma_of_fit) / problem.residual_scale(sigma)
         provisional = moved > 1.0 and round_no < cap and not model.robust
-        fitted = state.optimise(fitted.u, sigma, first.best_index, tol=setup.tol,
-                                initial=model.carry(fitted.r, fitted.J, ratio) if refits or not model.robust else None,
-                                reweigh_rtol=REWEIGH_RTOL if provisional else None,
-                                carried=None if model.robust else carried_curvature(problem, fitted, sigma_of_fit,
-                                                                                    sigma))
+        # Carried only under least squares: a robust loss's rows are not linear in 1 / sigma.
+        initial, carried = (None, None) if model.robust else (
+            reweighted(problem, fitted, sigma_of_fit, sigma), carried_curvature(problem, fitted, sigma_of_fit, sigma))
+        fitted = state.optimise(fitted.u, sigma, first.best_index, tol=setup.tol, initial=initial,
+                                reweigh_rtol=REWEIGH_RTOL if provisional else None, carried=carried)
         owed = fitted.status == "reweigh"
         precise += not owed
         sigma_of_fit, fitted_by = sigma, model
